@@ -1,0 +1,274 @@
+//! Wire message types (SPEC section 8). Plain data, no I/O, no encoding: the
+//! codec (`codec.rs`) turns them into bytes. Vectors are plain arrays so the
+//! wire layout does not depend on a linear-algebra crate; frames follow SPEC
+//! section 1 (world z up, body x forward / y left / z up).
+
+use crate::time::Time;
+use serde::{Deserialize, Serialize};
+
+/// A vehicle's number, unique within one deployment; it appears in key
+/// expressions (`teleop/v/{id}/...`) and in every envelope.
+pub type VehicleId = u32;
+
+/// The vehicle's nominal model, as the ground's predictors and controllers
+/// assume it (the truth plant may differ).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NominalParams {
+    pub mass_kg: f64,
+    /// Diagonal of the inertia about the geometric centre, body frame.
+    pub inertia_diag_kg_m2: [f64; 3],
+    /// Rotor arm length (centre to rotor axis).
+    pub arm_m: f64,
+    /// Rotor thrust coefficient `k_t` in `T_i = k_t w_i^2`.
+    pub thrust_coeff_n_s2: f64,
+    /// Rotor drag (yaw torque) coefficient `k_d`.
+    pub drag_coeff_nm_s2: f64,
+    /// Rotor speed limits.
+    pub motor_speed_min_rad_s: f64,
+    pub motor_speed_max_rad_s: f64,
+}
+
+/// What a vehicle can do, as bit flags.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Capabilities(pub u32);
+
+impl Capabilities {
+    /// Drives individual motors (the simulated `motors` actuation).
+    pub const MOTORS: u32 = 1 << 0;
+    /// The plant is simulated (truth available for metrics).
+    pub const SIMULATED: u32 = 1 << 1;
+    /// The plant is a MAVLink autopilot.
+    pub const MAVLINK: u32 = 1 << 2;
+    /// Signs its state packets.
+    pub const SIGNED: u32 = 1 << 3;
+
+    pub fn has(self, flag: u32) -> bool {
+        self.0 & flag == flag
+    }
+}
+
+/// Sent by a vehicle when it comes up and on request: who it is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VehicleInfo {
+    pub id: VehicleId,
+    pub nominal: NominalParams,
+    pub capabilities: Capabilities,
+    /// Rate at which the vehicle publishes state.
+    pub state_rate_hz: f64,
+}
+
+/// Flight mode, reported in every state packet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum VehicleMode {
+    /// Armed and waiting for the first valid command.
+    Idle,
+    /// Flying on ground commands.
+    Remote,
+    /// No valid command for too long: holding level, descending.
+    Failsafe,
+    /// Motors off (on touchdown, or commanded).
+    Disarmed,
+}
+
+/// The vehicle's sampled state (SPEC section 8), stamped on the vehicle clock.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    /// Strictly increasing per vehicle.
+    pub seq: u64,
+    /// When the state was sampled, vehicle clock.
+    pub sample_time_vehicle: Time,
+    /// Position of the geometric centre in the world frame.
+    pub position_m: [f64; 3],
+    /// Velocity of the geometric centre in the world frame.
+    pub velocity_m_s: [f64; 3],
+    /// `world_from_body` as a unit quaternion `[w, x, y, z]`.
+    pub world_from_body_wxyz: [f64; 4],
+    /// Body angular velocity `Omega`, body frame.
+    pub omega_body_rad_s: [f64; 3],
+    /// Rotor speeds 1..4 ("+" layout of SPEC section 1); zeros for `ideal`.
+    pub motor_speeds_rad_s: [f64; 4],
+    pub mode: VehicleMode,
+    /// Sequence of the command acting when the sample was taken (0: none).
+    pub acting_cmd_seq: u64,
+}
+
+/// What the vehicle is told to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum CommandMode {
+    /// Apply thrust and torque.
+    Fly,
+    /// Stop the motors now.
+    Disarm,
+}
+
+/// A thrust/torque command (SPEC sections 3 and 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Strictly increasing per vehicle; older or repeated ones are dropped.
+    pub seq: u64,
+    /// When the ground issued it, ground clock.
+    pub issue_time_ground: Time,
+    /// When it must act on the plant, vehicle clock.
+    pub apply_at_vehicle: Time,
+    /// Collective thrust along `+b3`.
+    pub thrust_n: f64,
+    /// Body torque about the geometric centre.
+    pub torque_body_nm: [f64; 3],
+    pub mode: CommandMode,
+}
+
+/// Clock-offset probe, ground to vehicle (NTP-style, SPEC section 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ping {
+    pub seq: u64,
+    /// When the ground sent it, ground clock.
+    pub sent_ground: Time,
+}
+
+/// Answer to a [`Ping`], vehicle to ground.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Pong {
+    pub seq: u64,
+    /// Echo of [`Ping::sent_ground`].
+    pub sent_ground: Time,
+    /// When the vehicle received the ping, vehicle clock.
+    pub received_vehicle: Time,
+    /// When the vehicle sent this pong, vehicle clock.
+    pub sent_vehicle: Time,
+}
+
+/// Who measured a [`LinkStats`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum StatsSource {
+    /// netsim, ground-to-vehicle direction.
+    NetsimForward,
+    /// netsim, vehicle-to-ground direction.
+    NetsimBackward,
+    /// The vehicle's view of the command stream.
+    Vehicle,
+    /// The ground's view of the state stream.
+    Ground,
+}
+
+/// Link statistics, cumulative since start.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LinkStats {
+    pub source: StatsSource,
+    pub packets_in: u64,
+    pub packets_out: u64,
+    pub lost: u64,
+    pub duplicated: u64,
+    pub reordered: u64,
+    pub queue_drops: u64,
+    /// Arrived after their apply time (vehicle) or out of order (ground).
+    pub late: u64,
+    /// Refused by authentication or decoding.
+    pub rejected: u64,
+    pub delay_p50: Time,
+    pub delay_p90: Time,
+    pub delay_p99: Time,
+    pub delay_max: Time,
+}
+
+/// A pilot's setpoint for one vehicle (world frame), read by the ground.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Setpoint {
+    pub seq: u64,
+    pub position_m: [f64; 3],
+    pub yaw_rad: f64,
+}
+
+/// Every message the protocol carries; the codec writes its kind byte.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Message {
+    Info(VehicleInfo),
+    State(State),
+    Command(Command),
+    Ping(Ping),
+    Pong(Pong),
+    LinkStats(LinkStats),
+    Setpoint(Setpoint),
+}
+
+/// The kind byte of each message on the wire. Values are part of the format:
+/// never renumber, only add.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum MessageKind {
+    Info = 1,
+    State = 2,
+    Command = 3,
+    Ping = 4,
+    Pong = 5,
+    LinkStats = 6,
+    Setpoint = 7,
+}
+
+impl MessageKind {
+    pub const ALL: [MessageKind; 7] = [
+        MessageKind::Info,
+        MessageKind::State,
+        MessageKind::Command,
+        MessageKind::Ping,
+        MessageKind::Pong,
+        MessageKind::LinkStats,
+        MessageKind::Setpoint,
+    ];
+
+    pub fn from_byte(byte: u8) -> Option<MessageKind> {
+        MessageKind::ALL.into_iter().find(|k| *k as u8 == byte)
+    }
+}
+
+impl Message {
+    pub fn kind(&self) -> MessageKind {
+        match self {
+            Message::Info(_) => MessageKind::Info,
+            Message::State(_) => MessageKind::State,
+            Message::Command(_) => MessageKind::Command,
+            Message::Ping(_) => MessageKind::Ping,
+            Message::Pong(_) => MessageKind::Pong,
+            Message::LinkStats(_) => MessageKind::LinkStats,
+            Message::Setpoint(_) => MessageKind::Setpoint,
+        }
+    }
+
+    /// The name of the first non-finite float field, if any: decoding refuses
+    /// such messages, and encoding them is a caller bug reported the same way.
+    pub fn first_non_finite_field(&self) -> Option<&'static str> {
+        fn all(values: &[f64]) -> bool {
+            values.iter().all(|v| v.is_finite())
+        }
+        let checks: &[(&'static str, bool)] = match self {
+            Message::Info(i) => &[
+                ("nominal.mass_kg", all(&[i.nominal.mass_kg])),
+                ("nominal.inertia_diag_kg_m2", all(&i.nominal.inertia_diag_kg_m2)),
+                ("nominal.arm_m", all(&[i.nominal.arm_m])),
+                ("nominal.thrust_coeff_n_s2", all(&[i.nominal.thrust_coeff_n_s2])),
+                ("nominal.drag_coeff_nm_s2", all(&[i.nominal.drag_coeff_nm_s2])),
+                (
+                    "nominal.motor_speed_rad_s",
+                    all(&[i.nominal.motor_speed_min_rad_s, i.nominal.motor_speed_max_rad_s]),
+                ),
+                ("state_rate_hz", all(&[i.state_rate_hz])),
+            ],
+            Message::State(s) => &[
+                ("position_m", all(&s.position_m)),
+                ("velocity_m_s", all(&s.velocity_m_s)),
+                ("world_from_body_wxyz", all(&s.world_from_body_wxyz)),
+                ("omega_body_rad_s", all(&s.omega_body_rad_s)),
+                ("motor_speeds_rad_s", all(&s.motor_speeds_rad_s)),
+            ],
+            Message::Command(c) => &[
+                ("thrust_n", all(&[c.thrust_n])),
+                ("torque_body_nm", all(&c.torque_body_nm)),
+            ],
+            Message::Setpoint(p) => &[
+                ("position_m", all(&p.position_m)),
+                ("yaw_rad", all(&[p.yaw_rad])),
+            ],
+            Message::Ping(_) | Message::Pong(_) | Message::LinkStats(_) => &[],
+        };
+        checks.iter().find(|(_, ok)| !ok).map(|(name, _)| *name)
+    }
+}
