@@ -259,14 +259,10 @@ impl Message {
                 ("omega_body_rad_s", all(&s.omega_body_rad_s)),
                 ("motor_speeds_rad_s", all(&s.motor_speeds_rad_s)),
             ],
-            Message::Command(c) => &[
-                ("thrust_n", all(&[c.thrust_n])),
-                ("torque_body_nm", all(&c.torque_body_nm)),
-            ],
-            Message::Setpoint(p) => &[
-                ("position_m", all(&p.position_m)),
-                ("yaw_rad", all(&[p.yaw_rad])),
-            ],
+            Message::Command(c) => {
+                &[("thrust_n", all(&[c.thrust_n])), ("torque_body_nm", all(&c.torque_body_nm))]
+            }
+            Message::Setpoint(p) => &[("position_m", all(&p.position_m)), ("yaw_rad", all(&[p.yaw_rad]))],
             Message::Ping(_) | Message::Pong(_) | Message::LinkStats(_) => &[],
         };
         checks.iter().find(|(_, ok)| !ok).map(|(name, _)| *name)

@@ -1,0 +1,240 @@
+//! The one encode/decode entry point (SPEC section 8).
+//!
+//! Layout, little-endian:
+//!
+//! ```text
+//! offset size
+//! 0      1    format version (FORMAT_VERSION)
+//! 1      1    message kind (MessageKind)
+//! 2      1    flags (bit 0: signed; other bits must be zero)
+//! 3      4    vehicle id (u32)
+//! 7      2    payload length n (u16, at most MAX_PAYLOAD_LEN)
+//! 9      n    payload: the message body, bincode 2 over serde, fixed-width
+//!             little-endian integers
+//! 9+n    23   if signed: link id (u8), timestamp (u48, microseconds),
+//!             tag (16 bytes of HMAC-SHA256 over bytes 0..9+n+7)
+//! ```
+//!
+//! Decoding is strict: the whole slice, known version, kind and flags, the
+//! declared payload length exactly, a payload bincode reads to its last byte,
+//! finite floats, and (with a [`Verifier`]) a valid tag and a fresh timestamp.
+//! Every failure is a typed [`DecodeError`]; nothing here panics on input.
+
+use crate::auth::{Signer, Verifier, SIGNATURE_LEN, TAG_LEN};
+use crate::messages::{Message, MessageKind, VehicleId};
+use crate::time::Time;
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+
+/// The format this code writes and the only one it reads.
+pub const FORMAT_VERSION: u8 = 1;
+/// Bytes before the payload.
+pub const HEADER_LEN: usize = 9;
+/// Largest payload accepted (the largest message is far below it).
+pub const MAX_PAYLOAD_LEN: usize = 512;
+/// Largest packet: header, payload, signature.
+pub const MAX_PACKET_LEN: usize = HEADER_LEN + MAX_PAYLOAD_LEN + SIGNATURE_LEN;
+
+const FLAG_SIGNED: u8 = 1;
+
+type Config = bincode::config::Configuration<
+    bincode::config::LittleEndian,
+    bincode::config::Fixint,
+    bincode::config::Limit<MAX_PAYLOAD_LEN>,
+>;
+
+fn config() -> Config {
+    bincode::config::standard().with_little_endian().with_fixed_int_encoding().with_limit::<MAX_PAYLOAD_LEN>()
+}
+
+/// A message addressed to or from one vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Envelope {
+    pub vehicle_id: VehicleId,
+    pub message: Message,
+}
+
+/// The signature fields of a decoded, verified packet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SignatureInfo {
+    pub link_id: u8,
+    pub timestamp: u64,
+}
+
+/// A decoded packet.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decoded {
+    pub envelope: Envelope,
+    /// `Some` when the packet was signed and its tag checked.
+    pub signature: Option<SignatureInfo>,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EncodeError {
+    #[error("field {field} is not finite; refusing to send it")]
+    NonFinite { field: &'static str },
+    #[error("payload of {len} bytes exceeds the {max}-byte limit")]
+    PayloadTooLong { len: usize, max: usize },
+    #[error("payload encoding failed: {0}")]
+    Payload(String),
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("packet truncated: {needed} bytes needed, {got} present")]
+    Truncated { needed: usize, got: usize },
+    #[error("{extra} trailing bytes after the packet")]
+    TrailingBytes { extra: usize },
+    #[error("format version {0} is not supported (this build reads {FORMAT_VERSION})")]
+    UnsupportedVersion(u8),
+    #[error("unknown message kind {0}")]
+    UnknownKind(u8),
+    #[error("unknown flag bits {0:#04x}")]
+    UnknownFlags(u8),
+    #[error("declared payload length {len} exceeds the {max}-byte limit")]
+    PayloadTooLong { len: usize, max: usize },
+    #[error("payload does not decode as {kind:?}: {reason}")]
+    Payload { kind: MessageKind, reason: String },
+    #[error("payload of {kind:?} has {extra} bytes its message does not use")]
+    PayloadTrailing { kind: MessageKind, extra: usize },
+    #[error("field {field} is not finite")]
+    NonFinite { field: &'static str },
+    #[error("packet is not signed, and signing is required")]
+    Unsigned,
+    #[error("signature tag does not match (wrong key or altered packet)")]
+    BadSignature,
+    #[error("timestamp {timestamp} on link {link_id} is not newer than {last}: replayed or stale")]
+    Replay { link_id: u8, timestamp: u64, last: u64 },
+}
+
+/// Encodes `envelope`, signed when `signer` is given (`now` feeds the
+/// signature timestamp; it is ignored otherwise).
+pub fn encode(envelope: &Envelope, signer: Option<&mut Signer>, now: Time) -> Result<Vec<u8>, EncodeError> {
+    let mut out = Vec::with_capacity(128);
+    encode_into(&mut out, envelope, signer, now)?;
+    Ok(out)
+}
+
+/// [`encode`] into a caller's buffer (cleared first), so a loop can reuse it.
+pub fn encode_into(
+    out: &mut Vec<u8>,
+    envelope: &Envelope,
+    signer: Option<&mut Signer>,
+    now: Time,
+) -> Result<(), EncodeError> {
+    if let Some(field) = envelope.message.first_non_finite_field() {
+        return Err(EncodeError::NonFinite { field });
+    }
+    out.clear();
+    let flags = if signer.is_some() { FLAG_SIGNED } else { 0 };
+    out.push(FORMAT_VERSION);
+    out.push(envelope.message.kind() as u8);
+    out.push(flags);
+    out.extend_from_slice(&envelope.vehicle_id.to_le_bytes());
+    out.extend_from_slice(&[0, 0]);
+    match &envelope.message {
+        Message::Info(m) => write_payload(out, m)?,
+        Message::State(m) => write_payload(out, m)?,
+        Message::Command(m) => write_payload(out, m)?,
+        Message::Ping(m) => write_payload(out, m)?,
+        Message::Pong(m) => write_payload(out, m)?,
+        Message::LinkStats(m) => write_payload(out, m)?,
+        Message::Setpoint(m) => write_payload(out, m)?,
+    }
+    let payload_len = out.len() - HEADER_LEN;
+    if payload_len > MAX_PAYLOAD_LEN {
+        return Err(EncodeError::PayloadTooLong { len: payload_len, max: MAX_PAYLOAD_LEN });
+    }
+    out[7..9].copy_from_slice(&(payload_len as u16).to_le_bytes());
+    if let Some(signer) = signer {
+        let timestamp = signer.next_timestamp(now);
+        out.push(signer.link_id());
+        out.extend_from_slice(&timestamp.to_le_bytes()[..6]);
+        let tag = signer.key().tag(out);
+        out.extend_from_slice(&tag);
+    }
+    Ok(())
+}
+
+fn write_payload<T: Serialize>(out: &mut Vec<u8>, message: &T) -> Result<(), EncodeError> {
+    bincode::serde::encode_into_std_write(message, out, config())
+        .map(|_| ())
+        .map_err(|e| EncodeError::Payload(e.to_string()))
+}
+
+/// Decodes one packet, the whole slice. With a `verifier`, a signed packet's
+/// tag and timestamp are checked (and the timestamp recorded only once the
+/// tag is valid), and an unsigned one is refused if the verifier requires
+/// signing. Without one, signatures are parsed but not checked.
+pub fn decode(bytes: &[u8], verifier: Option<&mut Verifier>) -> Result<Decoded, DecodeError> {
+    if bytes.len() < HEADER_LEN {
+        return Err(DecodeError::Truncated { needed: HEADER_LEN, got: bytes.len() });
+    }
+    let version = bytes[0];
+    if version != FORMAT_VERSION {
+        return Err(DecodeError::UnsupportedVersion(version));
+    }
+    let kind = MessageKind::from_byte(bytes[1]).ok_or(DecodeError::UnknownKind(bytes[1]))?;
+    let flags = bytes[2];
+    if flags & !FLAG_SIGNED != 0 {
+        return Err(DecodeError::UnknownFlags(flags & !FLAG_SIGNED));
+    }
+    let signed = flags & FLAG_SIGNED != 0;
+    let vehicle_id = VehicleId::from_le_bytes([bytes[3], bytes[4], bytes[5], bytes[6]]);
+    let payload_len = u16::from_le_bytes([bytes[7], bytes[8]]) as usize;
+    if payload_len > MAX_PAYLOAD_LEN {
+        return Err(DecodeError::PayloadTooLong { len: payload_len, max: MAX_PAYLOAD_LEN });
+    }
+    let total = HEADER_LEN + payload_len + if signed { SIGNATURE_LEN } else { 0 };
+    if bytes.len() < total {
+        return Err(DecodeError::Truncated { needed: total, got: bytes.len() });
+    }
+    if bytes.len() > total {
+        return Err(DecodeError::TrailingBytes { extra: bytes.len() - total });
+    }
+    let payload = &bytes[HEADER_LEN..HEADER_LEN + payload_len];
+    let message = match kind {
+        MessageKind::Info => Message::Info(read_payload(kind, payload)?),
+        MessageKind::State => Message::State(read_payload(kind, payload)?),
+        MessageKind::Command => Message::Command(read_payload(kind, payload)?),
+        MessageKind::Ping => Message::Ping(read_payload(kind, payload)?),
+        MessageKind::Pong => Message::Pong(read_payload(kind, payload)?),
+        MessageKind::LinkStats => Message::LinkStats(read_payload(kind, payload)?),
+        MessageKind::Setpoint => Message::Setpoint(read_payload(kind, payload)?),
+    };
+    if let Some(field) = message.first_non_finite_field() {
+        return Err(DecodeError::NonFinite { field });
+    }
+    let signature = if signed {
+        let sig = &bytes[HEADER_LEN + payload_len..];
+        let link_id = sig[0];
+        let mut ts = [0u8; 8];
+        ts[..6].copy_from_slice(&sig[1..7]);
+        let timestamp = u64::from_le_bytes(ts);
+        if let Some(verifier) = verifier {
+            let signed_len = bytes.len() - TAG_LEN;
+            if !verifier.key().verify_tag(&bytes[..signed_len], &bytes[signed_len..]) {
+                return Err(DecodeError::BadSignature);
+            }
+            verifier
+                .accept_timestamp(vehicle_id, link_id, timestamp)
+                .map_err(|last| DecodeError::Replay { link_id, timestamp, last })?;
+        }
+        Some(SignatureInfo { link_id, timestamp })
+    } else {
+        if verifier.is_some_and(|v| v.require_signed()) {
+            return Err(DecodeError::Unsigned);
+        }
+        None
+    };
+    Ok(Decoded { envelope: Envelope { vehicle_id, message }, signature })
+}
+
+fn read_payload<T: DeserializeOwned>(kind: MessageKind, payload: &[u8]) -> Result<T, DecodeError> {
+    let (message, used): (T, usize) = bincode::serde::decode_from_slice(payload, config())
+        .map_err(|e| DecodeError::Payload { kind, reason: e.to_string() })?;
+    if used != payload.len() {
+        return Err(DecodeError::PayloadTrailing { kind, extra: payload.len() - used });
+    }
+    Ok(message)
+}

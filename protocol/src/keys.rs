@@ -1,0 +1,179 @@
+//! Key expressions: the one place that spells them (SPEC section 8).
+//!
+//! Every node uses the same keys; the netsim relay sits between a ground-side
+//! and a vehicle-side zenoh network and republishes the same key on the other
+//! side, so no key carries a "side". [`Topic::direction`] says which way each
+//! topic crosses the relay.
+
+use crate::messages::VehicleId;
+
+/// Root of every key expression.
+pub const ROOT: &str = "teleop";
+
+/// What a per-vehicle key carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    /// Vehicle state samples (vehicle to ground).
+    State,
+    /// Thrust/torque commands (ground to vehicle).
+    Cmd,
+    /// The vehicle's info message (vehicle to ground).
+    Info,
+    /// Clock probes (ground to vehicle).
+    Ping,
+    /// Clock probe answers (vehicle to ground).
+    Pong,
+    /// Pilot setpoints (pilot to ground; never crosses the vehicle link).
+    Setpoint,
+    /// Link statistics published about this vehicle's link.
+    Stats,
+}
+
+/// Which way a topic crosses the ground-vehicle link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Direction {
+    /// Ground to vehicle: the forward link (`tau_f`).
+    Forward,
+    /// Vehicle to ground: the backward link (`tau_b`).
+    Backward,
+    /// Stays on one side.
+    Local,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 7] =
+        [Topic::State, Topic::Cmd, Topic::Info, Topic::Ping, Topic::Pong, Topic::Setpoint, Topic::Stats];
+
+    /// The last key segment.
+    pub fn segment(self) -> &'static str {
+        match self {
+            Topic::State => "state",
+            Topic::Cmd => "cmd",
+            Topic::Info => "info",
+            Topic::Ping => "ping",
+            Topic::Pong => "pong",
+            Topic::Setpoint => "setpoint",
+            Topic::Stats => "stats",
+        }
+    }
+
+    pub fn direction(self) -> Direction {
+        match self {
+            Topic::Cmd | Topic::Ping => Direction::Forward,
+            Topic::State | Topic::Info | Topic::Pong => Direction::Backward,
+            Topic::Setpoint | Topic::Stats => Direction::Local,
+        }
+    }
+
+    fn from_segment(segment: &str) -> Option<Topic> {
+        Topic::ALL.into_iter().find(|t| t.segment() == segment)
+    }
+}
+
+/// `teleop/v/{id}/{topic}`.
+pub fn vehicle_key(id: VehicleId, topic: Topic) -> String {
+    format!("{ROOT}/v/{id}/{}", topic.segment())
+}
+
+/// `teleop/v/*/{topic}`: that topic for every vehicle.
+pub fn all_vehicles_key(topic: Topic) -> String {
+    format!("{ROOT}/v/*/{}", topic.segment())
+}
+
+/// Every per-vehicle key crossing the link in `direction`, as one
+/// subscription per topic.
+pub fn keys_in_direction(direction: Direction) -> Vec<String> {
+    Topic::ALL.into_iter().filter(|t| t.direction() == direction).map(all_vehicles_key).collect()
+}
+
+/// The id and topic of a per-vehicle key, `None` for anything else.
+pub fn parse_vehicle_key(key: &str) -> Option<(VehicleId, Topic)> {
+    let mut parts = key.split('/');
+    let (root, v, id, topic) = (parts.next()?, parts.next()?, parts.next()?, parts.next()?);
+    if root != ROOT || v != "v" || parts.next().is_some() {
+        return None;
+    }
+    Some((parse_id(id)?, Topic::from_segment(topic)?))
+}
+
+/// Liveliness token of a vehicle: `teleop/alive/v/{id}`.
+pub fn vehicle_alive_key(id: VehicleId) -> String {
+    format!("{ROOT}/alive/v/{id}")
+}
+
+/// Liveliness tokens of every vehicle.
+pub fn all_vehicles_alive_key() -> String {
+    format!("{ROOT}/alive/v/*")
+}
+
+/// The id of a vehicle liveliness key.
+pub fn parse_vehicle_alive_key(key: &str) -> Option<VehicleId> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix("/alive/v/")?;
+    parse_id(rest)
+}
+
+/// Liveliness token of a ground station: `teleop/alive/ground/{name}`.
+pub fn ground_alive_key(name: &str) -> String {
+    format!("{ROOT}/alive/ground/{name}")
+}
+
+/// Statistics published by a netsim relay: `teleop/netsim/{name}/stats`.
+pub fn netsim_stats_key(name: &str) -> String {
+    format!("{ROOT}/netsim/{name}/stats")
+}
+
+/// Decimal ids only, no sign, no leading zeros (so each id has one key).
+fn parse_id(text: &str) -> Option<VehicleId> {
+    if text.is_empty()
+        || (text.len() > 1 && text.starts_with('0'))
+        || !text.bytes().all(|b| b.is_ascii_digit())
+    {
+        return None;
+    }
+    text.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_vehicle_key_parses_back() {
+        for topic in Topic::ALL {
+            for id in [0, 7, 42, VehicleId::MAX] {
+                assert_eq!(parse_vehicle_key(&vehicle_key(id, topic)), Some((id, topic)));
+            }
+        }
+        assert_eq!(vehicle_key(3, Topic::State), "teleop/v/3/state");
+        assert_eq!(vehicle_key(3, Topic::Cmd), "teleop/v/3/cmd");
+        assert_eq!(parse_vehicle_alive_key(&vehicle_alive_key(12)), Some(12));
+    }
+
+    #[test]
+    fn foreign_and_malformed_keys_are_refused() {
+        for key in [
+            "teleop/v/1",
+            "teleop/v/1/state/extra",
+            "teleop/v/-1/state",
+            "teleop/v/01/state",
+            "teleop/v/x/state",
+            "teleop/v/1/unknown",
+            "other/v/1/state",
+            "teleop/v//state",
+            "teleop/v/99999999999/state",
+        ] {
+            assert_eq!(parse_vehicle_key(key), None, "{key}");
+        }
+        assert_eq!(parse_vehicle_alive_key("teleop/alive/v/"), None);
+        assert_eq!(parse_vehicle_alive_key("teleop/alive/ground/a"), None);
+    }
+
+    #[test]
+    fn directions_split_the_link_topics() {
+        assert_eq!(keys_in_direction(Direction::Forward), vec!["teleop/v/*/cmd", "teleop/v/*/ping"]);
+        assert_eq!(
+            keys_in_direction(Direction::Backward),
+            vec!["teleop/v/*/state", "teleop/v/*/info", "teleop/v/*/pong"]
+        );
+    }
+}

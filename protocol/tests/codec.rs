@@ -1,0 +1,311 @@
+//! Codec tests: round trips, golden vectors, malformed input.
+
+mod common;
+
+use common::*;
+use proptest::prelude::*;
+use teleop_protocol::codec::{HEADER_LEN, MAX_PAYLOAD_LEN};
+use teleop_protocol::*;
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[test]
+fn every_kind_round_trips_unsigned() {
+    for message in every_kind() {
+        let bytes = encode(&envelope(message), None, Time::ZERO).unwrap();
+        let decoded = decode(&bytes, None).unwrap();
+        assert_eq!(decoded.envelope, envelope(message));
+        assert_eq!(decoded.signature, None);
+        assert_eq!(message.kind() as u8, bytes[1]);
+    }
+}
+
+/// Golden wire vectors, one per kind. A failure here means the wire format
+/// changed: that is a protocol migration, so bump `FORMAT_VERSION`, keep
+/// the old vectors in a decoder test for the old version if it must still be
+/// read, and regenerate these (print `hex(&bytes)`), never just edit them.
+#[test]
+fn golden_vectors_per_kind() {
+    let expected = [
+        // Info
+        "01010003000000580003000000c1caa145b6f3dd3f091b9e5e29cb703f091b9e5e29cb703f2f6ea301bc \
+         05823fcdcccccccccccc3f3b834c5380ffc83e392e8535059a7e3e00000000000000000000000000c092 \
+         40030000000000000000006940",
+        // State
+        "01020003000000a400921000000000000040c0d1df02000000000000000000f03f00000000000004c000 \
+         00000000000a40000000000000e03f0000000000000000000000000000c0bf000000000000e03f000000 \
+         000000e03f000000000000e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf3333333333 \
+         33d33f0000000000c08240000000000010834000000000006083400000000000b0834001000000681000 \
+         0000000000",
+        // Command
+        "010300030000003c004d0000000000000000e40b540200000000c5015a020000005c8fc2f5285c12407b \
+         14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f00000000",
+        // Ping
+        "010400030000001000090000000000000015cd5b0700000000",
+        // Pong
+        "010500030000002000090000000000000015cd5b070000000078ecffffffffffff60f0ffffffffffff",
+        // LinkStats
+        "01060003000000640000000000e803000000000000de030000000000000a000000000000000100000000 \
+         000000020000000000000000000000000000000300000000000000040000000000000000e1f505000000 \
+         0080778e06000000004059730700000000003b580800000000",
+        // Setpoint
+        "01070003000000280005000000000000000000000000000040000000000000004000000000000000401f \
+         85eb51b81ee93f",
+    ];
+    for (message, want) in every_kind().into_iter().zip(expected) {
+        let bytes = encode(&envelope(message), None, Time::ZERO).unwrap();
+        let want: String = want.split_whitespace().collect();
+        assert_eq!(hex(&bytes), want, "golden vector of {:?} changed: protocol migration", message.kind());
+    }
+}
+
+/// The signed layout too: header, payload, link id, 48-bit timestamp, tag.
+#[test]
+fn golden_vector_signed_command() {
+    let mut signer = Signer::new(test_key(), 2);
+    let bytes = encode(
+        &envelope(Message::Command(command())),
+        Some(&mut signer),
+        Time::from_micros(0x0102_0304_0506),
+    )
+    .unwrap();
+    let tail = &bytes[bytes.len() - 23..];
+    assert_eq!(tail[0], 2, "link id");
+    assert_eq!(&tail[1..7], &[0x06, 0x05, 0x04, 0x03, 0x02, 0x01], "timestamp, little-endian u48");
+    assert_eq!(bytes[2], 1, "signed flag");
+    assert_eq!(hex(&tail[7..]), "55dff105ba1d6d2ded2c99885ff1baa1", "tag changed: protocol migration");
+}
+
+#[test]
+fn truncation_at_every_byte_is_refused() {
+    let mut signer = Signer::new(test_key(), 1);
+    for message in every_kind() {
+        for signed in [false, true] {
+            let s = if signed { Some(&mut signer) } else { None };
+            let bytes = encode(&envelope(message), s, Time::from_secs_f64(1.0)).unwrap();
+            for cut in 0..bytes.len() {
+                let err = decode(&bytes[..cut], None).unwrap_err();
+                assert!(
+                    matches!(err, DecodeError::Truncated { .. }),
+                    "{:?} cut at {cut}: {err:?}",
+                    message.kind()
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn trailing_bytes_are_refused() {
+    let mut bytes = encode(&envelope(Message::State(state())), None, Time::ZERO).unwrap();
+    bytes.push(0);
+    assert_eq!(decode(&bytes, None).unwrap_err(), DecodeError::TrailingBytes { extra: 1 });
+}
+
+#[test]
+fn payload_longer_than_its_message_is_refused() {
+    // Declare one more payload byte than the message uses: the payload then
+    // decodes with a byte left over.
+    let mut bytes =
+        encode(&envelope(Message::Ping(Ping { seq: 1, sent_ground: Time::ZERO })), None, Time::ZERO).unwrap();
+    bytes.push(0);
+    let len = u16::from_le_bytes([bytes[7], bytes[8]]) + 1;
+    bytes[7..9].copy_from_slice(&len.to_le_bytes());
+    assert!(matches!(decode(&bytes, None).unwrap_err(), DecodeError::PayloadTrailing { extra: 1, .. }));
+}
+
+#[test]
+fn bad_version_unknown_kind_and_flags_are_refused() {
+    let good = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
+    let mut b = good.clone();
+    b[0] = 2;
+    assert_eq!(decode(&b, None).unwrap_err(), DecodeError::UnsupportedVersion(2));
+    let mut b = good.clone();
+    b[1] = 0;
+    assert_eq!(decode(&b, None).unwrap_err(), DecodeError::UnknownKind(0));
+    let mut b = good.clone();
+    b[1] = 200;
+    assert_eq!(decode(&b, None).unwrap_err(), DecodeError::UnknownKind(200));
+    let mut b = good;
+    b[2] = 0x80;
+    assert_eq!(decode(&b, None).unwrap_err(), DecodeError::UnknownFlags(0x80));
+}
+
+#[test]
+fn oversized_lengths_are_refused() {
+    let mut b = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
+    b[7..9].copy_from_slice(&u16::MAX.to_le_bytes());
+    assert!(matches!(decode(&b, None).unwrap_err(), DecodeError::PayloadTooLong { len: 65535, .. }));
+    let mut b = vec![0u8; HEADER_LEN + MAX_PAYLOAD_LEN + 1];
+    b[0] = 1;
+    b[1] = 2;
+    b[7..9].copy_from_slice(&((MAX_PAYLOAD_LEN + 1) as u16).to_le_bytes());
+    assert!(matches!(decode(&b, None).unwrap_err(), DecodeError::PayloadTooLong { .. }));
+}
+
+#[test]
+fn an_unknown_enum_variant_in_the_payload_is_refused() {
+    let mut b = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
+    // The command's mode is its last field, a u32 variant index.
+    let n = b.len();
+    b[n - 4] = 9;
+    assert!(matches!(decode(&b, None).unwrap_err(), DecodeError::Payload { kind: MessageKind::Command, .. }));
+}
+
+#[test]
+fn nan_and_infinities_are_refused_both_ways() {
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut c = command();
+        c.thrust_n = bad;
+        let env = envelope(Message::Command(c));
+        assert_eq!(encode(&env, None, Time::ZERO).unwrap_err(), EncodeError::NonFinite { field: "thrust_n" });
+        // Forge the bytes: encode a finite value, then overwrite it.
+        let mut bytes = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
+        let at = HEADER_LEN + 8 + 8 + 8;
+        bytes[at..at + 8].copy_from_slice(&bad.to_le_bytes());
+        assert_eq!(decode(&bytes, None).unwrap_err(), DecodeError::NonFinite { field: "thrust_n" });
+
+        let mut s = state();
+        s.world_from_body_wxyz[2] = bad;
+        let err = encode(&envelope(Message::State(s)), None, Time::ZERO).unwrap_err();
+        assert_eq!(err, EncodeError::NonFinite { field: "world_from_body_wxyz" });
+    }
+}
+
+#[test]
+fn random_bytes_never_panic() {
+    // A cheap deterministic generator: decoding arbitrary input must return.
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut accepted = 0;
+    for len in 0..400usize {
+        let bytes: Vec<u8> = (0..len)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                x as u8
+            })
+            .collect();
+        accepted += decode(&bytes, None).is_ok() as usize;
+    }
+    assert_eq!(accepted, 0, "random bytes should not form valid packets");
+}
+
+fn finite() -> impl Strategy<Value = f64> {
+    -1e6f64..1e6
+}
+
+fn time() -> impl Strategy<Value = Time> {
+    any::<i64>().prop_map(Time)
+}
+
+fn mode() -> impl Strategy<Value = VehicleMode> {
+    prop_oneof![
+        Just(VehicleMode::Idle),
+        Just(VehicleMode::Remote),
+        Just(VehicleMode::Failsafe),
+        Just(VehicleMode::Disarmed)
+    ]
+}
+
+fn any_message() -> impl Strategy<Value = Message> {
+    let state = (
+        any::<u64>(),
+        time(),
+        [finite(), finite(), finite()],
+        [finite(), finite(), finite()],
+        [finite(), finite(), finite(), finite()],
+        [finite(), finite(), finite()],
+        [finite(), finite(), finite(), finite()],
+        mode(),
+        any::<u64>(),
+    )
+        .prop_map(|(seq, t, p, v, q, w, m, mode, acting)| {
+            Message::State(State {
+                seq,
+                sample_time_vehicle: t,
+                position_m: p,
+                velocity_m_s: v,
+                world_from_body_wxyz: q,
+                omega_body_rad_s: w,
+                motor_speeds_rad_s: m,
+                mode,
+                acting_cmd_seq: acting,
+            })
+        });
+    let command = (any::<u64>(), time(), time(), finite(), [finite(), finite(), finite()], any::<bool>())
+        .prop_map(|(seq, issue, apply, f, tau, disarm)| {
+            Message::Command(Command {
+                seq,
+                issue_time_ground: issue,
+                apply_at_vehicle: apply,
+                thrust_n: f,
+                torque_body_nm: tau,
+                mode: if disarm { CommandMode::Disarm } else { CommandMode::Fly },
+            })
+        });
+    let info = (any::<u32>(), finite(), [finite(), finite(), finite()], finite(), any::<u32>(), finite())
+        .prop_map(|(id, m, i, l, caps, rate)| {
+            Message::Info(VehicleInfo {
+                id,
+                nominal: NominalParams {
+                    mass_kg: m,
+                    inertia_diag_kg_m2: i,
+                    arm_m: l,
+                    thrust_coeff_n_s2: 1e-6,
+                    drag_coeff_nm_s2: 1e-7,
+                    motor_speed_min_rad_s: 0.0,
+                    motor_speed_max_rad_s: l,
+                },
+                capabilities: Capabilities(caps),
+                state_rate_hz: rate,
+            })
+        });
+    let ping = (any::<u64>(), time()).prop_map(|(seq, t)| Message::Ping(Ping { seq, sent_ground: t }));
+    let pong = (any::<u64>(), time(), time(), time()).prop_map(|(seq, a, b, c)| {
+        Message::Pong(Pong { seq, sent_ground: a, received_vehicle: b, sent_vehicle: c })
+    });
+    let stats = (any::<[u64; 8]>(), time(), time()).prop_map(|(n, a, b)| {
+        Message::LinkStats(LinkStats {
+            source: StatsSource::Vehicle,
+            packets_in: n[0],
+            packets_out: n[1],
+            lost: n[2],
+            duplicated: n[3],
+            reordered: n[4],
+            queue_drops: n[5],
+            late: n[6],
+            rejected: n[7],
+            delay_p50: a,
+            delay_p90: a,
+            delay_p99: b,
+            delay_max: b,
+        })
+    });
+    let setpoint = (any::<u64>(), [finite(), finite(), finite()], finite())
+        .prop_map(|(seq, p, yaw)| Message::Setpoint(Setpoint { seq, position_m: p, yaw_rad: yaw }));
+    prop_oneof![state, command, info, ping, pong, stats, setpoint]
+}
+
+proptest! {
+    #[test]
+    fn any_message_round_trips(message in any_message(), id in any::<u32>(), signed in any::<bool>(), link in any::<u8>()) {
+        let env = Envelope { vehicle_id: id, message };
+        let mut signer = Signer::new(test_key(), link);
+        let bytes = encode(&env, if signed { Some(&mut signer) } else { None }, Time::from_secs_f64(5.0)).unwrap();
+        let mut verifier = Verifier::new(test_key(), signed);
+        let decoded = decode(&bytes, Some(&mut verifier)).unwrap();
+        prop_assert_eq!(decoded.envelope, env);
+        prop_assert_eq!(decoded.signature.is_some(), signed);
+    }
+
+    #[test]
+    fn mutated_packets_never_panic(message in any_message(), at in any::<prop::sample::Index>(), byte in any::<u8>()) {
+        let mut bytes = encode(&envelope(message), None, Time::ZERO).unwrap();
+        let i = at.index(bytes.len());
+        bytes[i] = byte;
+        let _ = decode(&bytes, None);
+    }
+}
