@@ -94,7 +94,7 @@ mod tests {
 
     #[test]
     fn seconds_round_trip_to_the_nanosecond() {
-        for secs in [0.0, 1e-9, 0.001, 0.1, 1.5, 1234.567_890_123] {
+        for secs in [0.0, 1e-9, 0.001, 0.1, 1.5, 1_234.567_890_123] {
             let t = Time::from_secs_f64(secs);
             // One nanosecond of rounding is the type's resolution.
             assert!((t.as_secs_f64() - secs).abs() <= 1e-9, "{secs}");
