@@ -2,6 +2,7 @@
 //! motor-level loop with its jitter buffer and failsafe, and plant backends.
 
 pub mod frames;
+pub mod plant;
 pub mod state;
 
 pub use state::{RigidBodyState, Wrench};

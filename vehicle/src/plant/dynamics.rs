@@ -1,0 +1,409 @@
+//! Rigid-body dynamics of the simulated plant (SPEC section 4) and its fixed
+//! RK4 step. Shared with the ground: the model-replay predictor (SPEC 5.2) and
+//! the controller tests integrate the nominal model through
+//! [`step_rigid_body`].
+
+use crate::frames::{e3, hat, project_to_so3, GRAVITY_M_S2};
+use crate::state::{RigidBodyState, Wrench};
+use nalgebra::{Matrix3, Vector3};
+
+/// Which translational equation the plant integrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TranslationModel {
+    /// SPEC section 4 truth model: translation and rotation coupled through
+    /// `r_G`, solved jointly for `v'` and `Omega'`.
+    #[default]
+    Full,
+    /// Thesis (4.2): `v' = -g e3 + R f e3 / m (+ d_x / m)`, the `r_G` terms
+    /// dropped from the translational equation (the chapter 4 simulations);
+    /// the rotational equation stays (4.1).
+    SimplifiedCh4,
+}
+
+/// Mass properties of the body about the geometric centre O.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigidBodyModel {
+    pub mass_kg: f64,
+    /// `I_o`, inertia about O in the body frame (symmetric positive definite;
+    /// `I_o + m hat(r_G)^2`, the inertia about the CG, must be too).
+    pub inertia_kg_m2: Matrix3<f64>,
+    /// `r_G`, centre of gravity relative to O, body frame.
+    pub r_g_body_m: Vector3<f64>,
+    pub translation: TranslationModel,
+}
+
+impl RigidBodyModel {
+    /// A body with its CG at O and a diagonal inertia: exactly (2.19)-(2.20).
+    pub fn centred(mass_kg: f64, inertia_diag_kg_m2: [f64; 3]) -> RigidBodyModel {
+        RigidBodyModel {
+            mass_kg,
+            inertia_kg_m2: Matrix3::from_diagonal(&Vector3::from(inertia_diag_kg_m2)),
+            r_g_body_m: Vector3::zeros(),
+            translation: TranslationModel::Full,
+        }
+    }
+}
+
+/// External disturbance: force in the world frame, torque in the body frame
+/// (`d_x`, `d_Omega` of SPEC section 4), held constant over one step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ExternalWrench {
+    pub force_world_n: Vector3<f64>,
+    pub torque_body_nm: Vector3<f64>,
+}
+
+/// Time derivative of a [`RigidBodyState`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigidBodyDerivative {
+    /// `x' = v`, world frame.
+    pub velocity_m_s: Vector3<f64>,
+    /// `v'`, world frame.
+    pub accel_world_m_s2: Vector3<f64>,
+    /// `R' = R hat(Omega)`.
+    pub world_from_body_dot: Matrix3<f64>,
+    /// `Omega'`, body frame.
+    pub omega_dot_body_rad_s2: Vector3<f64>,
+}
+
+/// `(v', Omega')` of SPEC section 4. With `r_G != 0` the two equations are
+/// coupled through `v'` and `Omega'`; the 6x6 system
+/// `[[m I, -m R hat(r_G)], [m hat(r_G) R^T, I_o]] [v'; Omega'] = [..]` is
+/// solved exactly by its Schur complement, whose matrix is the inertia about
+/// the CG, `I_G = I_o + m hat(r_G)^2` (parallel-axis theorem). Returns zeros
+/// for `Omega'` if `I_G` is singular (a model that `validate` refuses).
+pub fn accelerations(
+    model: &RigidBodyModel,
+    world_from_body: &Matrix3<f64>,
+    omega_body_rad_s: &Vector3<f64>,
+    wrench: &Wrench,
+    external: &ExternalWrench,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let m = model.mass_kg;
+    let r = world_from_body;
+    let w = omega_body_rad_s;
+    let rg = &model.r_g_body_m;
+    let i_o = &model.inertia_kg_m2;
+    // Translational right-hand side over m: -g e3 + (R f e3 + d_x) / m.
+    let force_accel = -GRAVITY_M_S2 * e3() + (r * (wrench.thrust_n * e3()) + external.force_world_n) / m;
+    // Rotational right-hand side: tau - m g (r_G x R^T e3) + d_Omega - Omega x I_o Omega.
+    let b = wrench.torque_body_nm - m * GRAVITY_M_S2 * rg.cross(&(r.transpose() * e3()))
+        + external.torque_body_nm
+        - w.cross(&(i_o * w));
+    match model.translation {
+        TranslationModel::Full => {
+            // v' = a + R hat(r_G) Omega', a = force_accel - R (Omega x (Omega x r_G)).
+            let a = force_accel - r * w.cross(&w.cross(rg));
+            let hat_rg = hat(rg);
+            let i_g = i_o + m * hat_rg * hat_rg;
+            let rhs = b - m * hat_rg * (r.transpose() * a);
+            let omega_dot = i_g.try_inverse().map(|inv| inv * rhs).unwrap_or_else(Vector3::zeros);
+            let accel = a + r * (hat_rg * omega_dot);
+            (accel, omega_dot)
+        }
+        TranslationModel::SimplifiedCh4 => {
+            // (4.2) gives v' directly; (4.1) then gives Omega' with the
+            // body-frame acceleration R^T v' = v_o_bar + Omega x v_o.
+            let accel = force_accel;
+            let rhs = b - m * rg.cross(&(r.transpose() * accel));
+            let omega_dot = i_o.try_inverse().map(|inv| inv * rhs).unwrap_or_else(Vector3::zeros);
+            (accel, omega_dot)
+        }
+    }
+}
+
+/// The full state derivative (SPEC section 4).
+pub fn derivative(
+    model: &RigidBodyModel,
+    state: &RigidBodyState,
+    wrench: &Wrench,
+    external: &ExternalWrench,
+) -> RigidBodyDerivative {
+    let (accel, omega_dot) =
+        accelerations(model, &state.world_from_body, &state.omega_body_rad_s, wrench, external);
+    RigidBodyDerivative {
+        velocity_m_s: state.velocity_m_s,
+        accel_world_m_s2: accel,
+        world_from_body_dot: state.world_from_body * hat(&state.omega_body_rad_s),
+        omega_dot_body_rad_s2: omega_dot,
+    }
+}
+
+fn advance(state: &RigidBodyState, d: &RigidBodyDerivative, h: f64) -> RigidBodyState {
+    RigidBodyState {
+        position_m: state.position_m + d.velocity_m_s * h,
+        velocity_m_s: state.velocity_m_s + d.accel_world_m_s2 * h,
+        world_from_body: state.world_from_body + d.world_from_body_dot * h,
+        omega_body_rad_s: state.omega_body_rad_s + d.omega_dot_body_rad_s2 * h,
+    }
+}
+
+/// One fixed RK4 step of the SPEC section 4 equations, with the wrench and the
+/// external disturbance held over the step. `R` is integrated in the
+/// embedding space and re-projected onto SO(3) ([`project_to_so3`]), which
+/// keeps it orthonormal to rounding and does not lower the method's order.
+/// With `r_G = 0` this integrates exactly (2.19)-(2.20). A non-positive or
+/// non-finite `dt_s` returns the state unchanged.
+pub fn step_rigid_body(
+    model: &RigidBodyModel,
+    state: &RigidBodyState,
+    wrench: &Wrench,
+    external: &ExternalWrench,
+    dt_s: f64,
+) -> RigidBodyState {
+    if !(dt_s.is_finite() && dt_s > 0.0) {
+        return *state;
+    }
+    let k1 = derivative(model, state, wrench, external);
+    let k2 = derivative(model, &advance(state, &k1, 0.5 * dt_s), wrench, external);
+    let k3 = derivative(model, &advance(state, &k2, 0.5 * dt_s), wrench, external);
+    let k4 = derivative(model, &advance(state, &k3, dt_s), wrench, external);
+    let h6 = dt_s / 6.0;
+    let r = state.world_from_body
+        + (k1.world_from_body_dot
+            + 2.0 * k2.world_from_body_dot
+            + 2.0 * k3.world_from_body_dot
+            + k4.world_from_body_dot)
+            * h6;
+    RigidBodyState {
+        position_m: state.position_m
+            + (k1.velocity_m_s + 2.0 * k2.velocity_m_s + 2.0 * k3.velocity_m_s + k4.velocity_m_s) * h6,
+        velocity_m_s: state.velocity_m_s
+            + (k1.accel_world_m_s2
+                + 2.0 * k2.accel_world_m_s2
+                + 2.0 * k3.accel_world_m_s2
+                + k4.accel_world_m_s2)
+                * h6,
+        world_from_body: project_to_so3(&r),
+        omega_body_rad_s: state.omega_body_rad_s
+            + (k1.omega_dot_body_rad_s2
+                + 2.0 * k2.omega_dot_body_rad_s2
+                + 2.0 * k3.omega_dot_body_rad_s2
+                + k4.omega_dot_body_rad_s2)
+                * h6,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frames::{rotation_about, world_from_body_from_euler_zyx};
+    use nalgebra::{Matrix6, Vector6};
+
+    fn tumbling_state() -> RigidBodyState {
+        RigidBodyState {
+            position_m: Vector3::new(1.0, -2.0, 3.0),
+            velocity_m_s: Vector3::new(0.5, 0.1, -0.3),
+            world_from_body: world_from_body_from_euler_zyx(&Vector3::new(0.3, -0.5, 1.2)),
+            omega_body_rad_s: Vector3::new(2.0, -3.0, 1.5),
+        }
+    }
+
+    fn lee_model() -> RigidBodyModel {
+        RigidBodyModel::centred(4.34, [0.082, 0.0845, 0.1377])
+    }
+
+    fn orthonormality_error(r: &Matrix3<f64>) -> f64 {
+        (r.transpose() * r - Matrix3::identity()).abs().max()
+    }
+
+    #[test]
+    fn zero_offset_derivative_equals_2_19_and_2_20() {
+        let model = lee_model();
+        let s = tumbling_state();
+        let wrench = Wrench { thrust_n: 50.0, torque_body_nm: Vector3::new(0.3, -0.2, 0.1) };
+        let ext = ExternalWrench {
+            force_world_n: Vector3::new(1.0, 2.0, -0.5),
+            torque_body_nm: Vector3::new(0.05, 0.0, -0.02),
+        };
+        let d = derivative(&model, &s, &wrench, &ext);
+        let i = model.inertia_kg_m2;
+        let w = s.omega_body_rad_s;
+        // (2.19): I Omega' = I Omega x Omega + tau; (2.20): m v' = -m g e3 + R f e3.
+        let omega_dot =
+            i.try_inverse().unwrap() * ((i * w).cross(&w) + wrench.torque_body_nm + ext.torque_body_nm);
+        let accel = (-model.mass_kg * GRAVITY_M_S2 * e3()
+            + s.world_from_body * (wrench.thrust_n * e3())
+            + ext.force_world_n)
+            / model.mass_kg;
+        // Same arithmetic in a different order: agreement to rounding (1e-12).
+        assert!((d.omega_dot_body_rad_s2 - omega_dot).norm() < 1e-12);
+        assert!((d.accel_world_m_s2 - accel).norm() < 1e-12);
+        assert!((d.world_from_body_dot - s.world_from_body * hat(&w)).norm() < 1e-15);
+        assert_eq!(d.velocity_m_s, s.velocity_m_s);
+    }
+
+    #[test]
+    fn offset_cg_solution_satisfies_the_coupled_6x6_system() {
+        let mut model = RigidBodyModel::centred(1.0, [0.006, 0.008, 0.015]);
+        model.r_g_body_m = Vector3::new(0.04, 0.04, 0.02);
+        let s = tumbling_state();
+        let wrench = Wrench { thrust_n: 12.0, torque_body_nm: Vector3::new(0.01, -0.02, 0.003) };
+        let ext = ExternalWrench {
+            force_world_n: Vector3::new(0.13, 0.2, 0.26),
+            torque_body_nm: Vector3::new(0.01, 0.02, 0.03),
+        };
+        let (accel, omega_dot) =
+            accelerations(&model, &s.world_from_body, &s.omega_body_rad_s, &wrench, &ext);
+        // Direct 6x6 LU solve of SPEC section 4's equations.
+        let (m, r, w, rg) = (model.mass_kg, s.world_from_body, s.omega_body_rad_s, model.r_g_body_m);
+        let mut a = Matrix6::zeros();
+        a.fixed_view_mut::<3, 3>(0, 0).copy_from(&(m * Matrix3::identity()));
+        a.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-m * r * hat(&rg)));
+        a.fixed_view_mut::<3, 3>(3, 0).copy_from(&(m * hat(&rg) * r.transpose()));
+        a.fixed_view_mut::<3, 3>(3, 3).copy_from(&model.inertia_kg_m2);
+        let top = -m * GRAVITY_M_S2 * e3() + r * (wrench.thrust_n * e3()) + ext.force_world_n
+            - m * r * w.cross(&w.cross(&rg));
+        let bottom = wrench.torque_body_nm - m * GRAVITY_M_S2 * rg.cross(&(r.transpose() * e3()))
+            + ext.torque_body_nm
+            - w.cross(&(model.inertia_kg_m2 * w));
+        let mut rhs = Vector6::zeros();
+        rhs.fixed_rows_mut::<3>(0).copy_from(&top);
+        rhs.fixed_rows_mut::<3>(3).copy_from(&bottom);
+        let x = a.lu().solve(&rhs).unwrap();
+        // Two exact solves of a well-conditioned system: rounding-level agreement.
+        assert!((x.fixed_rows::<3>(0) - accel).norm() < 1e-9, "{x} vs {accel}");
+        assert!((x.fixed_rows::<3>(3) - omega_dot).norm() < 1e-9, "{x} vs {omega_dot}");
+        // And the r_G terms matter here: the simplified model differs.
+        let mut simplified = model;
+        simplified.translation = TranslationModel::SimplifiedCh4;
+        let (accel_s, _) = accelerations(&simplified, &s.world_from_body, &s.omega_body_rad_s, &wrench, &ext);
+        assert!((accel_s - accel).norm() > 1e-2);
+    }
+
+    #[test]
+    fn free_fall_and_constant_thrust_climb_match_the_closed_form() {
+        let model = RigidBodyModel::centred(0.468, [4.1e-3, 4.1e-3, 8.8e-3]);
+        for thrust_n in [0.0, 1.3 * 0.468 * GRAVITY_M_S2] {
+            let mut s = RigidBodyState { velocity_m_s: Vector3::new(1.0, 0.0, 2.0), ..Default::default() };
+            let v0 = s.velocity_m_s;
+            let wrench = Wrench { thrust_n, torque_body_nm: Vector3::zeros() };
+            for _ in 0..3000 {
+                s = step_rigid_body(&model, &s, &wrench, &ExternalWrench::default(), 1e-3);
+            }
+            let t = 3.0;
+            let a = Vector3::new(0.0, 0.0, thrust_n / model.mass_kg - GRAVITY_M_S2);
+            // RK4 is exact for a constant acceleration: only rounding remains
+            // (3000 steps of ~1e-15 relative error each: 1e-9 is generous).
+            assert!((s.position_m - (v0 * t + 0.5 * a * t * t)).norm() < 1e-9);
+            assert!((s.velocity_m_s - (v0 + a * t)).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn exact_hover_thrust_holds_position() {
+        let mut model = lee_model();
+        // With a CG offset the hover torque must balance gravity's moment:
+        // tau = m g (r_G x e3) at level attitude.
+        model.r_g_body_m = Vector3::new(0.01, -0.02, 0.005);
+        let tau = model.mass_kg * GRAVITY_M_S2 * model.r_g_body_m.cross(&e3());
+        let wrench = Wrench { thrust_n: model.mass_kg * GRAVITY_M_S2, torque_body_nm: tau };
+        let mut s = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 5.0), ..Default::default() };
+        for _ in 0..60_000 {
+            s = step_rigid_body(&model, &s, &wrench, &ExternalWrench::default(), 1e-3);
+        }
+        // One simulated minute: equilibrium is exact, only rounding drifts.
+        assert!((s.position_m - Vector3::new(0.0, 0.0, 5.0)).norm() < 1e-9, "{}", s.position_m);
+        assert!(s.omega_body_rad_s.norm() < 1e-12);
+    }
+
+    fn momentum_and_energy(model: &RigidBodyModel, s: &RigidBodyState) -> (f64, f64) {
+        let h = model.inertia_kg_m2 * s.omega_body_rad_s;
+        (h.norm(), 0.5 * s.omega_body_rad_s.dot(&h))
+    }
+
+    #[test]
+    fn torque_free_rotation_conserves_momentum_norm_and_energy() {
+        let model = lee_model();
+        // Near the intermediate axis (y) so the body tumbles (Dzhanibekov).
+        let mut s = RigidBodyState { omega_body_rad_s: Vector3::new(0.05, 4.0, 0.05), ..Default::default() };
+        let (h0, e0) = momentum_and_energy(&model, &s);
+        // Gravity only moves the translation; the rotation is torque-free.
+        let mut worst_r = 0.0_f64;
+        let (mut dh, mut de) = (0.0_f64, 0.0_f64);
+        for _ in 0..60_000 {
+            s = step_rigid_body(&model, &s, &Wrench::default(), &ExternalWrench::default(), 1e-3);
+            worst_r = worst_r.max(orthonormality_error(&s.world_from_body));
+            let (h1, e1) = momentum_and_energy(&model, &s);
+            dh = dh.max((h1 - h0).abs() / h0);
+            de = de.max((e1 - e0).abs() / e0);
+        }
+        eprintln!(
+            "torque-free, one simulated minute at 1 kHz: max rel |H| drift {dh:.3e}, energy {de:.3e}; max |R^T R - I| {worst_r:.3e}"
+        );
+        assert!(dh < 1e-7 && de < 1e-7);
+        assert!(worst_r < 1e-9);
+        // The world-frame momentum R I Omega is conserved too (direction as well).
+        let hw0 = model.inertia_kg_m2 * Vector3::new(0.05, 4.0, 0.05);
+        let hw1 = s.world_from_body * (model.inertia_kg_m2 * s.omega_body_rad_s);
+        assert!((hw1 - hw0).norm() / hw0.norm() < 1e-6);
+    }
+
+    #[test]
+    fn rotation_stays_orthonormal_over_a_long_tumbling_run() {
+        let mut model = RigidBodyModel::centred(1.0, [0.006, 0.008, 0.015]);
+        model.r_g_body_m = Vector3::new(0.02, 0.02, 0.01);
+        let mut s = tumbling_state();
+        s.omega_body_rad_s = Vector3::new(8.0, -6.0, 10.0);
+        // Free flight with the CG offset: torque-free about the CG, so the
+        // tumble stays bounded while coupling every term of the model
+        // (thrust at O off the CG would spin the body up without bound).
+        let wrench = Wrench::default();
+        let mut worst = 0.0_f64;
+        for _ in 0..200_000 {
+            s = step_rigid_body(&model, &s, &wrench, &ExternalWrench::default(), 1e-3);
+            worst = worst.max(orthonormality_error(&s.world_from_body));
+        }
+        assert!(s.is_finite());
+        assert!(worst < 1e-9, "{worst}");
+        assert!((s.world_from_body.determinant() - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn error_shrinks_at_fourth_order_when_the_step_halves() {
+        let mut model = lee_model();
+        model.r_g_body_m = Vector3::new(0.01, 0.02, -0.01);
+        let wrench = Wrench { thrust_n: 45.0, torque_body_nm: Vector3::new(0.2, -0.1, 0.05) };
+        let ext = ExternalWrench { force_world_n: Vector3::new(0.5, -0.3, 0.2), ..Default::default() };
+        let start = RigidBodyState { omega_body_rad_s: Vector3::new(1.0, -2.0, 3.0), ..tumbling_state() };
+        let run = |dt: f64| {
+            let n = (1.0 / dt).round() as usize;
+            let mut s = start;
+            for _ in 0..n {
+                s = step_rigid_body(&model, &s, &wrench, &ext, dt);
+            }
+            s
+        };
+        let reference = run(1.0 / 6400.0);
+        let err = |s: RigidBodyState| {
+            (s.position_m - reference.position_m).norm()
+                + (s.velocity_m_s - reference.velocity_m_s).norm()
+                + (s.world_from_body - reference.world_from_body).norm()
+                + (s.omega_body_rad_s - reference.omega_body_rad_s).norm()
+        };
+        let e1 = err(run(1.0 / 50.0));
+        let e2 = err(run(1.0 / 100.0));
+        let e3_ = err(run(1.0 / 200.0));
+        let (q1, q2) = (e1 / e2, e2 / e3_);
+        eprintln!("RK4 step-halving error ratios: {q1:.2}, {q2:.2}");
+        // Fourth order means 16; the asymptotic regime and the finite
+        // reference allow +-25 %. A second-order method gives 4.
+        assert!((12.0..20.0).contains(&q1) && (12.0..20.0).contains(&q2), "{q1} {q2}");
+    }
+
+    #[test]
+    fn bad_step_returns_the_state_unchanged() {
+        let s = tumbling_state();
+        let model = lee_model();
+        for dt in [0.0, -1.0, f64::NAN] {
+            assert_eq!(step_rigid_body(&model, &s, &Wrench::default(), &ExternalWrench::default(), dt), s);
+        }
+        // And a rotation about a fixed principal axis integrates to the exact angle.
+        let mut s = RigidBodyState { omega_body_rad_s: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+        for _ in 0..1000 {
+            s = step_rigid_body(&model, &s, &Wrench::default(), &ExternalWrench::default(), 1e-3);
+        }
+        // RK4 phase error for w h = 1e-3 over 1000 steps: ~1e-15; 1e-10 margin.
+        assert!((s.world_from_body - rotation_about(&Vector3::z(), 1.0)).norm() < 1e-10);
+    }
+}

@@ -1,0 +1,4 @@
+//! The simulated plant (SPEC section 4): rigid-body dynamics, disturbances,
+//! actuation, sensors and the ground plane.
+
+pub mod dynamics;
