@@ -2,6 +2,8 @@
 //! any predictor: each turns a (predicted) state and a reference sample into a
 //! thrust and body torque.
 
+pub mod backstepping;
+
 use nalgebra::Vector3;
 use teleop_protocol::Time;
 use teleop_vehicle::{RigidBodyState, Wrench};

@@ -1,0 +1,363 @@
+//! The chapter-5 Razumikhin state predictor (SPEC 5.1, thesis (5.6) with the
+//! corrections of SPEC 9 item 4: `q_bar` is the predictor's own `q_hat`, and
+//! the roll/pitch inputs act as `l U2 / Ix`, `l U3 / Iy`).
+//!
+//! `zeta_hat(t)` estimates `zeta(t + tau_f)`. The predictor runs along ground
+//! time in fixed substeps; a measurement sampled at `t_m` (ground clock) is
+//! compared with the predictor's own past value `zeta_hat(t_m - tau_f)`,
+//! interpolated from a history, and the difference (yaw wrapped) drives the
+//! correction `-k_i e_i` until the next measurement arrives.
+
+use super::Predictor;
+use crate::error::{positive, ConfigError};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::f64::consts::E;
+use teleop_protocol::{NominalParams, Time};
+use teleop_vehicle::frames::{
+    body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
+    world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
+};
+use teleop_vehicle::{RigidBodyState, Wrench};
+
+/// Predictor gains `k_1 .. k_12`, in the order of (5.6): `phi, q_phi, theta,
+/// q_theta, psi, q_psi, x, q_x, y, q_y, z, q_z`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Ch5Gains {
+    /// `k_1 .. k_12` [1/s]. Default table 5.1: odd 4, even 2.
+    pub k: [f64; 12],
+}
+
+impl Default for Ch5Gains {
+    fn default() -> Self {
+        Ch5Gains::table_5_1()
+    }
+}
+
+impl Ch5Gains {
+    /// Table 5.1: `k_i = 4` for odd `i`, 2 for even `i`.
+    pub fn table_5_1() -> Ch5Gains {
+        Ch5Gains { k: [4.0, 2.0, 4.0, 2.0, 4.0, 2.0, 4.0, 2.0, 4.0, 2.0, 4.0, 2.0] }
+    }
+
+    /// Gains for a total delay `tau_s`: every channel `e' = -k e(t - tau)` at
+    /// `k tau = 1/e`, its best-damped point (non-oscillatory, fastest decay).
+    /// `tau_s` below 1 ms is treated as 1 ms (gains capped at `1000/e`).
+    pub fn auto(tau_s: f64) -> Ch5Gains {
+        let tau = if tau_s.is_finite() { tau_s.max(1e-3) } else { 1e-3 };
+        Ch5Gains { k: [1.0 / (E * tau); 12] }
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (i, k) in self.k.iter().enumerate() {
+            positive(&format!("k[{i}]"), *k)?;
+        }
+        Ok(())
+    }
+}
+
+/// A keyword in place of a gain table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ch5GainsKeyword {
+    /// [`Ch5Gains::auto`] for the nominal total delay.
+    Auto,
+    /// [`Ch5Gains::table_5_1`].
+    Table51,
+}
+
+/// `gains = "auto"`, `gains = "table51"` or `gains = { k = [...] }`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Ch5GainsSetting {
+    Keyword(Ch5GainsKeyword),
+    Table(Ch5Gains),
+}
+
+impl Default for Ch5GainsSetting {
+    fn default() -> Self {
+        Ch5GainsSetting::Table(Ch5Gains::table_5_1())
+    }
+}
+
+impl Ch5GainsSetting {
+    /// The gains this setting means for a total delay `tau_s`.
+    pub fn resolve(&self, tau_s: f64) -> Ch5Gains {
+        match self {
+            Ch5GainsSetting::Keyword(Ch5GainsKeyword::Auto) => Ch5Gains::auto(tau_s),
+            Ch5GainsSetting::Keyword(Ch5GainsKeyword::Table51) => Ch5Gains::table_5_1(),
+            Ch5GainsSetting::Table(g) => g.clone(),
+        }
+    }
+}
+
+/// `[ground.predictor] kind = "ch5"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Ch5PredictorConfig {
+    /// Predictor gains. Default table 5.1.
+    pub gains: Ch5GainsSetting,
+    /// Fixed integration substep along ground time [s], at most 1 ms. Default 0.001.
+    pub substep_s: f64,
+    /// History kept beyond the nominal total delay, for late and jittered
+    /// measurements [s]. Default 0.5.
+    pub history_margin_s: f64,
+}
+
+impl Default for Ch5PredictorConfig {
+    fn default() -> Self {
+        Ch5PredictorConfig { gains: Ch5GainsSetting::default(), substep_s: 0.001, history_margin_s: 0.5 }
+    }
+}
+
+impl Ch5PredictorConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if let Ch5GainsSetting::Table(g) = &self.gains {
+            g.validate().map_err(|e| e.within("gains"))?;
+        }
+        positive("substep_s", self.substep_s)?;
+        if self.substep_s > 1e-3 {
+            return Err(ConfigError::invalid(
+                "substep_s",
+                format!("must be at most 0.001, got {}", self.substep_s),
+            ));
+        }
+        positive("history_margin_s", self.history_margin_s)
+    }
+}
+
+/// The chapter-5 state `[phi, q_phi, theta, q_theta, psi, q_psi, x, q_x, y,
+/// q_y, z, q_z]`: ZYX angles and their (Euler) rates, position and velocity.
+/// `psi` is kept unwrapped inside the predictor so that it interpolates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ch5State(pub [f64; 12]);
+
+impl Ch5State {
+    /// From `R, Omega`: ZYX angles and Euler rates (not body rates).
+    pub fn from_rigid_body(state: &RigidBodyState) -> Ch5State {
+        let eta = euler_zyx_from_world_from_body(&state.world_from_body);
+        let rates = euler_rates_from_body_rates(&eta, &state.omega_body_rad_s);
+        let (p, v) = (state.position_m, state.velocity_m_s);
+        Ch5State([eta.x, rates.x, eta.y, rates.y, eta.z, rates.z, p.x, v.x, p.y, v.y, p.z, v.z])
+    }
+
+    /// Back to `R` (from the angles) and `Omega` (from the Euler rates).
+    pub fn to_rigid_body(&self) -> RigidBodyState {
+        let z = &self.0;
+        let eta = Vector3::new(z[0], z[2], z[4]);
+        let rates = Vector3::new(z[1], z[3], z[5]);
+        RigidBodyState {
+            position_m: Vector3::new(z[6], z[8], z[10]),
+            velocity_m_s: Vector3::new(z[7], z[9], z[11]),
+            world_from_body: world_from_body_from_euler_zyx(&eta),
+            omega_body_rad_s: body_rates_from_euler_rates(&eta, &rates),
+        }
+    }
+
+    fn is_finite(&self) -> bool {
+        self.0.iter().all(|v| v.is_finite())
+    }
+}
+
+/// Longest stretch of ground time integrated in one call; a longer gap (no
+/// calls for minutes) restarts the integration from the current estimate.
+const MAX_GAP: Time = Time::from_millis(10_000);
+
+/// The chapter-5 predictor for one vehicle.
+#[derive(Debug, Clone)]
+pub struct Ch5Predictor {
+    gains: Ch5Gains,
+    substep: Time,
+    forward_delay: Time,
+    history_span: Time,
+    mass_kg: f64,
+    inertia: [f64; 3],
+    /// Ground time of `zeta`.
+    t: Time,
+    zeta: Option<Ch5State>,
+    history: VecDeque<(Time, [f64; 12])>,
+    /// `zeta_hat(t_m - tau_f) - zeta_meas` of the latest measurement.
+    error: [f64; 12],
+    latest_sample: Option<Time>,
+    /// `U1` [N] and body torque `[l U2, l U3, U4]` [N m] of the command in force.
+    thrust_n: f64,
+    torque_nm: [f64; 3],
+}
+
+impl Ch5Predictor {
+    /// `forward_delay_s`, `backward_delay_s` are the nominal delays; the
+    /// gains resolve for their sum.
+    pub fn new(
+        config: &Ch5PredictorConfig,
+        nominal: &NominalParams,
+        forward_delay_s: f64,
+        backward_delay_s: f64,
+    ) -> Ch5Predictor {
+        let tau_s = forward_delay_s + backward_delay_s;
+        Ch5Predictor {
+            gains: config.gains.resolve(tau_s),
+            substep: Time::from_secs_f64(config.substep_s.clamp(1e-6, 1e-3)),
+            forward_delay: Time::from_secs_f64(forward_delay_s.max(0.0)),
+            history_span: Time::from_secs_f64(tau_s.max(0.0) + config.history_margin_s.max(0.01)),
+            mass_kg: nominal.mass_kg,
+            inertia: nominal.inertia_diag_kg_m2,
+            t: Time::ZERO,
+            zeta: None,
+            history: VecDeque::new(),
+            error: [0.0; 12],
+            latest_sample: None,
+            thrust_n: nominal.mass_kg * GRAVITY_M_S2,
+            torque_nm: [0.0; 3],
+        }
+    }
+
+    pub fn gains(&self) -> &Ch5Gains {
+        &self.gains
+    }
+
+    /// The current estimate and its ground time (`zeta_hat(t)`, the estimate of
+    /// the state at `t + tau_f`).
+    pub fn current(&self) -> Option<(Time, Ch5State)> {
+        self.zeta.map(|z| (self.t, z))
+    }
+
+    /// `zeta_hat(t)` from the history, linearly interpolated between substeps
+    /// and clamped to the history's ends; `None` before the first measurement.
+    pub fn estimate_at(&self, t: Time) -> Option<Ch5State> {
+        let (first, last) = (self.history.front()?, self.history.back()?);
+        if t <= first.0 {
+            return Some(Ch5State(first.1));
+        }
+        if t >= last.0 {
+            return Some(Ch5State(last.1));
+        }
+        let i = self.history.partition_point(|(ti, _)| *ti <= t);
+        let (t0, z0) = &self.history[i - 1];
+        let (t1, z1) = &self.history[i];
+        let w = (t - *t0).as_secs_f64() / (*t1 - *t0).as_secs_f64();
+        let mut out = [0.0; 12];
+        for j in 0..12 {
+            out[j] = z0[j] + w * (z1[j] - z0[j]);
+        }
+        Some(Ch5State(out))
+    }
+
+    /// The right-hand side of (5.6) with the held correction.
+    fn rhs(&self, z: &[f64; 12]) -> [f64; 12] {
+        let [ix, iy, iz] = self.inertia;
+        let (a, b, c) = ((iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz);
+        let k = &self.gains.k;
+        let e = &self.error;
+        let (sphi, cphi) = z[0].sin_cos();
+        let (sth, cth) = z[2].sin_cos();
+        let (spsi, cpsi) = z[4].sin_cos();
+        let u1_m = self.thrust_n / self.mass_kg;
+        let model = [
+            z[1],
+            a * z[3] * z[5] + self.torque_nm[0] / ix,
+            z[3],
+            b * z[1] * z[5] + self.torque_nm[1] / iy,
+            z[5],
+            c * z[1] * z[3] + self.torque_nm[2] / iz,
+            z[7],
+            (cphi * sth * cpsi + sphi * spsi) * u1_m,
+            z[9],
+            (cphi * sth * spsi - sphi * cpsi) * u1_m,
+            z[11],
+            -GRAVITY_M_S2 + cphi * cth * u1_m,
+        ];
+        let mut out = [0.0; 12];
+        for i in 0..12 {
+            out[i] = model[i] - k[i] * e[i];
+        }
+        out
+    }
+
+    fn rk4(&self, z: &[f64; 12], h: f64) -> [f64; 12] {
+        let add = |base: &[f64; 12], d: &[f64; 12], s: f64| {
+            let mut o = *base;
+            for i in 0..12 {
+                o[i] += s * d[i];
+            }
+            o
+        };
+        let k1 = self.rhs(z);
+        let k2 = self.rhs(&add(z, &k1, 0.5 * h));
+        let k3 = self.rhs(&add(z, &k2, 0.5 * h));
+        let k4 = self.rhs(&add(z, &k3, h));
+        let mut o = *z;
+        for i in 0..12 {
+            o[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        o
+    }
+
+    /// Integrates `zeta_hat` up to ground time `t` in fixed substeps.
+    fn advance_to(&mut self, t: Time) {
+        let Some(mut zeta) = self.zeta else { return };
+        if t - self.t > MAX_GAP {
+            self.t = t - MAX_GAP;
+        }
+        while self.t < t {
+            let step = self.substep.min(t - self.t);
+            let next = Ch5State(self.rk4(&zeta.0, step.as_secs_f64()));
+            // A non-finite step (only from absurd inputs) keeps the last
+            // finite estimate rather than poisoning the history.
+            if next.is_finite() {
+                zeta = next;
+            }
+            self.t += step;
+            self.history.push_back((self.t, zeta.0));
+        }
+        while self.history.len() > 2 && self.history[1].0 < self.t - self.history_span {
+            self.history.pop_front();
+        }
+        self.zeta = Some(zeta);
+    }
+}
+
+impl Predictor for Ch5Predictor {
+    fn on_measurement(&mut self, now_ground: Time, sample_time_ground: Time, state: &RigidBodyState) {
+        if !state.is_finite() || self.latest_sample.is_some_and(|t| sample_time_ground <= t) {
+            return;
+        }
+        self.latest_sample = Some(sample_time_ground);
+        let meas = Ch5State::from_rigid_body(state);
+        if self.zeta.is_none() {
+            // Thesis 5.6: started from the system's (measured) state.
+            self.t = now_ground;
+            self.zeta = Some(meas);
+            self.history.clear();
+            self.history.push_back((now_ground, meas.0));
+            return;
+        }
+        self.advance_to(now_ground);
+        let Some(past) = self.estimate_at(sample_time_ground - self.forward_delay) else { return };
+        for i in 0..12 {
+            self.error[i] = past.0[i] - meas.0[i];
+        }
+        self.error[4] = wrap_angle_rad(self.error[4]);
+    }
+
+    /// `zeta_hat(now)`: the estimate for `now + tau_f` (nominal), which is the
+    /// apply time the station stamps on the command.
+    fn predict(&mut self, now_ground: Time, _apply_at_ground: Time) -> Option<RigidBodyState> {
+        self.advance_to(now_ground);
+        self.zeta.map(|z| z.to_rigid_body())
+    }
+
+    /// `U(t)` issued at ground time `t` (acting at `t + tau_f`) drives (5.6) from `t`.
+    fn on_command(&mut self, now_ground: Time, _apply_at_ground: Time, wrench: &Wrench) {
+        self.advance_to(now_ground);
+        if wrench.is_finite() {
+            self.thrust_n = wrench.thrust_n;
+            self.torque_nm = wrench.torque_body_nm.into();
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        "ch5"
+    }
+}

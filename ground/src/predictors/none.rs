@@ -1,0 +1,36 @@
+//! The no-predictor baseline: the controller sees the latest measurement as
+//! it arrived, however old.
+
+use super::Predictor;
+use teleop_protocol::Time;
+use teleop_vehicle::{RigidBodyState, Wrench};
+
+/// Returns the newest measurement unchanged.
+#[derive(Debug, Clone, Default)]
+pub struct NoPredictor {
+    latest: Option<(Time, RigidBodyState)>,
+}
+
+impl NoPredictor {
+    pub fn new() -> NoPredictor {
+        NoPredictor::default()
+    }
+}
+
+impl Predictor for NoPredictor {
+    fn on_measurement(&mut self, _now_ground: Time, sample_time_ground: Time, state: &RigidBodyState) {
+        if self.latest.is_none_or(|(t, _)| sample_time_ground > t) {
+            self.latest = Some((sample_time_ground, *state));
+        }
+    }
+
+    fn predict(&mut self, _now_ground: Time, _apply_at_ground: Time) -> Option<RigidBodyState> {
+        self.latest.map(|(_, s)| s)
+    }
+
+    fn on_command(&mut self, _now_ground: Time, _apply_at_ground: Time, _wrench: &Wrench) {}
+
+    fn name(&self) -> &'static str {
+        "none"
+    }
+}

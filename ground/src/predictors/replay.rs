@@ -1,0 +1,163 @@
+//! The model-replay predictor (SPEC 5.2): from the latest measurement,
+//! integrate the nominal rigid-body model (r_G = 0) over the commands already
+//! sent, each from its own apply time, up to the target apply time. This is
+//! chapter 6's predictor generalised to the full SE(3) state.
+
+use super::Predictor;
+use crate::error::{positive, ConfigError};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use teleop_protocol::{NominalParams, Time};
+use teleop_vehicle::frames::GRAVITY_M_S2;
+use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
+use teleop_vehicle::{RigidBodyState, Wrench};
+
+/// `[ground.predictor] kind = "replay"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayPredictorConfig {
+    /// Nominal integration step [s]. Default 0.001.
+    pub step_s: f64,
+    /// Most RK4 steps per prediction: longer horizons use coarser steps
+    /// (`horizon / max_steps`), which bounds the cost. Default 1000.
+    pub max_steps: u32,
+}
+
+impl Default for ReplayPredictorConfig {
+    fn default() -> Self {
+        ReplayPredictorConfig { step_s: 0.001, max_steps: 1000 }
+    }
+}
+
+impl ReplayPredictorConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("step_s", self.step_s)?;
+        if self.max_steps == 0 {
+            return Err(ConfigError::invalid("max_steps", "must be at least 1, got 0"));
+        }
+        Ok(())
+    }
+}
+
+/// Longest horizon replayed; beyond it the estimate is the horizon's end
+/// (a measurement minutes old is not worth integrating).
+const MAX_HORIZON: Time = Time::from_millis(10_000);
+
+/// `ceil(a / b)` for `a >= 0`, `b > 0`.
+fn ceil_div(a: i64, b: i64) -> i64 {
+    (a + b - 1) / b
+}
+
+/// The replay predictor for one vehicle.
+#[derive(Debug, Clone)]
+pub struct ReplayPredictor {
+    model: RigidBodyModel,
+    step: Time,
+    max_steps: u32,
+    latest: Option<(Time, RigidBodyState)>,
+    /// Commands by apply time (ground clock), oldest first; the first one is
+    /// the one acting at the latest measurement's sample time.
+    commands: VecDeque<(Time, Wrench)>,
+    hover: Wrench,
+    last_steps: u32,
+}
+
+impl ReplayPredictor {
+    pub fn new(config: &ReplayPredictorConfig, nominal: &NominalParams) -> ReplayPredictor {
+        ReplayPredictor {
+            model: RigidBodyModel::centred(nominal.mass_kg, nominal.inertia_diag_kg_m2),
+            step: Time::from_secs_f64(config.step_s.max(1e-6)),
+            max_steps: config.max_steps.max(1),
+            latest: None,
+            commands: VecDeque::new(),
+            hover: Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Wrench::default() },
+            last_steps: 0,
+        }
+    }
+
+    /// RK4 steps taken by the latest prediction (its cost).
+    pub fn last_step_count(&self) -> u32 {
+        self.last_steps
+    }
+
+    /// Commands kept (those in flight plus the one acting at the latest sample).
+    pub fn commands_in_flight(&self) -> usize {
+        self.commands.len()
+    }
+
+    fn prune(&mut self) {
+        let Some((t_m, _)) = self.latest else { return };
+        while self.commands.len() > 1 && self.commands[1].0 <= t_m {
+            self.commands.pop_front();
+        }
+    }
+
+    /// The state at `target` from the latest measurement, replaying the
+    /// commands piecewise (each segment between apply times integrated on its
+    /// own, so a command's start is never smeared over a step).
+    pub fn replay_to(&mut self, target: Time) -> Option<RigidBodyState> {
+        let (t_m, mut state) = self.latest?;
+        let target = target.min(t_m + MAX_HORIZON);
+        self.last_steps = 0;
+        if target <= t_m {
+            return Some(state);
+        }
+        let horizon = target - t_m;
+        let step = if horizon.as_nanos() / self.step.as_nanos().max(1) > self.max_steps as i64 {
+            Time::from_nanos(ceil_div(horizon.as_nanos(), self.max_steps as i64))
+        } else {
+            self.step
+        };
+        let mut t = t_m;
+        while t < target {
+            // The command acting at t and when the next one starts.
+            let idx = self.commands.partition_point(|(a, _)| *a <= t);
+            let wrench = if idx == 0 { self.hover } else { self.commands[idx - 1].1 };
+            let seg_end = self.commands.get(idx).map_or(target, |(a, _)| (*a).min(target));
+            let seg = seg_end - t;
+            let n = ceil_div(seg.as_nanos(), step.as_nanos().max(1)).max(1);
+            let h = seg.as_secs_f64() / n as f64;
+            for _ in 0..n {
+                state = step_rigid_body(&self.model, &state, &wrench, &ExternalWrench::default(), h);
+            }
+            self.last_steps += n as u32;
+            t = seg_end;
+        }
+        Some(state)
+    }
+}
+
+impl Predictor for ReplayPredictor {
+    fn on_measurement(&mut self, _now_ground: Time, sample_time_ground: Time, state: &RigidBodyState) {
+        if !state.is_finite() || self.latest.is_some_and(|(t, _)| sample_time_ground <= t) {
+            return;
+        }
+        self.latest = Some((sample_time_ground, *state));
+        self.prune();
+    }
+
+    fn predict(&mut self, _now_ground: Time, apply_at_ground: Time) -> Option<RigidBodyState> {
+        self.replay_to(apply_at_ground)
+    }
+
+    fn on_command(&mut self, _now_ground: Time, apply_at_ground: Time, wrench: &Wrench) {
+        if !wrench.is_finite() {
+            return;
+        }
+        // Apply times are non-decreasing; one that is not replaces the tail
+        // (the newer command supersedes what it overtakes).
+        while self.commands.back().is_some_and(|(a, _)| *a >= apply_at_ground) {
+            self.commands.pop_back();
+        }
+        self.commands.push_back((apply_at_ground, *wrench));
+        // Bound memory when no measurement arrives for a long time.
+        while self.commands.len() > 1 && apply_at_ground - self.commands[0].0 > MAX_HORIZON {
+            self.commands.pop_front();
+        }
+        self.prune();
+    }
+
+    fn name(&self) -> &'static str {
+        "replay"
+    }
+}
