@@ -49,3 +49,9 @@ pub trait Controller: Send {
     /// Short stable name, as used in scenario files and reports.
     fn name(&self) -> &'static str;
 }
+
+pub mod adaptive;
+pub mod finite_time;
+pub mod geometric;
+pub mod geometric_common;
+pub mod predictor_feedback;
