@@ -4,7 +4,7 @@
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("invalid {what} \"{input}\": {reason}")]
 pub struct ParseValueError {
-    /// What was expected (`duration`, `probability`).
+    /// What was expected (`duration`, `probability`, `rate`).
     pub what: &'static str,
     pub input: String,
     pub reason: String,
@@ -55,6 +55,42 @@ pub fn parse_probability(input: &str) -> Result<f64, ParseValueError> {
     Ok(value)
 }
 
+/// Reads a rate as bytes per second, with tc's units: `bit`, `kbit`,
+/// `mbit`, `gbit` (bits/s, SI), `kibit`, `mibit`, `gibit` (bits/s, IEC),
+/// `bps`, `kbps`, `mbps`, `gbps` (bytes/s, SI); a bare number is bytes/s.
+/// Must be finite and >= 0 (0 = unlimited).
+pub fn parse_rate_bytes_per_s(input: &str) -> Result<f64, ParseValueError> {
+    let text = input.trim();
+    let split = text.find(|c: char| c.is_alphabetic()).unwrap_or(text.len());
+    let (number, unit) = text.split_at(split);
+    let bytes_per_unit = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "bps" => 1.0,
+        "kbps" => 1e3,
+        "mbps" => 1e6,
+        "gbps" => 1e9,
+        "bit" => 1.0 / 8.0,
+        "kbit" => 1e3 / 8.0,
+        "mbit" => 1e6 / 8.0,
+        "gbit" => 1e9 / 8.0,
+        "kibit" => 1024.0 / 8.0,
+        "mibit" => 1024.0 * 1024.0 / 8.0,
+        "gibit" => 1024.0 * 1024.0 * 1024.0 / 8.0,
+        other => {
+            return Err(error(
+                "rate",
+                input,
+                format!("unknown unit \"{other}\" (use bit, kbit, mbit, gbit, bps, kbps, mbps, gbps)"),
+            ))
+        }
+    };
+    let value: f64 =
+        number.trim().parse().map_err(|_| error("rate", input, "expected a number with an optional unit"))?;
+    if !value.is_finite() || value < 0.0 {
+        return Err(error("rate", input, "must be finite and >= 0"));
+    }
+    Ok(value * bytes_per_unit)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -80,6 +116,26 @@ mod tests {
             parse_duration_s("5parsecs").unwrap_err().to_string(),
             "invalid duration \"5parsecs\": unknown unit \"parsecs\" (use s, ms, us or ns)"
         );
+    }
+
+    #[test]
+    fn rates_in_tc_units() {
+        // Exact scalings; 1e-9 relative covers the float rounding.
+        for (text, bytes) in [
+            ("1mbit", 125_000.0),
+            ("8kbit", 1000.0),
+            ("125kbps", 125_000.0),
+            ("1000", 1000.0),
+            ("1Mbit", 125_000.0),
+            ("8kibit", 1024.0),
+            ("0", 0.0),
+        ] {
+            let got = parse_rate_bytes_per_s(text).unwrap();
+            assert!((got - bytes).abs() <= 1e-9 * bytes, "{text}: {got}");
+        }
+        for bad in ["", "fast", "-1mbit", "10 furlongs"] {
+            assert!(parse_rate_bytes_per_s(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]
