@@ -20,7 +20,8 @@ pub struct BacksteppingConfig {
     /// `c_1 .. c_12` of (5.51)-(5.110): pairs (z), (psi), (y), (x), (phi),
     /// (theta). Default table 5.1: odd 5, even 2.
     pub c: [f64; 12],
-    /// Largest commanded roll and pitch `phi_d`, `theta_d` [rad]. Default 0.6.
+    /// Largest commanded roll and pitch `phi_d`, `theta_d` [rad]. Default 1.0
+    /// (0.6 turns the pi/4 start of ch5-regulation into a large limit cycle).
     pub tilt_limit_rad: f64,
     /// `|cos(phi) cos(theta)|` is kept at least this in (5.51). Default 0.2.
     pub min_cos_tilt: f64,
@@ -41,7 +42,7 @@ impl Default for BacksteppingConfig {
     fn default() -> Self {
         BacksteppingConfig {
             c: [5.0, 2.0, 5.0, 2.0, 5.0, 2.0, 5.0, 2.0, 5.0, 2.0, 5.0, 2.0],
-            tilt_limit_rad: 0.6,
+            tilt_limit_rad: 1.0,
             min_cos_tilt: 0.2,
             thrust_min_ratio: 0.05,
             thrust_max_ratio: 4.0,

@@ -1,0 +1,187 @@
+//! Predictor unit tests: history interpolation, yaw wrap, model replay.
+
+mod ch5_support;
+
+use ch5_support::{model, thesis_ch5};
+use nalgebra::Vector3;
+use teleop_ground::predictors::{
+    Ch5Predictor, Ch5PredictorConfig, Ch5State, NoPredictor, Predictor, ReplayPredictor, ReplayPredictorConfig,
+};
+use teleop_protocol::Time;
+use teleop_vehicle::frames::{rotation_about, wrap_angle_rad, GRAVITY_M_S2};
+use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench};
+use teleop_vehicle::{RigidBodyState, Wrench};
+
+fn ms(v: i64) -> Time {
+    Time::from_millis(v)
+}
+
+#[test]
+fn ch5_history_interpolates_between_substeps() {
+    let nominal = thesis_ch5();
+    let mut p = Ch5Predictor::new(&Ch5PredictorConfig::default(), &nominal, 0.1, 0.1);
+    // Level, moving at 1 m/s along x, in free fall (no thrust): x is linear
+    // and z quadratic in time, and no measurement corrects them.
+    let start = RigidBodyState { velocity_m_s: Vector3::new(1.0, 0.0, 0.0), ..Default::default() };
+    p.on_measurement(ms(0), ms(0), &start);
+    p.on_command(ms(0), ms(100), &Wrench::default());
+    p.predict(ms(50), ms(150));
+    for t_us in [10_500_i64, 20_250, 33_333, 49_999] {
+        let t = Time::from_micros(t_us);
+        let z = p.estimate_at(t).expect("initialised").0;
+        let ts = t.as_secs_f64();
+        // Linear in time: interpolation is exact to rounding (1e-12).
+        assert!((z[6] - ts).abs() < 1e-12, "x at {ts}: {}", z[6]);
+        // Quadratic: linear interpolation over 1 ms substeps is off by at
+        // most g h^2 / 8 = 1.23e-6 m (plus rounding).
+        let bound = GRAVITY_M_S2 * 1e-6 / 8.0 + 1e-12;
+        assert!((z[10] + 0.5 * GRAVITY_M_S2 * ts * ts).abs() <= bound, "z at {ts}: {}", z[10]);
+    }
+    // A point off the substep grid does differ from both neighbours.
+    let mid = p.estimate_at(Time::from_micros(10_500)).expect("initialised").0[6];
+    let lo = p.estimate_at(ms(10)).expect("initialised").0[6];
+    assert!((mid - lo - 0.0005).abs() < 1e-12);
+}
+
+#[test]
+fn ch5_yaw_estimate_crosses_plus_minus_pi_without_a_jump() {
+    let nominal = thesis_ch5();
+    let (tau_f, tau_b) = (0.1, 0.1);
+    let mut p = Ch5Predictor::new(&Ch5PredictorConfig::default(), &nominal, tau_f, tau_b);
+    // A level vehicle spinning at 0.3 rad/s, hover thrust, no torque: the
+    // chapter-5 model is exact for it. Yaw crosses pi at about 12.1 s.
+    let (psi0, rate) = (-0.5, 0.3);
+    let truth = |t: f64| RigidBodyState {
+        world_from_body: rotation_about(&Vector3::z(), psi0 + rate * t),
+        omega_body_rad_s: Vector3::new(0.0, 0.0, rate),
+        position_m: Vector3::new(0.0, 0.0, 1.0),
+        ..Default::default()
+    };
+    let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
+    let mut crossed = false;
+    let mut worst_late: f64 = 0.0;
+    for i in 0..=4000_i64 {
+        let now = ms(5 * i); // 200 Hz samples, each arriving tau_b late
+        let sample = now - Time::from_secs_f64(tau_b);
+        if sample >= Time::ZERO {
+            p.on_measurement(now, sample, &truth(sample.as_secs_f64()));
+        }
+        if let Some(est) = p.predict(now, now + Time::from_secs_f64(tau_f)) {
+            p.on_command(now, now + Time::from_secs_f64(tau_f), &hover);
+            let (t_now, z) = p.current().expect("initialised");
+            assert_eq!(t_now, now);
+            let true_psi = psi0 + rate * (now.as_secs_f64() + tau_f);
+            let err = wrap_angle_rad(z.0[4] - true_psi);
+            // The same through the RigidBodyState conversion.
+            let est_psi = est.world_from_body[(1, 0)].atan2(est.world_from_body[(0, 0)]);
+            let err_rb = wrap_angle_rad(est_psi - true_psi);
+            if now.as_secs_f64() >= 10.0 {
+                worst_late = worst_late.max(err.abs()).max(err_rb.abs());
+                crossed |= wrap_angle_rad(true_psi) < 0.0;
+            }
+        }
+    }
+    assert!(crossed, "the truth must cross +-pi inside the checked window");
+    // Started 0.06 rad off (tau rate), the error decays at rate ~ k; from
+    // 10 s on it must be below 1e-3 rad, and a wrap bug would show 2 pi.
+    println!("worst yaw error from 10 s: {worst_late:.3e} rad");
+    assert!(worst_late < 1e-3, "yaw error {worst_late}");
+}
+
+#[test]
+fn ch5_state_conversion_round_trips() {
+    let s = RigidBodyState {
+        position_m: Vector3::new(1.0, -2.0, 3.0),
+        velocity_m_s: Vector3::new(0.1, 0.2, -0.3),
+        world_from_body: rotation_about(&Vector3::new(0.3, -0.5, 1.0), 0.7),
+        omega_body_rad_s: Vector3::new(0.4, -0.2, 0.9),
+    };
+    let back = Ch5State::from_rigid_body(&s).to_rigid_body();
+    // Exact transforms, so only rounding (1e-12).
+    assert!((back.world_from_body - s.world_from_body).norm() < 1e-12);
+    assert!((back.omega_body_rad_s - s.omega_body_rad_s).norm() < 1e-12);
+    assert!((back.position_m - s.position_m).norm() < 1e-15);
+    assert!((back.velocity_m_s - s.velocity_m_s).norm() < 1e-15);
+}
+
+#[test]
+fn replay_is_exact_when_the_model_is_exact() {
+    let nominal = thesis_ch5();
+    let plant = model();
+    let tau_f = ms(100);
+    let tau_b = ms(80);
+    let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
+    let mut p = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal);
+    let mut state = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+    let mut acting = hover; // what the replay assumes before the first command
+    let mut sent: Vec<(Time, Wrench)> = Vec::new();
+    let mut predictions: Vec<(Time, RigidBodyState)> = Vec::new();
+    let mut history = vec![state];
+    for i in 0..3000_i64 {
+        let now = ms(i);
+        // Measurements every 5 ms, delivered tau_b late.
+        if i % 5 == 0 && now >= tau_b {
+            let sample = now - tau_b;
+            p.on_measurement(now, sample, &history[(sample.as_nanos() / 1_000_000) as usize]);
+        }
+        // Commands every 2 ms: varying thrust and torques.
+        if i % 2 == 0 && i >= 100 {
+            let apply = now + tau_f;
+            let pred = p.predict(now, apply).expect("has a measurement");
+            predictions.push((apply, pred));
+            let ts = now.as_secs_f64();
+            let w = Wrench {
+                thrust_n: nominal.mass_kg * GRAVITY_M_S2 * (1.0 + 0.1 * (3.0 * ts).sin()),
+                torque_body_nm: Vector3::new(1e-3 * (2.0 * ts).sin(), -1e-3 * ts.cos(), 5e-4),
+            };
+            p.on_command(now, apply, &w);
+            sent.push((apply, w));
+        }
+        // The plant applies each command from its apply time.
+        if let Some((_, w)) = sent.iter().find(|(a, _)| *a == now) {
+            acting = *w;
+        }
+        state = step_rigid_body(&plant, &state, &acting, &ExternalWrench::default(), 1e-3);
+        history.push(state);
+    }
+    let mut worst: f64 = 0.0;
+    let mut checked = 0;
+    for (apply, pred) in &predictions {
+        if let Some(t) = history.get((apply.as_nanos() / 1_000_000) as usize) {
+            worst = worst.max((pred.position_m - t.position_m).norm());
+            worst = worst.max((pred.world_from_body - t.world_from_body).norm());
+            worst = worst.max((pred.omega_body_rad_s - t.omega_body_rad_s).norm());
+            checked += 1;
+        }
+    }
+    println!("replay: {checked} predictions, worst error {worst:.3e}, last step count {}", p.last_step_count());
+    assert!(checked > 1000);
+    // Same steps, same model: equal up to rounding; 1e-10 leaves room for
+    // the summation order over thousands of steps.
+    assert!(worst < 1e-10, "worst replay error {worst}");
+    // The 180 ms horizon at 1 ms steps.
+    assert!((170..=190).contains(&p.last_step_count()), "{}", p.last_step_count());
+}
+
+#[test]
+fn replay_bounds_its_cost_with_coarser_steps() {
+    let nominal = thesis_ch5();
+    let config = ReplayPredictorConfig { step_s: 0.001, max_steps: 200 };
+    let mut p = ReplayPredictor::new(&config, &nominal);
+    p.on_measurement(ms(0), ms(0), &RigidBodyState::default());
+    p.predict(ms(0), ms(2000));
+    // 2 s at 1 ms would be 2000 steps; the cap holds it to 200.
+    assert!(p.last_step_count() <= 200, "{}", p.last_step_count());
+    assert!(p.last_step_count() >= 190);
+}
+
+#[test]
+fn no_predictor_returns_the_newest_measurement() {
+    let mut p = NoPredictor::new();
+    assert!(p.predict(ms(0), ms(100)).is_none());
+    let a = RigidBodyState { position_m: Vector3::new(1.0, 0.0, 0.0), ..Default::default() };
+    let b = RigidBodyState { position_m: Vector3::new(2.0, 0.0, 0.0), ..Default::default() };
+    p.on_measurement(ms(10), ms(5), &a);
+    p.on_measurement(ms(11), ms(3), &b); // older sample: ignored
+    assert_eq!(p.predict(ms(12), ms(112)).expect("has one").position_m.x, 1.0);
+}
