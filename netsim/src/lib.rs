@@ -14,6 +14,7 @@ pub mod config;
 pub mod delay_line;
 pub mod distribution;
 pub mod parse;
+pub mod relay;
 pub mod stats;
 
 pub use config::{ConfigError, LinkConfig, LossConfig, LossModel, NetsimConfig, Ordering};

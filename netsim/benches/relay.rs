@@ -1,0 +1,208 @@
+//! What the relay adds beyond its configured delay, on loopback.
+//!
+//! A pinger publishes `teleop/v/1/ping`, an echo answers every ping on
+//! `teleop/v/1/pong` from a subscriber callback; one round trip crosses the
+//! relay twice (forward, backward). Two topologies in the same run:
+//! * direct: pinger and echo on one network, no relay (the baseline);
+//! * relay: pinger on the ground network, echo on the vehicle network, the
+//!   relay in between with zero configured delay (and, for the timer's
+//!   cost, a 2 ms one each way).
+//!
+//! Criterion measures means; p50/p99 over 2000 round trips (200 for the
+//! 2 ms case) are printed first, with the relay/direct ratio.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+use teleop_netsim::relay::{Relay, RelayConfig};
+use teleop_netsim::{LinkConfig, NetsimConfig};
+use teleop_protocol::keys::{vehicle_key, Topic};
+use tokio::runtime::Runtime;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+async fn open_peer(listen: Option<&str>, connect: Option<&str>) -> Session {
+    let mut config = zenoh::Config::default();
+    config.insert_json5("mode", "\"peer\"").unwrap();
+    let list = |e: Option<&str>| e.map(|e| format!("[\"{e}\"]")).unwrap_or_else(|| "[]".into());
+    config.insert_json5("listen/endpoints", &list(listen)).unwrap();
+    config.insert_json5("connect/endpoints", &list(connect)).unwrap();
+    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    zenoh::open(config).await.unwrap()
+}
+
+/// The pinger's side of one topology; keeps everything it needs alive.
+struct Pinger {
+    ping: Publisher<'static>,
+    pong: Subscriber<FifoChannelHandler<Sample>>,
+    _echo: Subscriber<()>,
+    _sessions: Vec<Session>,
+    relay: Option<Relay>,
+    seq: u64,
+}
+
+/// Same QoS as the relay's data publishers.
+async fn publisher(session: &Session, key: String, priority: Priority) -> Publisher<'static> {
+    session
+        .declare_publisher(key)
+        .priority(priority)
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .await
+        .unwrap()
+}
+
+async fn pinger(
+    pinger_session: Session,
+    echo_session: Session,
+    others: Vec<Session>,
+    relay: Option<Relay>,
+) -> Pinger {
+    let pong_out = publisher(&echo_session, vehicle_key(1, Topic::Pong), Priority::InteractiveHigh).await;
+    let echo = echo_session
+        .declare_subscriber(vehicle_key(1, Topic::Ping))
+        .callback(move |sample: Sample| {
+            let _ = pong_out.put(sample.payload().clone()).wait();
+        })
+        .await
+        .unwrap();
+    let pong = pinger_session.declare_subscriber(vehicle_key(1, Topic::Pong)).await.unwrap();
+    let ping = publisher(&pinger_session, vehicle_key(1, Topic::Ping), Priority::RealTime).await;
+    let mut sessions = vec![pinger_session, echo_session];
+    sessions.extend(others);
+    let mut p = Pinger { ping, pong, _echo: echo, _sessions: sessions, relay, seq: 0 };
+    // Routes come up asynchronously: ping until one answer comes back.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        assert!(Instant::now() < deadline, "no echo within 10 s");
+        if p.round_trip_timeout(Duration::from_millis(200)).await.is_some() {
+            break;
+        }
+    }
+    p
+}
+
+impl Pinger {
+    async fn round_trip_timeout(&mut self, timeout: Duration) -> Option<Duration> {
+        self.seq += 1;
+        let mut payload = [0u8; 64];
+        payload[..8].copy_from_slice(&self.seq.to_le_bytes());
+        let sent = Instant::now();
+        self.ping.put(payload.to_vec()).await.unwrap();
+        let until = sent + timeout;
+        loop {
+            let left = until.checked_duration_since(Instant::now())?;
+            let sample = tokio::time::timeout(left, self.pong.recv_async()).await.ok()?.ok()?;
+            let bytes = sample.payload().to_bytes();
+            if bytes.len() == 64 && bytes[..8] == self.seq.to_le_bytes() {
+                return Some(sent.elapsed());
+            }
+        }
+    }
+
+    async fn round_trip(&mut self) -> Duration {
+        self.round_trip_timeout(Duration::from_secs(2)).await.expect("echo lost on loopback")
+    }
+}
+
+async fn direct() -> Pinger {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let echo = open_peer(Some(&endpoint), None).await;
+    let pinger_session = open_peer(None, Some(&endpoint)).await;
+    pinger(pinger_session, echo, Vec::new(), None).await
+}
+
+async fn relayed(delay_s: f64) -> Pinger {
+    let ground_endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let vehicle_endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let relay_ground = open_peer(Some(&ground_endpoint), None).await;
+    let relay_vehicle = open_peer(Some(&vehicle_endpoint), None).await;
+    let ground = open_peer(None, Some(&ground_endpoint)).await;
+    let vehicle = open_peer(None, Some(&vehicle_endpoint)).await;
+    let link = LinkConfig { delay_s, ..LinkConfig::default() };
+    let netsim = NetsimConfig { forward: link.clone(), backward: link };
+    let config = RelayConfig { stats_interval_s: 60.0, ..RelayConfig::default() };
+    let relay = Relay::start(relay_ground.clone(), relay_vehicle.clone(), &netsim, &config).await.unwrap();
+    pinger(ground, vehicle, vec![relay_ground, relay_vehicle], Some(relay)).await
+}
+
+fn percentiles_us(samples: &mut [Duration]) -> (f64, f64) {
+    samples.sort();
+    let at = |q: f64| {
+        let rank = ((q * samples.len() as f64).ceil() as usize).clamp(1, samples.len());
+        samples[rank - 1].as_secs_f64() * 1e6
+    };
+    (at(0.5), at(0.99))
+}
+
+async fn sample(p: &mut Pinger, count: usize) -> (f64, f64) {
+    let mut samples = Vec::with_capacity(count);
+    for _ in 0..count {
+        samples.push(p.round_trip().await);
+    }
+    percentiles_us(&mut samples)
+}
+
+fn runtime() -> Runtime {
+    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap()
+}
+
+fn relay_latency(c: &mut Criterion) {
+    let rt = runtime();
+    let mut direct = rt.block_on(direct());
+    let mut relay0 = rt.block_on(relayed(0.0));
+    let mut relay2 = rt.block_on(relayed(0.002));
+
+    // Interleave the two main samples in chunks so machine load hits both.
+    let (mut d, mut r) = (Vec::new(), Vec::new());
+    rt.block_on(async {
+        for _ in 0..20 {
+            for _ in 0..100 {
+                d.push(direct.round_trip().await);
+            }
+            for _ in 0..100 {
+                r.push(relay0.round_trip().await);
+            }
+        }
+    });
+    let (d50, d99) = percentiles_us(&mut d);
+    let (r50, r99) = percentiles_us(&mut r);
+    let (t50, t99) = rt.block_on(sample(&mut relay2, 200));
+    println!("round trips on loopback, {} samples each (us):", d.len());
+    println!("  direct (no relay)        p50 {d50:8.1}  p99 {d99:8.1}");
+    println!(
+        "  relay, 0 ms delay        p50 {r50:8.1}  p99 {r99:8.1}  ratio p50 {:.2} p99 {:.2}",
+        r50 / d50,
+        r99 / d99
+    );
+    println!("  added by the relay (2 crossings): p50 {:.1} us, p99 {:.1} us", r50 - d50, r99 - d99);
+    println!(
+        "  relay, 2 ms each way     p50 {t50:8.1}  p99 {t99:8.1}  beyond 4 ms configured: p50 {:.1} us, p99 {:.1} us (200 samples)",
+        t50 - 4000.0,
+        t99 - 4000.0
+    );
+
+    let mut group = c.benchmark_group("round_trip");
+    group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
+    group.bench_function("direct", |b| b.iter(|| black_box(rt.block_on(direct.round_trip()))));
+    group.bench_function("relay_zero_delay", |b| b.iter(|| black_box(rt.block_on(relay0.round_trip()))));
+    group.finish();
+
+    rt.block_on(async {
+        for p in [relay0, relay2] {
+            if let Some(relay) = p.relay {
+                relay.stop().await;
+            }
+        }
+    });
+}
+
+criterion_group!(benches, relay_latency);
+criterion_main!(benches);

@@ -1,0 +1,630 @@
+//! The live netsim relay (SPEC section 2): a bridge between two zenoh
+//! networks that are *not* connected to each other, the ground side and the
+//! vehicle side, with one [`DelayLine`] per direction in between.
+//!
+//! * Forward (ground -> vehicle): the relay subscribes on the ground session
+//!   to `keys_in_direction(Forward)` (`teleop/v/*/cmd`, `teleop/v/*/ping`)
+//!   and republishes on the vehicle session.
+//! * Backward (vehicle -> ground): `teleop/v/*/state`, `info`, `pong`, the
+//!   other way.
+//!
+//! Each sample's payload is pushed, as received (a cheap reference-counted
+//! [`ZBytes`], no copy), into that direction's delay line and republished
+//! byte for byte under the same key, with the same encoding, when the line
+//! lets it out. The delay-line core stays clock-free: the relay maps wall
+//! clock to [`Time`] with one monotonic [`Instant`] taken at start (`now =
+//! start.elapsed()`), and one tokio task per direction sleeps until the
+//! line's `next_ready_time()` or until a new packet arrives.
+//!
+//! Liveliness: vehicle tokens (`teleop/alive/v/{id}`) cross from the vehicle
+//! side to the ground side. When a token appears on the vehicle side the
+//! relay declares a mirror token with the same key on the ground side, and
+//! undeclares it when the original goes (or when the relay stops). Tokens
+//! are presence, not data: they cross immediately, outside the delay line
+//! and its impairments (a lost link is seen by the ground through missing
+//! state, not through liveliness). Ground tokens do not cross.
+//!
+//! Statistics: every `stats_interval_s` each direction's
+//! [`LinkStatsReport`] is logged with `tracing` fields and published, as
+//! `Message::LinkStats` (sources `NetsimForward` / `NetsimBackward`,
+//! envelope vehicle id 0: the relay is not per vehicle) encoded with
+//! `teleop_protocol::encode`, on `netsim_stats_key(name)` on both sides.
+//! [`Relay::stats`] gives the same figures to the caller at any time.
+//!
+//! Timing: tokio's timer has a 1 ms resolution and never fires early, so a
+//! packet leaves 0 to about 1 ms after its scheduled time, plus the two
+//! zenoh hops (tens of microseconds on loopback); see `benches/relay.rs`.
+
+use crate::config::{ConfigError, NetsimConfig};
+use crate::delay_line::DelayLine;
+use crate::stats::LinkStatsReport;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering as AtomicOrdering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use teleop_protocol::keys::{self, Direction};
+use teleop_protocol::{encode, Envelope, Message, StatsSource, Time};
+use tokio::sync::{watch, Notify};
+use tokio::task::JoinHandle;
+use zenoh::bytes::{Encoding, ZBytes};
+use zenoh::key_expr::KeyExpr;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::Session;
+
+/// Most distinct keys a direction keeps a declared publisher for; packets on
+/// further keys are still relayed, with a one-off `Session::put` of the
+/// same QoS, so a flood of vehicle ids cannot grow the relay without bound.
+pub const MAX_DECLARED_PUBLISHERS: usize = 4096;
+
+/// Relay settings other than the link impairments (those are
+/// [`NetsimConfig`]). Embedded as the relay's own section of a scenario or
+/// of the `teleop netsim` TOML file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RelayConfig {
+    /// Relay name, the `{name}` of `teleop/netsim/{name}/stats`: one
+    /// key-expression chunk (no `/`, `*`, `$`, `?`, `#`, not empty).
+    /// Default `"netsim"`.
+    pub name: String,
+    /// Run seed; the forward line uses it, the backward line a seed derived
+    /// from it (`NetsimConfig::build_lines`). Default 0.
+    pub seed: u64,
+    /// Period of the statistics log line and `LinkStats` publication,
+    /// seconds, finite and > 0. Default 1.0.
+    pub stats_interval_s: f64,
+}
+
+impl Default for RelayConfig {
+    fn default() -> Self {
+        RelayConfig { name: "netsim".to_string(), seed: 0, stats_interval_s: 1.0 }
+    }
+}
+
+impl RelayConfig {
+    /// Checks every field; the error names the field (`stats_interval_s`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.name.is_empty() || self.name.contains(['/', '*', '$', '?', '#']) {
+            return Err(ConfigError::invalid(
+                "name",
+                format!("must be one non-empty key-expression chunk (no / * $ ? #), got \"{}\"", self.name),
+            ));
+        }
+        if !(self.stats_interval_s.is_finite() && self.stats_interval_s > 0.0) {
+            return Err(ConfigError::invalid(
+                "stats_interval_s",
+                format!("must be finite and > 0, got {}", self.stats_interval_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Reads the relay's link file (the TOML of [`NetsimConfig`]: `[forward]`,
+/// `[backward]`, as a scenario's `[netsim]` section), makes relative
+/// `table_path`s relative to the file's directory, and validates it.
+pub fn load_netsim_config(path: &Path) -> Result<NetsimConfig, ConfigError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ConfigError::Parse(format!("could not read {}: {e}", path.display())))?;
+    let mut config: NetsimConfig =
+        toml::from_str(&text).map_err(|e| ConfigError::Parse(format!("{}: {e}", path.display())))?;
+    config.resolve_paths(path.parent().unwrap_or(Path::new(".")));
+    config.validate()?;
+    Ok(config)
+}
+
+/// Why the relay could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RelayError {
+    /// A refused relay or link configuration (the field path is in it).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A zenoh declaration failed (`what` says which).
+    #[error("zenoh: could not {what}: {message}")]
+    Zenoh { what: String, message: String },
+}
+
+fn zenoh_error(what: impl Into<String>, error: zenoh::Error) -> RelayError {
+    RelayError::Zenoh { what: what.into(), message: error.to_string() }
+}
+
+/// One direction's figures.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DirectionStats {
+    /// The delay line's cumulative statistics.
+    pub link: LinkStatsReport,
+    /// Copies handed to zenoh on the far side.
+    pub republished: u64,
+    /// Copies zenoh refused to publish (logged at `warn`).
+    pub publish_failures: u64,
+}
+
+/// Both directions plus liveliness, as of the call.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RelayStats {
+    /// Ground to vehicle.
+    pub forward: DirectionStats,
+    /// Vehicle to ground.
+    pub backward: DirectionStats,
+    /// Vehicle liveliness tokens currently mirrored on the ground side.
+    pub mirrored_tokens: usize,
+}
+
+/// What travels through a delay line: the sample as received.
+#[derive(Debug, Clone)]
+struct RelayPacket {
+    key: KeyExpr<'static>,
+    payload: ZBytes,
+    encoding: Encoding,
+}
+
+/// State one direction shares between its subscriber callback (zenoh's
+/// threads) and its delivery task.
+struct Lane {
+    line: Mutex<DelayLine<RelayPacket>>,
+    /// Signalled on every push, so the task re-reads `next_ready_time`.
+    wake: Notify,
+    republished: AtomicU64,
+    publish_failures: AtomicU64,
+}
+
+impl Lane {
+    /// The line, even if a panicking thread poisoned the lock (the line's
+    /// state is still consistent: every mutation is a single call).
+    fn line(&self) -> MutexGuard<'_, DelayLine<RelayPacket>> {
+        self.line.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    fn stats(&self) -> DirectionStats {
+        DirectionStats {
+            link: self.line().stats(),
+            republished: self.republished.load(AtomicOrdering::Relaxed),
+            publish_failures: self.publish_failures.load(AtomicOrdering::Relaxed),
+        }
+    }
+}
+
+/// Publisher QoS of relayed traffic, chosen on purpose:
+/// * priority: forward (commands, pings) `RealTime`, the highest data
+///   priority, since a command acts on the vehicle; backward (state, info,
+///   pongs) `InteractiveHigh`, just below. Pings share the forward priority
+///   and pongs the backward one, so clock probes see the queueing of the
+///   traffic they are meant to measure.
+/// * `express(true)`: no batching; each sample is sent at once (latency
+///   over throughput, the rates here are at most a few kHz).
+/// * congestion control `Drop`: stale control data must never block newer
+///   data; a sample that finds a full queue is dropped, as on a real link.
+fn data_priority(direction: Direction) -> Priority {
+    match direction {
+        Direction::Forward => Priority::RealTime,
+        _ => Priority::InteractiveHigh,
+    }
+}
+
+/// Statistics are informative and periodic: `Data` priority, batched,
+/// dropped under congestion (the next report supersedes a lost one).
+const STATS_PRIORITY: Priority = Priority::Data;
+
+/// Wall clock -> line clock: time since the relay's start `Instant`.
+fn line_time(start: Instant) -> Time {
+    Time::from_nanos(i64::try_from(start.elapsed().as_nanos()).unwrap_or(i64::MAX))
+}
+
+/// Line clock -> tokio deadline (`None` if beyond what `Instant` holds).
+fn deadline(start: Instant, at: Time) -> Option<tokio::time::Instant> {
+    let after = Duration::from_nanos(u64::try_from(at.as_nanos()).unwrap_or(0));
+    start.checked_add(after).map(tokio::time::Instant::from_std)
+}
+
+/// A running relay. Stop it with [`Relay::stop`]; dropping it without
+/// stopping also ends its tasks (they see the cancellation channel close)
+/// and undeclares its subscribers, but gives no final statistics.
+pub struct Relay {
+    forward: Arc<Lane>,
+    backward: Arc<Lane>,
+    mirrored_tokens: Arc<AtomicUsize>,
+    cancel: watch::Sender<bool>,
+    tasks: Vec<JoinHandle<()>>,
+    subscribers: Vec<Subscriber<()>>,
+    stats_publishers: Arc<Vec<Publisher<'static>>>,
+    name: String,
+    start: Instant,
+}
+
+impl Relay {
+    /// Validates both configurations, builds the two delay lines from
+    /// `config.seed`, declares the subscriptions and spawns the delivery,
+    /// liveliness and statistics tasks on the current tokio runtime (which
+    /// must be multi-threaded, as zenoh requires). The line clock starts
+    /// now. `ground` and `vehicle` must be sessions on two different
+    /// networks, else every packet loops.
+    pub async fn start(
+        ground: Session,
+        vehicle: Session,
+        netsim: &NetsimConfig,
+        config: &RelayConfig,
+    ) -> Result<Relay, RelayError> {
+        config.validate()?;
+        netsim.validate()?;
+        let lines = netsim.build_lines::<RelayPacket, RelayPacket>(config.seed)?;
+        let lane = |line| {
+            Arc::new(Lane {
+                line: Mutex::new(line),
+                wake: Notify::new(),
+                republished: AtomicU64::new(0),
+                publish_failures: AtomicU64::new(0),
+            })
+        };
+        let forward = lane(lines.forward);
+        let backward = lane(lines.backward);
+        let (cancel, cancel_rx) = watch::channel(false);
+        let start = Instant::now();
+
+        let mut subscribers = Vec::new();
+        for (from, direction, lane) in
+            [(&ground, Direction::Forward, &forward), (&vehicle, Direction::Backward, &backward)]
+        {
+            for key in keys::keys_in_direction(direction) {
+                subscribers.push(subscribe(from, &key, lane.clone(), start).await?);
+            }
+        }
+
+        let mut stats_publishers = Vec::new();
+        let stats_key = keys::netsim_stats_key(&config.name);
+        for side in [&ground, &vehicle] {
+            let publisher = side
+                .declare_publisher(stats_key.clone())
+                .priority(STATS_PRIORITY)
+                .congestion_control(CongestionControl::Drop)
+                .await
+                .map_err(|e| zenoh_error(format!("declare publisher {stats_key}"), e))?;
+            stats_publishers.push(publisher);
+        }
+
+        let alive = vehicle
+            .liveliness()
+            .declare_subscriber(keys::all_vehicles_alive_key())
+            .history(true)
+            .await
+            .map_err(|e| zenoh_error("declare the vehicle liveliness subscriber", e))?;
+
+        let stats_publishers = Arc::new(stats_publishers);
+        let mirrored_tokens = Arc::new(AtomicUsize::new(0));
+        let tasks = vec![
+            tokio::spawn(deliver(
+                forward.clone(),
+                vehicle.clone(),
+                Direction::Forward,
+                start,
+                cancel_rx.clone(),
+            )),
+            tokio::spawn(deliver(
+                backward.clone(),
+                ground.clone(),
+                Direction::Backward,
+                start,
+                cancel_rx.clone(),
+            )),
+            tokio::spawn(mirror_liveliness(
+                alive,
+                ground.clone(),
+                mirrored_tokens.clone(),
+                cancel_rx.clone(),
+            )),
+            tokio::spawn(report_stats(
+                forward.clone(),
+                backward.clone(),
+                stats_publishers.clone(),
+                Duration::from_secs_f64(config.stats_interval_s),
+                start,
+                cancel_rx,
+            )),
+        ];
+        tracing::info!(name = %config.name, seed = config.seed, "netsim relay started");
+        Ok(Relay {
+            forward,
+            backward,
+            mirrored_tokens,
+            cancel,
+            tasks,
+            subscribers,
+            stats_publishers,
+            name: config.name.clone(),
+            start,
+        })
+    }
+
+    /// Current statistics of both directions.
+    pub fn stats(&self) -> RelayStats {
+        RelayStats {
+            forward: self.forward.stats(),
+            backward: self.backward.stats(),
+            mirrored_tokens: self.mirrored_tokens.load(AtomicOrdering::Relaxed),
+        }
+    }
+
+    /// The relay's line clock now (time since start), for callers that
+    /// compare with `LinkStats` or schedule outages.
+    pub fn now(&self) -> Time {
+        line_time(self.start)
+    }
+
+    /// Stops taking packets, ends the tasks (packets still in flight are
+    /// dropped, as a pulled cable would), undeclares the mirror tokens,
+    /// publishes and logs one last report, and returns the final figures.
+    pub async fn stop(mut self) -> RelayStats {
+        for subscriber in self.subscribers.drain(..) {
+            if let Err(error) = subscriber.undeclare().await {
+                tracing::warn!(%error, "netsim relay: could not undeclare a subscriber");
+            }
+        }
+        let _ = self.cancel.send(true);
+        for task in self.tasks.drain(..) {
+            if let Err(error) = task.await {
+                tracing::warn!(%error, "netsim relay: a task ended abnormally");
+            }
+        }
+        let stats = self.stats();
+        publish_report(&self.forward, &self.backward, &self.stats_publishers, line_time(self.start)).await;
+        tracing::info!(name = %self.name, "netsim relay stopped");
+        stats
+    }
+}
+
+/// Subscribes `lane` to `key` on `session`: every put is pushed into the
+/// line at the line time read under the line's lock (so `now` never goes
+/// backwards between pushes, whichever zenoh thread runs the callback).
+async fn subscribe(
+    session: &Session,
+    key: &str,
+    lane: Arc<Lane>,
+    start: Instant,
+) -> Result<Subscriber<()>, RelayError> {
+    session
+        .declare_subscriber(key.to_string())
+        .callback(move |sample: Sample| {
+            if sample.kind() != SampleKind::Put {
+                return;
+            }
+            let size_bytes = sample.payload().len();
+            let packet = RelayPacket {
+                key: sample.key_expr().clone(),
+                payload: sample.payload().clone(),
+                encoding: sample.encoding().clone(),
+            };
+            {
+                let mut line = lane.line();
+                let now = line_time(start);
+                line.push(now, size_bytes, packet);
+            }
+            lane.wake.notify_one();
+        })
+        .await
+        .map_err(|e| zenoh_error(format!("subscribe to {key}"), e))
+}
+
+/// One direction's delivery loop: pop what is due, publish it, sleep until
+/// the next due time or the next push.
+async fn deliver(
+    lane: Arc<Lane>,
+    out: Session,
+    direction: Direction,
+    start: Instant,
+    mut cancel: watch::Receiver<bool>,
+) {
+    let priority = data_priority(direction);
+    let mut publishers: HashMap<String, Publisher<'static>> = HashMap::new();
+    let mut due = Vec::new();
+    loop {
+        let next = {
+            let mut line = lane.line();
+            line.pop_ready_into(line_time(start), &mut due);
+            line.next_ready_time()
+        };
+        for packet in due.drain(..) {
+            let result = publish(&out, &mut publishers, priority, packet).await;
+            match result {
+                Ok(()) => lane.republished.fetch_add(1, AtomicOrdering::Relaxed),
+                Err(error) => {
+                    tracing::warn!(?direction, %error, "netsim relay: publish failed");
+                    lane.publish_failures.fetch_add(1, AtomicOrdering::Relaxed)
+                }
+            };
+        }
+        let sleep = async {
+            match next.and_then(|at| deadline(start, at)) {
+                Some(at) => tokio::time::sleep_until(at).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = lane.wake.notified() => {}
+            _ = sleep => {}
+            _ = cancel.changed() => return,
+        }
+    }
+}
+
+/// Publishes one copy on its key, through a publisher declared once per key
+/// (QoS: [`data_priority`]).
+async fn publish(
+    out: &Session,
+    publishers: &mut HashMap<String, Publisher<'static>>,
+    priority: Priority,
+    packet: RelayPacket,
+) -> zenoh::Result<()> {
+    if !publishers.contains_key(packet.key.as_str()) {
+        if publishers.len() >= MAX_DECLARED_PUBLISHERS {
+            return out
+                .put(packet.key, packet.payload)
+                .encoding(packet.encoding)
+                .priority(priority)
+                .express(true)
+                .congestion_control(CongestionControl::Drop)
+                .await;
+        }
+        let publisher = out
+            .declare_publisher(packet.key.clone())
+            .priority(priority)
+            .express(true)
+            .congestion_control(CongestionControl::Drop)
+            .await?;
+        publishers.insert(packet.key.as_str().to_string(), publisher);
+    }
+    match publishers.get(packet.key.as_str()) {
+        Some(publisher) => publisher.put(packet.payload).encoding(packet.encoding).await,
+        None => Ok(()),
+    }
+}
+
+/// Mirrors vehicle liveliness tokens onto the ground side (module docs).
+async fn mirror_liveliness(
+    alive: Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>,
+    ground: Session,
+    mirrored: Arc<AtomicUsize>,
+    mut cancel: watch::Receiver<bool>,
+) {
+    let mut tokens: HashMap<String, LivelinessToken> = HashMap::new();
+    loop {
+        let sample = tokio::select! {
+            sample = alive.recv_async() => match sample {
+                Ok(sample) => sample,
+                Err(_) => break,
+            },
+            _ = cancel.changed() => break,
+        };
+        let key = sample.key_expr().as_str().to_string();
+        match sample.kind() {
+            SampleKind::Put => {
+                if tokens.contains_key(&key) {
+                    continue;
+                }
+                match ground.liveliness().declare_token(key.clone()).await {
+                    Ok(token) => {
+                        tracing::info!(key = %key, "netsim relay: vehicle alive, mirrored");
+                        tokens.insert(key, token);
+                    }
+                    Err(error) => tracing::warn!(key = %key, %error, "netsim relay: could not mirror token"),
+                }
+            }
+            SampleKind::Delete => {
+                if let Some(token) = tokens.remove(&key) {
+                    tracing::info!(key = %key, "netsim relay: vehicle gone, mirror undeclared");
+                    if let Err(error) = token.undeclare().await {
+                        tracing::warn!(key = %key, %error, "netsim relay: could not undeclare mirror");
+                    }
+                }
+            }
+        }
+        mirrored.store(tokens.len(), AtomicOrdering::Relaxed);
+    }
+    for (key, token) in tokens.drain() {
+        if let Err(error) = token.undeclare().await {
+            tracing::warn!(key = %key, %error, "netsim relay: could not undeclare mirror");
+        }
+    }
+    mirrored.store(0, AtomicOrdering::Relaxed);
+    if let Err(error) = alive.undeclare().await {
+        tracing::warn!(%error, "netsim relay: could not undeclare the liveliness subscriber");
+    }
+}
+
+/// Periodic statistics: log and publish (module docs).
+async fn report_stats(
+    forward: Arc<Lane>,
+    backward: Arc<Lane>,
+    publishers: Arc<Vec<Publisher<'static>>>,
+    interval: Duration,
+    start: Instant,
+    mut cancel: watch::Receiver<bool>,
+) {
+    let mut ticker = tokio::time::interval_at(tokio::time::Instant::now() + interval, interval);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => publish_report(&forward, &backward, &publishers, line_time(start)).await,
+            _ = cancel.changed() => return,
+        }
+    }
+}
+
+async fn publish_report(forward: &Lane, backward: &Lane, publishers: &[Publisher<'static>], now: Time) {
+    for (lane, source, direction) in [
+        (forward, StatsSource::NetsimForward, "forward"),
+        (backward, StatsSource::NetsimBackward, "backward"),
+    ] {
+        let stats = lane.stats();
+        let link = stats.link;
+        tracing::info!(
+            direction,
+            packets_in = link.packets_in,
+            packets_out = link.packets_out,
+            lost = link.lost,
+            outage_drops = link.outage_drops,
+            duplicated = link.duplicated,
+            reordered = link.reordered,
+            queue_drops = link.queue_drops,
+            delay_p50_s = link.delay_p50.as_secs_f64(),
+            delay_p90_s = link.delay_p90.as_secs_f64(),
+            delay_p99_s = link.delay_p99.as_secs_f64(),
+            delay_max_s = link.delay_max.as_secs_f64(),
+            republished = stats.republished,
+            publish_failures = stats.publish_failures,
+            "netsim link stats"
+        );
+        let envelope = Envelope { vehicle_id: 0, message: Message::LinkStats(link.to_wire(source)) };
+        let bytes = match encode(&envelope, None, now) {
+            Ok(bytes) => bytes,
+            Err(error) => {
+                tracing::warn!(%error, "netsim relay: could not encode link stats");
+                continue;
+            }
+        };
+        for publisher in publishers {
+            if let Err(error) = publisher.put(bytes.clone()).await {
+                tracing::warn!(%error, "netsim relay: could not publish link stats");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relay_config_defaults_validate_and_round_trip() {
+        let config = RelayConfig::default();
+        config.validate().unwrap();
+        let text = toml::to_string(&config).unwrap();
+        assert_eq!(toml::from_str::<RelayConfig>(&text).unwrap(), config);
+        let partial: RelayConfig = toml::from_str("stats_interval_s = 0.5").unwrap();
+        assert_eq!(partial, RelayConfig { stats_interval_s: 0.5, ..RelayConfig::default() });
+        assert!(toml::from_str::<RelayConfig>("stats_interval = 1.0").is_err());
+    }
+
+    #[test]
+    fn relay_config_errors_name_the_field() {
+        let bad = RelayConfig { stats_interval_s: 0.0, ..RelayConfig::default() };
+        assert_eq!(bad.validate().unwrap_err().to_string(), "stats_interval_s must be finite and > 0, got 0");
+        for name in ["", "a/b", "x*", "$y"] {
+            let bad = RelayConfig { name: name.to_string(), ..RelayConfig::default() };
+            assert!(bad.validate().unwrap_err().to_string().starts_with("name must be"), "{name:?}");
+        }
+    }
+
+    #[test]
+    fn line_clock_maps_to_deadlines_without_overflow() {
+        let start = Instant::now();
+        let at = deadline(start, Time::from_millis(50)).unwrap();
+        assert_eq!(at.into_std() - start, Duration::from_millis(50));
+        // Negative times clamp to the start; Time::MAX may not fit an Instant.
+        assert_eq!(deadline(start, Time::from_nanos(-5)).unwrap().into_std(), start);
+        let _ = deadline(start, Time::MAX);
+        assert!(line_time(start) >= Time::ZERO);
+    }
+}
