@@ -1,8 +1,26 @@
 //! The vehicle side (SPEC sections 1, 3, 4): frames, the simulated plant, the
 //! motor-level loop with its jitter buffer and failsafe, and plant backends.
 
+pub mod backend;
+pub mod clock;
+pub mod config;
+pub mod error;
 pub mod frames;
+pub mod motor_loop;
+pub mod params;
 pub mod plant;
 pub mod state;
 
+pub use backend::{ActuationReport, BackendInfo, PlantBackend, PlantInput};
+pub use clock::SimClock;
+pub use config::{
+    ActuationConfig, ActuationKind, DisturbanceConfig, FailsafeConfig, InitialStateConfig, VehicleConfig,
+};
+pub use error::ConfigError;
+pub use motor_loop::{VehicleCore, VehicleStats};
+pub use params::{ParamOverrides, Preset, VehicleParams};
+pub use plant::disturbance::DisturbanceProfile;
+pub use plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel, TranslationModel};
+pub use plant::sensor::SensorConfig;
+pub use plant::sim::SimulatedPlant;
 pub use state::{RigidBodyState, Wrench};

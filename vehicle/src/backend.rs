@@ -1,0 +1,50 @@
+//! The plant behind the motor loop. The simulated plant is the first
+//! implementation; a Pixhawk/MAVLink backend (the autopilot integrates
+//! itself; the backend sends the wrench and reads the state back) implements
+//! the same trait, so [`crate::VehicleCore`] does not change.
+
+use crate::state::{RigidBodyState, Wrench};
+use teleop_protocol::{Capabilities, NominalParams};
+
+/// What the motor loop asks of the plant for one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PlantInput {
+    /// Produce this collective thrust and body torque (as well as the actuation can).
+    Wrench(Wrench),
+    /// Motors off (disarmed): rotor speed commands go to zero.
+    MotorsOff,
+}
+
+/// How well one step's request was met.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ActuationReport {
+    /// The request exceeded what the actuators can give.
+    pub saturated: bool,
+    /// `|requested thrust - allocated thrust|`, N (before motor lag).
+    pub thrust_shortfall_n: f64,
+    /// `|requested torque - allocated torque|` (Euclidean norm), N m.
+    pub torque_shortfall_nm: f64,
+}
+
+/// Static description of a backend.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BackendInfo {
+    /// The model the vehicle reports to the ground.
+    pub nominal: NominalParams,
+    pub capabilities: Capabilities,
+}
+
+/// A plant driven in fixed steps by the motor loop.
+pub trait PlantBackend: Send {
+    /// Applies `input` for `dt_s` seconds and advances the plant.
+    fn step(&mut self, dt_s: f64, input: &PlantInput) -> ActuationReport;
+    /// One (possibly noisy) measurement of the current state.
+    fn sample(&mut self) -> RigidBodyState;
+    /// The true state, where the backend knows it (simulation only).
+    fn truth(&self) -> Option<RigidBodyState>;
+    fn info(&self) -> BackendInfo;
+    /// Current rotor speeds 1..4, rad/s (zeros where not modelled).
+    fn motor_speeds_rad_s(&self) -> [f64; 4];
+    /// The wrench acting on the plant now (after mixing, saturation and lag).
+    fn applied_wrench(&self) -> Wrench;
+}

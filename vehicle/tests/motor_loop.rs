@@ -1,0 +1,386 @@
+//! The motor loop through its public API: jitter buffer, modes, failsafe,
+//! hand-back, actuation reporting and the backend trait.
+
+use nalgebra::Vector3;
+use teleop_protocol::{Command, CommandMode, Ping, State, Time, VehicleMode};
+use teleop_vehicle::frames::{euler_zyx_from_world_from_body, GRAVITY_M_S2};
+use teleop_vehicle::{
+    ActuationConfig, ActuationKind, ActuationReport, BackendInfo, InitialStateConfig, PlantBackend,
+    PlantInput, RigidBodyState, SensorConfig, VehicleConfig, VehicleCore, Wrench,
+};
+
+const MASS: f64 = 0.468; // thesis-ch5 preset
+
+fn ms(t: i64) -> Time {
+    Time::from_millis(t)
+}
+
+fn cmd(seq: u64, apply_at: Time, thrust_n: f64) -> Command {
+    Command {
+        seq,
+        issue_time_ground: Time::ZERO,
+        apply_at_vehicle: apply_at,
+        thrust_n,
+        torque_body_nm: [0.0; 3],
+        mode: CommandMode::Fly,
+    }
+}
+
+fn airborne(z: f64) -> VehicleConfig {
+    VehicleConfig {
+        initial: InitialStateConfig { position_m: [0.0, 0.0, z], ..Default::default() },
+        ..Default::default()
+    }
+}
+
+fn hover() -> f64 {
+    MASS * GRAVITY_M_S2
+}
+
+/// Ticks every millisecond from `from` to `to` (inclusive), collecting states.
+fn run(core: &mut VehicleCore, from_ms: i64, to_ms: i64) -> Vec<State> {
+    (from_ms..=to_ms).flat_map(|t| core.tick(ms(t))).collect()
+}
+
+#[test]
+fn idle_hovers_and_samples_at_the_state_rate() {
+    let mut core = VehicleCore::new_simulated(7, &airborne(2.0), 1).unwrap();
+    assert_eq!(core.info().id, 7);
+    assert_eq!(core.info().state_rate_hz, 200.0);
+    let states = run(&mut core, 0, 1000);
+    // 0, 5, ..., 1000 ms: 201 samples at 200 Hz, stamped on the step grid.
+    assert_eq!(states.len(), 201);
+    for (k, s) in states.iter().enumerate() {
+        assert_eq!(s.seq, k as u64 + 1);
+        assert_eq!(s.sample_time_vehicle, ms(5 * k as i64));
+        assert_eq!((s.mode, s.acting_cmd_seq), (VehicleMode::Idle, 0));
+    }
+    // Idle applies m g exactly: the plant does not move (rounding only).
+    let truth = core.truth().unwrap();
+    assert!((truth.position_m - Vector3::new(0.0, 0.0, 2.0)).norm() < 1e-9);
+    assert_eq!(core.applied_wrench().thrust_n, hover());
+    // A single tick over a long span returns every sample in it.
+    assert_eq!(core.tick(ms(1100)).len(), 20);
+}
+
+#[test]
+fn early_commands_wait_for_their_apply_time() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(100), 6.0));
+    let states = run(&mut core, 1, 99);
+    assert!(states.iter().all(|s| s.mode == VehicleMode::Idle && s.acting_cmd_seq == 0));
+    assert_eq!(core.applied_wrench().thrust_n, hover());
+    assert_eq!(core.pending_commands(), 1);
+    let states = run(&mut core, 100, 100);
+    assert_eq!((states[0].mode, states[0].acting_cmd_seq), (VehicleMode::Remote, 1));
+    // The step starting at 100 ms carries the command.
+    core.tick(ms(101));
+    assert_eq!(core.applied_wrench().thrust_n, 6.0);
+    let s = core.stats();
+    assert_eq!((s.cmd_received, s.cmd_applied, s.cmd_late), (1, 1, 0));
+}
+
+#[test]
+fn late_commands_act_at_the_next_step_and_are_counted() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    run(&mut core, 0, 50);
+    core.on_command(ms(50), &cmd(1, ms(20), 5.0));
+    core.tick(ms(51));
+    assert_eq!(core.applied_wrench().thrust_n, 5.0);
+    assert_eq!(core.mode(), VehicleMode::Remote);
+    assert_eq!(core.stats().cmd_late, 1);
+}
+
+#[test]
+fn duplicates_reordered_and_missing_commands_are_told_apart() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(10), 5.0));
+    core.on_command(ms(1), &cmd(1, ms(10), 5.0)); // duplicate of the newest
+    core.on_command(ms(2), &cmd(3, ms(30), 5.5)); // 2 is missing so far
+    core.on_command(ms(3), &cmd(2, ms(20), 9.0)); // reordered: dropped
+    core.on_command(ms(4), &cmd(1, ms(10), 5.0)); // duplicate of an older one
+    core.on_command(ms(5), &cmd(7, ms(40), 6.0)); // 4..6 missing
+    let s = core.stats();
+    assert_eq!((s.cmd_received, s.cmd_duplicate, s.cmd_out_of_order, s.cmd_missing), (6, 2, 1, 4));
+    // The reordered command never acts: thrust goes 5 -> 5.5 -> 6.
+    let mut thrusts = Vec::new();
+    for t in 1..=45 {
+        core.tick(ms(t));
+        thrusts.push(core.applied_wrench().thrust_n);
+    }
+    assert!(!thrusts.contains(&9.0));
+    assert_eq!((thrusts[10], thrusts[30], thrusts[40]), (5.0, 5.5, 6.0));
+    // A missing command leaves the previous one acting (zero-order hold).
+    assert_eq!(thrusts[25], 5.0);
+    assert_eq!(core.stats().cmd_applied, 3);
+    // Non-finite and far-future commands are refused.
+    core.on_command(ms(45), &cmd(8, ms(50), f64::NAN));
+    core.on_command(ms(45), &cmd(9, ms(45) + Time::from_secs_f64(10.0), 1.0));
+    assert_eq!(core.stats().cmd_invalid, 2);
+}
+
+#[test]
+fn several_commands_due_in_one_step_use_the_newest() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(10), 5.0));
+    core.on_command(ms(0), &cmd(2, ms(10), 5.5));
+    core.tick(ms(12));
+    assert_eq!(core.applied_wrench().thrust_n, 5.5);
+    assert_eq!(core.stats().cmd_superseded, 1);
+    // A newer command due before an older one: the older never acts.
+    core.on_command(ms(12), &cmd(3, ms(30), 7.0));
+    core.on_command(ms(12), &cmd(4, ms(20), 6.0));
+    core.tick(ms(40));
+    assert_eq!(core.applied_wrench().thrust_n, 6.0);
+    let s = core.stats();
+    assert_eq!((s.cmd_superseded, s.cmd_applied), (2, 2));
+}
+
+/// Flies hover commands at 100 Hz with a 50 ms lead from `from` to `to` ms.
+fn stream(core: &mut VehicleCore, seq: &mut u64, from_ms: i64, to_ms: i64, states: &mut Vec<State>) {
+    for t in from_ms..=to_ms {
+        if t % 10 == 0 {
+            *seq += 1;
+            core.on_command(ms(t), &cmd(*seq, ms(t + 50), hover()));
+        }
+        states.extend(core.tick(ms(t)));
+    }
+}
+
+#[test]
+fn lost_link_enters_failsafe_descends_lands_and_disarms() {
+    let mut config = airborne(3.0);
+    config.ground_plane = true;
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    let (mut seq, mut states) = (0, Vec::new());
+    stream(&mut core, &mut seq, 0, 1000, &mut states);
+    assert_eq!(core.mode(), VehicleMode::Remote);
+    // The last command arrived at 1000 ms: failsafe after 0.5 s without one.
+    let mut entered = None;
+    for t in 1001..=1600 {
+        core.tick(ms(t));
+        if entered.is_none() && core.mode() == VehicleMode::Failsafe {
+            entered = Some(t);
+        }
+    }
+    // Entry on the first 1 ms step strictly after 1000 + 500 ms.
+    assert_eq!(entered, Some(1501));
+    assert_eq!(core.stats().failsafe_events, 1);
+    // Descent at 0.5 m/s, level: 2.5 s (five time constants of the 2/s
+    // vertical loop) after entry the speed is within e^-5 = 0.7 % (bound 2 %).
+    let mut vz_at_4000 = 0.0;
+    let mut touchdown = None;
+    for t in 1601..=10_000 {
+        let s = core.tick(ms(t));
+        if t == 4000 {
+            let truth = core.truth().unwrap();
+            vz_at_4000 = truth.velocity_m_s.z;
+            let euler = euler_zyx_from_world_from_body(&truth.world_from_body);
+            assert!(euler.x.abs() < 1e-6 && euler.y.abs() < 1e-6);
+        }
+        if touchdown.is_none() && core.mode() == VehicleMode::Disarmed {
+            touchdown = Some(t);
+        }
+        states.extend(s);
+    }
+    assert!((vz_at_4000 + 0.5).abs() < 0.01, "{vz_at_4000}");
+    // From 3 m with a first-order speed loop: z(s) = 3 - 0.5 (s - (1 - e^-2s)/2)
+    // reaches 0 at s = 6.5 s after entry, i.e. near 8.0 s; the 5 ms sensing
+    // period and rounding allow +-50 ms.
+    let touchdown = touchdown.expect("touched down");
+    assert!((7950..8050).contains(&touchdown), "{touchdown}");
+    assert_eq!(core.stats().touchdowns, 1);
+    // Resting on the ground, motors off; every packet reported the mode.
+    let truth = core.truth().unwrap();
+    assert_eq!((truth.position_m.z, truth.velocity_m_s.z), (0.0, 0.0));
+    assert_eq!(core.applied_wrench().thrust_n, 0.0);
+    assert!(states.iter().any(|s| s.mode == VehicleMode::Failsafe && s.acting_cmd_seq == 0));
+    assert_eq!(states.last().unwrap().mode, VehicleMode::Disarmed);
+}
+
+#[test]
+fn control_returns_only_after_the_handback_holdoff() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(5.0), 1).unwrap();
+    let (mut seq, mut states) = (0, Vec::new());
+    stream(&mut core, &mut seq, 0, 500, &mut states);
+    run(&mut core, 501, 1200);
+    assert_eq!(core.mode(), VehicleMode::Failsafe);
+    // Fresh commands from 1300 ms on; a stray one 150 ms before (more than
+    // the 100 ms allowed gap) does not start the streak.
+    seq += 1;
+    core.on_command(ms(1150), &cmd(seq, ms(1200), hover()));
+    run(&mut core, 1201, 1299);
+    assert_eq!(core.mode(), VehicleMode::Failsafe);
+    let mut back = None;
+    for t in 1300..=2500 {
+        if t % 10 == 0 {
+            seq += 1;
+            core.on_command(ms(t), &cmd(seq, ms(t + 50), hover()));
+        }
+        core.tick(ms(t));
+        if back.is_none() && core.mode() == VehicleMode::Remote {
+            back = Some(t);
+        }
+    }
+    // Streak from 1300 ms; hold-off 0.5 s: back at 1800 ms exactly (a due
+    // command that arrived within the streak exists from 1350 ms on).
+    assert_eq!(back, Some(1800));
+    assert_eq!(core.stats().failsafe_events, 1);
+    assert_eq!(core.applied_wrench().thrust_n, hover());
+}
+
+#[test]
+fn a_gap_longer_than_the_allowed_restarts_the_holdoff() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(5.0), 1).unwrap();
+    let (mut seq, mut states) = (0, Vec::new());
+    stream(&mut core, &mut seq, 0, 200, &mut states);
+    run(&mut core, 201, 800);
+    assert_eq!(core.mode(), VehicleMode::Failsafe);
+    // Commands from 800 to 1100, a 200 ms gap, then again from 1300 ms.
+    stream(&mut core, &mut seq, 801, 1100, &mut states);
+    run(&mut core, 1101, 1299);
+    assert_eq!(core.mode(), VehicleMode::Failsafe);
+    let mut back = None;
+    for t in 1300..=2000 {
+        if t % 10 == 0 {
+            seq += 1;
+            core.on_command(ms(t), &cmd(seq, ms(t + 50), hover()));
+        }
+        core.tick(ms(t));
+        if back.is_none() && core.mode() == VehicleMode::Remote {
+            back = Some(t);
+        }
+    }
+    assert_eq!(back, Some(1800));
+}
+
+#[test]
+fn disarm_command_stops_the_motors_at_once_and_fly_rearms() {
+    let config = VehicleConfig {
+        actuation: ActuationConfig { kind: ActuationKind::Motors, ..Default::default() },
+        ..airborne(10.0)
+    };
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(0), hover()));
+    run(&mut core, 1, 100);
+    assert!(core.motor_speeds_rad_s().iter().all(|w| *w > 500.0));
+    let mut disarm = cmd(2, ms(500), 0.0);
+    disarm.mode = CommandMode::Disarm;
+    core.on_command(ms(100), &disarm);
+    assert_eq!(core.mode(), VehicleMode::Disarmed);
+    run(&mut core, 101, 400);
+    // 300 ms is 15 motor time constants: the rotors have stopped.
+    assert!(core.motor_speeds_rad_s().iter().all(|w| *w < 1e-3), "{:?}", core.motor_speeds_rad_s());
+    // No failsafe while disarmed on command, even without commands.
+    run(&mut core, 401, 1500);
+    assert_eq!((core.mode(), core.stats().failsafe_events), (VehicleMode::Disarmed, 0));
+    core.on_command(ms(1500), &cmd(3, ms(1510), hover()));
+    run(&mut core, 1501, 1511);
+    assert_eq!(core.mode(), VehicleMode::Remote);
+}
+
+#[test]
+fn motor_saturation_is_timed_and_its_shortfall_recorded() {
+    let config = VehicleConfig {
+        actuation: ActuationConfig { kind: ActuationKind::Motors, ..Default::default() },
+        ..airborne(10.0)
+    };
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(0), 20.0));
+    core.on_command(ms(0), &cmd(2, ms(200), hover()));
+    run(&mut core, 1, 400);
+    let s = core.stats();
+    let max_thrust = 4.0 * 2.98e-6 * 880.0_f64.powi(2);
+    // 200 steps of 1 ms saturated (rounding of the accumulated sum only).
+    assert!((s.saturation_time_s - 0.2).abs() < 1e-9, "{}", s.saturation_time_s);
+    assert!((s.saturation_max_thrust_shortfall_n - (20.0 - max_thrust)).abs() < 1e-9);
+    assert_eq!(s.saturation_max_torque_shortfall_nm, 0.0);
+    // 200 ms (ten motor time constants) after the hover command the thrust
+    // error is below e^-10 of the 4.6 N step, times 2 for the squared speeds.
+    assert!((core.applied_wrench().thrust_n - hover()).abs() < 5e-4);
+    let w = core.motor_speeds_rad_s();
+    assert!(w.iter().all(|x| (x - w[0]).abs() < 1e-9));
+}
+
+#[test]
+fn same_seed_same_run_and_pings_are_answered() {
+    let mut config = airborne(3.0);
+    config.sensor =
+        SensorConfig { position_noise_m: [0.01; 3], omega_noise_rad_s: [0.001; 3], ..Default::default() };
+    config.disturbance.force = teleop_vehicle::DisturbanceProfile::GaussMarkov {
+        mean: [0.0; 3],
+        sigma: [0.1; 3],
+        time_constant_s: 0.5,
+    };
+    let go = |seed| {
+        let mut core = VehicleCore::new_simulated(1, &config, seed).unwrap();
+        run(&mut core, 0, 300)
+    };
+    assert_eq!(go(5), go(5));
+    assert_ne!(go(5), go(6));
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    let pong = core.on_ping(ms(42), &Ping { seq: 9, sent_ground: ms(40) });
+    assert_eq!(
+        (pong.seq, pong.sent_ground, pong.received_vehicle, pong.sent_vehicle),
+        (9, ms(40), ms(42), ms(42))
+    );
+}
+
+/// A backend that integrates nothing and reports a fixed state, as a
+/// MAVLink autopilot would report its own estimate: the motor loop runs
+/// unchanged on it.
+struct RecordingBackend {
+    inputs: Vec<PlantInput>,
+    state: RigidBodyState,
+}
+
+impl PlantBackend for RecordingBackend {
+    fn step(&mut self, _dt_s: f64, input: &PlantInput) -> ActuationReport {
+        self.inputs.push(*input);
+        ActuationReport::default()
+    }
+    fn sample(&mut self) -> RigidBodyState {
+        self.state
+    }
+    fn truth(&self) -> Option<RigidBodyState> {
+        None
+    }
+    fn info(&self) -> BackendInfo {
+        BackendInfo {
+            nominal: VehicleConfig::default().nominal(),
+            capabilities: teleop_protocol::Capabilities(teleop_protocol::Capabilities::MAVLINK),
+        }
+    }
+    fn motor_speeds_rad_s(&self) -> [f64; 4] {
+        [0.0; 4]
+    }
+    fn applied_wrench(&self) -> Wrench {
+        match self.inputs.last() {
+            Some(PlantInput::Wrench(w)) => *w,
+            _ => Wrench::default(),
+        }
+    }
+}
+
+#[test]
+fn the_motor_loop_runs_on_a_non_simulated_backend() {
+    let backend = RecordingBackend {
+        inputs: Vec::new(),
+        state: RigidBodyState { position_m: Vector3::new(0.0, 0.0, 4.0), ..Default::default() },
+    };
+    let mut core = VehicleCore::new(3, &VehicleConfig::default(), Box::new(backend)).unwrap();
+    assert!(core.info().capabilities.has(teleop_protocol::Capabilities::MAVLINK));
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(5), 3.0));
+    let states = run(&mut core, 1, 20);
+    assert_eq!(core.truth(), None);
+    assert_eq!(core.applied_wrench().thrust_n, 3.0);
+    assert!(states.iter().all(|s| s.position_m == [0.0, 0.0, 4.0]));
+    let bad = VehicleConfig { step_hz: 0.0, ..Default::default() };
+    assert!(VehicleCore::new_simulated(1, &bad, 1).is_err());
+}
