@@ -98,17 +98,21 @@ impl AdaptiveConfig {
         for i in 0..3 {
             let (lo, hi, r0) = (self.cg_min_m[i], self.cg_max_m[i], self.initial_cg_m[i]);
             if !(lo.is_finite() && hi.is_finite() && r0.is_finite()) {
-                return Err(ConfigError(format!(
-                    "cg_min_m[{i}], cg_max_m[{i}] and initial_cg_m[{i}] must be finite"
-                )));
+                return Err(ConfigError::invalid(
+                    format!("initial_cg_m[{i}]"),
+                    format!("and cg_min_m[{i}], cg_max_m[{i}] must be finite, got {r0}, {lo}, {hi}"),
+                ));
             }
             if !(lo + s < r0 && r0 < hi - s) {
-                return Err(ConfigError(format!(
-                    "initial_cg_m[{i}] must lie within (cg_min_m[{i}] + cg_projection_margin_m, \
+                return Err(ConfigError::invalid(
+                    format!("initial_cg_m[{i}]"),
+                    format!(
+                        "must lie within (cg_min_m[{i}] + cg_projection_margin_m, \
                      cg_max_m[{i}] - cg_projection_margin_m) = ({}, {}), got {r0}",
-                    lo + s,
-                    hi - s
-                )));
+                        lo + s,
+                        hi - s
+                    ),
+                ));
             }
         }
         Ok(())

@@ -58,7 +58,7 @@ impl FiniteTimeConfig {
         check_positive("attitude_gain_nm", &self.attitude_gain_nm)?;
         check_positive("composite_attitude_gain", &self.composite_attitude_gain)?;
         if !(self.alpha.is_finite() && self.alpha > 0.0 && self.alpha < 1.0) {
-            return Err(ConfigError(format!("alpha must be within (0, 1), got {}", self.alpha)));
+            return Err(ConfigError::invalid("alpha", format!("must be within (0, 1), got {}", self.alpha)));
         }
         check_positive("epsilon", &[self.epsilon])?;
         check_positive("command_filter_rate_per_s", &self.command_filter_rate_per_s)?;

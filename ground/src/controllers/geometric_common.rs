@@ -7,10 +7,7 @@ use nalgebra::{Matrix3, Vector3};
 use teleop_protocol::Time;
 use teleop_vehicle::frames::vee;
 
-/// A configuration value outside its domain; the message names the field.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct ConfigError(pub String);
+pub use crate::error::ConfigError;
 
 /// Norms below this are treated as zero when normalising (guards against
 /// division by zero for any finite input).
@@ -21,7 +18,7 @@ pub(crate) fn check_positive(field: &str, values: &[f64]) -> Result<(), ConfigEr
     for (i, v) in values.iter().enumerate() {
         if !(v.is_finite() && *v > 0.0) {
             let name = if values.len() == 1 { field.to_string() } else { format!("{field}[{i}]") };
-            return Err(ConfigError(format!("{name} must be finite and > 0, got {v}")));
+            return Err(ConfigError::invalid(name, format!("must be finite and > 0, got {v}")));
         }
     }
     Ok(())
@@ -32,7 +29,7 @@ pub(crate) fn check_non_negative(field: &str, values: &[f64]) -> Result<(), Conf
     for (i, v) in values.iter().enumerate() {
         if !(v.is_finite() && *v >= 0.0) {
             let name = if values.len() == 1 { field.to_string() } else { format!("{field}[{i}]") };
-            return Err(ConfigError(format!("{name} must be finite and >= 0, got {v}")));
+            return Err(ConfigError::invalid(name, format!("must be finite and >= 0, got {v}")));
         }
     }
     Ok(())
