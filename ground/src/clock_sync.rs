@@ -18,7 +18,7 @@ use teleop_protocol::{Pong, Time};
 pub struct ClockSyncConfig {
     /// Length of one minimum-RTT window [s]. Default 10.
     pub window_s: f64,
-    /// Windows in the drift fit. Default 6.
+    /// Windows in the drift fit. Default 12 (two minutes at the defaults).
     pub fit_windows: u32,
     /// Accepted pongs before [`ClockSync::is_synced`]. Default 3.
     pub min_samples: u32,
@@ -30,7 +30,7 @@ pub struct ClockSyncConfig {
 
 impl Default for ClockSyncConfig {
     fn default() -> Self {
-        ClockSyncConfig { window_s: 10.0, fit_windows: 6, min_samples: 3, max_rtt_s: 2.0, max_drift: 1e-3 }
+        ClockSyncConfig { window_s: 10.0, fit_windows: 12, min_samples: 3, max_rtt_s: 2.0, max_drift: 1e-3 }
     }
 }
 
@@ -126,9 +126,18 @@ impl ClockSync {
     }
 
     fn refit(&mut self) {
-        let pts: Vec<Sample> = self.points.iter().copied().chain(self.window_best).collect();
+        // Completed windows only: a window still filling holds few samples
+        // and its best may be a slow exchange. Before the first window
+        // completes, its best sample so far is the estimate.
+        let pts: Vec<Sample> = if self.points.is_empty() {
+            self.window_best.into_iter().collect()
+        } else {
+            self.points.iter().copied().collect()
+        };
         let Some(last) = pts.last() else { return };
-        if pts.len() < 2 {
+        // A slope from two or three noisy points extrapolates worse than no
+        // slope at all (0.5 ms noise over 10 s is 50 ppm): fit from three.
+        if pts.len() < 3 {
             self.t_ref = last.t_ground;
             self.offset_ref_ns = last.offset_ns;
             self.drift = 0.0;

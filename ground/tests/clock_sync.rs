@@ -1,0 +1,106 @@
+//! Clock sync against a simulated vehicle clock with offset and drift.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Exp};
+use teleop_ground::clock_sync::{ClockSync, ClockSyncConfig};
+use teleop_protocol::{Pong, Time};
+
+const OFFSET_S: f64 = 3.2;
+const DRIFT: f64 = 50e-6;
+
+fn vehicle_clock(t_ground_s: f64) -> f64 {
+    OFFSET_S + t_ground_s * (1.0 + DRIFT)
+}
+
+/// Pings every second for `duration_s`; each direction has a base delay and
+/// exponential jitter. Returns the estimator and the worst |offset error|
+/// (vehicle_from_ground against the true vehicle clock) after `settle_s`.
+fn run(forward: (f64, f64), backward: (f64, f64), duration_s: f64, settle_s: f64) -> (ClockSync, f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let jf = Exp::new(1.0 / forward.1).expect("positive mean");
+    let jb = Exp::new(1.0 / backward.1).expect("positive mean");
+    let mut sync = ClockSync::new(&ClockSyncConfig::default());
+    let mut worst: f64 = 0.0;
+    let mut seq = 0;
+    let mut t = 0.5;
+    while t < duration_s {
+        seq += 1;
+        let t1 = t;
+        let arrive = t1 + forward.0 + jf.sample(&mut rng);
+        let t2 = vehicle_clock(arrive);
+        let t3 = t2 + 0.0002; // vehicle turnaround
+        let back_at = arrive + 0.0002 + backward.0 + jb.sample(&mut rng);
+        let pong = Pong {
+            seq,
+            sent_ground: Time::from_secs_f64(t1),
+            received_vehicle: Time::from_secs_f64(t2),
+            sent_vehicle: Time::from_secs_f64(t3),
+        };
+        assert!(sync.on_pong(Time::from_secs_f64(back_at), &pong));
+        if back_at > settle_s {
+            for probe in [back_at, back_at + 0.5] {
+                let est = sync.vehicle_from_ground(Time::from_secs_f64(probe)).as_secs_f64();
+                worst = worst.max((est - vehicle_clock(probe)).abs());
+            }
+        }
+        t += 1.0;
+    }
+    (sync, worst)
+}
+
+#[test]
+fn symmetric_jittery_links_give_sub_millisecond_offsets() {
+    // 30 ms each way plus exponential jitter with asymmetric means (2 ms
+    // forward, 4 ms backward).
+    let (_, early) = run((0.030, 0.002), (0.030, 0.004), 300.0, 30.0);
+    let (sync, settled) = run((0.030, 0.002), (0.030, 0.004), 300.0, 130.0);
+    println!(
+        "symmetric base: worst offset error 30-300 s {:.3} ms, 130-300 s {:.3} ms, drift {:.2} ppm",
+        early * 1e3,
+        settled * 1e3,
+        sync.drift() * 1e6
+    );
+    // Bounds: the min-RTT sample of a 10-ping window keeps ~1 ms of jitter,
+    // half of it in the offset; once the 12-window (120 s) drift fit is full
+    // the estimate stays within 1 ms; while it fills, the slope from 3-11
+    // noisy points adds extrapolation error: 2 ms.
+    assert!(settled < 1e-3, "settled {settled}");
+    assert!(early < 2e-3, "early {early}");
+    // Drift from the full fit: within 10 ppm of the true 50 ppm.
+    assert!((sync.drift() - DRIFT).abs() < 10e-6, "drift {}", sync.drift());
+    assert!(sync.is_synced());
+}
+
+#[test]
+fn asymmetric_base_delay_error_is_bounded_by_half_the_asymmetry() {
+    // 20 ms forward, 45 ms backward: NTP cannot see the 25 ms asymmetry, so
+    // the offset is biased by half of it, 12.5 ms; the settled estimate is
+    // within 1 ms of that bias (as in the symmetric case).
+    let (_, worst) = run((0.020, 0.002), (0.045, 0.004), 300.0, 130.0);
+    println!("asymmetric base: worst offset error 130-300 s {:.3} ms", worst * 1e3);
+    assert!((worst - 0.0125).abs() < 1e-3, "worst {worst}");
+}
+
+#[test]
+fn conversions_invert_and_bad_pongs_are_refused() {
+    let (mut sync, _) = run((0.030, 0.005), (0.030, 0.005), 60.0, 0.0);
+    for t in [1.0, 100.0, 1e4] {
+        let g = Time::from_secs_f64(t);
+        let back = sync.ground_from_vehicle(sync.vehicle_from_ground(g));
+        // One fixed-point pass: exact to drift^2 * offset, well below 10 ns.
+        assert!((back - g).abs() <= Time::from_nanos(10), "{t}: {back:?}");
+    }
+    let accepted = sync.accepted();
+    let stale = Pong { seq: 1, sent_ground: Time::ZERO, received_vehicle: Time::ZERO, sent_vehicle: Time::ZERO };
+    assert!(!sync.on_pong(Time::from_secs_f64(70.0), &stale), "old seq");
+    let backwards = Pong {
+        seq: 10_000,
+        sent_ground: Time::from_secs_f64(80.0),
+        received_vehicle: Time::from_secs_f64(90.0),
+        sent_vehicle: Time::from_secs_f64(89.0),
+    };
+    assert!(!sync.on_pong(Time::from_secs_f64(80.1), &backwards), "vehicle sent before it received");
+    assert_eq!(sync.accepted(), accepted);
+    assert_eq!(sync.rejected(), 2);
+}
