@@ -19,7 +19,7 @@ const MAX_PENDING: usize = 4096;
 const SEQ_MEMORY: usize = 1024;
 
 /// Counters of the command stream, the failsafe and the actuation.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct VehicleStats {
     /// Every command handed to [`VehicleCore::on_command`].
     pub cmd_received: u64,
@@ -243,6 +243,8 @@ impl VehicleCore {
     pub fn tick(&mut self, now_vehicle: Time) -> Vec<State> {
         let mut samples = Vec::new();
         let mut t = match self.plant_time {
+            // Time never runs backwards for the plant: an early tick is a no-op.
+            Some(t) if now_vehicle < t => return samples,
             Some(t) => t,
             None => {
                 self.plant_time = Some(now_vehicle);

@@ -45,6 +45,14 @@ impl RigidBodyModel {
     }
 }
 
+impl RigidBodyModel {
+    /// The ground's model of a vehicle from what it reports: CG at O, diagonal
+    /// inertia, full translation model (exactly (2.19)-(2.20)).
+    pub fn from_nominal(nominal: &teleop_protocol::NominalParams) -> RigidBodyModel {
+        RigidBodyModel::centred(nominal.mass_kg, nominal.inertia_diag_kg_m2)
+    }
+}
+
 /// External disturbance: force in the world frame, torque in the body frame
 /// (`d_x`, `d_Omega` of SPEC section 4), held constant over one step.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

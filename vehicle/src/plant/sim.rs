@@ -89,7 +89,9 @@ impl SimulatedPlant {
             torque: Disturbance::new(config.disturbance.torque.clone(), rng(seed, STREAM_TORQUE)),
             sensor: Sensor::new(config.sensor.clone(), rng(seed, STREAM_SENSOR)),
             ground_plane: config.ground_plane,
-            applied: Wrench::default(),
+            applied: motors
+                .map(|m| Mixer::from_params(&p).wrench_from_speeds(&m.speeds_rad_s))
+                .unwrap_or_default(),
             info: BackendInfo { nominal: config.nominal(), capabilities: Capabilities(caps) },
         })
     }
@@ -239,5 +241,58 @@ mod tests {
         }
         // Ten time constants of decay: below 1e-4 of the start.
         assert!(plant.motor_speeds_rad_s().iter().all(|w| *w < 880.0 * 1e-4));
+    }
+
+    #[test]
+    fn config_options_reach_the_plant() {
+        let mut config = VehicleConfig {
+            preset: crate::params::Preset::F4501kg,
+            translation: crate::plant::dynamics::TranslationModel::SimplifiedCh4,
+            ..Default::default()
+        };
+        config.params.r_g_body_m = Some([0.02, 0.02, 0.01]);
+        let plant = SimulatedPlant::new(&config, 1).unwrap();
+        assert_eq!(plant.model().translation, crate::plant::dynamics::TranslationModel::SimplifiedCh4);
+        assert_eq!(plant.model().r_g_body_m, Vector3::new(0.02, 0.02, 0.01));
+        assert_eq!(plant.model().mass_kg, 1.0);
+        // Ideal actuation starts with nothing applied; motors start at hover.
+        assert_eq!(plant.applied_wrench(), Wrench::default());
+        config.actuation.kind = ActuationKind::Motors;
+        let plant = SimulatedPlant::new(&config, 1).unwrap();
+        assert!((plant.applied_wrench().thrust_n - GRAVITY_M_S2).abs() < 1e-9);
+    }
+
+    #[test]
+    fn rotor_gyroscopic_torque_precesses_a_rolling_body() {
+        let mut config = VehicleConfig {
+            actuation: crate::config::ActuationConfig {
+                kind: ActuationKind::Motors,
+                rotor_inertia_kg_m2: 1e-4,
+                motor_time_constant_s: 0.0,
+            },
+            ..Default::default()
+        };
+        config.initial.omega_body_rad_s = [1.0, 0.0, 0.0];
+        // A yaw request makes rotors 1, 3 (spinning about +z) faster than 2, 4.
+        let request =
+            Wrench { thrust_n: 0.468 * GRAVITY_M_S2, torque_body_nm: Vector3::new(0.0, 0.0, -0.01) };
+        let run = |config: &VehicleConfig| {
+            let mut plant = SimulatedPlant::new(config, 1).unwrap();
+            for _ in 0..10 {
+                plant.step(1e-3, &PlantInput::Wrench(request));
+            }
+            plant.truth().unwrap().omega_body_rad_s
+        };
+        let with = run(&config);
+        config.actuation.rotor_inertia_kg_m2 = 0.0;
+        let without = run(&config);
+        let w = Mixer::from_params(&config.params()).allocate(&request).speeds_rad_s;
+        let spin = w[0] - w[1] + w[2] - w[3];
+        // -Omega x h with Omega = x, h = I_r spin z: pitch acceleration
+        // I_r spin / I_y for 10 ms. Omega changes by under 1 % over the run,
+        // so the first-order estimate holds to a few percent (bound 5 %).
+        let expected = 1e-4 * spin / 4.1e-3 * 0.01;
+        assert!(spin > 0.0);
+        assert!(((with.y - without.y) / expected - 1.0).abs() < 0.05, "{with} {without} {expected}");
     }
 }
