@@ -42,11 +42,11 @@ use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering as AtomicOrdering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use teleop_protocol::keys::{self, Direction};
 use teleop_protocol::{encode, Envelope, Message, StatsSource, Time};
-use tokio::sync::{watch, Notify};
+use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::key_expr::KeyExpr;
@@ -54,7 +54,7 @@ use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::{Sample, SampleKind};
-use zenoh::Session;
+use zenoh::{Session, Wait};
 
 /// Most distinct keys a direction keeps a declared publisher for; packets on
 /// further keys are still relayed, with a one-off `Session::put` of the
@@ -126,6 +126,9 @@ pub enum RelayError {
     /// A zenoh declaration failed (`what` says which).
     #[error("zenoh: could not {what}: {message}")]
     Zenoh { what: String, message: String },
+    /// The operating system refused a delivery thread.
+    #[error("could not start a delivery thread: {0}")]
+    Thread(String),
 }
 
 fn zenoh_error(what: impl Into<String>, error: zenoh::Error) -> RelayError {
@@ -162,29 +165,41 @@ struct RelayPacket {
     encoding: Encoding,
 }
 
+/// The delay line and the stop flag, under one lock.
+struct LaneState {
+    line: DelayLine<RelayPacket>,
+    stopped: bool,
+}
+
 /// State one direction shares between its subscriber callback (zenoh's
-/// threads) and its delivery task.
+/// threads) and its delivery thread.
 struct Lane {
-    line: Mutex<DelayLine<RelayPacket>>,
-    /// Signalled on every push, so the task re-reads `next_ready_time`.
-    wake: Notify,
+    state: Mutex<LaneState>,
+    /// Signalled on every push and on stop, so the delivery thread re-reads
+    /// `next_ready_time`.
+    wake: Condvar,
     republished: AtomicU64,
     publish_failures: AtomicU64,
 }
 
 impl Lane {
-    /// The line, even if a panicking thread poisoned the lock (the line's
-    /// state is still consistent: every mutation is a single call).
-    fn line(&self) -> MutexGuard<'_, DelayLine<RelayPacket>> {
-        self.line.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    /// The state, even if a panicking thread poisoned the lock (it is still
+    /// consistent: every mutation is a single call).
+    fn lock(&self) -> MutexGuard<'_, LaneState> {
+        self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
     fn stats(&self) -> DirectionStats {
         DirectionStats {
-            link: self.line().stats(),
+            link: self.lock().line.stats(),
             republished: self.republished.load(AtomicOrdering::Relaxed),
             publish_failures: self.publish_failures.load(AtomicOrdering::Relaxed),
         }
+    }
+
+    fn stop(&self) {
+        self.lock().stopped = true;
+        self.wake.notify_all();
     }
 }
 
@@ -214,21 +229,21 @@ fn line_time(start: Instant) -> Time {
     Time::from_nanos(i64::try_from(start.elapsed().as_nanos()).unwrap_or(i64::MAX))
 }
 
-/// Line clock -> tokio deadline (`None` if beyond what `Instant` holds).
-fn deadline(start: Instant, at: Time) -> Option<tokio::time::Instant> {
-    let after = Duration::from_nanos(u64::try_from(at.as_nanos()).unwrap_or(0));
-    start.checked_add(after).map(tokio::time::Instant::from_std)
+/// How long from line time `now` until `at` (zero if `at` has passed).
+fn wait_until(now: Time, at: Time) -> Duration {
+    Duration::from_nanos(u64::try_from(at.saturating_sub(now).as_nanos()).unwrap_or(0))
 }
 
 /// A running relay. Stop it with [`Relay::stop`]; dropping it without
-/// stopping also ends its tasks (they see the cancellation channel close)
-/// and undeclares its subscribers, but gives no final statistics.
+/// stopping also ends its threads and tasks (without waiting for them) and
+/// undeclares its subscribers, but gives no final statistics.
 pub struct Relay {
     forward: Arc<Lane>,
     backward: Arc<Lane>,
     mirrored_tokens: Arc<AtomicUsize>,
     cancel: watch::Sender<bool>,
     tasks: Vec<JoinHandle<()>>,
+    threads: Vec<std::thread::JoinHandle<()>>,
     subscribers: Vec<Subscriber<()>>,
     stats_publishers: Arc<Vec<Publisher<'static>>>,
     name: String,
@@ -253,8 +268,8 @@ impl Relay {
         let lines = netsim.build_lines::<RelayPacket, RelayPacket>(config.seed)?;
         let lane = |line| {
             Arc::new(Lane {
-                line: Mutex::new(line),
-                wake: Notify::new(),
+                state: Mutex::new(LaneState { line, stopped: false }),
+                wake: Condvar::new(),
                 republished: AtomicU64::new(0),
                 publish_failures: AtomicU64::new(0),
             })
@@ -294,21 +309,18 @@ impl Relay {
 
         let stats_publishers = Arc::new(stats_publishers);
         let mirrored_tokens = Arc::new(AtomicUsize::new(0));
+        let mut threads = Vec::new();
+        for (lane, out, direction) in
+            [(&forward, &vehicle, Direction::Forward), (&backward, &ground, Direction::Backward)]
+        {
+            let (lane, out) = (lane.clone(), out.clone());
+            let thread = std::thread::Builder::new()
+                .name(format!("netsim-{direction:?}").to_lowercase())
+                .spawn(move || deliver(lane, out, direction, start))
+                .map_err(|e| RelayError::Thread(e.to_string()))?;
+            threads.push(thread);
+        }
         let tasks = vec![
-            tokio::spawn(deliver(
-                forward.clone(),
-                vehicle.clone(),
-                Direction::Forward,
-                start,
-                cancel_rx.clone(),
-            )),
-            tokio::spawn(deliver(
-                backward.clone(),
-                ground.clone(),
-                Direction::Backward,
-                start,
-                cancel_rx.clone(),
-            )),
             tokio::spawn(mirror_liveliness(
                 alive,
                 ground.clone(),
@@ -331,6 +343,7 @@ impl Relay {
             mirrored_tokens,
             cancel,
             tasks,
+            threads,
             subscribers,
             stats_publishers,
             name: config.name.clone(),
@@ -363,6 +376,13 @@ impl Relay {
             }
         }
         let _ = self.cancel.send(true);
+        self.forward.stop();
+        self.backward.stop();
+        let threads: Vec<_> = self.threads.drain(..).collect();
+        let joined = tokio::task::spawn_blocking(move || threads.into_iter().all(|t| t.join().is_ok())).await;
+        if !matches!(joined, Ok(true)) {
+            tracing::warn!("netsim relay: a delivery thread ended abnormally");
+        }
         for task in self.tasks.drain(..) {
             if let Err(error) = task.await {
                 tracing::warn!(%error, "netsim relay: a task ended abnormally");
@@ -372,6 +392,15 @@ impl Relay {
         publish_report(&self.forward, &self.backward, &self.stats_publishers, line_time(self.start)).await;
         tracing::info!(name = %self.name, "netsim relay stopped");
         stats
+    }
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        // After `stop` this is a no-op; otherwise the delivery threads end
+        // (tasks end when `cancel` drops with the struct).
+        self.forward.stop();
+        self.backward.stop();
     }
 }
 
@@ -397,9 +426,9 @@ async fn subscribe(
                 encoding: sample.encoding().clone(),
             };
             {
-                let mut line = lane.line();
+                let mut state = lane.lock();
                 let now = line_time(start);
-                line.push(now, size_bytes, packet);
+                state.line.push(now, size_bytes, packet);
             }
             lane.wake.notify_one();
         })
@@ -407,51 +436,48 @@ async fn subscribe(
         .map_err(|e| zenoh_error(format!("subscribe to {key}"), e))
 }
 
-/// One direction's delivery loop: pop what is due, publish it, sleep until
-/// the next due time or the next push.
-async fn deliver(
-    lane: Arc<Lane>,
-    out: Session,
-    direction: Direction,
-    start: Instant,
-    mut cancel: watch::Receiver<bool>,
-) {
+/// One direction's delivery loop, on its own thread: pop what is due,
+/// publish it, sleep on the condvar until the next due time or the next
+/// push. A thread rather than a tokio task because tokio's timer rounds
+/// every sleep up to its 1 ms tick, while a condvar timeout on Linux wakes
+/// within tens of microseconds (measured in `benches/relay.rs`).
+fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant) {
     let priority = data_priority(direction);
     let mut publishers: HashMap<String, Publisher<'static>> = HashMap::new();
     let mut due = Vec::new();
-    loop {
-        let next = {
-            let mut line = lane.line();
-            line.pop_ready_into(line_time(start), &mut due);
-            line.next_ready_time()
-        };
-        for packet in due.drain(..) {
-            let result = publish(&out, &mut publishers, priority, packet).await;
-            match result {
-                Ok(()) => lane.republished.fetch_add(1, AtomicOrdering::Relaxed),
-                Err(error) => {
-                    tracing::warn!(?direction, %error, "netsim relay: publish failed");
-                    lane.publish_failures.fetch_add(1, AtomicOrdering::Relaxed)
-                }
-            };
-        }
-        let sleep = async {
-            match next.and_then(|at| deadline(start, at)) {
-                Some(at) => tokio::time::sleep_until(at).await,
-                None => std::future::pending().await,
+    let mut state = lane.lock();
+    while !state.stopped {
+        let now = line_time(start);
+        state.line.pop_ready_into(now, &mut due);
+        if !due.is_empty() {
+            drop(state);
+            for packet in due.drain(..) {
+                match publish(&out, &mut publishers, priority, packet) {
+                    Ok(()) => lane.republished.fetch_add(1, AtomicOrdering::Relaxed),
+                    Err(error) => {
+                        tracing::warn!(?direction, %error, "netsim relay: publish failed");
+                        lane.publish_failures.fetch_add(1, AtomicOrdering::Relaxed)
+                    }
+                };
             }
-        };
-        tokio::select! {
-            _ = lane.wake.notified() => {}
-            _ = sleep => {}
-            _ = cancel.changed() => return,
+            state = lane.lock();
+            continue;
         }
+        state = match state.line.next_ready_time() {
+            Some(at) => {
+                lane.wake
+                    .wait_timeout(state, wait_until(now, at))
+                    .unwrap_or_else(|poisoned| poisoned.into_inner())
+                    .0
+            }
+            None => lane.wake.wait(state).unwrap_or_else(|poisoned| poisoned.into_inner()),
+        };
     }
 }
 
 /// Publishes one copy on its key, through a publisher declared once per key
 /// (QoS: [`data_priority`]).
-async fn publish(
+fn publish(
     out: &Session,
     publishers: &mut HashMap<String, Publisher<'static>>,
     priority: Priority,
@@ -465,18 +491,18 @@ async fn publish(
                 .priority(priority)
                 .express(true)
                 .congestion_control(CongestionControl::Drop)
-                .await;
+                .wait();
         }
         let publisher = out
             .declare_publisher(packet.key.clone())
             .priority(priority)
             .express(true)
             .congestion_control(CongestionControl::Drop)
-            .await?;
+            .wait()?;
         publishers.insert(packet.key.as_str().to_string(), publisher);
     }
     match publishers.get(packet.key.as_str()) {
-        Some(publisher) => publisher.put(packet.payload).encoding(packet.encoding).await,
+        Some(publisher) => publisher.put(packet.payload).encoding(packet.encoding).wait(),
         None => Ok(()),
     }
 }
@@ -618,13 +644,11 @@ mod tests {
     }
 
     #[test]
-    fn line_clock_maps_to_deadlines_without_overflow() {
+    fn waits_are_never_negative() {
+        assert_eq!(wait_until(Time::from_millis(10), Time::from_millis(60)), Duration::from_millis(50));
+        assert_eq!(wait_until(Time::from_millis(60), Time::from_millis(10)), Duration::ZERO);
+        assert_eq!(wait_until(Time::from_nanos(i64::MIN), Time::MAX), Duration::from_nanos(i64::MAX as u64));
         let start = Instant::now();
-        let at = deadline(start, Time::from_millis(50)).unwrap();
-        assert_eq!(at.into_std() - start, Duration::from_millis(50));
-        // Negative times clamp to the start; Time::MAX may not fit an Instant.
-        assert_eq!(deadline(start, Time::from_nanos(-5)).unwrap().into_std(), start);
-        let _ = deadline(start, Time::MAX);
         assert!(line_time(start) >= Time::ZERO);
     }
 }
