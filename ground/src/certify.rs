@@ -153,7 +153,11 @@ impl fmt::Display for Certificate {
             "Chapter-5 predictor certificate: tau_f = {:.4} s, tau_b = {:.4} s, tau = {:.4} s",
             self.forward_delay_s, self.backward_delay_s, self.total_delay_s
         )?;
-        writeln!(f, "{:<8} {:>9} {:>9} {:>12} {:>8}", "channel", "k [1/s]", "k tau", "tau_max [s]", "stable")?;
+        writeln!(
+            f,
+            "{:<8} {:>9} {:>9} {:>12} {:>8}",
+            "channel", "k [1/s]", "k tau", "tau_max [s]", "stable"
+        )?;
         for c in &self.channels {
             writeln!(
                 f,

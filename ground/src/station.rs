@@ -21,7 +21,9 @@ use crate::reference::{HoverReference, ReferenceConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
-use teleop_protocol::{Command, CommandMode, NominalParams, Ping, Pong, Setpoint, State, Time, VehicleId, VehicleInfo};
+use teleop_protocol::{
+    Command, CommandMode, NominalParams, Ping, Pong, Setpoint, State, Time, VehicleId, VehicleInfo,
+};
 use teleop_vehicle::frames::GRAVITY_M_S2;
 use teleop_vehicle::{RigidBodyState, Wrench};
 
@@ -223,7 +225,12 @@ impl StationCore {
     /// different nominal parameters restart it. Infos with a non-positive or
     /// non-finite mass, inertia or arm, and invalid references, are refused
     /// and counted ([`StationCore::rejected_infos`]).
-    pub fn attach_with_reference(&mut self, now_ground: Time, info: &VehicleInfo, reference: ReferenceConfig) {
+    pub fn attach_with_reference(
+        &mut self,
+        now_ground: Time,
+        info: &VehicleInfo,
+        reference: ReferenceConfig,
+    ) {
         if !nominal_is_usable(&info.nominal) || reference.validate().is_err() {
             self.rejected_infos += 1;
             return;
@@ -339,8 +346,10 @@ impl StationCore {
             return;
         }
         slot.last_setpoint_seq = Some(setpoint.seq);
-        slot.reference =
-            ReferenceConfig::Hover(HoverReference { position_m: setpoint.position_m, yaw_rad: setpoint.yaw_rad });
+        slot.reference = ReferenceConfig::Hover(HoverReference {
+            position_m: setpoint.position_m,
+            yaw_rad: setpoint.yaw_rad,
+        });
         slot.stats.setpoints_applied += 1;
     }
 

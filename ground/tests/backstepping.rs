@@ -43,7 +43,8 @@ fn responds_in_the_right_direction() {
     assert!(terms.u1_n > nominal.mass_kg * GRAVITY_M_S2);
     assert!(terms.theta_d_rad > 0.0 && terms.phi_d_rad.abs() < 1e-12, "{terms:?}");
     // Target in +y: roll negative (phi > 0 tilts b3 towards -y).
-    let terms = c.terms(Time::from_millis(2), &state, &ReferenceSample::hover(Vector3::new(0.0, 1.0, 0.0), 0.0));
+    let terms =
+        c.terms(Time::from_millis(2), &state, &ReferenceSample::hover(Vector3::new(0.0, 1.0, 0.0), 0.0));
     assert!(terms.phi_d_rad < 0.0, "{terms:?}");
 }
 
@@ -57,7 +58,13 @@ fn finite_output_for_random_and_extreme_inputs() {
     let mut states = Vec::new();
     for _ in 0..2000 {
         let scale = big[rng.random_range(0..big.len())];
-        let mut v = || Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        let mut v = || {
+            Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            )
+        };
         let axis = v();
         let s = RigidBodyState {
             position_m: v() * scale,
@@ -107,12 +114,20 @@ fn desired_tilt_respects_the_limit() {
     let nominal = thesis_ch5();
     let config = BacksteppingConfig::default();
     let mut c = BacksteppingController::new(&config, &nominal);
-    for (i, target) in [Vector3::new(1e4, 0.0, 0.0), Vector3::new(-3e3, 7e3, -1e3), Vector3::new(0.0, -1e5, 0.0)]
-        .iter()
-        .enumerate()
+    for (i, target) in
+        [Vector3::new(1e4, 0.0, 0.0), Vector3::new(-3e3, 7e3, -1e3), Vector3::new(0.0, -1e5, 0.0)]
+            .iter()
+            .enumerate()
     {
-        let t = c.terms(Time::from_millis(i as i64), &RigidBodyState::default(), &ReferenceSample::hover(*target, 0.0));
-        assert!(t.phi_d_rad.abs() <= config.tilt_limit_rad && t.theta_d_rad.abs() <= config.tilt_limit_rad, "{t:?}");
+        let t = c.terms(
+            Time::from_millis(i as i64),
+            &RigidBodyState::default(),
+            &ReferenceSample::hover(*target, 0.0),
+        );
+        assert!(
+            t.phi_d_rad.abs() <= config.tilt_limit_rad && t.theta_d_rad.abs() <= config.tilt_limit_rad,
+            "{t:?}"
+        );
         assert!(t.phi_d_rad.abs().max(t.theta_d_rad.abs()) > 0.5, "a large error must tilt hard: {t:?}");
     }
 }

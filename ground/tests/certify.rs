@@ -6,6 +6,10 @@ use ch5_support::thesis_ch5;
 use teleop_ground::certify::{auto_gains, certify, Prop52Bounds};
 use teleop_ground::predictors::Ch5Gains;
 
+/// The figure SPEC 5.1 quotes for k = 4, to its four decimals.
+#[allow(clippy::approx_constant)]
+const TAU_MAX_K4_S: f64 = 0.3927;
+
 fn cert(gains: &Ch5Gains, tau_f: f64, tau_b: f64) -> teleop_ground::Certificate {
     let nominal = thesis_ch5();
     certify(gains, tau_f, tau_b, &nominal, &Prop52Bounds::default_for(&nominal))
@@ -15,7 +19,7 @@ fn cert(gains: &Ch5Gains, tau_f: f64, tau_b: f64) -> teleop_ground::Certificate 
 fn k4_allows_0_3927_s() {
     let c = cert(&Ch5Gains { k: [4.0; 12] }, 0.1, 0.1);
     // pi / 8 = 0.392699...; 1e-4 is the stated precision.
-    assert!((c.tau_max_s - 0.3927).abs() < 1e-4, "{}", c.tau_max_s);
+    assert!((c.tau_max_s - TAU_MAX_K4_S).abs() < 1e-4, "{}", c.tau_max_s);
     assert!((c.channels[0].tau_max_s - std::f64::consts::PI / 8.0).abs() < 1e-15);
 }
 
@@ -25,7 +29,7 @@ fn table_5_1_passes_at_0_1_plus_0_1_and_fails_at_1_plus_1() {
     let short = cert(&gains, 0.1, 0.1);
     println!("{short}");
     assert!(short.ok());
-    assert!((short.tau_max_s - 0.3927).abs() < 1e-4);
+    assert!((short.tau_max_s - TAU_MAX_K4_S).abs() < 1e-4);
     let long = cert(&gains, 1.0, 1.0);
     assert!(!long.ok());
     // Only the k = 4 channels (k tau = 8) and the k = 2 ones (k tau = 4) fail.
@@ -46,7 +50,13 @@ fn proposition_5_2_fails_for_the_thesis_gains() {
     assert!(!c.prop52_ok(), "margin {}", c.prop52_margin);
     // Even with zero delay, zero rates and U_bar -> 0 it cannot hold.
     let nominal = thesis_ch5();
-    let best = certify(&gains, 0.0, 0.0, &nominal, &Prop52Bounds { rate_bound_rad_s: 0.0, thrust_bound_n: 0.0, q: 1.0 });
+    let best = certify(
+        &gains,
+        0.0,
+        0.0,
+        &nominal,
+        &Prop52Bounds { rate_bound_rad_s: 0.0, thrust_bound_n: 0.0, q: 1.0 },
+    );
     assert!((best.gamma - 2.0).abs() < 1e-12);
     assert!(best.prop52_margin <= 0.0, "{}", best.prop52_margin);
     // ...yet the exact bound certifies those gains.

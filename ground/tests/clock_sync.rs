@@ -92,7 +92,8 @@ fn conversions_invert_and_bad_pongs_are_refused() {
         assert!((back - g).abs() <= Time::from_nanos(10), "{t}: {back:?}");
     }
     let accepted = sync.accepted();
-    let stale = Pong { seq: 1, sent_ground: Time::ZERO, received_vehicle: Time::ZERO, sent_vehicle: Time::ZERO };
+    let stale =
+        Pong { seq: 1, sent_ground: Time::ZERO, received_vehicle: Time::ZERO, sent_vehicle: Time::ZERO };
     assert!(!sync.on_pong(Time::from_secs_f64(70.0), &stale), "old seq");
     let backwards = Pong {
         seq: 10_000,

@@ -83,8 +83,15 @@ fn ch5_prediction_converges_to_the_true_future_state() {
 #[test]
 fn no_predictor_diverges_where_ch5_keeps_the_loop_stable() {
     for (tau_f, tau_b) in [(0.1, 0.1), (0.15, 0.15)] {
-        let none = run_loop(&ch5_regulation(PredictorConfig::None, tau_f, tau_b), ch5_start(), tau_f, tau_b, 20.0);
-        let ch5 = run_loop(&ch5_regulation(PredictorConfig::default(), tau_f, tau_b), ch5_start(), tau_f, tau_b, 20.0);
+        let none =
+            run_loop(&ch5_regulation(PredictorConfig::None, tau_f, tau_b), ch5_start(), tau_f, tau_b, 20.0);
+        let ch5 = run_loop(
+            &ch5_regulation(PredictorConfig::default(), tau_f, tau_b),
+            ch5_start(),
+            tau_f,
+            tau_b,
+            20.0,
+        );
         let (e_none, e_ch5) = (worst_error(&none, 15.0), worst_error(&ch5, 15.0));
         println!("{tau_f}+{tau_b} s: worst error over 15-20 s: none {e_none:.3e}, ch5 {e_ch5:.3e}");
         // Diverged: more than 10 m off (in practice it overflows); stable:

@@ -5,7 +5,8 @@ mod ch5_support;
 use ch5_support::{model, thesis_ch5};
 use nalgebra::Vector3;
 use teleop_ground::predictors::{
-    Ch5Predictor, Ch5PredictorConfig, Ch5State, NoPredictor, Predictor, ReplayPredictor, ReplayPredictorConfig,
+    Ch5Predictor, Ch5PredictorConfig, Ch5State, NoPredictor, Predictor, ReplayPredictor,
+    ReplayPredictorConfig,
 };
 use teleop_protocol::Time;
 use teleop_vehicle::frames::{rotation_about, wrap_angle_rad, GRAVITY_M_S2};
@@ -154,7 +155,10 @@ fn replay_is_exact_when_the_model_is_exact() {
             checked += 1;
         }
     }
-    println!("replay: {checked} predictions, worst error {worst:.3e}, last step count {}", p.last_step_count());
+    println!(
+        "replay: {checked} predictions, worst error {worst:.3e}, last step count {}",
+        p.last_step_count()
+    );
     assert!(checked > 1000);
     // Same steps, same model: equal up to rounding; 1e-10 leaves room for
     // the summation order over thousands of steps.

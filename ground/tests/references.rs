@@ -32,7 +32,10 @@ fn check_derivatives(r: &ReferenceConfig, times: &[f64]) {
             ("jerk", d(m.acceleration_m_s2, p.acceleration_m_s2), s.jerk_m_s3),
         ];
         for (name, fd, analytic) in checks {
-            assert!((fd - analytic).amax() < tol(analytic.amax()), "{name} at {t}: fd {fd:?} vs {analytic:?}");
+            assert!(
+                (fd - analytic).amax() < tol(analytic.amax()),
+                "{name} at {t}: fd {fd:?} vs {analytic:?}"
+            );
         }
         let yaw_rate_fd = wrap_angle_rad(p.yaw_rad - m.yaw_rad) / (2.0 * h);
         assert!((yaw_rate_fd - s.yaw_rate_rad_s).abs() < tol(s.yaw_rate_rad_s), "yaw rate at {t}");

@@ -65,7 +65,10 @@ impl BacksteppingConfig {
         if self.thrust_max_ratio <= self.thrust_min_ratio {
             return Err(ConfigError::invalid(
                 "thrust_max_ratio",
-                format!("must exceed thrust_min_ratio ({}), got {}", self.thrust_min_ratio, self.thrust_max_ratio),
+                format!(
+                    "must exceed thrust_min_ratio ({}), got {}",
+                    self.thrust_min_ratio, self.thrust_max_ratio
+                ),
             ));
         }
         positive("torque_limit_nm", self.torque_limit_nm)?;
@@ -155,7 +158,12 @@ impl BacksteppingController {
     }
 
     /// One step: the terms of (5.51)-(5.110) at time `t`.
-    pub fn terms(&mut self, t: Time, state: &RigidBodyState, reference: &ReferenceSample) -> BacksteppingTerms {
+    pub fn terms(
+        &mut self,
+        t: Time,
+        state: &RigidBodyState,
+        reference: &ReferenceSample,
+    ) -> BacksteppingTerms {
         let cfg = &self.config;
         let c = &cfg.c;
         let (m, g, l) = (self.mass_kg, GRAVITY_M_S2, self.arm_m);

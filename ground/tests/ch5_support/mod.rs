@@ -27,7 +27,12 @@ pub fn thesis_ch5() -> NominalParams {
 }
 
 pub fn info(id: u32) -> VehicleInfo {
-    VehicleInfo { id, nominal: thesis_ch5(), capabilities: Capabilities(Capabilities::SIMULATED), state_rate_hz: 200.0 }
+    VehicleInfo {
+        id,
+        nominal: thesis_ch5(),
+        capabilities: Capabilities(Capabilities::SIMULATED),
+        state_rate_hz: 200.0,
+    }
 }
 
 pub fn model() -> RigidBodyModel {
@@ -38,7 +43,10 @@ pub fn model() -> RigidBodyModel {
 /// The ch5-regulation start: at the origin, at rest, all angles pi/4.
 pub fn ch5_start() -> RigidBodyState {
     let q = std::f64::consts::FRAC_PI_4;
-    RigidBodyState { world_from_body: world_from_body_from_euler_zyx(&Vector3::new(q, q, q)), ..Default::default() }
+    RigidBodyState {
+        world_from_body: world_from_body_from_euler_zyx(&Vector3::new(q, q, q)),
+        ..Default::default()
+    }
 }
 
 pub fn wire_state(seq: u64, t: Time, s: &RigidBodyState) -> State {

@@ -1,0 +1,207 @@
+//! Station core: configuration, start-up policy, clocks, packet hygiene.
+
+mod ch5_support;
+
+use ch5_support::{info, wire_state};
+use nalgebra::Vector3;
+use teleop_ground::controller_config::ControllerConfig;
+use teleop_ground::controllers::backstepping::BacksteppingConfig;
+use teleop_ground::predictors::{Ch5GainsKeyword, Ch5GainsSetting, PredictorConfig};
+use teleop_ground::reference::ReferenceConfig;
+use teleop_ground::station::{GroundConfig, Outgoing, StationCore};
+use teleop_ground::ConfigError;
+use teleop_protocol::{CommandMode, Pong, Setpoint, Time};
+use teleop_vehicle::RigidBodyState;
+
+fn ms(v: i64) -> Time {
+    Time::from_millis(v)
+}
+
+#[test]
+fn toml_section_parses_round_trips_and_refuses_unknown_fields() {
+    let text = r#"
+        control_rate_hz = 250.0
+        forward_delay_nominal_s = 0.5
+        backward_delay_nominal_s = 0.5
+        [predictor]
+        kind = "ch5"
+        gains = "auto"
+        [controller]
+        kind = "backstepping"
+        c = [5.0, 2.0, 5.0, 2.0, 5.0, 2.0, 5.0, 2.0, 5.0, 2.0, 5.0, 3.0]
+        [reference]
+        kind = "helix"
+        radius_m = 3.0
+    "#;
+    let config: GroundConfig = toml::from_str(text).expect("valid section");
+    assert_eq!(config.control_rate_hz, 250.0);
+    assert!(
+        matches!(&config.predictor, PredictorConfig::Ch5(c) if c.gains == Ch5GainsSetting::Keyword(Ch5GainsKeyword::Auto))
+    );
+    assert!(
+        matches!(&config.controller, ControllerConfig::Backstepping(b) if b.c[11] == 3.0 && b.tilt_limit_rad == 1.0)
+    );
+    assert!(
+        matches!(&config.reference, ReferenceConfig::Helix(h) if h.radius_m == 3.0 && h.climb_rate_m_s == 0.5)
+    );
+    config.validate().expect("valid");
+    let again: GroundConfig = toml::from_str(&toml::to_string(&config).expect("serialises")).expect("parses");
+    assert_eq!(again, config);
+    // A gain table and the other kinds.
+    let table: GroundConfig =
+        toml::from_str("[predictor]\nkind = \"ch5\"\ngains = { k = [1.0,1,1,1,1,1,1,1,1,1,1,1] }\n")
+            .expect("table");
+    assert!(
+        matches!(&table.predictor, PredictorConfig::Ch5(c) if matches!(&c.gains, Ch5GainsSetting::Table(g) if g.k[5] == 1.0))
+    );
+    let none: GroundConfig = toml::from_str("[predictor]\nkind = \"none\"\n").expect("none");
+    assert_eq!(none.predictor, PredictorConfig::None);
+    let replay: GroundConfig =
+        toml::from_str("[predictor]\nkind = \"replay\"\nmax_steps = 50\n").expect("replay");
+    assert!(matches!(&replay.predictor, PredictorConfig::Replay(r) if r.max_steps == 50));
+    for bad in [
+        "bogus = 1\n",
+        "[predictor]\nkind = \"ch5\"\nbogus = 1\n",
+        "[controller]\nkind = \"backstepping\"\ntilt = 1\n",
+        "[reference]\nkind = \"hover\"\nposition = [0.0, 0.0, 1.0]\n",
+        "[predictor]\nkind = \"kalman\"\n",
+    ] {
+        assert!(toml::from_str::<GroundConfig>(bad).is_err(), "accepted: {bad}");
+    }
+}
+
+#[test]
+fn validation_errors_name_the_field_path() {
+    let mut c = BacksteppingConfig::default();
+    c.c[3] = -1.0;
+    let config = GroundConfig { controller: ControllerConfig::Backstepping(c), ..GroundConfig::default() };
+    let err = config.validate().expect_err("negative gain").to_string();
+    assert!(err.starts_with("controller.c[3] must be"), "{err}");
+    let config = GroundConfig { control_rate_hz: 0.0, ..GroundConfig::default() };
+    assert!(config.validate().expect_err("zero rate").to_string().starts_with("control_rate_hz"));
+}
+
+#[test]
+fn uncertified_gains_are_refused_and_auto_gains_accepted() {
+    let long = GroundConfig {
+        forward_delay_nominal_s: 1.0,
+        backward_delay_nominal_s: 1.0,
+        ..GroundConfig::default()
+    };
+    let err = StationCore::new(&long, Time::ZERO).err().expect("table 5.1 at 1+1 s breaks k tau < pi/2");
+    assert!(matches!(err, ConfigError::Uncertified(_)), "{err}");
+    assert!(err.to_string().contains("predictor.gains.k[0]"), "{err}");
+    let mut auto = long.clone();
+    auto.predictor = PredictorConfig::Ch5(teleop_ground::predictors::Ch5PredictorConfig {
+        gains: Ch5GainsSetting::Keyword(Ch5GainsKeyword::Auto),
+        ..Default::default()
+    });
+    let mut station = StationCore::new(&auto, Time::ZERO).expect("auto gains certify");
+    station.attach(Time::ZERO, &info(3));
+    let cert = station.certificate(3).expect("ch5 has a certificate");
+    assert!(cert.ok() && !cert.prop52_ok());
+}
+
+#[test]
+fn start_up_waits_for_a_measurement_and_a_clock_estimate() {
+    let offset = Time::from_secs_f64(3.2);
+    let mut station = StationCore::new(&GroundConfig::default(), Time::ZERO).expect("default config");
+    station.attach(Time::ZERO, &info(1));
+    // t = 0: a ping, no command (nothing measured yet).
+    let out = station.tick(ms(0));
+    let ping = match out.as_slice() {
+        [(1, Outgoing::Ping(p))] => *p,
+        other => panic!("expected one ping, got {other:?}"),
+    };
+    assert_eq!(station.next_tick_time(), ms(2), "500 Hz");
+    // A measurement, but no clock estimate yet: still no command.
+    station.on_state(ms(3), 1, &wire_state(1, ms(3) - ms(100) + offset, &RigidBodyState::default()));
+    assert!(station.tick(ms(4)).is_empty());
+    // The pong: the vehicle received the ping at 50 ms ground and answered at once.
+    let pong = Pong {
+        seq: ping.seq,
+        sent_ground: ping.sent_ground,
+        received_vehicle: ms(50) + offset,
+        sent_vehicle: ms(50) + offset,
+    };
+    station.on_pong(ms(100), 1, &pong);
+    let out = station.tick(ms(100));
+    let cmd = match out.as_slice() {
+        [(1, Outgoing::Command(c))] => *c,
+        other => panic!("expected one command, got {other:?}"),
+    };
+    assert_eq!(cmd.seq, 1);
+    assert_eq!(cmd.issue_time_ground, ms(100));
+    assert_eq!(cmd.mode, CommandMode::Fly);
+    // apply_at = vehicle_from_ground(now) + tau_f; the symmetric exchange
+    // gives the offset exactly (integer nanoseconds: allow 1 ns).
+    assert!(
+        (cmd.apply_at_vehicle - (ms(200) + offset)).abs() <= Time::from_nanos(1),
+        "{:?}",
+        cmd.apply_at_vehicle
+    );
+    let record = station.last_record(1).expect("a command was sent");
+    assert_eq!(record.apply_at_ground, ms(200));
+    assert!((record.measurement_sample_time_ground - ms(-97)).abs() <= Time::from_nanos(1));
+    let stats = station.vehicle_stats(1).expect("attached");
+    assert_eq!((stats.commands_sent, stats.pings_sent, stats.pongs_received), (1, 1, 1));
+    assert_eq!(stats.ticks_without_command, 2);
+}
+
+#[test]
+fn out_of_order_states_are_dropped_and_counted() {
+    let config = GroundConfig { wait_for_clock_estimate: false, ..GroundConfig::default() };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    station.attach(Time::ZERO, &info(1));
+    let at = |x: f64| RigidBodyState { position_m: Vector3::new(x, 0.0, 1.0), ..Default::default() };
+    station.on_state(ms(10), 1, &wire_state(5, ms(5), &at(5.0)));
+    station.on_state(ms(11), 1, &wire_state(3, ms(3), &at(3.0)));
+    station.on_state(ms(12), 1, &wire_state(5, ms(5), &at(5.0)));
+    station.tick(ms(12));
+    let stats = station.vehicle_stats(1).expect("attached");
+    assert_eq!(stats.states_received, 3);
+    assert_eq!(stats.states_out_of_order_dropped, 2);
+    assert_eq!(station.last_record(1).expect("commanded").measurement.seq, 5);
+}
+
+#[test]
+fn setpoint_overrides_the_reference_and_vehicles_run_independently() {
+    let config = GroundConfig { wait_for_clock_estimate: false, ..GroundConfig::default() };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    station.attach(Time::ZERO, &info(2));
+    station.attach_with_reference(Time::ZERO, &info(1), ReferenceConfig::Helix(Default::default()));
+    for id in [1, 2] {
+        station.on_state(ms(1), id, &wire_state(1, ms(0), &RigidBodyState::default()));
+    }
+    let ids: Vec<u32> = station
+        .tick(ms(2))
+        .iter()
+        .filter_map(|(id, o)| matches!(o, Outgoing::Command(_)).then_some(*id))
+        .collect();
+    assert_eq!(ids, vec![1, 2], "one command each, in id order");
+    // Helix at apply time 0.102 s: x = 2 cos(pi 0.102 / 10).
+    let x = station.last_record(1).expect("commanded").reference.position_m.x;
+    assert!((x - 2.0 * (std::f64::consts::PI * 0.102 / 10.0).cos()).abs() < 1e-12);
+    station.set_setpoint(1, &Setpoint { seq: 1, position_m: [4.0, 5.0, 6.0], yaw_rad: 0.3 });
+    station.set_setpoint(1, &Setpoint { seq: 1, position_m: [9.0, 9.0, 9.0], yaw_rad: 0.0 }); // not newer
+    station.tick(ms(4));
+    let r = station.last_record(1).expect("commanded").reference;
+    assert_eq!(r.position_m, Vector3::new(4.0, 5.0, 6.0));
+    assert_eq!(r.yaw_rad, 0.3);
+    assert_eq!(r.velocity_m_s, Vector3::zeros());
+    // Vehicle 2 still follows the default hover at [0, 0, 1].
+    assert_eq!(station.last_record(2).expect("commanded").reference.position_m, Vector3::new(0.0, 0.0, 1.0));
+    station.detach(2);
+    assert_eq!(station.vehicle_ids(), vec![1]);
+}
+
+#[test]
+fn unusable_vehicle_info_is_refused() {
+    let mut station = StationCore::new(&GroundConfig::default(), Time::ZERO).expect("valid");
+    let mut bad = info(7);
+    bad.nominal.mass_kg = 0.0;
+    station.attach(Time::ZERO, &bad);
+    assert!(station.vehicle_ids().is_empty());
+    assert_eq!(station.rejected_infos(), 1);
+    assert_eq!(station.next_tick_time(), Time::MAX);
+}
