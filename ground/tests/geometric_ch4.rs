@@ -77,16 +77,24 @@ fn compare(scale: f64, r_g: [f64; 3], label: &str) -> (Outcome, Outcome) {
 
 #[test]
 fn cg_compensation_lowers_horizontal_rms_scenario_i() {
-    let (with, _) = compare(1.0, [0.02, 0.02, 0.01], "ch4-cg-I");
+    let (with, without) = compare(1.0, [0.02, 0.02, 0.01], "ch4-cg-I");
     // Section 4.4: the mass estimate (0.9 kg at start) tends to ~0.99 kg;
-    // we accept 0.95..1.05. The thesis's absolute RMS figures are not
-    // asserted: ours are reported beside them (x is ~1.7x the thesis's).
+    // we accept 0.95..1.05.
     assert!((with.mass_kg - 1.0).abs() < 0.05, "m_hat = {}", with.mass_kg);
+    // Thesis y RMS: 0.1157 with, 0.2652 without; ours 0.121 / 0.263: within
+    // 15 %. (Our x, 0.445 / 0.478 against 0.2627 / 0.3287, is dominated by
+    // the 2 m initial error of the helix start and is not asserted; the
+    // thesis does not state its horizon.)
+    assert!((with.stats.rms_m[1] / 0.1157 - 1.0).abs() < 0.15, "{:?}", with.stats.rms_m);
+    assert!((without.stats.rms_m[1] / 0.2652 - 1.0).abs() < 0.15, "{:?}", without.stats.rms_m);
 }
 
 #[test]
 fn cg_compensation_lowers_horizontal_rms_scenario_ii() {
-    compare(2.0, [0.04, 0.04, 0.02], "ch4-cg-II");
+    let (_, without) = compare(2.0, [0.04, 0.04, 0.02], "ch4-cg-II");
+    // Without compensation the bounds play no part: thesis y RMS 0.5049,
+    // ours 0.494, within 10 %.
+    assert!((without.stats.rms_m[1] / 0.5049 - 1.0).abs() < 0.1, "{:?}", without.stats.rms_m);
 }
 
 #[test]

@@ -43,6 +43,9 @@ fn finite_time_reaches_the_band_sooner() {
         // Both must actually settle inside the horizon for the claim to mean anything.
         assert!(ft.settle_s[i] < 50.0 && ex.settle_s[i] < 60.0, "{:?} {:?}", ft.settle_s, ex.settle_s);
         assert!(ft.settle_s[i] < ex.settle_s[i], "axis {i}: {:?} vs {:?}", ft.settle_s, ex.settle_s);
+        // Table 7.2: the finite-time law within 0.02 m after ~5 s (ours
+        // [3.4, 3.3, 1.7] s, the exponential [10.3, 8.9, 5.1] s vs 25 s).
+        assert!(ft.settle_s[i] < 6.0, "axis {i}: {:?}", ft.settle_s);
     }
 }
 
