@@ -37,7 +37,10 @@ pub struct VehicleStats {
     /// reordered behind a newer one and then dropped).
     pub cmd_missing: u64,
     /// Accepted but never acted: superseded by a newer command due at the same
-    /// step, or dropped from a full jitter buffer.
+    /// step or during failsafe, cleared by a disarm, or dropped from a full
+    /// jitter buffer. Every received command ends up in exactly one of
+    /// applied, superseded, duplicate, out-of-order, invalid, or is still
+    /// pending (or is the one due command held during failsafe).
     pub cmd_superseded: u64,
     /// Entries into failsafe.
     pub failsafe_events: u64,
@@ -312,8 +315,12 @@ impl VehicleCore {
     /// Sequence of the command the plant follows (0: none).
     pub fn acting_cmd_seq(&self) -> u64 {
         match self.mode {
-            VehicleMode::Remote | VehicleMode::Disarmed => self.acting.map_or(0, |c| c.seq),
-            VehicleMode::Idle | VehicleMode::Failsafe => 0,
+            VehicleMode::Remote => self.acting.map_or(0, |c| c.seq),
+            // The disarm command itself acts; after a failsafe touchdown nothing does.
+            VehicleMode::Disarmed if self.disarm_cause == Some(DisarmCause::Commanded) => {
+                self.acting.map_or(0, |c| c.seq)
+            }
+            VehicleMode::Idle | VehicleMode::Failsafe | VehicleMode::Disarmed => 0,
         }
     }
 
@@ -343,6 +350,12 @@ impl VehicleCore {
                 // Older than one already due (it had a later apply time): never acts.
                 self.stats.cmd_superseded += 1;
                 return self.update_mode(t);
+            }
+            if let Some(prev) = self.latest_due {
+                if self.acting.is_none_or(|a| a.seq != prev.cmd.seq) {
+                    // Came due during failsafe and was replaced before hand-back.
+                    self.stats.cmd_superseded += 1;
+                }
             }
             self.latest_due = Some(d);
             match (self.mode, self.disarm_cause) {

@@ -118,7 +118,11 @@ fn duplicates_reordered_and_missing_commands_are_told_apart() {
     // Non-finite and far-future commands are refused.
     core.on_command(ms(45), &cmd(8, ms(50), f64::NAN));
     core.on_command(ms(45), &cmd(9, ms(45) + Time::from_secs_f64(10.0), 1.0));
-    assert_eq!(core.stats().cmd_invalid, 2);
+    let s = core.stats();
+    assert_eq!(s.cmd_invalid, 2);
+    // Every received command is accounted for exactly once.
+    let accounted = s.cmd_applied + s.cmd_superseded + s.cmd_duplicate + s.cmd_out_of_order + s.cmd_invalid;
+    assert_eq!(accounted + core.pending_commands() as u64, s.cmd_received);
 }
 
 #[test]
@@ -229,6 +233,9 @@ fn control_returns_only_after_the_handback_holdoff() {
     // command that arrived within the streak exists from 1350 ms on).
     assert_eq!(back, Some(1800));
     assert_eq!(core.stats().failsafe_events, 1);
+    let s = core.stats();
+    let accounted = s.cmd_applied + s.cmd_superseded + s.cmd_duplicate + s.cmd_out_of_order + s.cmd_invalid;
+    assert_eq!(accounted + core.pending_commands() as u64, s.cmd_received);
     assert_eq!(core.applied_wrench().thrust_n, hover());
 }
 
@@ -383,4 +390,39 @@ fn the_motor_loop_runs_on_a_non_simulated_backend() {
     assert!(states.iter().all(|s| s.position_m == [0.0, 0.0, 4.0]));
     let bad = VehicleConfig { step_hz: 0.0, ..Default::default() };
     assert!(VehicleCore::new_simulated(1, &bad, 1).is_err());
+}
+
+#[test]
+fn failsafe_also_lands_through_the_motors_from_a_tilted_start() {
+    let mut config = VehicleConfig {
+        actuation: ActuationConfig {
+            kind: ActuationKind::Motors,
+            rotor_inertia_kg_m2: 3e-5,
+            ..Default::default()
+        },
+        ground_plane: true,
+        ..airborne(2.0)
+    };
+    config.initial.euler_zyx_rad = [0.3, -0.2, 1.0];
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    // One command that acts at once, then silence.
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(0), hover()));
+    let mut touchdown = None;
+    for t in 1..=10_000 {
+        core.tick(ms(t));
+        if t == 1500 {
+            // One second of failsafe: level within 0.01 rad, heading held
+            // (the PD's 6 rad/s bandwidth settles in well under a second).
+            let e = euler_zyx_from_world_from_body(&core.truth().unwrap().world_from_body);
+            assert!(e.x.abs() < 0.01 && e.y.abs() < 0.01, "{e}");
+            assert!((e.z - 1.0).abs() < 0.05, "{e}");
+        }
+        if touchdown.is_none() && core.mode() == VehicleMode::Disarmed {
+            touchdown = Some(t);
+        }
+    }
+    assert!(touchdown.is_some());
+    assert_eq!((core.stats().failsafe_events, core.stats().touchdowns), (1, 1));
+    assert_eq!(core.truth().unwrap().position_m.z, 0.0);
 }

@@ -322,29 +322,41 @@ mod tests {
 
     #[test]
     fn torque_free_rotation_conserves_momentum_norm_and_energy() {
-        let model = lee_model();
-        // Near the intermediate axis (y) so the body tumbles (Dzhanibekov).
-        let mut s = RigidBodyState { omega_body_rad_s: Vector3::new(0.05, 4.0, 0.05), ..Default::default() };
-        let (h0, e0) = momentum_and_energy(&model, &s);
-        // Gravity only moves the translation; the rotation is torque-free.
-        let mut worst_r = 0.0_f64;
-        let (mut dh, mut de) = (0.0_f64, 0.0_f64);
-        for _ in 0..60_000 {
-            s = step_rigid_body(&model, &s, &Wrench::default(), &ExternalWrench::default(), 1e-3);
-            worst_r = worst_r.max(orthonormality_error(&s.world_from_body));
-            let (h1, e1) = momentum_and_energy(&model, &s);
-            dh = dh.max((h1 - h0).abs() / h0);
-            de = de.max((e1 - e0).abs() / e0);
+        // (a) Lee's vehicle near its intermediate axis, so it tumbles
+        // (Dzhanibekov flips); (b) the F450 inertia spinning fast about no
+        // principal axis. Gravity only moves the translation.
+        let cases = [
+            ("tumble near the intermediate axis", lee_model(), Vector3::new(0.05, 4.0, 0.05)),
+            (
+                "fast asymmetric spin",
+                RigidBodyModel::centred(1.0, [0.006, 0.008, 0.015]),
+                Vector3::new(6.0, -8.0, 10.0),
+            ),
+        ];
+        for (name, model, omega0) in cases {
+            let mut s = RigidBodyState { omega_body_rad_s: omega0, ..Default::default() };
+            let (h0, e0) = momentum_and_energy(&model, &s);
+            let hw0 = model.inertia_kg_m2 * omega0;
+            let (mut dh, mut de, mut dhw, mut worst_r) = (0.0_f64, 0.0_f64, 0.0_f64, 0.0_f64);
+            for _ in 0..60_000 {
+                s = step_rigid_body(&model, &s, &Wrench::default(), &ExternalWrench::default(), 1e-3);
+                worst_r = worst_r.max(orthonormality_error(&s.world_from_body));
+                let (h1, e1) = momentum_and_energy(&model, &s);
+                dh = dh.max((h1 - h0).abs() / h0);
+                de = de.max((e1 - e0).abs() / e0);
+                let hw = s.world_from_body * (model.inertia_kg_m2 * s.omega_body_rad_s);
+                dhw = dhw.max((hw - hw0).norm() / hw0.norm());
+            }
+            eprintln!(
+                "torque-free, {name}, one simulated minute at 1 kHz: max relative drift |H| {dh:.2e}, \
+                 energy {de:.2e}, world H vector {dhw:.2e}; max |R^T R - I| {worst_r:.2e}"
+            );
+            // RK4's local error is ~(|Omega| h)^5 ~ 1e-10 per step at 14 rad/s,
+            // so 1e-6 relative over a minute has a wide margin yet catches any
+            // wrong sign or missing term (those drift by O(1)).
+            assert!(dh < 1e-6 && de < 1e-6 && dhw < 1e-6, "{name}");
+            assert!(worst_r < 1e-9);
         }
-        eprintln!(
-            "torque-free, one simulated minute at 1 kHz: max rel |H| drift {dh:.3e}, energy {de:.3e}; max |R^T R - I| {worst_r:.3e}"
-        );
-        assert!(dh < 1e-7 && de < 1e-7);
-        assert!(worst_r < 1e-9);
-        // The world-frame momentum R I Omega is conserved too (direction as well).
-        let hw0 = model.inertia_kg_m2 * Vector3::new(0.05, 4.0, 0.05);
-        let hw1 = s.world_from_body * (model.inertia_kg_m2 * s.omega_body_rad_s);
-        assert!((hw1 - hw0).norm() / hw0.norm() < 1e-6);
     }
 
     #[test]
