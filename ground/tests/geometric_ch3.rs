@@ -70,3 +70,38 @@ fn ndob_lowers_rms_on_every_axis_under_a_constant_disturbance() {
         );
     }
 }
+
+#[test]
+fn observer_errors_decay_at_the_lemma_rates_in_closed_loop() {
+    // Lemma 3.3.1 for a constant disturbance: Delta_x(t) = exp(-K_s t / m) d
+    // and Delta_Omega(t) = exp(-K_m t / I_ii) d per axis, whatever the
+    // controller does. Flown on the real plant (hover reference, tilted and
+    // spinning start) the estimates must follow that to 1e-4 |d| (we see
+    // ~2e-5 |d|; the plant
+    // is sampled at 1 kHz; the observer's held-wrench step is exact, so only
+    // the variation of R and Omega within a step enters).
+    let cfg = GeometricConfig::default();
+    let mut c = GeometricController::new(&cfg, &nominal(4.34, LEE_INERTIA));
+    let model = RigidBodyModel::centred(4.34, LEE_INERTIA);
+    let mut scenario = Scenario::thesis(model, Disturbance::Constant);
+    scenario.horizon_s = 3.0;
+    scenario.initial.world_from_body =
+        teleop_vehicle::frames::rotation_about(&Vector3::new(1.0, 0.0, 1.0), 0.5);
+    scenario.initial.omega_body_rad_s = Vector3::new(0.2, 0.1, 0.5);
+    let d = Vector3::from(DIST);
+    let mut worst_x: f64 = 0.0;
+    let mut worst_w: f64 = 0.0;
+    let reference = |_| teleop_ground::controllers::ReferenceSample::hover(Vector3::zeros(), 0.0);
+    scenario.run(&mut c, reference, |t, _, c, _| {
+        // The estimate after the command at t used measurements up to t; the
+        // first update happens at the second call (t = 1 ms).
+        for i in 0..3 {
+            let expect_x = d[i] * (1.0 - (-5.0 / 4.34 * t).exp());
+            let expect_w = d[i] * (1.0 - (-5.0 / LEE_INERTIA[i] * t).exp());
+            worst_x = worst_x.max((c.observer().force_estimate_n()[i] - expect_x).abs());
+            worst_w = worst_w.max((c.observer().torque_estimate_nm()[i] - expect_w).abs());
+        }
+    });
+    println!("observer worst deviation from the lemma: force {worst_x:e} N, torque {worst_w:e} N m");
+    assert!(worst_x < 1e-4 * d.norm() && worst_w < 1e-4 * d.norm(), "{worst_x} {worst_w}");
+}
