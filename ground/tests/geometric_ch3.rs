@@ -76,10 +76,9 @@ fn observer_errors_decay_at_the_lemma_rates_in_closed_loop() {
     // Lemma 3.3.1 for a constant disturbance: Delta_x(t) = exp(-K_s t / m) d
     // and Delta_Omega(t) = exp(-K_m t / I_ii) d per axis, whatever the
     // controller does. Flown on the real plant (hover reference, tilted and
-    // spinning start) the estimates must follow that to 1e-4 |d| (we see
-    // ~2e-5 |d|; the plant
-    // is sampled at 1 kHz; the observer's held-wrench step is exact, so only
-    // the variation of R and Omega within a step enters).
+    // spinning start) the estimates must follow that to 1e-4 |d|; we see
+    // ~2e-5 |d|. The observer's held-wrench step is exact, so only the
+    // variation of R and Omega within a 1 ms step enters.
     let cfg = GeometricConfig::default();
     let mut c = GeometricController::new(&cfg, &nominal(4.34, LEE_INERTIA));
     let model = RigidBodyModel::centred(4.34, LEE_INERTIA);
