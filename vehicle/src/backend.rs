@@ -36,7 +36,7 @@ pub struct BackendInfo {
 
 /// A plant driven in fixed steps by the motor loop.
 pub trait PlantBackend: Send {
-    /// Applies `input` for `dt_s` seconds and advances the plant.
+    /// Applies `input` for `dt_s` seconds of the vehicle clock and advances the plant.
     fn step(&mut self, dt_s: f64, input: &PlantInput) -> ActuationReport;
     /// One (possibly noisy) measurement of the current state.
     fn sample(&mut self) -> RigidBodyState;

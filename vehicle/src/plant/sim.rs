@@ -43,6 +43,9 @@ pub struct SimulatedPlant {
     ground_plane: bool,
     applied: Wrench,
     info: BackendInfo,
+    /// True seconds per vehicle-clock second, `1 / (1 + drift_ppm 1e-6)`: the
+    /// motor loop steps on the vehicle clock, physics runs in true time.
+    true_per_vehicle: f64,
 }
 
 impl SimulatedPlant {
@@ -93,6 +96,7 @@ impl SimulatedPlant {
                 .map(|m| Mixer::from_params(&p).wrench_from_speeds(&m.speeds_rad_s))
                 .unwrap_or_default(),
             info: BackendInfo { nominal: config.nominal(), capabilities: Capabilities(caps) },
+            true_per_vehicle: 1.0 / (1.0 + config.clock.drift_ppm * 1e-6),
         })
     }
 
@@ -100,7 +104,7 @@ impl SimulatedPlant {
         &self.model
     }
 
-    /// Plant time since the start, s.
+    /// Plant (true) time since the start, s.
     pub fn time_s(&self) -> f64 {
         self.time_s
     }
@@ -123,7 +127,10 @@ impl SimulatedPlant {
 }
 
 impl PlantBackend for SimulatedPlant {
-    fn step(&mut self, dt_s: f64, input: &PlantInput) -> ActuationReport {
+    /// `dt_s` is on the vehicle clock (the motor loop's step); the physics
+    /// advances by the corresponding true time.
+    fn step(&mut self, dt_vehicle_s: f64, input: &PlantInput) -> ActuationReport {
+        let dt_s = dt_vehicle_s * self.true_per_vehicle;
         let mut report = ActuationReport::default();
         let mut gyro = Vector3::zeros();
         match (&mut self.motors, input) {
@@ -294,5 +301,19 @@ mod tests {
         let expected = 1e-4 * spin / 4.1e-3 * 0.01;
         assert!(spin > 0.0);
         assert!(((with.y - without.y) / expected - 1.0).abs() < 0.05, "{with} {without} {expected}");
+    }
+
+    #[test]
+    fn a_drifting_vehicle_clock_does_not_change_the_physics_rate() {
+        let mut config = VehicleConfig::default();
+        config.clock.drift_ppm = 1000.0;
+        let mut plant = SimulatedPlant::new(&config, 1).unwrap();
+        // 1001 ms of a clock running 1000 ppm fast is 1 s of true time.
+        for _ in 0..1001 {
+            plant.step(1e-3, &PlantInput::MotorsOff);
+        }
+        assert!((plant.time_s() - 1.0).abs() < 1e-12);
+        // Free fall over exactly one true second (RK4 exact; rounding margin).
+        assert!((plant.truth().unwrap().position_m.z + 0.5 * GRAVITY_M_S2).abs() < 1e-9);
     }
 }
