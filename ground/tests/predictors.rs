@@ -117,6 +117,7 @@ fn replay_is_exact_when_the_model_is_exact() {
     let mut acting = hover; // what the replay assumes before the first command
     let mut sent: Vec<(Time, Wrench)> = Vec::new();
     let mut predictions: Vec<(Time, RigidBodyState)> = Vec::new();
+    let mut step_counts: Vec<u32> = Vec::new();
     let mut history = vec![state];
     for i in 0..3000_i64 {
         let now = ms(i);
@@ -130,6 +131,7 @@ fn replay_is_exact_when_the_model_is_exact() {
             let apply = now + tau_f;
             let pred = p.predict(now, apply).expect("has a measurement");
             predictions.push((apply, pred));
+            step_counts.push(p.last_step_count());
             let ts = now.as_secs_f64();
             let w = Wrench {
                 thrust_n: nominal.mass_kg * GRAVITY_M_S2 * (1.0 + 0.1 * (3.0 * ts).sin()),
@@ -155,16 +157,17 @@ fn replay_is_exact_when_the_model_is_exact() {
             checked += 1;
         }
     }
-    println!(
-        "replay: {checked} predictions, worst error {worst:.3e}, last step count {}",
-        p.last_step_count()
-    );
+    let (max_steps, min_steps) = (step_counts.iter().max(), step_counts.iter().min());
+    println!("replay: {checked} predictions, worst error {worst:.3e}, steps {min_steps:?}..{max_steps:?}");
     assert!(checked > 1000);
     // Same steps, same model: equal up to rounding; 1e-10 leaves room for
-    // the summation order over thousands of steps.
+    // the summation order over thousands of steps (and for the resumed
+    // replays, which split the same steps differently).
     assert!(worst < 1e-10, "worst replay error {worst}");
-    // The 180 ms horizon at 1 ms steps.
-    assert!((170..=190).contains(&p.last_step_count()), "{}", p.last_step_count());
+    // A full replay covers the 180-184 ms horizon at 1 ms steps; a tick with
+    // no new measurement resumes the previous replay: one 2 ms tick.
+    assert!(max_steps.is_some_and(|n| (180..=185).contains(n)), "{max_steps:?}");
+    assert_eq!(min_steps, Some(&2));
 }
 
 #[test]

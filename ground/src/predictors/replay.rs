@@ -19,13 +19,14 @@ pub struct ReplayPredictorConfig {
     /// Nominal integration step [s]. Default 0.001.
     pub step_s: f64,
     /// Most RK4 steps per prediction: longer horizons use coarser steps
-    /// (`horizon / max_steps`), which bounds the cost. Default 1000.
+    /// (`horizon / max_steps`), which bounds the cost. Default 500 (2 ms
+    /// steps at a 1 s horizon, about 0.4 ms per full replay).
     pub max_steps: u32,
 }
 
 impl Default for ReplayPredictorConfig {
     fn default() -> Self {
-        ReplayPredictorConfig { step_s: 0.001, max_steps: 1000 }
+        ReplayPredictorConfig { step_s: 0.001, max_steps: 500 }
     }
 }
 
@@ -60,6 +61,9 @@ pub struct ReplayPredictor {
     commands: VecDeque<(Time, Wrench)>,
     hover: Wrench,
     last_steps: u32,
+    /// `(target, state)` of the previous replay from the same measurement:
+    /// the next target only extends it (new commands act at or after it).
+    cache: Option<(Time, RigidBodyState)>,
 }
 
 impl ReplayPredictor {
@@ -72,6 +76,7 @@ impl ReplayPredictor {
             commands: VecDeque::new(),
             hover: Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Wrench::default() },
             last_steps: 0,
+            cache: None,
         }
     }
 
@@ -96,19 +101,23 @@ impl ReplayPredictor {
     /// commands piecewise (each segment between apply times integrated on its
     /// own, so a command's start is never smeared over a step).
     pub fn replay_to(&mut self, target: Time) -> Option<RigidBodyState> {
-        let (t_m, mut state) = self.latest?;
+        let (t_m, measured) = self.latest?;
         let target = target.min(t_m + MAX_HORIZON);
         self.last_steps = 0;
         if target <= t_m {
-            return Some(state);
+            return Some(measured);
         }
+        // Resume from the previous replay when it is on the way.
+        let (mut t, mut state) = match self.cache {
+            Some((t_c, s_c)) if t_c <= target => (t_c, s_c),
+            _ => (t_m, measured),
+        };
         let horizon = target - t_m;
         let step = if horizon.as_nanos() / self.step.as_nanos().max(1) > self.max_steps as i64 {
             Time::from_nanos(ceil_div(horizon.as_nanos(), self.max_steps as i64))
         } else {
             self.step
         };
-        let mut t = t_m;
         while t < target {
             // The command acting at t and when the next one starts.
             let idx = self.commands.partition_point(|(a, _)| *a <= t);
@@ -123,6 +132,7 @@ impl ReplayPredictor {
             self.last_steps += n as u32;
             t = seg_end;
         }
+        self.cache = Some((target, state));
         Some(state)
     }
 }
@@ -133,6 +143,7 @@ impl Predictor for ReplayPredictor {
             return;
         }
         self.latest = Some((sample_time_ground, *state));
+        self.cache = None;
         self.prune();
     }
 
@@ -148,6 +159,10 @@ impl Predictor for ReplayPredictor {
         // (the newer command supersedes what it overtakes).
         while self.commands.back().is_some_and(|(a, _)| *a >= apply_at_ground) {
             self.commands.pop_back();
+        }
+        // A command acting before the cached target invalidates the cache.
+        if self.cache.is_some_and(|(t_c, _)| apply_at_ground < t_c) {
+            self.cache = None;
         }
         self.commands.push_back((apply_at_ground, *wrench));
         // Bound memory when no measurement arrives for a long time.
