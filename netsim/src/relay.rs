@@ -13,8 +13,9 @@
 //! byte for byte under the same key, with the same encoding, when the line
 //! lets it out. The delay-line core stays clock-free: the relay maps wall
 //! clock to [`Time`] with one monotonic [`Instant`] taken at start (`now =
-//! start.elapsed()`), and one tokio task per direction sleeps until the
-//! line's `next_ready_time()` or until a new packet arrives.
+//! start.elapsed()`), and one delivery thread per direction sleeps on a
+//! condvar until the line's `next_ready_time()` or until a new packet
+//! arrives (liveliness and statistics are tokio tasks).
 //!
 //! Liveliness: vehicle tokens (`teleop/alive/v/{id}`) cross from the vehicle
 //! side to the ground side. When a token appears on the vehicle side the
@@ -31,9 +32,10 @@
 //! `teleop_protocol::encode`, on `netsim_stats_key(name)` on both sides.
 //! [`Relay::stats`] gives the same figures to the caller at any time.
 //!
-//! Timing: tokio's timer has a 1 ms resolution and never fires early, so a
-//! packet leaves 0 to about 1 ms after its scheduled time, plus the two
-//! zenoh hops (tens of microseconds on loopback); see `benches/relay.rs`.
+//! Timing: the delivery thread never wakes early, and late by the
+//! condvar's wake-up latency (tens of microseconds on Linux; tokio's timer
+//! would round every sleep up to its 1 ms tick) plus the zenoh hops; see
+//! `benches/relay.rs` for the figures.
 
 use crate::config::{ConfigError, NetsimConfig};
 use crate::delay_line::DelayLine;

@@ -187,12 +187,13 @@ async fn measured_delay_matches_the_configured_one_in_each_direction() {
         let min_s = samples.iter().cloned().fold(f64::INFINITY, f64::min);
         println!("{name}: configured {configured_s} s, measured mean {mean_s:.6} s, min {min_s:.6} s");
         // Never early: the relay stamps a packet after the sender's put
-        // started and tokio timers never fire early (0.1 ms slack for the
-        // nanosecond rounding of the two clocks).
+        // started and releases it only once its line time has passed (0.1 ms
+        // slack for the nanosecond rounding of the two clocks).
         assert!(min_s >= configured_s - 1e-4, "{name}: a packet arrived early ({min_s} s)");
-        // Late by at most 10 ms on average: tokio's timer resolution is
-        // 1 ms and two loopback zenoh hops are well under 1 ms; the rest of
-        // the margin absorbs scheduling on a loaded 2-core machine.
+        // Late by at most 10 ms on average: the delivery thread's condvar
+        // wakes within tens of microseconds and two loopback zenoh hops take
+        // well under 1 ms (about 0.5 ms in total measured here); the rest of
+        // the margin absorbs scheduling on a loaded, shared 2-core machine.
         assert!(mean_s <= configured_s + 0.010, "{name}: mean {mean_s} s");
     }
     let stats = relay.stop().await;

@@ -1,0 +1,271 @@
+//! The one place every node opens its zenoh session (SPEC section 2,
+//! "transport").
+//!
+//! Default layout on one machine, no router, no multicast: two networks that
+//! only the netsim relay joins (section 2), each with the relay as its hub.
+//!
+//! | network | hub (listens)                       | other nodes (connect to) |
+//! |---------|-------------------------------------|--------------------------|
+//! | ground  | `teleop netsim`, [`GROUND_NETWORK_PORT`] 7450  | ground station, pilot, viewer |
+//! | vehicle | `teleop netsim`, [`VEHICLE_NETWORK_PORT`] 7451 | every vehicle |
+//!
+//! (7447 is `zenohd`'s default and is avoided.) Peers that connect also
+//! listen on an ephemeral loopback port ([`EPHEMERAL_LOOPBACK`]), so zenoh's
+//! gossip scouting can mesh the nodes of one network directly (a pilot and
+//! a station on the ground network, say) without a router. Without a relay
+//! (direct link, no delay), the ground station takes the hub role of the
+//! vehicle network: `--listen tcp/127.0.0.1:7451`.
+//!
+//! Several machines: the same nodes with explicit `--listen`/`--connect`
+//! endpoints, or `--mode client --connect` to a `zenohd` router; anything
+//! else (TLS, ACLs, router settings) goes in a zenoh JSON5 file given with
+//! `--zenoh-config`.
+//!
+//! Precedence: the file (or zenoh's defaults) is the base; `--mode`, a
+//! non-empty `--listen` and a non-empty `--connect` replace its values;
+//! multicast scouting is set by `--multicast` alone (off unless given, even
+//! over a file), so a default node never answers a stranger's scout.
+
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+
+/// Ground network hub port (the netsim relay's ground side listens on it).
+pub const GROUND_NETWORK_PORT: u16 = 7450;
+/// Vehicle network hub port (the netsim relay's vehicle side listens on it).
+pub const VEHICLE_NETWORK_PORT: u16 = 7451;
+/// A loopback listener on a port the OS picks.
+pub const EPHEMERAL_LOOPBACK: &str = "tcp/127.0.0.1:0";
+
+/// `tcp/127.0.0.1:{port}`.
+pub fn loopback_endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// zenoh's node role (`mode` in its configuration).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum SessionMode {
+    /// Talks to other peers directly; the embedded default, no router needed.
+    #[default]
+    Peer,
+    /// Talks only through a router (`zenohd`) it connects to.
+    Client,
+    /// Routes for clients and peers (a hub for many nodes or machines).
+    Router,
+}
+
+impl SessionMode {
+    fn as_str(self) -> &'static str {
+        match self {
+            SessionMode::Peer => "peer",
+            SessionMode::Client => "client",
+            SessionMode::Router => "router",
+        }
+    }
+}
+
+/// Session settings as flags; `#[command(flatten)]` it into a subcommand.
+/// Converted with [`SessionArgs::to_config`], opened by [`open_session`].
+#[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
+pub struct SessionArgs {
+    /// zenoh mode: peer (no router needed) or client (through a router).
+    /// Default: peer, or the --zenoh-config file's mode.
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub mode: Option<SessionMode>,
+    /// Endpoint to listen on, e.g. tcp/127.0.0.1:7450; repeatable.
+    /// Default: the node's role default (see `teleop <command> --help`).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to, e.g. tcp/192.168.1.10:7450; repeatable;
+    /// peers retry in the background until it answers.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// zenoh JSON5 configuration file for anything else (TLS, router,
+    /// access control); the flags above override its values.
+    #[arg(long, value_name = "PATH")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Turn on multicast scouting (discovery on the LAN). Default off: nodes
+    /// find each other through --listen/--connect only.
+    #[arg(long)]
+    pub multicast: bool,
+}
+
+impl SessionArgs {
+    /// The plain configuration these flags describe.
+    pub fn to_config(&self) -> SessionConfig {
+        SessionConfig {
+            mode: self.mode,
+            listen: self.listen.clone(),
+            connect: self.connect.clone(),
+            zenoh_config: self.zenoh_config.clone(),
+            multicast: self.multicast,
+        }
+    }
+}
+
+/// Session settings for code that opens sessions itself (the in-process
+/// live runtime opens several). Same meaning as [`SessionArgs`].
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SessionConfig {
+    /// `None`: the file's mode, else peer.
+    pub mode: Option<SessionMode>,
+    /// Listen endpoints; empty: the file's (zenoh's default: none for a
+    /// peer we configure, see [`SessionConfig::or_role_default`]).
+    pub listen: Vec<String>,
+    /// Connect endpoints; empty: the file's.
+    pub connect: Vec<String>,
+    /// Base zenoh JSON5 file.
+    pub zenoh_config: Option<PathBuf>,
+    /// Multicast scouting on (default off).
+    pub multicast: bool,
+}
+
+/// Who a node is on its network, for the default endpoints (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeRole {
+    /// The netsim relay's ground-side session: listens on 7450.
+    NetsimGroundSide,
+    /// The netsim relay's vehicle-side session: listens on 7451.
+    NetsimVehicleSide,
+    /// A node on the ground network (station, pilot): connects to 7450.
+    Ground,
+    /// A vehicle: connects to 7451.
+    Vehicle,
+}
+
+impl SessionConfig {
+    /// Listens on `endpoint` only.
+    pub fn listening(endpoint: impl Into<String>) -> SessionConfig {
+        SessionConfig { listen: vec![endpoint.into()], ..SessionConfig::default() }
+    }
+
+    /// Connects to `endpoint` and listens on an ephemeral loopback port (so
+    /// gossip can mesh it with the other connectors).
+    pub fn connecting(endpoint: impl Into<String>) -> SessionConfig {
+        SessionConfig {
+            listen: vec![EPHEMERAL_LOOPBACK.to_string()],
+            connect: vec![endpoint.into()],
+            ..SessionConfig::default()
+        }
+    }
+
+    /// This configuration, or `role`'s default endpoints (module docs) if it
+    /// names no endpoint and no file.
+    pub fn or_role_default(self, role: NodeRole) -> SessionConfig {
+        if !self.listen.is_empty() || !self.connect.is_empty() || self.zenoh_config.is_some() {
+            return self;
+        }
+        let defaults = match role {
+            NodeRole::NetsimGroundSide => SessionConfig::listening(loopback_endpoint(GROUND_NETWORK_PORT)),
+            NodeRole::NetsimVehicleSide => SessionConfig::listening(loopback_endpoint(VEHICLE_NETWORK_PORT)),
+            NodeRole::Ground => SessionConfig::connecting(loopback_endpoint(GROUND_NETWORK_PORT)),
+            NodeRole::Vehicle => SessionConfig::connecting(loopback_endpoint(VEHICLE_NETWORK_PORT)),
+        };
+        SessionConfig { listen: defaults.listen, connect: defaults.connect, ..self }
+    }
+
+    /// The zenoh configuration (precedence in the module docs).
+    pub fn to_zenoh_config(&self) -> Result<zenoh::Config> {
+        let mut config = match &self.zenoh_config {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("reading zenoh configuration {}", path.display()))?,
+            None => zenoh::Config::default(),
+        };
+        let mode = match (self.mode, &self.zenoh_config) {
+            (Some(mode), _) => Some(mode),
+            (None, None) => Some(SessionMode::Peer),
+            (None, Some(_)) => None,
+        };
+        if let Some(mode) = mode {
+            insert(&mut config, "mode", &serde_json::to_string(mode.as_str())?)?;
+        }
+        if !self.listen.is_empty() {
+            insert(&mut config, "listen/endpoints", &serde_json::to_string(&self.listen)?)?;
+        }
+        if !self.connect.is_empty() {
+            insert(&mut config, "connect/endpoints", &serde_json::to_string(&self.connect)?)?;
+        }
+        insert(&mut config, "scouting/multicast/enabled", if self.multicast { "true" } else { "false" })?;
+        Ok(config)
+    }
+}
+
+fn insert(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("zenoh configuration {key} = {value}"))
+}
+
+/// Opens the session the flags describe (no role defaults applied: call
+/// `args.to_config().or_role_default(..)` and [`open_session_with`] for
+/// those).
+pub async fn open_session(args: &SessionArgs) -> Result<zenoh::Session> {
+    open_session_with(&args.to_config()).await
+}
+
+/// Opens a session from a plain configuration. A listen endpoint already
+/// in use fails here; a connect endpoint nobody answers does not (a peer
+/// retries in the background), a client's does.
+pub async fn open_session_with(config: &SessionConfig) -> Result<zenoh::Session> {
+    let zenoh_config = config.to_zenoh_config()?;
+    zenoh::open(zenoh_config).await.map_err(|e| anyhow::anyhow!("{e}")).with_context(|| {
+        format!("opening the zenoh session (listen {:?}, connect {:?})", config.listen, config.connect)
+    })
+}
+
+/// A loopback TCP port free at the time of the call, for in-process runs
+/// and tests that need a listener's port before zenoh opens it (zenoh's
+/// stable API cannot read back the port of a `:0` listener). Another
+/// process may take it in between; the subsequent open then fails loudly.
+pub fn free_loopback_port() -> Result<u16> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").context("binding a loopback port")?;
+    Ok(listener.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn json(config: &zenoh::Config, key: &str) -> String {
+        config.get_json(key).unwrap()
+    }
+
+    #[test]
+    fn defaults_are_peer_without_multicast() {
+        let config = SessionConfig::default().to_zenoh_config().unwrap();
+        assert_eq!(json(&config, "mode"), "\"peer\"");
+        assert_eq!(json(&config, "scouting/multicast/enabled"), "false");
+    }
+
+    #[test]
+    fn role_defaults_pair_each_hub_with_its_connectors() {
+        let hub = SessionConfig::default().or_role_default(NodeRole::NetsimGroundSide);
+        let station = SessionConfig::default().or_role_default(NodeRole::Ground);
+        assert_eq!(hub.listen, vec!["tcp/127.0.0.1:7450"]);
+        assert_eq!(station.connect, hub.listen);
+        let vehicle = SessionConfig::default().or_role_default(NodeRole::Vehicle);
+        assert_eq!(vehicle.connect, vec!["tcp/127.0.0.1:7451"]);
+        // Explicit endpoints win.
+        let explicit = SessionConfig::listening("tcp/0.0.0.0:9000").or_role_default(NodeRole::Vehicle);
+        assert_eq!(explicit.listen, vec!["tcp/0.0.0.0:9000"]);
+        assert!(explicit.connect.is_empty());
+    }
+
+    #[test]
+    fn endpoints_and_mode_reach_the_zenoh_config() {
+        let config = SessionConfig {
+            mode: Some(SessionMode::Client),
+            connect: vec!["tcp/10.0.0.2:7450".into()],
+            multicast: true,
+            ..SessionConfig::default()
+        }
+        .to_zenoh_config()
+        .unwrap();
+        assert_eq!(json(&config, "mode"), "\"client\"");
+        assert_eq!(json(&config, "connect/endpoints"), "[\"tcp/10.0.0.2:7450\"]");
+        assert_eq!(json(&config, "scouting/multicast/enabled"), "true");
+        let bad = SessionConfig::listening("nonsense").to_zenoh_config();
+        assert!(bad.is_err(), "an endpoint without a protocol is refused");
+    }
+}
