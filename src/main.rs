@@ -1,1 +1,22 @@
-fn main() {}
+//! `teleop`: the one command-line entry point. Kept thin: argument parsing
+//! lives in `cli.rs`, each subcommand in `commands/`.
+
+mod cli;
+mod commands;
+mod live;
+
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    cli::init_logging(cli.verbose);
+    match commands::dispatch(cli.command) {
+        Ok(code) => code,
+        Err(error) => {
+            // The one place errors are reported: with their whole cause chain.
+            eprintln!("error: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -394,3 +394,23 @@ impl FlightPlanReference {
         Ok(())
     }
 }
+
+impl ReferenceConfig {
+    /// The same reference shifted by `offset_m` (world frame): a formation
+    /// member flies the shared reference at its own offset.
+    pub fn offset_by(&self, offset_m: [f64; 3]) -> ReferenceConfig {
+        let shift = |p: &mut [f64; 3]| {
+            for (axis, value) in p.iter_mut().enumerate() {
+                *value += offset_m[axis];
+            }
+        };
+        let mut shifted = self.clone();
+        match &mut shifted {
+            ReferenceConfig::Hover(h) => shift(&mut h.position_m),
+            ReferenceConfig::Waypoints(w) => w.waypoints.iter_mut().for_each(|p| shift(&mut p.position_m)),
+            ReferenceConfig::Helix(h) => shift(&mut h.center_m),
+            ReferenceConfig::FlightPlan(f) => shift(&mut f.start_m),
+        }
+        shifted
+    }
+}

@@ -1,1 +1,13 @@
-//! teleop-scenarios
+//! Scenarios (SPEC sections 2 and 7): scenario files and their overrides, the
+//! lockstep runtime, metrics, traces and sweeps.
+
+pub mod lockstep;
+pub mod metrics;
+pub mod scenario;
+pub mod sweep;
+pub mod trace;
+
+pub use lockstep::{run_lockstep, RunError, RunOptions, RunOutput};
+pub use metrics::{PacketCounts, RunMetrics, VehicleMetrics};
+pub use scenario::{Override, Scenario, ScenarioError};
+pub use trace::Trace;

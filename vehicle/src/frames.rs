@@ -70,11 +70,7 @@ pub fn euler_rates_from_body_rates(euler_rad: &Vector3<f64>, omega_body: &Vector
     let cth = guard_away_from_zero(euler_rad.y.cos(), 1e-6);
     let tth = euler_rad.y.sin() / cth;
     let (p, q, r) = (omega_body.x, omega_body.y, omega_body.z);
-    Vector3::new(
-        p + sphi * tth * q + cphi * tth * r,
-        cphi * q - sphi * r,
-        (sphi * q + cphi * r) / cth,
-    )
+    Vector3::new(p + sphi * tth * q + cphi * tth * r, cphi * q - sphi * r, (sphi * q + cphi * r) / cth)
 }
 
 /// Body angular velocity from ZYX Euler-angle rates: `Omega = W(eta) eta'`.
@@ -82,11 +78,7 @@ pub fn body_rates_from_euler_rates(euler_rad: &Vector3<f64>, euler_rates: &Vecto
     let (sphi, cphi) = euler_rad.x.sin_cos();
     let (sth, cth) = euler_rad.y.sin_cos();
     let (dphi, dth, dpsi) = (euler_rates.x, euler_rates.y, euler_rates.z);
-    Vector3::new(
-        dphi - sth * dpsi,
-        cphi * dth + sphi * cth * dpsi,
-        -sphi * dth + cphi * cth * dpsi,
-    )
+    Vector3::new(dphi - sth * dpsi, cphi * dth + sphi * cth * dpsi, -sphi * dth + cphi * cth * dpsi)
 }
 
 /// `value` with its magnitude kept at least `min_abs`, sign preserved

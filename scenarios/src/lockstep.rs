@@ -1,0 +1,312 @@
+//! The lockstep runtime (SPEC section 2, rule 2): ground, netsim and vehicle
+//! cores driven in virtual time, with in-memory links through the netsim
+//! delay lines. Deterministic: the same scenario and seed give the same
+//! outputs, byte for byte. Packets cross the links encoded, exactly as in the
+//! live runtime.
+//!
+//! Time: the ground clock is the run's true time; each vehicle's clock maps
+//! from it through its `SimClock` (offset and drift).
+
+use crate::metrics::{PacketCounts, RunMetrics, VehicleScore};
+use crate::scenario::{derive_seed, Scenario};
+use crate::trace::{Trace, TraceRow};
+use nalgebra::Vector3;
+use std::collections::VecDeque;
+use teleop_ground::station::{Outgoing, StationCore};
+use teleop_netsim::DelayLine;
+use teleop_protocol::{decode, Envelope, Message, State, Time, VehicleMode};
+use teleop_vehicle::frames::world_from_body_from_euler_zyx;
+use teleop_vehicle::{RigidBodyState, SimClock, VehicleConfig, VehicleCore};
+
+/// What a run may be asked to produce besides its metrics.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOptions {
+    /// Keep a trace (CSV time series) at the scenario's trace rate.
+    pub trace: bool,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    pub metrics: RunMetrics,
+    pub trace: Option<Trace>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("vehicle {id}: {message}")]
+    Vehicle { id: u32, message: String },
+    #[error("ground: {0}")]
+    Ground(String),
+    #[error("netsim: {0}")]
+    Netsim(String),
+}
+
+/// Random-stream ids under the scenario's master seed.
+const STREAM_VEHICLE: u64 = 1;
+const STREAM_FORWARD: u64 = 2;
+const STREAM_BACKWARD: u64 = 3;
+
+/// One simulated vehicle and its two links.
+struct SimVehicle {
+    id: u32,
+    offset_m: Vector3<f64>,
+    core: VehicleCore,
+    clock: SimClock,
+    forward: DelayLine<Vec<u8>>,
+    backward: DelayLine<Vec<u8>>,
+    score: VehicleScore,
+    /// Predictions waiting for the truth at their instant: (time, position).
+    pending_predictions: VecDeque<(Time, Vector3<f64>)>,
+    /// The truth at the previous plant step, to interpolate predictions.
+    previous_truth: Option<(Time, Vector3<f64>)>,
+    /// The latest scored prediction error, metres (for the trace).
+    last_prediction_error_m: Option<f64>,
+    packets: PacketCounts,
+}
+
+/// Runs `scenario` to its end (or to divergence). `progress` is called with
+/// the fraction done, at most about a hundred times.
+pub fn run_lockstep(
+    scenario: &Scenario,
+    options: RunOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RunOutput, RunError> {
+    let start = Time::ZERO;
+    let end = Time::from_secs_f64(scenario.duration_s);
+    let mut station =
+        StationCore::new(&scenario.ground, start).map_err(|e| RunError::Ground(e.to_string()))?;
+    let mut vehicles = Vec::new();
+    for member in scenario.members() {
+        let id = member.id;
+        let mut config = scenario.vehicle.clone();
+        let offset_m = Vector3::from(member.offset_m);
+        for axis in 0..3 {
+            config.initial.position_m[axis] += offset_m[axis];
+        }
+        let core = VehicleCore::new_simulated(id, &config, derive_seed(scenario.seed, id, STREAM_VEHICLE))
+            .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
+        let line = |cfg, stream| {
+            DelayLine::new(cfg, derive_seed(scenario.seed, id, stream))
+                .map_err(|e| RunError::Netsim(e.to_string()))
+        };
+        station.attach_with_reference(
+            start,
+            &core.info(),
+            scenario.ground.reference.offset_by(member.offset_m),
+        );
+        if scenario.ground_knows_initial_state {
+            station.on_state(
+                start,
+                id,
+                &initial_state_packet(&config, config.clock.vehicle_from_true(start)),
+            );
+        }
+        vehicles.push(SimVehicle {
+            id,
+            offset_m,
+            clock: config.clock,
+            core,
+            forward: line(&scenario.netsim.forward, STREAM_FORWARD)?,
+            backward: line(&scenario.netsim.backward, STREAM_BACKWARD)?,
+            score: VehicleScore::new(scenario.metrics.band_m),
+            pending_predictions: VecDeque::new(),
+            previous_truth: None,
+            last_prediction_error_m: None,
+            packets: PacketCounts::default(),
+        });
+    }
+
+    let plant_step = Time::from_secs_f64(1.0 / scenario.vehicle.step_hz);
+    let trace_period = Time::from_secs_f64(1.0 / scenario.metrics.trace_rate_hz);
+    let mut trace = options.trace.then(Trace::default);
+    let mut next_plant = start;
+    let mut next_trace = start;
+    let mut next_progress = 0.0;
+    let mut diverged = false;
+    let mut now = start;
+    let mut delivered: Vec<Vec<u8>> = Vec::new();
+    let mut buffer = Vec::with_capacity(256);
+
+    while now <= end && !diverged {
+        // 1. Commands and pings reach the vehicles.
+        for v in &mut vehicles {
+            let now_vehicle = v.clock.vehicle_from_true(now);
+            delivered.clear();
+            v.forward.pop_ready_into(now, &mut delivered);
+            for bytes in &delivered {
+                // The lockstep links carry only what this runtime encoded; a
+                // packet that does not decode is counted as lost, like on a
+                // real link.
+                let Ok(decoded) = decode(bytes, None) else { continue };
+                match decoded.envelope.message {
+                    Message::Command(cmd) => v.core.on_command(now_vehicle, &cmd),
+                    Message::Ping(ping) => {
+                        let pong = v.core.on_ping(now_vehicle, &ping);
+                        send(&mut v.backward, &mut buffer, now, v.id, Message::Pong(pong));
+                    }
+                    _ => {}
+                }
+            }
+            // 2. The motor loop runs up to now and samples its state.
+            for state in v.core.tick(now_vehicle) {
+                v.packets.state_sent += 1;
+                send(&mut v.backward, &mut buffer, now, v.id, Message::State(state));
+            }
+            // 3. States and pongs reach the ground.
+            delivered.clear();
+            v.backward.pop_ready_into(now, &mut delivered);
+            for bytes in &delivered {
+                let Ok(decoded) = decode(bytes, None) else { continue };
+                match decoded.envelope.message {
+                    Message::State(state) => {
+                        v.packets.state_received += 1;
+                        station.on_state(now, v.id, &state);
+                    }
+                    Message::Pong(pong) => station.on_pong(now, v.id, &pong),
+                    _ => {}
+                }
+            }
+        }
+        // 4. The ground runs the vehicles whose control period is due.
+        if station.next_tick_time() <= now {
+            for (id, outgoing) in station.tick(now) {
+                let Some(v) = vehicles.iter_mut().find(|v| v.id == id) else { continue };
+                match outgoing {
+                    Outgoing::Command(cmd) => {
+                        v.packets.cmd_sent += 1;
+                        send(&mut v.forward, &mut buffer, now, id, Message::Command(cmd));
+                        if let Some(record) = station.last_record(id) {
+                            v.pending_predictions
+                                .push_back((record.apply_at_ground, record.predicted.position_m));
+                        }
+                    }
+                    Outgoing::Ping(ping) => send(&mut v.forward, &mut buffer, now, id, Message::Ping(ping)),
+                }
+            }
+        }
+        // 5. Score on the plant-step grid.
+        if now >= next_plant {
+            let t_s = (now - start).as_secs_f64();
+            for v in &mut vehicles {
+                let Some(truth) = v.core.truth() else { continue };
+                let reference = station.reference(v.id).map(|r| r.sample(t_s));
+                let reference_m = reference.map_or(v.offset_m, |r| r.position_m);
+                v.score.on_tracking(t_s, &truth.position_m, &reference_m);
+                while let Some(&(at, predicted)) = v.pending_predictions.front() {
+                    if at > now {
+                        break;
+                    }
+                    v.pending_predictions.pop_front();
+                    let true_at = interpolate(v.previous_truth, (now, truth.position_m), at);
+                    v.score.on_prediction(&predicted, &true_at);
+                    v.last_prediction_error_m = Some((predicted - true_at).norm());
+                }
+                v.previous_truth = Some((now, truth.position_m));
+                if v.score.non_finite() || v.score.current_error_m() > scenario.metrics.divergence_m {
+                    diverged = true;
+                }
+                if let Some(trace) = trace.as_mut().filter(|_| now >= next_trace) {
+                    trace.rows.push(TraceRow::capture(
+                        t_s,
+                        v.id,
+                        &truth,
+                        &v.core,
+                        station.last_record(v.id),
+                        v.last_prediction_error_m,
+                        reference.as_ref(),
+                    ));
+                }
+            }
+            if now >= next_trace {
+                next_trace += trace_period;
+            }
+            next_plant += plant_step;
+        }
+        let fraction = (now - start).as_secs_f64() / scenario.duration_s;
+        if fraction >= next_progress {
+            progress(fraction.min(1.0));
+            next_progress += 0.01;
+        }
+        // The next instant anything happens.
+        let mut next = next_plant.min(station.next_tick_time());
+        for v in &vehicles {
+            for t in [v.forward.next_ready_time(), v.backward.next_ready_time()].into_iter().flatten() {
+                next = next.min(t);
+            }
+        }
+        now = next.max(now + Time(1));
+    }
+    progress(1.0);
+
+    let mut stable = !diverged;
+    let mut per_vehicle = Vec::new();
+    for v in &vehicles {
+        let stats = v.core.stats();
+        let mut packets = v.packets;
+        packets.cmd_applied = stats.cmd_applied;
+        packets.cmd_late = stats.cmd_late;
+        packets.cmd_lost = packets.cmd_sent.saturating_sub(stats.cmd_received + v.forward.in_flight() as u64);
+        if stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
+            stable = false;
+        }
+        per_vehicle.push(v.score.finish(v.id, stats.saturation_time_s, packets, stats.failsafe_events));
+    }
+    let metrics = RunMetrics {
+        scenario: scenario.name.clone(),
+        runtime: "lockstep".into(),
+        duration_s: (now.min(end) - start).as_secs_f64(),
+        stable,
+        vehicles: per_vehicle,
+    };
+    Ok(RunOutput { metrics, trace })
+}
+
+/// Encodes and pushes one message into a delay line. The runtime only
+/// encodes finite messages from its own cores; one that fails to encode is
+/// dropped, as a real link would drop a packet it cannot send.
+fn send(line: &mut DelayLine<Vec<u8>>, buffer: &mut Vec<u8>, now: Time, id: u32, message: Message) {
+    let envelope = Envelope { vehicle_id: id, message };
+    if teleop_protocol::encode_into(buffer, &envelope, None, now).is_ok() {
+        line.push(now, buffer.len(), buffer.clone());
+    }
+}
+
+/// The vehicle's configured initial state as a state packet sampled at
+/// `sample_time_vehicle`, with sequence 0 (the vehicle's own start at 1).
+pub fn initial_state_packet(config: &VehicleConfig, sample_time_vehicle: Time) -> State {
+    let initial = &config.initial;
+    let body = RigidBodyState {
+        position_m: Vector3::from(initial.position_m),
+        velocity_m_s: Vector3::from(initial.velocity_m_s),
+        world_from_body: world_from_body_from_euler_zyx(&Vector3::from(initial.euler_zyx_rad)),
+        omega_body_rad_s: Vector3::from(initial.omega_body_rad_s),
+    };
+    let (position_m, velocity_m_s, world_from_body_wxyz, omega_body_rad_s) = body.to_wire_arrays();
+    State {
+        seq: 0,
+        sample_time_vehicle,
+        position_m,
+        velocity_m_s,
+        world_from_body_wxyz,
+        omega_body_rad_s,
+        motor_speeds_rad_s: [0.0; 4],
+        mode: VehicleMode::Idle,
+        acting_cmd_seq: 0,
+    }
+}
+
+/// The position at `at`, linear between two truth samples.
+fn interpolate(
+    previous: Option<(Time, Vector3<f64>)>,
+    current: (Time, Vector3<f64>),
+    at: Time,
+) -> Vector3<f64> {
+    match previous {
+        Some((t0, p0)) if t0 < current.0 && at >= t0 => {
+            let s = (at - t0).as_secs_f64() / (current.0 - t0).as_secs_f64();
+            p0 + (current.1 - p0) * s
+        }
+        _ => current.1,
+    }
+}

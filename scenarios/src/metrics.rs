@@ -1,0 +1,265 @@
+//! Run metrics (SPEC section 7; issue 5 fixes the JSON names, which scripts
+//! depend on): fed sample by sample by either runtime, so lockstep and live
+//! runs are scored by the same code.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// The metrics JSON document.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    pub scenario: String,
+    /// `lockstep` or `live`.
+    pub runtime: String,
+    /// Simulated (lockstep) or wall-clock (live) seconds actually run.
+    pub duration_s: f64,
+    /// False on divergence, non-finite values or an unplanned failsafe.
+    pub stable: bool,
+    pub vehicles: Vec<VehicleMetrics>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VehicleMetrics {
+    pub id: u32,
+    pub rms_position_m: [f64; 3],
+    pub max_position_error_m: f64,
+    pub final_position_error_m: f64,
+    /// Time to enter and stay within the band, per axis; `None` if never.
+    pub settling_time_s: [Option<f64>; 3],
+    /// Peak excursion past the target, as a fraction of the initial error
+    /// per axis (0 when the initial error is inside the band).
+    pub overshoot: [f64; 3],
+    pub prediction_error_rms_m: f64,
+    pub saturation_time_s: f64,
+    pub packets: PacketCounts,
+    pub failsafe_events: u64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PacketCounts {
+    pub cmd_sent: u64,
+    pub cmd_applied: u64,
+    pub cmd_late: u64,
+    pub cmd_lost: u64,
+    pub state_sent: u64,
+    pub state_received: u64,
+}
+
+/// Accumulates one vehicle's tracking and prediction errors.
+#[derive(Debug, Clone)]
+pub struct VehicleScore {
+    band_m: f64,
+    samples: u64,
+    sum_sq: Vector3<f64>,
+    max_error_m: f64,
+    last_error_m: Vector3<f64>,
+    initial_error_m: Option<Vector3<f64>>,
+    /// Most positive excursion past the target along the initial error's
+    /// direction, per axis.
+    overshoot_m: Vector3<f64>,
+    /// Last time each axis was outside the band (`None`: never).
+    last_outside_s: [Option<f64>; 3],
+    first_time_s: Option<f64>,
+    pred_sum_sq: f64,
+    pred_samples: u64,
+    non_finite: bool,
+}
+
+impl VehicleScore {
+    pub fn new(band_m: f64) -> VehicleScore {
+        VehicleScore {
+            band_m,
+            samples: 0,
+            sum_sq: Vector3::zeros(),
+            max_error_m: 0.0,
+            last_error_m: Vector3::zeros(),
+            initial_error_m: None,
+            overshoot_m: Vector3::zeros(),
+            last_outside_s: [None; 3],
+            first_time_s: None,
+            pred_sum_sq: 0.0,
+            pred_samples: 0,
+            non_finite: false,
+        }
+    }
+
+    /// One tracking sample at `t_s`: true position against the reference.
+    pub fn on_tracking(&mut self, t_s: f64, position_m: &Vector3<f64>, reference_m: &Vector3<f64>) {
+        // error = position - reference: its sign against the initial error
+        // tells overshoot (crossing to the other side of the target).
+        let error = position_m - reference_m;
+        if !error.iter().all(|v| v.is_finite()) {
+            self.non_finite = true;
+            return;
+        }
+        self.first_time_s.get_or_insert(t_s);
+        let initial = *self.initial_error_m.get_or_insert(error);
+        self.samples += 1;
+        self.sum_sq += error.component_mul(&error);
+        self.max_error_m = self.max_error_m.max(error.norm());
+        self.last_error_m = error;
+        for axis in 0..3 {
+            if error[axis].abs() > self.band_m {
+                self.last_outside_s[axis] = Some(t_s);
+            }
+            let past = -error[axis] * initial[axis].signum();
+            self.overshoot_m[axis] = self.overshoot_m[axis].max(past);
+        }
+    }
+
+    /// One prediction sample: the predicted position for an instant against
+    /// the true position at that instant.
+    pub fn on_prediction(&mut self, predicted_m: &Vector3<f64>, true_m: &Vector3<f64>) {
+        let e = (predicted_m - true_m).norm();
+        if e.is_finite() {
+            self.pred_sum_sq += e * e;
+            self.pred_samples += 1;
+        } else {
+            self.non_finite = true;
+        }
+    }
+
+    pub fn current_error_m(&self) -> f64 {
+        self.last_error_m.norm()
+    }
+
+    pub fn non_finite(&self) -> bool {
+        self.non_finite
+    }
+
+    pub fn max_error_m(&self) -> f64 {
+        self.max_error_m
+    }
+
+    /// The vehicle's metrics; counters and saturation come from the cores.
+    pub fn finish(
+        &self,
+        id: u32,
+        saturation_time_s: f64,
+        packets: PacketCounts,
+        failsafe_events: u64,
+    ) -> VehicleMetrics {
+        let n = self.samples.max(1) as f64;
+        let rms = (self.sum_sq / n).map(f64::sqrt);
+        let start = self.first_time_s.unwrap_or(0.0);
+        let initial = self.initial_error_m.unwrap_or_else(Vector3::zeros);
+        let mut settling = [None; 3];
+        let mut overshoot = [0.0; 3];
+        for axis in 0..3 {
+            settling[axis] = if self.samples == 0 || self.last_error_m[axis].abs() > self.band_m {
+                None
+            } else {
+                Some(self.last_outside_s[axis].map_or(0.0, |t| t - start))
+            };
+            if initial[axis].abs() > self.band_m {
+                overshoot[axis] = self.overshoot_m[axis].max(0.0) / initial[axis].abs();
+            }
+        }
+        VehicleMetrics {
+            id,
+            rms_position_m: [rms.x, rms.y, rms.z],
+            max_position_error_m: self.max_error_m,
+            final_position_error_m: self.last_error_m.norm(),
+            settling_time_s: settling,
+            overshoot,
+            prediction_error_rms_m: (self.pred_sum_sq / self.pred_samples.max(1) as f64).sqrt(),
+            saturation_time_s,
+            packets,
+            failsafe_events,
+        }
+    }
+}
+
+impl RunMetrics {
+    /// The metrics table printed by `teleop run`.
+    pub fn table(&self) -> String {
+        use std::fmt::Write;
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "scenario {} ({} runtime, {:.2} s): {}",
+            self.scenario,
+            self.runtime,
+            self.duration_s,
+            if self.stable { "stable" } else { "UNSTABLE" }
+        );
+        let fmt_opt = |v: Option<f64>| v.map_or("never".to_string(), |t| format!("{t:.2}"));
+        for v in &self.vehicles {
+            let _ = writeln!(out, "vehicle {}", v.id);
+            let _ = writeln!(out, "  {:<28}{:>10}{:>10}{:>10}", "", "x", "y", "z");
+            let r = v.rms_position_m;
+            let _ =
+                writeln!(out, "  {:<28}{:>10.4}{:>10.4}{:>10.4}", "rms position error (m)", r[0], r[1], r[2]);
+            let s = v.settling_time_s;
+            let _ = writeln!(
+                out,
+                "  {:<28}{:>10}{:>10}{:>10}",
+                "settling time (s)",
+                fmt_opt(s[0]),
+                fmt_opt(s[1]),
+                fmt_opt(s[2])
+            );
+            let o = v.overshoot;
+            let _ = writeln!(
+                out,
+                "  {:<28}{:>9.1}%{:>9.1}%{:>9.1}%",
+                "overshoot (of initial error)",
+                o[0] * 100.0,
+                o[1] * 100.0,
+                o[2] * 100.0
+            );
+            let _ = writeln!(
+                out,
+                "  max / final position error  {:.4} / {:.4} m",
+                v.max_position_error_m, v.final_position_error_m
+            );
+            let _ = writeln!(out, "  prediction error rms        {:.3e} m", v.prediction_error_rms_m);
+            let _ = writeln!(out, "  saturation time             {:.3} s", v.saturation_time_s);
+            let p = v.packets;
+            let _ = writeln!(
+                out,
+                "  commands sent/applied/late/lost  {}/{}/{}/{}   states sent/received  {}/{}",
+                p.cmd_sent, p.cmd_applied, p.cmd_late, p.cmd_lost, p.state_sent, p.state_received
+            );
+            let _ = writeln!(out, "  failsafe events             {}", v.failsafe_events);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settling_overshoot_and_rms_of_a_known_signal() {
+        // x goes 0 -> 1.2 -> 1.0 against a target of 1.0: initial error -1,
+        // peak 0.2 past the target (20 % overshoot), settled from t = 3.
+        let mut s = VehicleScore::new(0.02);
+        let target = Vector3::new(1.0, 0.0, 0.0);
+        let path = [(0.0, 0.0), (1.0, 1.2), (2.0, 1.05), (3.0, 1.01), (4.0, 1.0)];
+        for (t, x) in path {
+            s.on_tracking(t, &Vector3::new(x, 0.0, 0.0), &target);
+        }
+        let m = s.finish(1, 0.0, PacketCounts::default(), 0);
+        assert!((m.overshoot[0] - 0.2).abs() < 1e-12);
+        assert_eq!(m.settling_time_s[0], Some(2.0));
+        assert_eq!(m.settling_time_s[1], Some(0.0));
+        let expected_rms = ((1.0 + 0.04 + 0.0025 + 0.0001) / 5.0f64).sqrt();
+        assert!((m.rms_position_m[0] - expected_rms).abs() < 1e-12);
+        assert_eq!(m.overshoot[1], 0.0);
+        assert!((m.max_position_error_m - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn never_settling_is_null_and_non_finite_is_flagged() {
+        let mut s = VehicleScore::new(0.02);
+        s.on_tracking(0.0, &Vector3::new(1.0, 0.0, 0.0), &Vector3::zeros());
+        s.on_tracking(1.0, &Vector3::new(0.5, 0.0, 0.0), &Vector3::zeros());
+        assert_eq!(s.finish(1, 0.0, PacketCounts::default(), 0).settling_time_s[0], None);
+        s.on_tracking(2.0, &Vector3::new(f64::NAN, 0.0, 0.0), &Vector3::zeros());
+        assert!(s.non_finite());
+        let json = serde_json::to_string(&s.finish(1, 0.0, PacketCounts::default(), 0)).unwrap();
+        assert!(json.contains("\"settling_time_s\":[null,0.0,0.0]"), "{json}");
+    }
+}

@@ -1,0 +1,124 @@
+//! Command-line arguments (clap). Every flag's help says what it does and its
+//! default; scenario fields are overridden with `--set path=value`.
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "teleop",
+    version,
+    about = "Fly quadrotors over a delayed network: predictor-based ground station, vehicle and network emulator"
+)]
+pub struct Cli {
+    /// More log output: -v info, -vv debug, -vvv trace (RUST_LOG overrides).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run a scenario file and print its metrics table.
+    Run(RunArgs),
+    /// Run a scenario over a grid of overrides in parallel; write a CSV and a plot.
+    Sweep(SweepArgs),
+    /// Print the chapter-5 predictor's stability certificate for a scenario.
+    Certify(CertifyArgs),
+    /// Write a new random 32-byte key file for packet authentication.
+    Keygen(KeygenArgs),
+    /// Run the netsim relay between a ground-side and a vehicle-side zenoh network.
+    Netsim(Box<crate::commands::netsim::NetsimArgs>),
+}
+
+/// Scenario overrides shared by `run`, `sweep` and `certify`.
+#[derive(Debug, Args)]
+pub struct Overrides {
+    /// Override a scenario field, e.g. `--set ground.predictor.kind=replay`
+    /// or `--set netsim.forward.delay_s=0.3`; repeatable, applied in order,
+    /// checked like the file itself.
+    #[arg(long = "set", value_name = "PATH=VALUE")]
+    pub set: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Scenario TOML file (see scenarios/).
+    pub scenario: PathBuf,
+    /// Run in virtual time (deterministic, faster than real time).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Write the metrics JSON here.
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+    /// Write the CSV time series here (rate: metrics.trace_rate_hz).
+    #[arg(long, value_name = "PATH")]
+    pub trace: Option<PathBuf>,
+    /// Run even if the predictor's gains break the exact delay bound.
+    #[arg(long)]
+    pub force: bool,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    #[command(flatten)]
+    pub overrides: Overrides,
+}
+
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Scenario TOML file.
+    pub scenario: PathBuf,
+    /// A swept field: `PATH=START:STOP:STEP` (inclusive range) or
+    /// `PATH=A,B,C` (list); a plain `PATH=VALUE` is a fixed override.
+    /// The grid is the product of all swept fields.
+    #[arg(long = "set", value_name = "PATH=VALUES")]
+    pub set: Vec<String>,
+    /// Output CSV (one row per grid point). Default: out/<scenario>-sweep.csv.
+    #[arg(long, value_name = "PATH")]
+    pub csv: Option<PathBuf>,
+    /// Output plot. Default: the CSV path with a .png extension.
+    #[arg(long, value_name = "PATH")]
+    pub plot: Option<PathBuf>,
+    /// Parallel runs. Default: the number of cores.
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+    /// Run grid points whose predictor gains break the exact delay bound
+    /// (to show where they diverge) instead of recording them as refused.
+    #[arg(long)]
+    pub force: bool,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct CertifyArgs {
+    /// Scenario TOML file.
+    pub scenario: PathBuf,
+    #[command(flatten)]
+    pub overrides: Overrides,
+}
+
+#[derive(Debug, Args)]
+pub struct KeygenArgs {
+    /// Where to write the key (refuses to overwrite unless --force).
+    #[arg(default_value = "teleop.key")]
+    pub path: PathBuf,
+    /// Overwrite an existing file.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `tracing` to stderr: `RUST_LOG` if set, else warn/info/debug/trace by -v.
+pub fn init_logging(verbose: u8) {
+    use tracing_subscriber::EnvFilter;
+    let default = match verbose {
+        0 => "warn",
+        1 => "info",
+        2 => "debug",
+        _ => "trace",
+    };
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+}

@@ -1,0 +1,37 @@
+//! One module per subcommand; each returns the process exit code or an error
+//! that `main` reports once.
+
+mod certify;
+mod keygen;
+pub mod netsim;
+mod run;
+mod sweep;
+
+use crate::cli::Command;
+use anyhow::{Context, Result};
+use std::path::Path;
+use std::process::ExitCode;
+use teleop_scenarios::Override;
+
+pub fn dispatch(command: Command) -> Result<ExitCode> {
+    match command {
+        Command::Run(args) => run::run(args),
+        Command::Sweep(args) => sweep::sweep(args),
+        Command::Certify(args) => certify::certify(args),
+        Command::Keygen(args) => keygen::keygen(args),
+        Command::Netsim(args) => netsim::netsim(*args),
+    }
+}
+
+/// Parses `--set` texts.
+pub fn parse_overrides(texts: &[String]) -> Result<Vec<Override>> {
+    texts.iter().map(|t| t.parse::<Override>().map_err(anyhow::Error::from)).collect()
+}
+
+/// Writes `contents` to `path`, creating its directory.
+pub fn write_file(path: &Path, contents: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create directory {}", dir.display()))?;
+    }
+    std::fs::write(path, contents).with_context(|| format!("cannot write {}", path.display()))
+}

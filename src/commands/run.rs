@@ -1,0 +1,51 @@
+//! `teleop run`: one scenario, its metrics table, and optionally the metrics
+//! JSON and the trace CSV.
+
+use super::{parse_overrides, write_file};
+use crate::cli::RunArgs;
+use anyhow::{bail, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::process::ExitCode;
+use teleop_scenarios::{run_lockstep, Override, RunOptions, Scenario};
+
+pub fn run(args: RunArgs) -> Result<ExitCode> {
+    let mut overrides = parse_overrides(&args.overrides.set)?;
+    if args.force {
+        overrides.push("ground.require_certified_gains=false".parse::<Override>()?);
+    }
+    let scenario = Scenario::load(&args.scenario, &overrides)?;
+    if !args.lockstep {
+        bail!(
+            "the live runtime (zenoh nodes, issue 7) is not in this build yet; run with --lockstep \
+             for the deterministic virtual-time runtime"
+        );
+    }
+    let bar = progress_bar(args.quiet, &scenario.name);
+    let output = run_lockstep(&scenario, RunOptions { trace: args.trace.is_some() }, &mut |f| {
+        bar.set_position((f * 1000.0) as u64)
+    })?;
+    bar.finish_and_clear();
+    print!("{}", output.metrics.table());
+    if let Some(path) = &args.json {
+        let mut json = serde_json::to_string_pretty(&output.metrics)?;
+        json.push('\n');
+        write_file(path, json.as_bytes())?;
+    }
+    if let (Some(path), Some(trace)) = (&args.trace, &output.trace) {
+        write_file(path, trace.to_csv().as_bytes())?;
+    }
+    Ok(if output.metrics.stable { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+fn progress_bar(quiet: bool, name: &str) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(1000);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {percent}% ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_message(name.to_string());
+    bar
+}
