@@ -10,8 +10,8 @@
 //!
 //! Each sample's payload is pushed, as received (a cheap reference-counted
 //! [`ZBytes`], no copy), into that direction's delay line and republished
-//! byte for byte under the same key, with the same encoding, when the line
-//! lets it out. The delay-line core stays clock-free: the relay maps wall
+//! byte for byte under the same key, with the same encoding and attachment,
+//! when the line lets it out. The delay-line core stays clock-free: the relay maps wall
 //! clock to [`Time`] with one monotonic [`Instant`] taken at start (`now =
 //! start.elapsed()`), and one delivery thread per direction sleeps on a
 //! condvar until the line's `next_ready_time()` or until a new packet
@@ -165,6 +165,7 @@ struct RelayPacket {
     key: KeyExpr<'static>,
     payload: ZBytes,
     encoding: Encoding,
+    attachment: Option<ZBytes>,
 }
 
 /// The delay line and the stop flag, under one lock.
@@ -426,6 +427,7 @@ async fn subscribe(
                 key: sample.key_expr().clone(),
                 payload: sample.payload().clone(),
                 encoding: sample.encoding().clone(),
+                attachment: sample.attachment().cloned(),
             };
             {
                 let mut state = lane.lock();
@@ -490,6 +492,7 @@ fn publish(
             return out
                 .put(packet.key, packet.payload)
                 .encoding(packet.encoding)
+                .attachment(packet.attachment)
                 .priority(priority)
                 .express(true)
                 .congestion_control(CongestionControl::Drop)
@@ -504,7 +507,9 @@ fn publish(
         publishers.insert(packet.key.as_str().to_string(), publisher);
     }
     match publishers.get(packet.key.as_str()) {
-        Some(publisher) => publisher.put(packet.payload).encoding(packet.encoding).wait(),
+        Some(publisher) => {
+            publisher.put(packet.payload).encoding(packet.encoding).attachment(packet.attachment).wait()
+        }
         None => Ok(()),
     }
 }

@@ -104,7 +104,11 @@ async fn payloads_cross_byte_for_byte_on_every_link_key_and_local_keys_do_not() 
         let sub = subscriber(to, &keys::all_vehicles_key(topic)).await;
         tokio::time::sleep(Duration::from_millis(100)).await;
         for payload in &payloads {
-            from.put(key.clone(), payload.clone()).encoding(encoding.clone()).await.unwrap();
+            from.put(key.clone(), payload.clone())
+                .encoding(encoding.clone())
+                .attachment(payload.len().to_le_bytes().to_vec())
+                .await
+                .unwrap();
         }
         for payload in &payloads {
             let sample = tokio::time::timeout(Duration::from_secs(2), sub.recv_async())
@@ -114,6 +118,8 @@ async fn payloads_cross_byte_for_byte_on_every_link_key_and_local_keys_do_not() 
             assert_eq!(sample.key_expr().as_str(), key);
             assert_eq!(sample.payload().to_bytes().as_ref(), payload.as_slice(), "{key}");
             assert_eq!(sample.encoding(), &encoding, "{key}");
+            let attachment = sample.attachment().map(|a| a.to_bytes().to_vec());
+            assert_eq!(attachment, Some(payload.len().to_le_bytes().to_vec()), "{key}");
         }
     }
 
@@ -246,7 +252,15 @@ async fn stats_are_published_on_the_stats_key_on_both_sides_and_decode() {
     let stats_key = keys::netsim_stats_key("loop");
     let ground_stats = subscriber(&n.ground, &stats_key).await;
     let vehicle_stats = subscriber(&n.vehicle, &stats_key).await;
-    let relay = start_relay(&n, &NetsimConfig::default(), &config).await;
+    // Started and stopped on spawned tasks: the relay and its futures are
+    // Send, as a runtime that spawns nodes needs.
+    let (relay_ground, relay_vehicle) = (n.relay_ground.clone(), n.relay_vehicle.clone());
+    let relay = tokio::spawn(async move {
+        Relay::start(relay_ground, relay_vehicle, &NetsimConfig::default(), &config).await
+    })
+    .await
+    .unwrap()
+    .unwrap();
     wait_for_route(&n.ground, &n.vehicle, &keys::vehicle_key(99, Topic::Ping)).await;
     let sent_after_route = 20;
     for _ in 0..sent_after_route {
@@ -277,7 +291,8 @@ async fn stats_are_published_on_the_stats_key_on_both_sides_and_decode() {
         decode(&sample.payload().to_bytes(), None).unwrap().envelope.message,
         Message::LinkStats(_)
     ));
-    relay.stop().await;
+    let stats = tokio::spawn(relay.stop()).await.unwrap();
+    assert!(stats.forward.link.packets_in >= sent_after_route);
 }
 
 /// The ground may see a mirror token a moment before the relay counts it.
