@@ -651,6 +651,30 @@ mod tests {
     }
 
     #[test]
+    fn link_file_loads_and_its_errors_name_file_and_field() {
+        let dir = std::env::temp_dir().join(format!("teleop-relay-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.toml");
+        std::fs::write(&good, "[forward]\ndelay_s = 0.1\n[backward.loss]\nmodel = \"bernoulli\"\np = 0.02\n")
+            .unwrap();
+        let config = load_netsim_config(&good).unwrap();
+        assert_eq!(config.forward.delay_s, 0.1);
+        assert_eq!(config.backward.loss.p, 0.02);
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[forward.loss]\np = 1.5\n").unwrap();
+        assert_eq!(
+            load_netsim_config(&bad).unwrap_err().to_string(),
+            "forward.loss.p must be within [0, 1], got 1.5"
+        );
+        let unknown = dir.join("unknown.toml");
+        std::fs::write(&unknown, "[forward]\ndelay = 0.1\n").unwrap();
+        let message = load_netsim_config(&unknown).unwrap_err().to_string();
+        assert!(message.contains("unknown.toml") && message.contains("delay"), "{message}");
+        assert!(load_netsim_config(&dir.join("missing.toml")).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn waits_are_never_negative() {
         assert_eq!(wait_until(Time::from_millis(10), Time::from_millis(60)), Duration::from_millis(50));
         assert_eq!(wait_until(Time::from_millis(60), Time::from_millis(10)), Duration::ZERO);
