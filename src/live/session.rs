@@ -91,6 +91,7 @@ pub struct SessionArgs {
 
 impl SessionArgs {
     /// The plain configuration these flags describe.
+    #[allow(dead_code)] // for the live nodes (ground, vehicle, in-process runtime)
     pub fn to_config(&self) -> SessionConfig {
         SessionConfig {
             mode: self.mode,
@@ -127,8 +128,10 @@ pub enum NodeRole {
     /// The netsim relay's vehicle-side session: listens on 7451.
     NetsimVehicleSide,
     /// A node on the ground network (station, pilot): connects to 7450.
+    #[allow(dead_code)]
     Ground,
     /// A vehicle: connects to 7451.
+    #[allow(dead_code)]
     Vehicle,
 }
 
@@ -200,6 +203,7 @@ fn insert(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
 /// Opens the session the flags describe (no role defaults applied: call
 /// `args.to_config().or_role_default(..)` and [`open_session_with`] for
 /// those).
+#[allow(dead_code)] // for the live nodes (ground, vehicle, in-process runtime)
 pub async fn open_session(args: &SessionArgs) -> Result<zenoh::Session> {
     open_session_with(&args.to_config()).await
 }
@@ -218,6 +222,7 @@ pub async fn open_session_with(config: &SessionConfig) -> Result<zenoh::Session>
 /// and tests that need a listener's port before zenoh opens it (zenoh's
 /// stable API cannot read back the port of a `:0` listener). Another
 /// process may take it in between; the subsequent open then fails loudly.
+#[allow(dead_code)] // for the live nodes (ground, vehicle, in-process runtime)
 pub fn free_loopback_port() -> Result<u16> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").context("binding a loopback port")?;
     Ok(listener.local_addr()?.port())
