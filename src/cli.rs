@@ -30,6 +30,8 @@ pub enum Command {
     Keygen(KeygenArgs),
     /// Run the netsim relay between a ground-side and a vehicle-side zenoh network.
     Netsim(Box<crate::commands::netsim::NetsimArgs>),
+    /// Run the PX4 emulator (simulated plant behind MAVLink) on a UDP port in real time.
+    Px4Emu(crate::commands::px4_emu::Px4EmuArgs),
 }
 
 /// Scenario overrides shared by `run`, `sweep` and `certify`.
@@ -46,9 +48,14 @@ pub struct Overrides {
 pub struct RunArgs {
     /// Scenario TOML file (see scenarios/).
     pub scenario: PathBuf,
-    /// Run in virtual time (deterministic, faster than real time).
+    /// Run in virtual time (deterministic, faster than real time) instead
+    /// of live (every node in this process over zenoh on loopback, wall clock).
     #[arg(long)]
     pub lockstep: bool,
+    /// Live runs: send unsigned packets (authentication is on by default,
+    /// with a fresh key shared by the nodes of this process).
+    #[arg(long)]
+    pub insecure: bool,
     /// Write the metrics JSON here.
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,

@@ -216,11 +216,28 @@ impl Lane {
 ///   over throughput, the rates here are at most a few kHz).
 /// * congestion control `Drop`: stale control data must never block newer
 ///   data; a sample that finds a full queue is dropped, as on a real link.
-fn data_priority(direction: Direction) -> Priority {
+///
+/// The ground and vehicle nodes publish with the same QoS
+/// ([`declare_link_publisher`]), so this is the one place it is chosen.
+pub fn data_priority(direction: Direction) -> Priority {
     match direction {
         Direction::Forward => Priority::RealTime,
         _ => Priority::InteractiveHigh,
     }
+}
+
+/// A publisher for link traffic on `key` in `direction`, with the QoS above.
+pub async fn declare_link_publisher(
+    session: &Session,
+    key: String,
+    direction: Direction,
+) -> zenoh::Result<Publisher<'static>> {
+    session
+        .declare_publisher(key)
+        .priority(data_priority(direction))
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .await
 }
 
 /// Statistics are informative and periodic: `Data` priority, batched,
@@ -251,6 +268,9 @@ pub struct Relay {
     stats_publishers: Arc<Vec<Publisher<'static>>>,
     name: String,
     start: Instant,
+    /// Held so the sessions outlive the tasks (the final report is
+    /// published after they end; a session closes with its last handle).
+    _sessions: [Session; 2],
 }
 
 impl Relay {
@@ -351,6 +371,7 @@ impl Relay {
             stats_publishers,
             name: config.name.clone(),
             start,
+            _sessions: [ground, vehicle],
         })
     }
 

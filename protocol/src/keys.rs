@@ -11,7 +11,7 @@ use crate::messages::VehicleId;
 pub const ROOT: &str = "teleop";
 
 /// What a per-vehicle key carries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Topic {
     /// Vehicle state samples (vehicle to ground).
     State,

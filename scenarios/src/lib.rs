@@ -3,6 +3,9 @@
 
 pub mod lockstep;
 pub mod metrics;
+pub mod plot;
+pub mod recorder;
+pub mod report;
 pub mod scenario;
 pub mod sweep;
 pub mod trace;

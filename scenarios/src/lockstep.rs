@@ -7,11 +7,11 @@
 //! Time: the ground clock is the run's true time; each vehicle's clock maps
 //! from it through its `SimClock` (offset and drift).
 
-use crate::metrics::{PacketCounts, RunMetrics, VehicleScore};
-use crate::scenario::{derive_seed, Scenario};
-use crate::trace::{Trace, TraceRow};
+use crate::metrics::RunMetrics;
+use crate::recorder::VehicleRecorder;
+use crate::scenario::{derive_seed, Scenario, STREAM_BACKWARD, STREAM_FORWARD, STREAM_VEHICLE};
+use crate::trace::{Trace, TraceRow, VehicleView};
 use nalgebra::Vector3;
-use std::collections::VecDeque;
 use teleop_ground::station::{Outgoing, StationCore};
 use teleop_netsim::DelayLine;
 use teleop_protocol::{decode, Envelope, Message, State, Time, VehicleMode};
@@ -42,27 +42,14 @@ pub enum RunError {
     Netsim(String),
 }
 
-/// Random-stream ids under the scenario's master seed.
-const STREAM_VEHICLE: u64 = 1;
-const STREAM_FORWARD: u64 = 2;
-const STREAM_BACKWARD: u64 = 3;
-
 /// One simulated vehicle and its two links.
 struct SimVehicle {
-    id: u32,
     offset_m: Vector3<f64>,
     core: VehicleCore,
     clock: SimClock,
     forward: DelayLine<Vec<u8>>,
     backward: DelayLine<Vec<u8>>,
-    score: VehicleScore,
-    /// Predictions waiting for the truth at their instant: (time, position).
-    pending_predictions: VecDeque<(Time, Vector3<f64>)>,
-    /// The truth at the previous plant step, to interpolate predictions.
-    previous_truth: Option<(Time, Vector3<f64>)>,
-    /// The latest scored prediction error, metres (for the trace).
-    last_prediction_error_m: Option<f64>,
-    packets: PacketCounts,
+    recorder: VehicleRecorder,
 }
 
 /// Runs `scenario` to its end (or to divergence). `progress` is called with
@@ -79,22 +66,19 @@ pub fn run_lockstep(
     let mut vehicles = Vec::new();
     for member in scenario.members() {
         let id = member.id;
-        let mut config = scenario.vehicle.clone();
+        let config = scenario.vehicle_config(&member);
         let offset_m = Vector3::from(member.offset_m);
-        for axis in 0..3 {
-            config.initial.position_m[axis] += offset_m[axis];
-        }
-        let core = VehicleCore::new_simulated(id, &config, derive_seed(scenario.seed, id, STREAM_VEHICLE))
-            .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
+        // `vehicle.plant` picks the simulated plant or the Pixhawk backend
+        // against the PX4 emulator (in-memory MAVLink link, deterministic).
+        let core =
+            teleop_vehicle::pixhawk::lockstep_plant(&config, derive_seed(scenario.seed, id, STREAM_VEHICLE))
+                .and_then(|plant| VehicleCore::new(id, &config, plant))
+                .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
         let line = |cfg, stream| {
             DelayLine::new(cfg, derive_seed(scenario.seed, id, stream))
                 .map_err(|e| RunError::Netsim(e.to_string()))
         };
-        station.attach_with_reference(
-            start,
-            &core.info(),
-            scenario.ground.reference.offset_by(member.offset_m),
-        );
+        station.attach_with_reference(start, &core.info(), scenario.reference(&member));
         if scenario.ground_knows_initial_state {
             station.on_state(
                 start,
@@ -103,17 +87,12 @@ pub fn run_lockstep(
             );
         }
         vehicles.push(SimVehicle {
-            id,
             offset_m,
             clock: config.clock,
             core,
             forward: line(&scenario.netsim.forward, STREAM_FORWARD)?,
             backward: line(&scenario.netsim.backward, STREAM_BACKWARD)?,
-            score: VehicleScore::new(scenario.metrics.band_m),
-            pending_predictions: VecDeque::new(),
-            previous_truth: None,
-            last_prediction_error_m: None,
-            packets: PacketCounts::default(),
+            recorder: VehicleRecorder::new(id, scenario.metrics.band_m),
         });
     }
 
@@ -143,15 +122,15 @@ pub fn run_lockstep(
                     Message::Command(cmd) => v.core.on_command(now_vehicle, &cmd),
                     Message::Ping(ping) => {
                         let pong = v.core.on_ping(now_vehicle, &ping);
-                        send(&mut v.backward, &mut buffer, now, v.id, Message::Pong(pong));
+                        send(&mut v.backward, &mut buffer, now, v.recorder.id, Message::Pong(pong));
                     }
                     _ => {}
                 }
             }
             // 2. The motor loop runs up to now and samples its state.
             for state in v.core.tick(now_vehicle) {
-                v.packets.state_sent += 1;
-                send(&mut v.backward, &mut buffer, now, v.id, Message::State(state));
+                v.recorder.packets.state_sent += 1;
+                send(&mut v.backward, &mut buffer, now, v.recorder.id, Message::State(state));
             }
             // 3. States and pongs reach the ground.
             delivered.clear();
@@ -160,10 +139,10 @@ pub fn run_lockstep(
                 let Ok(decoded) = decode(bytes, None) else { continue };
                 match decoded.envelope.message {
                     Message::State(state) => {
-                        v.packets.state_received += 1;
-                        station.on_state(now, v.id, &state);
+                        v.recorder.packets.state_received += 1;
+                        station.on_state(now, v.recorder.id, &state);
                     }
-                    Message::Pong(pong) => station.on_pong(now, v.id, &pong),
+                    Message::Pong(pong) => station.on_pong(now, v.recorder.id, &pong),
                     _ => {}
                 }
             }
@@ -171,14 +150,13 @@ pub fn run_lockstep(
         // 4. The ground runs the vehicles whose control period is due.
         if station.next_tick_time() <= now {
             for (id, outgoing) in station.tick(now) {
-                let Some(v) = vehicles.iter_mut().find(|v| v.id == id) else { continue };
+                let Some(v) = vehicles.iter_mut().find(|v| v.recorder.id == id) else { continue };
                 match outgoing {
                     Outgoing::Command(cmd) => {
-                        v.packets.cmd_sent += 1;
+                        v.recorder.packets.cmd_sent += 1;
                         send(&mut v.forward, &mut buffer, now, id, Message::Command(cmd));
                         if let Some(record) = station.last_record(id) {
-                            v.pending_predictions
-                                .push_back((record.apply_at_ground, record.predicted.position_m));
+                            v.recorder.on_prediction(record.apply_at_ground, record.predicted.position_m);
                         }
                     }
                     Outgoing::Ping(ping) => send(&mut v.forward, &mut buffer, now, id, Message::Ping(ping)),
@@ -190,30 +168,24 @@ pub fn run_lockstep(
             let t_s = (now - start).as_secs_f64();
             for v in &mut vehicles {
                 let Some(truth) = v.core.truth() else { continue };
-                let reference = station.reference(v.id).map(|r| r.sample(t_s));
+                let id = v.recorder.id;
+                let reference = station.reference(id).map(|r| r.sample(t_s));
                 let reference_m = reference.map_or(v.offset_m, |r| r.position_m);
-                v.score.on_tracking(t_s, &truth.position_m, &reference_m);
-                while let Some(&(at, predicted)) = v.pending_predictions.front() {
-                    if at > now {
-                        break;
-                    }
-                    v.pending_predictions.pop_front();
-                    let true_at = interpolate(v.previous_truth, (now, truth.position_m), at);
-                    v.score.on_prediction(&predicted, &true_at);
-                    v.last_prediction_error_m = Some((predicted - true_at).norm());
-                }
-                v.previous_truth = Some((now, truth.position_m));
-                if v.score.non_finite() || v.score.current_error_m() > scenario.metrics.divergence_m {
-                    diverged = true;
-                }
+                diverged |= v.recorder.on_truth(
+                    now,
+                    t_s,
+                    &truth.position_m,
+                    &reference_m,
+                    scenario.metrics.divergence_m,
+                );
                 if let Some(trace) = trace.as_mut().filter(|_| now >= next_trace) {
                     trace.rows.push(TraceRow::capture(
                         t_s,
-                        v.id,
+                        id,
                         &truth,
-                        &v.core,
-                        station.last_record(v.id),
-                        v.last_prediction_error_m,
+                        &VehicleView::of(&v.core),
+                        station.last_record(id),
+                        v.recorder.last_prediction_error_m(),
                         reference.as_ref(),
                     ));
                 }
@@ -243,14 +215,10 @@ pub fn run_lockstep(
     let mut per_vehicle = Vec::new();
     for v in &vehicles {
         let stats = v.core.stats();
-        let mut packets = v.packets;
-        packets.cmd_applied = stats.cmd_applied;
-        packets.cmd_late = stats.cmd_late;
-        packets.cmd_lost = packets.cmd_sent.saturating_sub(stats.cmd_received + v.forward.in_flight() as u64);
         if stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
             stable = false;
         }
-        per_vehicle.push(v.score.finish(v.id, stats.saturation_time_s, packets, stats.failsafe_events));
+        per_vehicle.push(v.recorder.finish(&stats, v.forward.in_flight() as u64));
     }
     let metrics = RunMetrics {
         scenario: scenario.name.clone(),
@@ -293,20 +261,5 @@ pub fn initial_state_packet(config: &VehicleConfig, sample_time_vehicle: Time) -
         motor_speeds_rad_s: [0.0; 4],
         mode: VehicleMode::Idle,
         acting_cmd_seq: 0,
-    }
-}
-
-/// The position at `at`, linear between two truth samples.
-fn interpolate(
-    previous: Option<(Time, Vector3<f64>)>,
-    current: (Time, Vector3<f64>),
-    at: Time,
-) -> Vector3<f64> {
-    match previous {
-        Some((t0, p0)) if t0 < current.0 && at >= t0 => {
-            let s = (at - t0).as_secs_f64() / (current.0 - t0).as_secs_f64();
-            p0 + (current.1 - p0) * s
-        }
-        _ => current.1,
     }
 }

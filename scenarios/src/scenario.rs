@@ -56,6 +56,16 @@ pub struct Scenario {
     /// How the run is scored.
     #[serde(default)]
     pub metrics: MetricsConfig,
+    /// Live runs add this to the ground's nominal forward delay, s: the
+    /// transport's own latency (zenoh on loopback, well under a
+    /// millisecond), so commands reach the vehicle before their apply time
+    /// and wait in its jitter buffer instead of arriving late. Default 0.002.
+    #[serde(default = "default_live_transport_margin_s")]
+    pub live_transport_margin_s: f64,
+}
+
+fn default_live_transport_margin_s() -> f64 {
+    0.002
 }
 
 fn default_seed() -> u64 {
@@ -242,6 +252,12 @@ impl Scenario {
                 format!("must be positive, got {}", m.trace_rate_hz),
             ));
         }
+        if !(self.live_transport_margin_s.is_finite() && self.live_transport_margin_s >= 0.0) {
+            return Err((
+                "live_transport_margin_s".into(),
+                format!("must be a non-negative number of seconds, got {}", self.live_transport_margin_s),
+            ));
+        }
         let mut ids: Vec<u32> = self.fleet.iter().map(|f| f.id).collect();
         ids.sort_unstable();
         if ids.windows(2).any(|w| w[0] == w[1]) || ids.contains(&0) {
@@ -262,6 +278,30 @@ impl Scenario {
         } else {
             self.fleet.clone()
         }
+    }
+}
+
+/// Random-stream ids under the master seed, the same in both runtimes.
+pub const STREAM_VEHICLE: u64 = 1;
+pub const STREAM_FORWARD: u64 = 2;
+pub const STREAM_BACKWARD: u64 = 3;
+/// The live relay's seed (it derives its two lines from it).
+pub const STREAM_RELAY: u64 = 4;
+
+impl Scenario {
+    /// The configuration of one fleet member: the shared vehicle section
+    /// with the member's offset added to its initial position.
+    pub fn vehicle_config(&self, member: &FleetMember) -> VehicleConfig {
+        let mut config = self.vehicle.clone();
+        for (axis, offset) in member.offset_m.iter().enumerate() {
+            config.initial.position_m[axis] += offset;
+        }
+        config
+    }
+
+    /// The reference one fleet member flies: the shared one at its offset.
+    pub fn reference(&self, member: &FleetMember) -> teleop_ground::reference::ReferenceConfig {
+        self.ground.reference.offset_by(member.offset_m)
     }
 }
 

@@ -6,8 +6,28 @@
 use nalgebra::Vector3;
 use teleop_ground::controllers::ReferenceSample;
 use teleop_ground::station::TickRecord;
+use teleop_protocol::VehicleMode;
 use teleop_vehicle::frames::euler_zyx_from_world_from_body;
-use teleop_vehicle::{RigidBodyState, VehicleCore};
+use teleop_vehicle::{RigidBodyState, VehicleCore, Wrench};
+
+/// What the trace reads from a vehicle, whichever runtime holds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleView {
+    /// The wrench acting on the plant (after mixing and saturation).
+    pub applied: Wrench,
+    pub motor_speeds_rad_s: [f64; 4],
+    pub mode: VehicleMode,
+}
+
+impl VehicleView {
+    pub fn of(core: &VehicleCore) -> VehicleView {
+        VehicleView {
+            applied: core.applied_wrench(),
+            motor_speeds_rad_s: core.motor_speeds_rad_s(),
+            mode: core.mode(),
+        }
+    }
+}
 
 /// One row per vehicle per trace period.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,12 +61,12 @@ impl TraceRow {
         t_s: f64,
         id: u32,
         truth: &RigidBodyState,
-        vehicle: &VehicleCore,
+        vehicle: &VehicleView,
         record: Option<&TickRecord>,
         prediction_error_m: Option<f64>,
         reference: Option<&ReferenceSample>,
     ) -> TraceRow {
-        let applied = vehicle.applied_wrench();
+        let applied = vehicle.applied;
         let measured = record.map(|r| RigidBodyState::from_wire(&r.measurement));
         let predicted = record.map(|r| r.predicted);
         TraceRow {
@@ -65,8 +85,8 @@ impl TraceRow {
             reference_yaw_rad: reference.map(|r| r.yaw_rad),
             thrust_n: applied.thrust_n,
             torque_body_nm: applied.torque_body_nm,
-            motor_speeds_rad_s: vehicle.motor_speeds_rad_s(),
-            mode: format!("{:?}", vehicle.mode()),
+            motor_speeds_rad_s: vehicle.motor_speeds_rad_s,
+            mode: format!("{:?}", vehicle.mode),
         }
     }
 }

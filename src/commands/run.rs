@@ -3,7 +3,8 @@
 
 use super::{parse_overrides, write_file};
 use crate::cli::RunArgs;
-use anyhow::{bail, Result};
+use crate::live::run::{run_live, LiveOptions};
+use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::process::ExitCode;
 use teleop_scenarios::{run_lockstep, Override, RunOptions, Scenario};
@@ -14,16 +15,16 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         overrides.push("ground.require_certified_gains=false".parse::<Override>()?);
     }
     let scenario = Scenario::load(&args.scenario, &overrides)?;
-    if !args.lockstep {
-        bail!(
-            "the live runtime (zenoh nodes, issue 7) is not in this build yet; run with --lockstep \
-             for the deterministic virtual-time runtime"
-        );
-    }
     let bar = progress_bar(args.quiet, &scenario.name);
-    let output = run_lockstep(&scenario, RunOptions { trace: args.trace.is_some() }, &mut |f| {
-        bar.set_position((f * 1000.0) as u64)
-    })?;
+    let mut progress = |f: f64| bar.set_position((f * 1000.0) as u64);
+    let trace = args.trace.is_some();
+    let output = if args.lockstep {
+        run_lockstep(&scenario, RunOptions { trace }, &mut progress)?
+    } else {
+        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+        let options = LiveOptions { trace, insecure: args.insecure };
+        runtime.block_on(run_live(&scenario, options, &mut progress))?
+    };
     bar.finish_and_clear();
     print!("{}", output.metrics.table());
     if let Some(path) = &args.json {

@@ -1,4 +1,11 @@
 //! The live runtime (SPEC section 2, rule 2): tokio + zenoh, wall-clock time,
 //! driving the same sans-I/O cores as the lockstep runner.
 
+pub mod auth;
+pub mod clock;
+pub mod ground_node;
+pub mod run;
 pub mod session;
+pub mod vehicle_node;
+
+pub use clock::LiveClock;

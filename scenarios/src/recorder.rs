@@ -1,0 +1,129 @@
+//! Per-vehicle scoring shared by both runtimes: tracking against the
+//! reference, predictions against the truth at their instant, packet counts.
+//! The runtimes only decide when to call it (lockstep: every plant step in
+//! virtual time; live: a sampling loop on the wall clock).
+
+use crate::metrics::{PacketCounts, VehicleMetrics, VehicleScore};
+use nalgebra::Vector3;
+use std::collections::VecDeque;
+use teleop_protocol::Time;
+use teleop_vehicle::motor_loop::VehicleStats;
+
+/// Scores one vehicle of a run.
+#[derive(Debug, Clone)]
+pub struct VehicleRecorder {
+    pub id: u32,
+    score: VehicleScore,
+    /// Predictions waiting for the truth at their instant: (time, position).
+    pending_predictions: VecDeque<(Time, Vector3<f64>)>,
+    /// The previous truth sample, to interpolate predictions between samples.
+    previous_truth: Option<(Time, Vector3<f64>)>,
+    last_prediction_error_m: Option<f64>,
+    /// Counted by the runtime as packets cross its links.
+    pub packets: PacketCounts,
+}
+
+impl VehicleRecorder {
+    pub fn new(id: u32, band_m: f64) -> VehicleRecorder {
+        VehicleRecorder {
+            id,
+            score: VehicleScore::new(band_m),
+            pending_predictions: VecDeque::new(),
+            previous_truth: None,
+            last_prediction_error_m: None,
+            packets: PacketCounts::default(),
+        }
+    }
+
+    /// The ground predicted `predicted_position_m` for `at` (true time).
+    pub fn on_prediction(&mut self, at: Time, predicted_position_m: Vector3<f64>) {
+        self.pending_predictions.push_back((at, predicted_position_m));
+    }
+
+    /// One truth sample at true time `now` (`t_s` seconds into the run);
+    /// scores tracking and every prediction whose instant has passed.
+    /// Returns true when the run has diverged (error beyond `divergence_m`
+    /// or non-finite).
+    pub fn on_truth(
+        &mut self,
+        now: Time,
+        t_s: f64,
+        truth_position_m: &Vector3<f64>,
+        reference_position_m: &Vector3<f64>,
+        divergence_m: f64,
+    ) -> bool {
+        self.score.on_tracking(t_s, truth_position_m, reference_position_m);
+        while let Some(&(at, predicted)) = self.pending_predictions.front() {
+            if at > now {
+                break;
+            }
+            self.pending_predictions.pop_front();
+            let true_at = interpolate(self.previous_truth, (now, *truth_position_m), at);
+            self.score.on_prediction(&predicted, &true_at);
+            self.last_prediction_error_m = Some((predicted - true_at).norm());
+        }
+        self.previous_truth = Some((now, *truth_position_m));
+        self.score.non_finite() || self.score.current_error_m() > divergence_m
+    }
+
+    /// The latest scored prediction error, metres.
+    pub fn last_prediction_error_m(&self) -> Option<f64> {
+        self.last_prediction_error_m
+    }
+
+    /// The vehicle's metrics, with the vehicle's own counters;
+    /// `cmd_in_flight` commands still on the link are not counted as lost.
+    pub fn finish(&self, stats: &VehicleStats, cmd_in_flight: u64) -> VehicleMetrics {
+        let mut packets = self.packets;
+        packets.cmd_applied = stats.cmd_applied;
+        packets.cmd_late = stats.cmd_late;
+        packets.cmd_lost = packets.cmd_sent.saturating_sub(stats.cmd_received + cmd_in_flight);
+        self.score.finish(self.id, stats.saturation_time_s, packets, stats.failsafe_events)
+    }
+}
+
+/// The position at `at`, linear between two truth samples.
+fn interpolate(
+    previous: Option<(Time, Vector3<f64>)>,
+    current: (Time, Vector3<f64>),
+    at: Time,
+) -> Vector3<f64> {
+    match previous {
+        Some((t0, p0)) if t0 < current.0 && at >= t0 => {
+            let s = (at - t0).as_secs_f64() / (current.0 - t0).as_secs_f64();
+            p0 + (current.1 - p0) * s
+        }
+        _ => current.1,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn predictions_are_scored_against_the_truth_interpolated_at_their_instant() {
+        let mut r = VehicleRecorder::new(1, 0.02);
+        // Truth moves at 1 m/s along x; a prediction for t = 1.5 ms of
+        // x = 1.5 mm is exact, one of 2.5 mm is 1 mm off.
+        r.on_prediction(Time::from_micros(1_500), Vector3::new(0.0015, 0.0, 0.0));
+        r.on_prediction(Time::from_micros(1_500), Vector3::new(0.0025, 0.0, 0.0));
+        let reference = Vector3::zeros();
+        for ms in 0..=2 {
+            let x = ms as f64 * 1e-3;
+            r.on_truth(Time::from_millis(ms), x, &Vector3::new(x, 0.0, 0.0), &reference, 10.0);
+        }
+        assert!((r.last_prediction_error_m().unwrap() - 1e-3).abs() < 1e-12);
+        let m = r.finish(&VehicleStats::default(), 0);
+        // RMS of (0, 1 mm) is 1/sqrt(2) mm.
+        assert!((m.prediction_error_rms_m - 1e-3 / 2f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn divergence_is_reported() {
+        let mut r = VehicleRecorder::new(1, 0.02);
+        let far = Vector3::new(100.0, 0.0, 0.0);
+        assert!(r.on_truth(Time::ZERO, 0.0, &far, &Vector3::zeros(), 50.0));
+        assert!(!VehicleRecorder::new(1, 0.02).on_truth(Time::ZERO, 0.0, &far, &far, 50.0));
+    }
+}

@@ -1,0 +1,648 @@
+//! `teleop report` (issue 6): the thesis's simulations (SPEC section 7,
+//! chapters 3, 4, 6 and 7) run from the shipped scenario files, our figures
+//! beside the thesis's with their ratio, a plot per scenario, and the same
+//! runs through a delayed link with and without a predictor, which the thesis
+//! never did for these controllers.
+//!
+//! Every compared pair is one scenario file and the overrides that switch the
+//! compared feature off, listed in [`experiments`] (and in each file's header
+//! comment). Runs go through [`crate::sweep::parallel_map`], so the report is
+//! the same whatever the number of workers: no timings, no dates.
+
+use crate::lockstep::{run_lockstep, RunOptions};
+use crate::metrics::RunMetrics;
+use crate::plot::{LinePlot, PlotPoint, PlotSeries};
+use crate::scenario::{Override, Scenario};
+use crate::sweep::parallel_map;
+use crate::trace::Trace;
+use nalgebra::{Matrix3, Vector3};
+use std::fmt::Write;
+use std::path::Path;
+use teleop_vehicle::frames::world_from_body_from_euler_zyx;
+
+/// `Psi = tr(I - R) / 2` at or below this counts as attitude stabilised
+/// (about 0.8 degrees of rotation).
+pub const ATTITUDE_BAND_PSI: f64 = 1e-4;
+
+/// The exponential law compared with chapter 7's finite-time law: chapter 3's
+/// law without observer, with table 7.1's counterparts (the thesis gives no
+/// gains for it).
+pub const CH7_EXPONENTIAL: &str = "ground.controller={kind=\"geometric\",observer_enabled=false,\
+position_gain_n_m=[2.0,2.0,2.0],velocity_gain_n_s_m=[2.0,2.0,2.0],attitude_gain_nm=[1.0,1.0,1.0],\
+angular_rate_gain_nm_s_rad=[2.0,2.0,2.0]}";
+
+/// One run of a comparison: a scenario file and overrides on top of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variant {
+    pub label: String,
+    /// File name inside the scenario directory.
+    pub file: String,
+    /// `path=value` texts, as for `--set`.
+    pub overrides: Vec<String>,
+}
+
+impl Variant {
+    fn new(label: &str, file: &str, overrides: &[&str]) -> Variant {
+        Variant {
+            label: label.to_string(),
+            file: file.to_string(),
+            overrides: overrides.iter().map(|s| s.to_string()).collect(),
+        }
+    }
+
+    /// The command line that runs this variant.
+    pub fn command(&self) -> String {
+        let mut c = format!("teleop run scenarios/{} --lockstep", self.file);
+        for o in &self.overrides {
+            let _ = write!(c, " --set '{o}'");
+        }
+        c
+    }
+}
+
+/// What the thesis reports for a comparison.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ThesisClaim {
+    /// RMS position error per axis, m, with and without the feature.
+    Rms { with_m: [f64; 3], without_m: [f64; 3] },
+    /// Time to enter (and stay in) the 0.02 m band, s, roughly, all axes.
+    Settling { with_s: f64, without_s: f64 },
+    /// The attitude stabilises within `within_s` with the feature; the
+    /// baseline does not.
+    Attitude { within_s: f64 },
+}
+
+/// One row of SPEC section 7: the feature run, its baseline, extra runs
+/// (chapter 6's other delays and the mismatch) and the thesis's figures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Experiment {
+    pub id: String,
+    pub title: String,
+    pub feature: Variant,
+    pub baseline: Variant,
+    pub extra: Vec<Variant>,
+    pub claim: ThesisClaim,
+}
+
+impl Experiment {
+    fn is_attitude(&self) -> bool {
+        matches!(self.claim, ThesisClaim::Attitude { .. })
+    }
+}
+
+/// The compared runs of chapters 3, 4, 6 and 7, in report order.
+pub fn experiments() -> Vec<Experiment> {
+    let rms = |with_m, without_m| ThesisClaim::Rms { with_m, without_m };
+    let pair = |id: &str, title: &str, feature: &str, baseline: &str, off: &str, claim| Experiment {
+        id: id.to_string(),
+        title: title.to_string(),
+        feature: Variant::new(feature, &format!("{id}.toml"), &[]),
+        baseline: Variant::new(baseline, &format!("{id}.toml"), &[off]),
+        extra: Vec::new(),
+        claim,
+    };
+    let no_obs = "ground.controller.observer_enabled=false";
+    let no_cg = "ground.controller.cg_compensation_enabled=false";
+    let mut ch6 = pair(
+        "ch6-attitude",
+        "Chapter 6: predictor-feedback attitude stabilisation, input delay D = 0.1 s",
+        "predictor feedback (replay), D = 0.1 s",
+        "same law, no predictor, D = 0.1 s",
+        "ground.predictor.kind=none",
+        ThesisClaim::Attitude { within_s: 5.0 },
+    );
+    for d in ["0.05", "0.2", "0.3"] {
+        ch6.extra.push(Variant::new(
+            &format!("predictor feedback (replay), D = {d} s"),
+            "ch6-attitude.toml",
+            &[&format!("netsim.forward.delay_s={d}")],
+        ));
+    }
+    ch6.extra.push(Variant::new(
+        "predictor feedback (replay), D0 = 0.1 s, true D = 0.11 s",
+        "ch6-attitude-mismatch.toml",
+        &[],
+    ));
+    vec![
+        pair(
+            "ch3-ndob-I",
+            "Chapter 3, scenario I: geometric control with disturbance observer, ramp disturbance",
+            "with NDOB",
+            "without NDOB (exponential)",
+            no_obs,
+            rms([0.3363, 0.0771, 0.0253], [0.4069, 0.2450, 0.1039]),
+        ),
+        pair(
+            "ch3-ndob-II",
+            "Chapter 3, scenario II: geometric control with disturbance observer, constant disturbance",
+            "with NDOB",
+            "without NDOB (exponential)",
+            no_obs,
+            rms([0.3358, 0.0749, 0.0245], [0.3634, 0.1809, 0.0716]),
+        ),
+        pair(
+            "ch4-cg-I",
+            "Chapter 4, scenario I: adaptive CG compensation, r_G = [0.02, 0.02, 0.01] m",
+            "with CG compensation",
+            "without CG compensation",
+            no_cg,
+            rms([0.2627, 0.1157, 0.0328], [0.3287, 0.2652, 0.0275]),
+        ),
+        pair(
+            "ch4-cg-II",
+            "Chapter 4, scenario II: adaptive CG compensation, r_G = [0.04, 0.04, 0.02] m",
+            "with CG compensation",
+            "without CG compensation",
+            no_cg,
+            rms([0.2625, 0.1159, 0.0329], [0.5497, 0.5049, 0.0930]),
+        ),
+        ch6,
+        pair(
+            "ch7-ft",
+            "Chapter 7: finite-time geometric control, no disturbance",
+            "finite-time",
+            "exponential",
+            CH7_EXPONENTIAL,
+            ThesisClaim::Settling { with_s: 5.0, without_s: 25.0 },
+        ),
+        pair(
+            "ch7-dist",
+            "Chapter 7: finite-time geometric control, ramp disturbance",
+            "finite-time",
+            "exponential",
+            CH7_EXPONENTIAL,
+            rms([0.3621, 0.1880, 0.0849], [2.9028, 2.8644, 0.6898]),
+        ),
+    ]
+}
+
+/// Delays of the link study, seconds each way.
+pub const LINK_DELAYS_S: [f64; 2] = [0.1, 0.5];
+
+/// Predictors of the link study: label and the `ground.predictor` value.
+pub const LINK_PREDICTORS: [(&str, &str); 3] = [
+    ("none", "ground.predictor={kind=\"none\"}"),
+    ("replay", "ground.predictor={kind=\"replay\"}"),
+    ("ch5 (auto gains)", "ground.predictor={kind=\"ch5\",gains=\"auto\"}"),
+];
+
+/// Attitude figures from a trace.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AttitudeScore {
+    /// Time after which `Psi <= ATTITUDE_BAND_PSI` to the end; `None` if it
+    /// ends outside the band.
+    pub settle_s: Option<f64>,
+    pub final_psi: f64,
+    pub max_psi: f64,
+}
+
+/// `Psi = tr(I - R) / 2` of the attitude given as ZYX Euler angles (the
+/// trace's; the rotation rebuilt from them is exact even near pitch pi/2).
+pub fn psi_of_euler(euler_zyx_rad: &Vector3<f64>) -> f64 {
+    0.5 * (Matrix3::identity() - world_from_body_from_euler_zyx(euler_zyx_rad)).trace()
+}
+
+/// The attitude error against `R = I` over a trace (vehicle 1).
+pub fn attitude_score(trace: &Trace) -> AttitudeScore {
+    let mut last_outside: Option<f64> = None;
+    let mut first: Option<f64> = None;
+    let mut final_psi = f64::NAN;
+    let mut max_psi: f64 = 0.0;
+    for row in trace.rows.iter().filter(|r| r.id == 1) {
+        first.get_or_insert(row.t_s);
+        let psi = psi_of_euler(&row.true_euler_zyx_rad);
+        final_psi = psi;
+        max_psi = max_psi.max(psi);
+        if !(psi <= ATTITUDE_BAND_PSI) {
+            last_outside = Some(row.t_s);
+        }
+    }
+    let start = first.unwrap_or(0.0);
+    let settle_s =
+        if final_psi <= ATTITUDE_BAND_PSI { Some(last_outside.map_or(0.0, |t| t - start)) } else { None };
+    AttitudeScore { settle_s, final_psi, max_psi }
+}
+
+/// One finished run, reduced to what the report shows.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub metrics: Result<RunMetrics, String>,
+    pub attitude: Option<AttitudeScore>,
+    /// `(t, |x - x_d|)` of vehicle 1, m, at the trace rate.
+    pub position_error: Vec<(f64, f64)>,
+    /// `(t, Psi)` of vehicle 1.
+    pub psi: Vec<(f64, f64)>,
+}
+
+impl RunSummary {
+    pub fn stable(&self) -> bool {
+        self.metrics.as_ref().is_ok_and(|m| m.stable)
+    }
+    pub fn rms_m(&self) -> Option<[f64; 3]> {
+        self.metrics.as_ref().ok().and_then(|m| m.vehicles.first()).map(|v| v.rms_position_m)
+    }
+    pub fn settling_s(&self) -> Option<[Option<f64>; 3]> {
+        self.metrics.as_ref().ok().and_then(|m| m.vehicles.first()).map(|v| v.settling_time_s)
+    }
+}
+
+/// Loads `dir/file` with `overrides` and runs it with a trace.
+pub fn run_variant(dir: &Path, file: &str, overrides: &[String]) -> RunSummary {
+    let failed = |e: String| RunSummary {
+        metrics: Err(e),
+        attitude: None,
+        position_error: Vec::new(),
+        psi: Vec::new(),
+    };
+    let parsed: Result<Vec<Override>, _> = overrides.iter().map(|o| o.parse::<Override>()).collect();
+    let overrides = match parsed {
+        Ok(o) => o,
+        Err(e) => return failed(e.to_string()),
+    };
+    let scenario = match Scenario::load(&dir.join(file), &overrides) {
+        Ok(s) => s,
+        Err(e) => return failed(e.to_string()),
+    };
+    match run_lockstep(&scenario, RunOptions { trace: true }, &mut |_| {}) {
+        Ok(out) => {
+            let trace = out.trace.unwrap_or_default();
+            let rows = || trace.rows.iter().filter(|r| r.id == 1);
+            let position_error = rows()
+                .map(|r| (r.t_s, r.reference_position_m.map_or(f64::NAN, |p| (r.true_position_m - p).norm())))
+                .collect();
+            let psi = rows().map(|r| (r.t_s, psi_of_euler(&r.true_euler_zyx_rad))).collect();
+            RunSummary {
+                metrics: Ok(out.metrics),
+                attitude: Some(attitude_score(&trace)),
+                position_error,
+                psi,
+            }
+        }
+        Err(e) => failed(e.to_string()),
+    }
+}
+
+/// One run of the report's plan.
+#[derive(Debug, Clone)]
+struct Job {
+    file: String,
+    overrides: Vec<String>,
+}
+
+/// The finished report: the markdown and the plots it links (file name
+/// inside the image directory, plot).
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub markdown: String,
+    pub plots: Vec<(String, LinePlot)>,
+    /// Runs that failed to load or run (their errors are in the markdown too).
+    pub failures: usize,
+}
+
+/// Runs every experiment and the link study from the scenario files in
+/// `dir` on `jobs` threads; `progress(done, total, what)` after each run.
+/// `img_prefix` is how the markdown reaches the image directory (e.g. `img`).
+pub fn build_report(
+    dir: &Path,
+    img_prefix: &str,
+    jobs: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Report {
+    let experiments = experiments();
+    let mut plan: Vec<Job> = Vec::new();
+    for e in &experiments {
+        for v in std::iter::once(&e.feature).chain(std::iter::once(&e.baseline)).chain(&e.extra) {
+            plan.push(Job { file: v.file.clone(), overrides: v.overrides.clone() });
+        }
+    }
+    let main_runs = plan.len();
+    for e in &experiments {
+        for d in LINK_DELAYS_S {
+            for (_, predictor) in LINK_PREDICTORS {
+                let mut overrides = e.feature.overrides.clone();
+                overrides.push(format!("netsim.forward.delay_s={d}"));
+                overrides.push(format!("netsim.backward.delay_s={d}"));
+                overrides.push(predictor.to_string());
+                plan.push(Job { file: e.feature.file.clone(), overrides });
+            }
+        }
+    }
+    let results = parallel_map(&plan, jobs, progress, |job| run_variant(dir, &job.file, &job.overrides));
+    let failures = results.iter().filter(|r| r.metrics.is_err()).count();
+    let (main, link) = results.split_at(main_runs);
+
+    let mut md = String::new();
+    let mut plots = Vec::new();
+    md.push_str(HEADER);
+    // Summary: the thesis's claims, each with our verdict.
+    let mut at = 0;
+    let mut sections = String::new();
+    let _ = writeln!(md, "## Summary\n");
+    let _ = writeln!(md, "| scenario | the thesis | ours | holds |");
+    let _ = writeln!(md, "|---|---|---|---|");
+    for e in &experiments {
+        let n = 2 + e.extra.len();
+        let runs = &main[at..at + n];
+        at += n;
+        let (claim, ours, holds) = verdict(e, runs);
+        let _ = writeln!(
+            md,
+            "| [{}](#{}) | {claim} | {ours} | {} |",
+            e.id,
+            e.id,
+            if holds { "yes" } else { "**no**" }
+        );
+        sections.push_str(&section(e, runs, img_prefix));
+        plots.push((format!("{}.png", e.id), experiment_plot(e, runs)));
+    }
+    md.push('\n');
+    md.push_str(&sections);
+    md.push_str(&link_section(&experiments, link));
+    Report { markdown: md, plots, failures }
+}
+
+const HEADER: &str = "# Reproduction of the thesis's simulations\n\n\
+Generated by `teleop report` from the scenario files in `scenarios/` (do not edit by hand; \
+run `teleop report` again). Every run is the deterministic lockstep runtime: the same files give \
+the same report.\n\n\
+The thesis's runs have no network: the scenario files set both links' delays to 0 (so the \
+ground's nominal delays are 0) and the predictor to `none`, except chapter 6, an input-delay \
+problem, which puts the delay `D` on the forward link and uses the model-replay predictor. All run \
+with ideal actuation, a 1 kHz plant (RK4), 1 kHz control and 1 kHz state sampling, the ground \
+starting from the true initial state. Each file's header comment states every detail the thesis \
+leaves out (horizon, filter constants, unstated gains) and the value chosen. The compared \
+baseline of each pair is the same file with the overrides shown.\n\n\
+Ratio = ours / thesis. RMS figures are over the whole horizon (60 s; the thesis does not state \
+its horizon).\n\n";
+
+fn fmt3(v: [f64; 3], digits: usize) -> String {
+    format!("[{:.*}, {:.*}, {:.*}]", digits, v[0], digits, v[1], digits, v[2])
+}
+
+fn fmt_settle(s: Option<f64>) -> String {
+    s.map_or("never".to_string(), |t| format!("{t:.2}"))
+}
+
+fn error_text(r: &RunSummary) -> String {
+    match &r.metrics {
+        Ok(m) if m.stable => "stable".into(),
+        Ok(m) => format!("unstable (stopped at {:.2} s)", m.duration_s),
+        Err(e) => format!("failed: {}", e.replace('|', "/").replace('\n', " ")),
+    }
+}
+
+/// The thesis's claim, ours, and whether ours agrees qualitatively.
+fn verdict(e: &Experiment, runs: &[RunSummary]) -> (String, String, bool) {
+    let (f, b) = (&runs[0], &runs[1]);
+    match &e.claim {
+        ThesisClaim::Rms { with_m, without_m } => {
+            let (Some(fw), Some(bw)) = (f.rms_m(), b.rms_m()) else {
+                return ("RMS".into(), format!("{} / {}", error_text(f), error_text(b)), false);
+            };
+            let lower: Vec<usize> = (0..3).filter(|&i| with_m[i] < without_m[i]).collect();
+            let axes = |ax: &[usize]| ax.iter().map(|&i| ["x", "y", "z"][i]).collect::<Vec<_>>().join(", ");
+            let holds = f.stable() && b.stable() && lower.iter().all(|&i| fw[i] < bw[i]);
+            (
+                format!(
+                    "{} lowers RMS on {}: {} vs {} m",
+                    e.feature.label,
+                    axes(&lower),
+                    fmt3(*with_m, 4),
+                    fmt3(*without_m, 4)
+                ),
+                format!("{} vs {} m", fmt3(fw, 4), fmt3(bw, 4)),
+                holds,
+            )
+        }
+        ThesisClaim::Settling { with_s, without_s } => {
+            let (Some(fs), Some(bs)) = (f.settling_s(), b.settling_s()) else {
+                return ("settling".into(), format!("{} / {}", error_text(f), error_text(b)), false);
+            };
+            let sooner = (0..3).all(|i| match (fs[i], bs[i]) {
+                (Some(a), Some(b)) => a < b,
+                (Some(_), None) => true,
+                _ => false,
+            });
+            let show = |s: [Option<f64>; 3]| {
+                format!("[{}, {}, {}]", fmt_settle(s[0]), fmt_settle(s[1]), fmt_settle(s[2]))
+            };
+            (
+                format!("within 0.02 m after ~{with_s} s vs ~{without_s} s for the {}", e.baseline.label),
+                format!("{} vs {} s (x, y, z)", show(fs), show(bs)),
+                sooner,
+            )
+        }
+        ThesisClaim::Attitude { within_s } => {
+            let settled = |r: &RunSummary| {
+                r.stable() && r.attitude.and_then(|a| a.settle_s).is_some_and(|t| t < *within_s)
+            };
+            let all_settle = settled(f) && e.extra.iter().zip(&runs[2..]).all(|(_, r)| settled(r));
+            let baseline_fails = !settled(b);
+            let times: Vec<String> = std::iter::once(f)
+                .chain(&runs[2..])
+                .map(|r| r.attitude.map_or("-".into(), |a| fmt_settle(a.settle_s)))
+                .collect();
+            (
+                format!(
+                    "stabilises within {within_s} s at D = 0.1 s, also at 0.05, 0.2, 0.3 s and under the \
+                     mismatch D0 = 0.1, dD = 0.01; the non-predictive law fails at D = 0.1 s"
+                ),
+                format!(
+                    "Psi <= 1e-4 after {} s (D = 0.1, 0.05, 0.2, 0.3, mismatch); without predictor: {}",
+                    times.join(", "),
+                    if baseline_fails { "does not stabilise" } else { "stabilises" }
+                ),
+                all_settle && baseline_fails,
+            )
+        }
+    }
+}
+
+fn section(e: &Experiment, runs: &[RunSummary], img_prefix: &str) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "## {}\n\n{}\n", e.id, e.title);
+    let _ = writeln!(s, "- {}: `{}`", e.feature.label, e.feature.command());
+    let _ = writeln!(s, "- {}: `{}`", e.baseline.label, e.baseline.command());
+    for v in &e.extra {
+        let _ = writeln!(s, "- {}: `{}`", v.label, v.command());
+    }
+    s.push('\n');
+    let (f, b) = (&runs[0], &runs[1]);
+    match &e.claim {
+        ThesisClaim::Rms { with_m, without_m } => {
+            let _ = writeln!(
+                s,
+                "| RMS position error (m) | ours, {0} | thesis, {0} | ratio | ours, {1} | thesis, {1} | ratio |",
+                e.feature.label, e.baseline.label
+            );
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+            let (fw, bw) = (f.rms_m(), b.rms_m());
+            for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+                let cell = |ours: Option<[f64; 3]>, thesis: [f64; 3]| match ours {
+                    Some(o) => format!("{:.4} | {:.4} | {:.2}", o[i], thesis[i], o[i] / thesis[i]),
+                    None => format!("- | {:.4} | -", thesis[i]),
+                };
+                let _ = writeln!(s, "| {axis} | {} | {} |", cell(fw, *with_m), cell(bw, *without_m));
+            }
+            let _ = writeln!(
+                s,
+                "\nOutcome: {}: {}; {}: {}.\n",
+                e.feature.label,
+                error_text(f),
+                e.baseline.label,
+                error_text(b)
+            );
+        }
+        ThesisClaim::Settling { with_s, without_s } => {
+            let _ = writeln!(
+                s,
+                "| time to enter and stay in the 0.02 m band (s) | ours, {0} | thesis, {0} | ratio | ours, {1} | thesis, {1} | ratio |",
+                e.feature.label, e.baseline.label
+            );
+            let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+            let (fs, bs) = (f.settling_s(), b.settling_s());
+            for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+                let cell = |ours: Option<[Option<f64>; 3]>, thesis: f64| match ours.and_then(|o| o[i]) {
+                    Some(o) => format!("{o:.2} | ~{thesis} | {:.2}", o / thesis),
+                    None => format!("never | ~{thesis} | -"),
+                };
+                let _ = writeln!(s, "| {axis} | {} | {} |", cell(fs, *with_s), cell(bs, *without_s));
+            }
+            if let (Some(fw), Some(bw)) = (f.rms_m(), b.rms_m()) {
+                let _ = writeln!(
+                    s,
+                    "\nRMS position error (the thesis gives none for this run): {} {} m, {} {} m.",
+                    e.feature.label,
+                    fmt3(fw, 4),
+                    e.baseline.label,
+                    fmt3(bw, 4)
+                );
+            }
+            let _ = writeln!(
+                s,
+                "\nOutcome: {}: {}; {}: {}.\n",
+                e.feature.label,
+                error_text(f),
+                e.baseline.label,
+                error_text(b)
+            );
+        }
+        ThesisClaim::Attitude { within_s } => {
+            let _ = writeln!(s, "| run | thesis | outcome | Psi <= 1e-4 from (s) | final Psi | max Psi |");
+            let _ = writeln!(s, "|---|---|---|---|---|---|");
+            let variants: Vec<&Variant> =
+                std::iter::once(&e.feature).chain(std::iter::once(&e.baseline)).chain(&e.extra).collect();
+            for (i, (v, r)) in variants.iter().zip(runs).enumerate() {
+                let thesis =
+                    if i == 1 { "fails".to_string() } else { format!("stabilises within {within_s} s") };
+                let (settle, fin, max) = match r.attitude {
+                    Some(a) => {
+                        (fmt_settle(a.settle_s), format!("{:.1e}", a.final_psi), format!("{:.3}", a.max_psi))
+                    }
+                    None => ("-".into(), "-".into(), "-".into()),
+                };
+                let _ =
+                    writeln!(s, "| {} | {thesis} | {} | {settle} | {fin} | {max} |", v.label, error_text(r));
+            }
+            s.push_str(
+                "\n`Psi = tr(I - R) / 2` is the attitude error against `R = I`. The position is not \
+                 controlled in this chapter (hover thrust along b3) and is not scored; a run is \
+                 unstable here only on non-finite values.\n\n",
+            );
+        }
+    }
+    let what = if e.is_attitude() { "attitude error Psi" } else { "position error |x - x_d|" };
+    let _ = writeln!(s, "![{} {what}]({img_prefix}/{}.png)\n", e.id, e.id);
+    s
+}
+
+/// Position error (or Psi for chapter 6) against time, feature and baseline.
+fn experiment_plot(e: &Experiment, runs: &[RunSummary]) -> LinePlot {
+    let attitude = e.is_attitude();
+    let mut plot = if attitude {
+        LinePlot::new(&format!("{}: attitude error", e.id), "t (s)", "Psi = tr(I - R)/2 (log)")
+    } else {
+        LinePlot::new(&format!("{}: position error", e.id), "t (s)", "|x - x_d| (m, log)")
+    };
+    plot.log_y = true;
+    plot.y_floor = if attitude { 1e-10 } else { 1e-4 };
+    plot.y_ceiling = if attitude { 2.0 } else { 1e3 };
+    let variants: Vec<&Variant> =
+        std::iter::once(&e.feature).chain(std::iter::once(&e.baseline)).chain(&e.extra).collect();
+    for (v, r) in variants.iter().zip(runs) {
+        let data = if attitude { &r.psi } else { &r.position_error };
+        plot.series.push(PlotSeries {
+            label: v.label.clone(),
+            points: data.iter().map(|&(x, y)| PlotPoint { x, y, flagged: false }).collect(),
+            markers: false,
+        });
+    }
+    plot
+}
+
+fn link_section(experiments: &[Experiment], link: &[RunSummary]) -> String {
+    let mut s = String::new();
+    s.push_str(
+        "## Through a delayed link\n\n\
+         The thesis runs these controllers without a network. Here each feature run above goes \
+         through the netsim link with the same delay each way (`netsim.forward.delay_s` = \
+         `netsim.backward.delay_s`, the ground's nominal delays following), with no predictor \
+         (the latest measurement as is), the model-replay predictor (SPEC 5.2), and the chapter-5 \
+         predictor with automatic gains (SPEC 5.1; it models the thesis-ch5 Euler dynamics, so \
+         it is an approximation for the other controllers). Chapter 6's position is not scored: \
+         its column is the attitude (Psi <= 1e-4 from).\n\n\
+         | scenario | delay each way (s) | predictor | outcome | RMS position error (m) | max position error (m) | attitude settled (s) |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    let mut i = 0;
+    for e in experiments {
+        for d in LINK_DELAYS_S {
+            for (label, _) in LINK_PREDICTORS {
+                let r = &link[i];
+                i += 1;
+                let (rms, max) = match (&r.metrics, e.is_attitude()) {
+                    (Ok(m), false) => m.vehicles.first().map_or(("-".into(), "-".into()), |v| {
+                        (fmt3(v.rms_position_m, 3), format!("{:.3}", v.max_position_error_m))
+                    }),
+                    _ => ("-".into(), "-".into()),
+                };
+                let att = if e.is_attitude() {
+                    r.attitude.map_or("-".into(), |a| fmt_settle(a.settle_s))
+                } else {
+                    "-".into()
+                };
+                let _ =
+                    writeln!(s, "| {} | {d} | {label} | {} | {rms} | {max} | {att} |", e.id, error_text(r));
+            }
+        }
+    }
+    s.push('\n');
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn psi_is_zero_level_and_one_at_a_quarter_turn() {
+        // Psi = (1 - cos angle): 0 at R = I, 1 at 90 degrees (ZYX pitch pi/2).
+        assert!(psi_of_euler(&Vector3::zeros()).abs() < 1e-15);
+        let quarter = psi_of_euler(&Vector3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0));
+        assert!((quarter - 1.0).abs() < 1e-12, "{quarter}");
+    }
+
+    #[test]
+    fn every_variant_override_parses_and_every_file_is_shipped() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+        for e in experiments() {
+            for v in std::iter::once(&e.feature).chain(std::iter::once(&e.baseline)).chain(&e.extra) {
+                let ovs: Vec<Override> = v.overrides.iter().map(|o| o.parse().unwrap()).collect();
+                Scenario::load(&dir.join(&v.file), &ovs).unwrap_or_else(|err| panic!("{}: {err}", v.label));
+            }
+        }
+        for (_, p) in LINK_PREDICTORS {
+            p.parse::<Override>().unwrap();
+        }
+    }
+}

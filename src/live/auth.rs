@@ -1,0 +1,147 @@
+//! Authentication for the live nodes (SPEC section 8, issue 7): on by
+//! default; `--insecure` turns it off with a warning. The protocol crate
+//! signs and verifies; this module loads keys and counts rejections.
+
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+use teleop_protocol::{
+    decode, encode_into, DecodeError, Decoded, EncodeError, Envelope, Key, Message, Signer, Time, Verifier,
+};
+
+/// Link id the ground signs with (MAVLink's "link id": one per sender).
+pub const GROUND_LINK_ID: u8 = 1;
+/// Link id vehicles sign with.
+pub const VEHICLE_LINK_ID: u8 = 2;
+
+/// Key flags shared by the node commands.
+#[derive(Debug, Clone, clap::Args)]
+pub struct AuthArgs {
+    /// Shared key file (64 hex digits, as written by `teleop keygen`).
+    #[arg(long, value_name = "PATH", default_value = "teleop.key")]
+    pub key: PathBuf,
+    /// Send unsigned packets and accept unsigned ones (no authentication).
+    #[arg(long)]
+    pub insecure: bool,
+}
+
+impl AuthArgs {
+    /// The key to use, `None` when `--insecure`.
+    pub fn key(&self) -> Result<Option<Key>> {
+        if self.insecure {
+            tracing::warn!(
+                "authentication is off (--insecure): anyone on the network can command the vehicles"
+            );
+            return Ok(None);
+        }
+        load_key(&self.key).map(Some)
+    }
+}
+
+/// Reads a key file. The key itself never reaches a log or a message.
+pub fn load_key(path: &Path) -> Result<Key> {
+    let text = std::fs::read_to_string(path).with_context(|| {
+        format!(
+            "cannot read key file {} (create one with `teleop keygen {}`, or pass --insecure)",
+            path.display(),
+            path.display()
+        )
+    })?;
+    Key::from_key_file_contents(&text).with_context(|| format!("key file {}", path.display()))
+}
+
+/// Packets refused on receipt, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RejectionCounts {
+    pub unsigned: u64,
+    pub bad_signature: u64,
+    pub replayed: u64,
+    pub malformed: u64,
+}
+
+impl RejectionCounts {
+    pub fn total(&self) -> u64 {
+        self.unsigned + self.bad_signature + self.replayed + self.malformed
+    }
+}
+
+/// One node's signing of what it sends and checking of what it receives.
+#[derive(Debug)]
+pub struct LinkAuth {
+    signer: Option<Signer>,
+    verifier: Option<Verifier>,
+    pub rejected: RejectionCounts,
+    buffer: Vec<u8>,
+}
+
+impl LinkAuth {
+    /// With a key: sign as `link_id` and accept only signed packets.
+    /// Without: neither sign nor check.
+    pub fn new(key: Option<Key>, link_id: u8) -> LinkAuth {
+        LinkAuth {
+            signer: key.clone().map(|k| Signer::new(k, link_id)),
+            verifier: key.map(|k| Verifier::new(k, true)),
+            rejected: RejectionCounts::default(),
+            buffer: Vec::with_capacity(256),
+        }
+    }
+
+    /// The encoded (and signed) packet.
+    pub fn encode(&mut self, vehicle_id: u32, message: Message, now: Time) -> Result<&[u8], EncodeError> {
+        encode_into(&mut self.buffer, &Envelope { vehicle_id, message }, self.signer.as_mut(), now)?;
+        Ok(&self.buffer)
+    }
+
+    /// The decoded packet, or `None` (counted) when refused.
+    pub fn decode(&mut self, bytes: &[u8]) -> Option<Decoded> {
+        match decode(bytes, self.verifier.as_mut()) {
+            Ok(decoded) => Some(decoded),
+            Err(error) => {
+                match error {
+                    DecodeError::Unsigned => self.rejected.unsigned += 1,
+                    DecodeError::BadSignature => self.rejected.bad_signature += 1,
+                    DecodeError::Replay { .. } => self.rejected.replayed += 1,
+                    _ => self.rejected.malformed += 1,
+                }
+                tracing::debug!(%error, "packet refused");
+                None
+            }
+        }
+    }
+}
+
+/// A fresh random key (for runs whose nodes all live in one process).
+pub fn random_key() -> Result<Key> {
+    use rand::TryRngCore;
+    let mut bytes = [0u8; 32];
+    rand::rngs::OsRng.try_fill_bytes(&mut bytes).context("the operating system's random source failed")?;
+    Ok(Key::from_bytes(bytes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_protocol::Ping;
+
+    #[test]
+    fn signed_links_accept_each_other_and_count_what_they_refuse() {
+        let key = random_key().unwrap();
+        let mut ground = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);
+        let mut vehicle = LinkAuth::new(Some(key), VEHICLE_LINK_ID);
+        let ping = Message::Ping(Ping { seq: 1, sent_ground: Time::from_millis(5) });
+        let bytes = ground.encode(7, ping, Time::from_millis(5)).unwrap().to_vec();
+        assert_eq!(vehicle.decode(&bytes).unwrap().envelope.message, ping);
+        assert!(vehicle.decode(&bytes).is_none(), "a replay is refused");
+        assert_eq!(vehicle.rejected.replayed, 1);
+
+        let mut intruder = LinkAuth::new(Some(random_key().unwrap()), GROUND_LINK_ID);
+        let forged = intruder.encode(7, ping, Time::from_millis(9)).unwrap().to_vec();
+        assert!(vehicle.decode(&forged).is_none());
+        let mut insecure = LinkAuth::new(None, GROUND_LINK_ID);
+        let unsigned = insecure.encode(7, ping, Time::from_millis(10)).unwrap().to_vec();
+        assert!(vehicle.decode(&unsigned).is_none());
+        assert_eq!(
+            vehicle.rejected,
+            RejectionCounts { unsigned: 1, bad_signature: 1, replayed: 1, malformed: 0 }
+        );
+    }
+}

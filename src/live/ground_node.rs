@@ -1,0 +1,238 @@
+//! The ground node (issue 7): the sans-I/O `StationCore` driven by the wall
+//! clock over zenoh. Discovers vehicles by their liveliness tokens and info
+//! messages, feeds their state and pongs to the station, and publishes its
+//! commands and pings; one station serves every vehicle.
+
+use super::auth::{LinkAuth, RejectionCounts};
+use super::LiveClock;
+use anyhow::{anyhow, Result};
+use nalgebra::Vector3;
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use teleop_ground::reference::ReferenceConfig;
+use teleop_ground::station::{GroundConfig, GroundVehicleStats, Outgoing, StationCore, TickRecord};
+use teleop_netsim::relay::declare_link_publisher;
+use teleop_protocol::keys::{self, Direction, Topic};
+use teleop_protocol::{Key, Message, State, Time, VehicleInfo};
+use tokio::sync::watch;
+use zenoh::pubsub::Publisher;
+use zenoh::sample::SampleKind;
+use zenoh::Session;
+
+const LOOP_PERIOD: Duration = Duration::from_millis(1);
+const MAX_PACKETS_PER_LOOP: usize = 1024;
+/// No state from a vehicle for this long is logged as a degraded link.
+const DEGRADED_AFTER: Time = Time::from_millis(500);
+
+/// A vehicle the ground knows before discovery (in-process runs).
+#[derive(Debug, Clone)]
+pub struct KnownVehicle {
+    pub info: VehicleInfo,
+    pub reference: ReferenceConfig,
+    /// The state at t = 0, if the ground is given it (SPEC 5.1's initial
+    /// condition).
+    pub prior: Option<State>,
+}
+
+/// What a ground node shares with an in-process observer.
+#[derive(Debug, Clone, Default)]
+pub struct GroundShared {
+    /// Predictions made since the observer last took them:
+    /// (apply time on the ground clock, predicted position).
+    pub predictions: BTreeMap<u32, Vec<(Time, Vector3<f64>)>>,
+    pub records: BTreeMap<u32, TickRecord>,
+    pub stats: BTreeMap<u32, GroundVehicleStats>,
+    pub attached: BTreeSet<u32>,
+    pub rejected: RejectionCounts,
+}
+
+/// One ground station node.
+pub struct GroundNode {
+    pub config: GroundConfig,
+    pub key: Option<Key>,
+    pub link_id: u8,
+    /// References by vehicle id for vehicles discovered later; others get
+    /// `config.reference`.
+    pub references: BTreeMap<u32, ReferenceConfig>,
+    pub known: Vec<KnownVehicle>,
+}
+
+impl GroundNode {
+    pub async fn run(
+        self,
+        session: Session,
+        clock: LiveClock,
+        shared: Option<Arc<Mutex<GroundShared>>>,
+        mut cancel: watch::Receiver<bool>,
+    ) -> Result<GroundShared> {
+        let zerr = |what: &str, e: zenoh::Error| anyhow!("ground: {what}: {e}");
+        let mut station = StationCore::new(&self.config, Time::ZERO)?;
+        let mut auth = LinkAuth::new(self.key, self.link_id);
+        let subscribe = |topic: Topic| {
+            let key = keys::all_vehicles_key(topic);
+            let session = session.clone();
+            async move { session.declare_subscriber(key).await }
+        };
+        let state_sub = subscribe(Topic::State).await.map_err(|e| zerr("subscribing to states", e))?;
+        let pong_sub = subscribe(Topic::Pong).await.map_err(|e| zerr("subscribing to pongs", e))?;
+        let info_sub = subscribe(Topic::Info).await.map_err(|e| zerr("subscribing to infos", e))?;
+        let setpoint_sub =
+            subscribe(Topic::Setpoint).await.map_err(|e| zerr("subscribing to setpoints", e))?;
+        let alive_sub = session
+            .liveliness()
+            .declare_subscriber(keys::all_vehicles_alive_key())
+            .history(true)
+            .await
+            .map_err(|e| zerr("subscribing to vehicle liveliness", e))?;
+        let mut publishers: BTreeMap<(u32, Topic), Publisher<'static>> = BTreeMap::new();
+        let mut alive: BTreeSet<u32> = BTreeSet::new();
+        let mut last_state: BTreeMap<u32, Time> = BTreeMap::new();
+        let mut degraded: BTreeSet<u32> = BTreeSet::new();
+        let mut view = GroundShared::default();
+
+        let start = clock.started().await;
+        for known in &self.known {
+            station.attach_with_reference(Time::ZERO, &known.info, known.reference.clone());
+            if let Some(prior) = &known.prior {
+                station.on_state(Time::ZERO, known.info.id, prior);
+            }
+            tracing::info!(vehicle = known.info.id, "vehicle attached (known at start)");
+        }
+        let mut ticker = tokio::time::interval(LOOP_PERIOD);
+        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        loop {
+            tokio::select! {
+                _ = ticker.tick() => {}
+                _ = cancel.changed() => {}
+            }
+            if *cancel.borrow() {
+                break;
+            }
+            let now = LiveClock::since(start);
+            for sample in alive_sub.drain().take(MAX_PACKETS_PER_LOOP) {
+                let Some(id) = keys::parse_vehicle_alive_key(sample.key_expr().as_str()) else { continue };
+                match sample.kind() {
+                    SampleKind::Put => {
+                        alive.insert(id);
+                    }
+                    SampleKind::Delete => {
+                        alive.remove(&id);
+                        if station.vehicle_ids().contains(&id) {
+                            station.detach(id);
+                            tracing::info!(
+                                vehicle = id,
+                                t_s = now.as_secs_f64(),
+                                "vehicle detached (liveliness lost)"
+                            );
+                        }
+                    }
+                }
+            }
+            for sample in info_sub.drain().take(MAX_PACKETS_PER_LOOP) {
+                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
+                let Message::Info(info) = decoded.envelope.message else { continue };
+                if info.id != decoded.envelope.vehicle_id || station.vehicle_ids().contains(&info.id) {
+                    continue;
+                }
+                let reference =
+                    self.references.get(&info.id).cloned().unwrap_or_else(|| self.config.reference.clone());
+                station.attach_with_reference(now, &info, reference);
+                tracing::info!(
+                    vehicle = info.id,
+                    t_s = now.as_secs_f64(),
+                    alive = alive.contains(&info.id),
+                    "vehicle attached"
+                );
+            }
+            for sample in state_sub.drain().take(MAX_PACKETS_PER_LOOP) {
+                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
+                if let Message::State(state) = decoded.envelope.message {
+                    let id = decoded.envelope.vehicle_id;
+                    station.on_state(now, id, &state);
+                    last_state.insert(id, now);
+                    if degraded.remove(&id) {
+                        tracing::info!(vehicle = id, t_s = now.as_secs_f64(), "link recovered");
+                    }
+                }
+            }
+            for sample in pong_sub.drain().take(MAX_PACKETS_PER_LOOP) {
+                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
+                if let Message::Pong(pong) = decoded.envelope.message {
+                    station.on_pong(now, decoded.envelope.vehicle_id, &pong);
+                }
+            }
+            for sample in setpoint_sub.drain().take(MAX_PACKETS_PER_LOOP) {
+                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
+                if let Message::Setpoint(setpoint) = decoded.envelope.message {
+                    station.set_setpoint(decoded.envelope.vehicle_id, &setpoint);
+                }
+            }
+            for id in station.vehicle_ids() {
+                let silent = now - last_state.get(&id).copied().unwrap_or(Time::ZERO);
+                if silent > DEGRADED_AFTER && degraded.insert(id) {
+                    tracing::warn!(
+                        vehicle = id,
+                        silent_s = silent.as_secs_f64(),
+                        "link degraded: no state received"
+                    );
+                }
+            }
+            if station.next_tick_time() <= now {
+                for (id, outgoing) in station.tick(now) {
+                    let (topic, message) = match outgoing {
+                        Outgoing::Command(cmd) => {
+                            if let Some(record) = station.last_record(id) {
+                                view.predictions
+                                    .entry(id)
+                                    .or_default()
+                                    .push((record.apply_at_ground, record.predicted.position_m));
+                            }
+                            (Topic::Cmd, Message::Command(cmd))
+                        }
+                        Outgoing::Ping(ping) => (Topic::Ping, Message::Ping(ping)),
+                    };
+                    if !publishers.contains_key(&(id, topic)) {
+                        let publisher = declare_link_publisher(
+                            &session,
+                            keys::vehicle_key(id, topic),
+                            Direction::Forward,
+                        )
+                        .await
+                        .map_err(|e| zerr("declaring a command publisher", e))?;
+                        publishers.insert((id, topic), publisher);
+                    }
+                    let Ok(bytes) = auth.encode(id, message, now) else { continue };
+                    if let Some(publisher) = publishers.get(&(id, topic)) {
+                        if let Err(error) = publisher.put(bytes.to_vec()).await {
+                            tracing::warn!(vehicle = id, %error, "publish failed");
+                        }
+                    }
+                }
+            }
+            view.attached = station.vehicle_ids().into_iter().collect();
+            for &id in &view.attached {
+                if let Some(record) = station.last_record(id) {
+                    view.records.insert(id, record.clone());
+                }
+                if let Some(stats) = station.vehicle_stats(id) {
+                    view.stats.insert(id, stats);
+                }
+            }
+            view.rejected = auth.rejected;
+            if let Some(shared) = &shared {
+                if let Ok(mut s) = shared.lock() {
+                    for (id, predictions) in std::mem::take(&mut view.predictions) {
+                        s.predictions.entry(id).or_default().extend(predictions);
+                    }
+                    s.records.clone_from(&view.records);
+                    s.stats.clone_from(&view.stats);
+                    s.attached.clone_from(&view.attached);
+                    s.rejected = view.rejected;
+                }
+            }
+        }
+        tracing::info!(rejected = auth.rejected.total(), "ground node down");
+        Ok(view)
+    }
+}

@@ -1,0 +1,213 @@
+//! `teleop run` without `--lockstep`: the scenario live, every node in this
+//! process with its own zenoh peer session on loopback (the embedded
+//! default: nothing to install, nothing to start). The netsim relay joins a
+//! ground network and a vehicle network; the ground station and each
+//! vehicle connect to their network's hub. Scored by the same recorder as
+//! the lockstep runtime, on the wall clock.
+
+use super::auth::{random_key, GROUND_LINK_ID};
+use super::clock::LiveClock;
+use super::ground_node::{GroundNode, GroundShared, KnownVehicle};
+use super::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
+use super::vehicle_node::{VehicleNode, VehicleSnapshot};
+use anyhow::{bail, Context, Result};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use teleop_netsim::relay::{Relay, RelayConfig};
+use teleop_protocol::{keys, Time, VehicleMode};
+use teleop_scenarios::lockstep::initial_state_packet;
+use teleop_scenarios::metrics::RunMetrics;
+use teleop_scenarios::recorder::VehicleRecorder;
+use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY, STREAM_VEHICLE};
+use teleop_scenarios::trace::{Trace, TraceRow, VehicleView};
+use teleop_scenarios::{RunOutput, Scenario};
+use teleop_vehicle::VehicleCore;
+use tokio::sync::watch;
+
+/// How long the nodes may take to find each other before the run starts.
+const DISCOVERY_TIMEOUT: Duration = Duration::from_secs(10);
+/// Period of the scoring loop.
+const SAMPLE_PERIOD: Duration = Duration::from_millis(1);
+
+/// Live-run choices besides the scenario.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LiveOptions {
+    pub trace: bool,
+    /// Unsigned packets (no authentication).
+    pub insecure: bool,
+}
+
+/// Runs `scenario` live for its duration (wall clock) or until divergence.
+pub async fn run_live(
+    scenario: &Scenario,
+    options: LiveOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RunOutput> {
+    let key = if options.insecure {
+        tracing::warn!("authentication is off (--insecure)");
+        None
+    } else {
+        Some(random_key()?)
+    };
+    let ground_endpoint = loopback_endpoint(free_loopback_port()?);
+    let vehicle_endpoint = loopback_endpoint(free_loopback_port()?);
+    let relay_ground = open_session_with(&SessionConfig::listening(&ground_endpoint)).await?;
+    let relay_vehicle = open_session_with(&SessionConfig::listening(&vehicle_endpoint)).await?;
+    let relay_config =
+        RelayConfig { seed: derive_seed(scenario.seed, 0, STREAM_RELAY), ..RelayConfig::default() };
+    let relay = Relay::start(relay_ground, relay_vehicle, &scenario.netsim, &relay_config)
+        .await
+        .context("starting the netsim relay")?;
+    let ground_session = open_session_with(&SessionConfig::connecting(&ground_endpoint)).await?;
+
+    let (starter, clock) = LiveClock::pending();
+    let (cancel_tx, cancel) = watch::channel(false);
+    let members = scenario.members();
+    let mut known = Vec::new();
+    let mut vehicle_tasks = Vec::new();
+    let mut snapshots = Vec::new();
+    for member in &members {
+        let config = scenario.vehicle_config(member);
+        let seed = derive_seed(scenario.seed, member.id, STREAM_VEHICLE);
+        let info = VehicleCore::new_simulated(member.id, &config, seed)?.info();
+        let prior = scenario
+            .ground_knows_initial_state
+            .then(|| initial_state_packet(&config, config.clock.vehicle_from_true(Time::ZERO)));
+        known.push(KnownVehicle { info, reference: scenario.reference(member), prior });
+        let session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
+        let snapshot = Arc::new(Mutex::new(VehicleSnapshot::default()));
+        snapshots.push((member.id, scenario.reference(member), snapshot.clone()));
+        let node = VehicleNode { id: member.id, config, seed, key: key.clone() };
+        vehicle_tasks.push(tokio::spawn(node.run(session, clock.clone(), Some(snapshot), cancel.clone())));
+    }
+    let shared = Arc::new(Mutex::new(GroundShared::default()));
+    let mut ground_config = scenario.ground.clone();
+    ground_config.forward_delay_nominal_s += scenario.live_transport_margin_s;
+    let ground = GroundNode {
+        config: ground_config,
+        key,
+        link_id: GROUND_LINK_ID,
+        references: Default::default(),
+        known,
+    };
+    let ground_task =
+        tokio::spawn(ground.run(ground_session.clone(), clock.clone(), Some(shared.clone()), cancel));
+
+    // Start when every vehicle's liveliness token has crossed to the ground
+    // network: the paths are up both ways.
+    let deadline = tokio::time::Instant::now() + DISCOVERY_TIMEOUT;
+    loop {
+        let replies = ground_session
+            .liveliness()
+            .get(keys::all_vehicles_alive_key())
+            .await
+            .map_err(|e| anyhow::anyhow!("liveliness query: {e}"))?;
+        let mut seen = 0;
+        while let Ok(reply) = replies.recv_async().await {
+            seen += reply.result().is_ok() as usize;
+        }
+        if seen >= members.len() {
+            break;
+        }
+        if tokio::time::Instant::now() > deadline {
+            bail!("only {seen} of {} vehicles were discovered within {DISCOVERY_TIMEOUT:?}", members.len());
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let start = starter.start();
+
+    let mut recorders: Vec<VehicleRecorder> =
+        members.iter().map(|m| VehicleRecorder::new(m.id, scenario.metrics.band_m)).collect();
+    let mut trace = options.trace.then(Trace::default);
+    let trace_period = Time::from_secs_f64(1.0 / scenario.metrics.trace_rate_hz);
+    let mut next_trace = Time::ZERO;
+    let end = Time::from_secs_f64(scenario.duration_s);
+    let mut ticker = tokio::time::interval(SAMPLE_PERIOD);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut next_progress = 0.0;
+    let mut diverged = false;
+    let mut now = Time::ZERO;
+    while now < end && !diverged {
+        ticker.tick().await;
+        now = LiveClock::since(start);
+        let t_s = now.as_secs_f64();
+        let ground_view = shared.lock().map(|mut g| {
+            let predictions = std::mem::take(&mut g.predictions);
+            (predictions, g.records.clone())
+        });
+        let Ok((predictions, records)) = ground_view else { bail!("the ground node's state is poisoned") };
+        for ((id, reference, snapshot), recorder) in snapshots.iter().zip(recorders.iter_mut()) {
+            for &(at, predicted) in predictions.get(id).into_iter().flatten() {
+                recorder.on_prediction(at, predicted);
+            }
+            let Ok(vehicle) = snapshot.lock().map(|s| s.clone()) else {
+                bail!("vehicle {id}'s state is poisoned")
+            };
+            let Some(truth) = vehicle.truth else { continue };
+            let reference = reference.sample(vehicle.now.as_secs_f64());
+            diverged |= recorder.on_truth(
+                vehicle.now,
+                vehicle.now.as_secs_f64(),
+                &truth.position_m,
+                &reference.position_m,
+                scenario.metrics.divergence_m,
+            );
+            if let Some(trace) = trace.as_mut().filter(|_| now >= next_trace) {
+                let view = VehicleView {
+                    applied: vehicle.applied,
+                    motor_speeds_rad_s: vehicle.motor_speeds_rad_s,
+                    mode: vehicle.mode.unwrap_or(VehicleMode::Idle),
+                };
+                trace.rows.push(TraceRow::capture(
+                    t_s,
+                    *id,
+                    &truth,
+                    &view,
+                    records.get(id),
+                    recorder.last_prediction_error_m(),
+                    Some(&reference),
+                ));
+            }
+        }
+        if now >= next_trace {
+            next_trace += trace_period;
+        }
+        let fraction = t_s / scenario.duration_s;
+        if fraction >= next_progress {
+            progress(fraction.min(1.0));
+            next_progress += 0.01;
+        }
+    }
+    progress(1.0);
+    let _ = cancel_tx.send(true);
+    let mut finals = Vec::new();
+    for task in vehicle_tasks {
+        finals.push(task.await.context("a vehicle node panicked")??);
+    }
+    let ground_final = ground_task.await.context("the ground node panicked")??;
+    let relay_stats = relay.stop().await;
+    let forward = relay_stats.forward.link;
+    let cmd_in_flight = (forward.packets_in + forward.duplicated)
+        .saturating_sub(forward.packets_out + forward.lost + forward.queue_drops + forward.outage_drops);
+
+    let mut stable = !diverged;
+    let mut vehicles = Vec::new();
+    for ((recorder, vehicle), member) in recorders.iter_mut().zip(&finals).zip(&members) {
+        let ground_stats = ground_final.stats.get(&member.id).cloned().unwrap_or_default();
+        recorder.packets.cmd_sent = ground_stats.commands_sent;
+        recorder.packets.state_received = ground_stats.states_received;
+        recorder.packets.state_sent = vehicle.stats.state_samples;
+        if vehicle.stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
+            stable = false;
+        }
+        vehicles.push(recorder.finish(&vehicle.stats, cmd_in_flight / members.len().max(1) as u64));
+    }
+    let metrics = RunMetrics {
+        scenario: scenario.name.clone(),
+        runtime: "live".into(),
+        duration_s: now.min(end).as_secs_f64(),
+        stable,
+        vehicles,
+    };
+    Ok(RunOutput { metrics, trace })
+}

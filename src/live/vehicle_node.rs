@@ -1,0 +1,170 @@
+//! The vehicle node (issue 7): the sans-I/O `VehicleCore` driven by the wall
+//! clock over zenoh. Subscribes to its command and ping keys, publishes its
+//! state, pongs and info, and announces itself with a liveliness token.
+
+use super::auth::{LinkAuth, RejectionCounts, VEHICLE_LINK_ID};
+use super::LiveClock;
+use anyhow::{anyhow, Result};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use teleop_netsim::relay::declare_link_publisher;
+use teleop_protocol::keys::{self, Direction, Topic};
+use teleop_protocol::{Key, Message, Time, VehicleMode};
+use teleop_vehicle::{RigidBodyState, VehicleConfig, VehicleCore, VehicleStats, Wrench};
+use tokio::sync::watch;
+use zenoh::Session;
+
+/// Period of the node's loop: the motor loop catches up whole plant steps
+/// on each wake-up, so this bounds latency, not the plant rate.
+const LOOP_PERIOD: Duration = Duration::from_millis(1);
+/// Most packets taken from one subscription per loop: a flood cannot stall
+/// the motor loop (the rest wait for the next wake-up or are dropped by zenoh).
+const MAX_PACKETS_PER_LOOP: usize = 256;
+/// Period of the info message (late grounds learn the vehicle from it).
+const INFO_PERIOD: Time = Time::from_millis(1000);
+
+/// What a vehicle node shares with an in-process observer.
+#[derive(Debug, Clone, Default)]
+pub struct VehicleSnapshot {
+    /// True time of the snapshot (the run's clock).
+    pub now: Time,
+    pub truth: Option<RigidBodyState>,
+    pub applied: Wrench,
+    pub motor_speeds_rad_s: [f64; 4],
+    pub mode: Option<VehicleMode>,
+    pub stats: VehicleStats,
+    pub rejected: RejectionCounts,
+}
+
+/// One vehicle node.
+pub struct VehicleNode {
+    pub id: u32,
+    pub config: VehicleConfig,
+    pub seed: u64,
+    /// `None`: insecure.
+    pub key: Option<Key>,
+}
+
+impl VehicleNode {
+    /// Runs until `cancel` turns true. The plant starts at the first loop
+    /// after `clock` starts; `snapshot`, if given, is refreshed every loop.
+    pub async fn run(
+        self,
+        session: Session,
+        clock: LiveClock,
+        snapshot: Option<Arc<Mutex<VehicleSnapshot>>>,
+        mut cancel: watch::Receiver<bool>,
+    ) -> Result<VehicleSnapshot> {
+        let id = self.id;
+        let mut core = VehicleCore::new_simulated(id, &self.config, self.seed)?;
+        let sim_clock = self.config.clock;
+        let mut auth = LinkAuth::new(self.key, VEHICLE_LINK_ID);
+        let zerr = |what: &str, e: zenoh::Error| anyhow!("vehicle {id}: {what}: {e}");
+        let cmd_sub = session
+            .declare_subscriber(keys::vehicle_key(id, Topic::Cmd))
+            .await
+            .map_err(|e| zerr("subscribing to commands", e))?;
+        let ping_sub = session
+            .declare_subscriber(keys::vehicle_key(id, Topic::Ping))
+            .await
+            .map_err(|e| zerr("subscribing to pings", e))?;
+        let state_pub =
+            declare_link_publisher(&session, keys::vehicle_key(id, Topic::State), Direction::Backward)
+                .await
+                .map_err(|e| zerr("declaring the state publisher", e))?;
+        let pong_pub =
+            declare_link_publisher(&session, keys::vehicle_key(id, Topic::Pong), Direction::Backward)
+                .await
+                .map_err(|e| zerr("declaring the pong publisher", e))?;
+        let info_pub =
+            declare_link_publisher(&session, keys::vehicle_key(id, Topic::Info), Direction::Backward)
+                .await
+                .map_err(|e| zerr("declaring the info publisher", e))?;
+        let _alive = session
+            .liveliness()
+            .declare_token(keys::vehicle_alive_key(id))
+            .await
+            .map_err(|e| zerr("declaring the liveliness token", e))?;
+        tracing::info!(vehicle = id, "vehicle node up");
+
+        let start = clock.started().await;
+        let mut ticker = tokio::time::interval(LOOP_PERIOD);
+        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut next_info = Time::ZERO;
+        let mut last_mode = None;
+        let mut latest = VehicleSnapshot::default();
+        loop {
+            tokio::select! {
+                _ = ticker.tick() => {}
+                _ = cancel.changed() => {}
+            }
+            if *cancel.borrow() {
+                break;
+            }
+            let now = LiveClock::since(start);
+            let now_vehicle = sim_clock.vehicle_from_true(now);
+            for sample in cmd_sub.drain().take(MAX_PACKETS_PER_LOOP) {
+                if let Some(decoded) = auth.decode(&sample.payload().to_bytes()) {
+                    match decoded.envelope.message {
+                        Message::Command(cmd) if decoded.envelope.vehicle_id == id => {
+                            core.on_command(now_vehicle, &cmd)
+                        }
+                        _ => auth.rejected.malformed += 1,
+                    }
+                }
+            }
+            for sample in ping_sub.drain().take(MAX_PACKETS_PER_LOOP) {
+                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
+                let Message::Ping(ping) = decoded.envelope.message else {
+                    auth.rejected.malformed += 1;
+                    continue;
+                };
+                let pong = core.on_ping(sim_clock.vehicle_from_true(LiveClock::since(start)), &ping);
+                let now_sent = LiveClock::since(start);
+                if let Ok(bytes) = auth.encode(id, Message::Pong(pong), now_sent) {
+                    publish(&pong_pub, bytes, id, "pong").await;
+                }
+            }
+            for state in core.tick(now_vehicle) {
+                if let Ok(bytes) = auth.encode(id, Message::State(state), now) {
+                    publish(&state_pub, bytes, id, "state").await;
+                }
+            }
+            if now >= next_info {
+                if let Ok(bytes) = auth.encode(id, Message::Info(core.info()), now) {
+                    publish(&info_pub, bytes, id, "info").await;
+                }
+                next_info = now + INFO_PERIOD;
+            }
+            let mode = core.mode();
+            if last_mode != Some(mode) {
+                tracing::info!(vehicle = id, from = ?last_mode, to = ?mode, t_s = now.as_secs_f64(), "vehicle mode change");
+                last_mode = Some(mode);
+            }
+            latest = VehicleSnapshot {
+                now,
+                truth: core.truth(),
+                applied: core.applied_wrench(),
+                motor_speeds_rad_s: core.motor_speeds_rad_s(),
+                mode: Some(mode),
+                stats: core.stats(),
+                rejected: auth.rejected,
+            };
+            if let Some(shared) = &snapshot {
+                if let Ok(mut s) = shared.lock() {
+                    *s = latest.clone();
+                }
+            }
+        }
+        tracing::info!(vehicle = id, rejected = auth.rejected.total(), "vehicle node down");
+        Ok(latest)
+    }
+}
+
+/// Publishes one packet; a failure is logged, not fatal (the link may drop
+/// packets anyway; the failsafe covers a lasting loss).
+async fn publish(publisher: &zenoh::pubsub::Publisher<'_>, bytes: &[u8], id: u32, what: &str) {
+    if let Err(error) = publisher.put(bytes.to_vec()).await {
+        tracing::warn!(vehicle = id, what, %error, "publish failed");
+    }
+}
