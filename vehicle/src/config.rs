@@ -3,6 +3,7 @@
 use crate::clock::SimClock;
 use crate::error::{check, ConfigError};
 use crate::params::{ParamOverrides, Preset, VehicleParams};
+use crate::pixhawk::config::{PixhawkConfig, PlantKind};
 use crate::plant::disturbance::DisturbanceProfile;
 use crate::plant::dynamics::TranslationModel;
 use crate::plant::sensor::SensorConfig;
@@ -138,6 +139,13 @@ pub struct VehicleConfig {
     pub failsafe: FailsafeConfig,
     /// Vehicle clock against true time; default exact.
     pub clock: SimClock,
+    /// Which plant the motor loop drives: `sim` (the simulated plant) or
+    /// `px4-emu` (the Pixhawk backend over MAVLink, against the PX4 emulator
+    /// on an in-memory link in lockstep); default `sim`.
+    pub plant: PlantKind,
+    /// MAVLink and offboard settings of the Pixhawk backend (and of the
+    /// emulator behind it); used when `plant` is not `sim`.
+    pub pixhawk: PixhawkConfig,
 }
 
 impl Default for VehicleConfig {
@@ -156,6 +164,8 @@ impl Default for VehicleConfig {
             state_rate_hz: 200.0,
             failsafe: FailsafeConfig::default(),
             clock: SimClock::default(),
+            plant: PlantKind::Sim,
+            pixhawk: PixhawkConfig::default(),
         }
     }
 }
@@ -215,6 +225,7 @@ impl VehicleConfig {
         check::positive("failsafe.vertical_speed_gain_1_s", f.vertical_speed_gain_1_s)?;
         check::finite("failsafe.touchdown_height_m", f.touchdown_height_m)?;
         check::positive("failsafe.max_apply_lead_s", f.max_apply_lead_s)?;
+        self.pixhawk.validate("pixhawk")?;
         self.clock.validate("clock")
     }
 }

@@ -8,6 +8,7 @@ pub mod error;
 pub mod frames;
 pub mod motor_loop;
 pub mod params;
+pub mod pixhawk;
 pub mod plant;
 pub mod state;
 

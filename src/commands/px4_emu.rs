@@ -1,0 +1,98 @@
+//! `teleop px4-emu`: the PX4 emulator (`teleop_vehicle::pixhawk::Px4Emulator`)
+//! on a UDP port in real time, stepping at 1 kHz against the wall clock, so
+//! a Pixhawk backend (or any MAVLink offboard client) can be tried without
+//! hardware.
+
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+use teleop_vehicle::pixhawk::{MavTransport, Px4Emulator, UdpTransport};
+use teleop_vehicle::{Preset, VehicleConfig};
+
+#[derive(Debug, Args)]
+pub struct Px4EmuArgs {
+    /// Where to listen for the offboard client: `udp:HOST:PORT` (answers
+    /// whoever sent last); default udp:127.0.0.1:14540 (PX4 SITL's offboard port).
+    #[arg(long, default_value = "udp:127.0.0.1:14540", value_name = "udp:HOST:PORT")]
+    pub listen: String,
+    /// Vehicle preset of the emulated plant: thesis-ch5, lee-4.34 or f450-1kg; default f450-1kg.
+    #[arg(long, default_value = "f450-1kg")]
+    pub preset: String,
+    /// Scenario TOML whose [vehicle] section sets up the plant and the
+    /// emulator ([vehicle.pixhawk.emulator]); replaces --preset.
+    #[arg(long, value_name = "PATH")]
+    pub scenario: Option<PathBuf>,
+    /// Stop after this many seconds; default: run until killed.
+    #[arg(long, value_name = "SECONDS")]
+    pub duration_s: Option<f64>,
+    /// Seed of the plant's disturbances and sensor noise; default 1.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+pub fn px4_emu(args: Px4EmuArgs) -> Result<ExitCode> {
+    let config = match &args.scenario {
+        Some(path) => teleop_scenarios::Scenario::load(path, &[])?.vehicle,
+        None => {
+            let preset: Preset = serde_json::from_value(serde_json::Value::String(args.preset.clone()))
+                .with_context(|| format!("unknown preset `{}`", args.preset))?;
+            // On the ground, disarmed, until the client arms it.
+            VehicleConfig { preset, ground_plane: true, ..VehicleConfig::default() }
+        }
+    };
+    let listen = match args.listen.strip_prefix("udp:") {
+        Some(addr) => format!("udpin:{addr}"),
+        None => args.listen.clone(),
+    };
+    let mut link =
+        UdpTransport::open(&listen).with_context(|| format!("cannot listen on {}", args.listen))?;
+    let mut emulator = Px4Emulator::new(&config, args.seed)?;
+    tracing::info!("px4-emu listening on {}", link.local_addr()?);
+    let step = Duration::from_millis(1);
+    let start = Instant::now();
+    let end = args.duration_s.map(|s| start + Duration::from_secs_f64(s.max(0.0)));
+    let mut next = start;
+    let mut next_report = start;
+    let (mut rx, mut tx) = (Vec::new(), Vec::new());
+    loop {
+        let now = Instant::now();
+        if end.is_some_and(|e| now >= e) {
+            break;
+        }
+        // Catch up on missed steps (bounded, so a stall does not spin forever).
+        let mut steps = 0;
+        while next <= now && steps < 100 {
+            rx.clear();
+            link.recv(&mut rx, 1 << 16).context("receiving")?;
+            emulator.receive(&rx);
+            emulator.step(step.as_secs_f64());
+            tx.clear();
+            emulator.take_output(&mut tx);
+            if !tx.is_empty() {
+                link.send(&tx).context("sending")?;
+            }
+            next += step;
+            steps += 1;
+        }
+        if steps == 100 {
+            next = now;
+        }
+        if now >= next_report {
+            let s = emulator.truth();
+            tracing::info!(
+                "t {:.1} s armed {} mode {:?} position [{:.2}, {:.2}, {:.2}] m",
+                emulator.time().as_secs_f64(),
+                emulator.armed(),
+                emulator.mode(),
+                s.position_m.x,
+                s.position_m.y,
+                s.position_m.z
+            );
+            next_report += Duration::from_secs(1);
+        }
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+    }
+    Ok(ExitCode::SUCCESS)
+}

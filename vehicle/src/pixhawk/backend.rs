@@ -1,0 +1,361 @@
+//! [`PixhawkBackend`]: the motor loop's [`PlantBackend`] on a real (or
+//! emulated) autopilot. Each step it reads the link (bounded: at most
+//! `max_bytes_per_step` bytes and `max_messages_per_step` messages), turns
+//! the motor loop's wrench into this step's setpoint, and sends what the
+//! offboard core asks for. It never resends a stale command: only the
+//! input of the step being taken is sent, and `PlantInput::MotorsOff`
+//! (disarm, or the motor loop's failsafe touchdown) sends no setpoint at
+//! all, so the autopilot's own offboard-loss failsafe (`COM_OF_LOSS_T`)
+//! acts. The motor loop's failsafe wrench (`VehicleCore` in failsafe) is a
+//! fresh onboard command computed from the current state and is streamed
+//! like any other: `PlantInput` does not tell the two apart.
+//!
+//! [`EmulatedPixhawk`] is the backend wired to a [`Px4Emulator`] through an
+//! in-memory byte link, stepped together: the lockstep `px4-emu` plant.
+
+use crate::backend::{ActuationReport, BackendInfo, PlantBackend, PlantInput};
+use crate::config::VehicleConfig;
+use crate::error::ConfigError;
+use crate::pixhawk::actuators::ActuatorLimits;
+use crate::pixhawk::codec::{encode_into, Framer};
+use crate::pixhawk::config::{CommandPath, PixhawkConfig, PlantKind};
+use crate::pixhawk::emulator::Px4Emulator;
+use crate::pixhawk::frames::{
+    enu_from_ned_vector, flu_from_frd_vector, frd_from_flu_vector, world_from_body_from_px4_wxyz,
+};
+use crate::pixhawk::offboard::{OffboardCore, Setpoint};
+use crate::pixhawk::transport::{memory_pair, MavTransport, MemoryTransport};
+use crate::plant::sim::SimulatedPlant;
+use crate::state::{RigidBodyState, Wrench};
+use mavlink::dialects::common::MavMessage;
+use nalgebra::{Matrix3, Vector3};
+use teleop_protocol::{Capabilities, Time};
+
+/// Counters of the backend's link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PixhawkStats {
+    /// Messages decoded in the latest pump (at most `max_messages_per_step`).
+    pub messages_last_pump: u32,
+    /// Largest number decoded in one pump.
+    pub max_messages_per_pump: u32,
+    pub messages_total: u64,
+    pub attitude_messages: u64,
+    pub position_messages: u64,
+    /// Transport errors (send or receive); the link is retried each step.
+    pub transport_errors: u64,
+    /// Steps whose request was clamped by the normalisation.
+    pub saturated_steps: u64,
+}
+
+/// The Pixhawk plant over MAVLink.
+pub struct PixhawkBackend<T: MavTransport> {
+    config: PixhawkConfig,
+    core: OffboardCore,
+    transport: T,
+    framer: Framer,
+    limits: ActuatorLimits,
+    inertia_kg_m2: Matrix3<f64>,
+    info: BackendInfo,
+    now: Time,
+    latest: RigidBodyState,
+    imu_gyro_frd_rad_s: Option<Vector3<f64>>,
+    applied: Wrench,
+    rx: Vec<u8>,
+    tx: Vec<u8>,
+    outgoing: Vec<MavMessage>,
+    stats: PixhawkStats,
+}
+
+impl<T: MavTransport> PixhawkBackend<T> {
+    /// A backend for the vehicle of `config` (its nominal parameters set the
+    /// normalisation limits; `config.pixhawk` the protocol) on `transport`.
+    /// Until the first state message, `sample` returns the configured initial state.
+    pub fn new(config: &VehicleConfig, transport: T) -> Result<PixhawkBackend<T>, ConfigError> {
+        config.validate()?;
+        let p = config.nominal_params();
+        let mut caps = Capabilities::MAVLINK;
+        if config.plant == PlantKind::Px4Emu {
+            caps |= Capabilities::SIMULATED;
+        }
+        let i = &config.initial;
+        let latest = RigidBodyState {
+            position_m: Vector3::from(i.position_m),
+            velocity_m_s: Vector3::from(i.velocity_m_s),
+            world_from_body: crate::frames::world_from_body_from_euler_zyx(&Vector3::from(i.euler_zyx_rad)),
+            omega_body_rad_s: Vector3::from(i.omega_body_rad_s),
+        };
+        Ok(PixhawkBackend {
+            core: OffboardCore::new(&config.pixhawk),
+            config: config.pixhawk.clone(),
+            transport,
+            framer: Framer::new(),
+            limits: ActuatorLimits::from_params(&p),
+            inertia_kg_m2: p.inertia_matrix_kg_m2(),
+            info: BackendInfo { nominal: config.nominal(), capabilities: Capabilities(caps) },
+            now: Time::ZERO,
+            latest,
+            imu_gyro_frd_rad_s: None,
+            applied: Wrench::default(),
+            rx: Vec::new(),
+            tx: Vec::new(),
+            outgoing: Vec::new(),
+            stats: PixhawkStats::default(),
+        })
+    }
+
+    pub fn offboard(&self) -> &OffboardCore {
+        &self.core
+    }
+
+    pub fn stats(&self) -> PixhawkStats {
+        self.stats
+    }
+
+    pub fn limits(&self) -> ActuatorLimits {
+        self.limits
+    }
+
+    pub fn transport(&self) -> &T {
+        &self.transport
+    }
+
+    pub fn transport_mut(&mut self) -> &mut T {
+        &mut self.transport
+    }
+
+    /// Backend time: the sum of the motor loop's steps (vehicle clock).
+    pub fn time(&self) -> Time {
+        self.now
+    }
+
+    /// The latest HIGHRES_IMU gyro reading, FLU, rad/s.
+    pub fn imu_gyro_rad_s(&self) -> Option<Vector3<f64>> {
+        self.imu_gyro_frd_rad_s.map(|w| flu_from_frd_vector(&w))
+    }
+
+    /// Reads the link and handles what arrived, within the per-step bounds.
+    pub fn pump(&mut self) {
+        let room = crate::pixhawk::codec::MAX_BUFFERED_BYTES.saturating_sub(self.framer.buffered());
+        let max = (self.config.max_bytes_per_step as usize).min(room);
+        self.rx.clear();
+        if max > 0 && self.transport.recv(&mut self.rx, max).is_err() {
+            self.stats.transport_errors += 1;
+        }
+        self.framer.push(&self.rx);
+        let mut n = 0u32;
+        while n < self.config.max_messages_per_step {
+            let Some((header, message)) = self.framer.next_message() else { break };
+            n += 1;
+            self.core.on_message(self.now, &header, &message);
+            if header.system_id != self.config.target_system_id as u32 {
+                continue;
+            }
+            self.on_state_message(&message);
+        }
+        self.stats.messages_last_pump = n;
+        self.stats.max_messages_per_pump = self.stats.max_messages_per_pump.max(n);
+        self.stats.messages_total += n as u64;
+    }
+
+    fn on_state_message(&mut self, message: &MavMessage) {
+        match message {
+            MavMessage::ATTITUDE_QUATERNION(m) => {
+                let q = [m.q1 as f64, m.q2 as f64, m.q3 as f64, m.q4 as f64];
+                let w = Vector3::new(m.rollspeed as f64, m.pitchspeed as f64, m.yawspeed as f64);
+                if q.iter().all(|v| v.is_finite()) && w.iter().all(|v| v.is_finite()) {
+                    self.latest.world_from_body = world_from_body_from_px4_wxyz(&q);
+                    self.latest.omega_body_rad_s = flu_from_frd_vector(&w);
+                    self.stats.attitude_messages += 1;
+                }
+            }
+            MavMessage::LOCAL_POSITION_NED(m) => {
+                let p = Vector3::new(m.x as f64, m.y as f64, m.z as f64);
+                let v = Vector3::new(m.vx as f64, m.vy as f64, m.vz as f64);
+                if p.iter().chain(v.iter()).all(|x| x.is_finite()) {
+                    self.latest.position_m = enu_from_ned_vector(&p);
+                    self.latest.velocity_m_s = enu_from_ned_vector(&v);
+                    self.stats.position_messages += 1;
+                }
+            }
+            MavMessage::HIGHRES_IMU(m) => {
+                let w = Vector3::new(m.xgyro as f64, m.ygyro as f64, m.zgyro as f64);
+                if w.iter().all(|v| v.is_finite()) {
+                    self.imu_gyro_frd_rad_s = Some(w);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// This step's setpoint for `input` and its report.
+    fn setpoint_for(&mut self, input: &PlantInput) -> (Option<Setpoint>, ActuationReport) {
+        let PlantInput::Wrench(w) = input else {
+            self.applied = Wrench::default();
+            return (None, ActuationReport::default());
+        };
+        let mut report = ActuationReport::default();
+        let setpoint = match self.config.command_path {
+            CommandPath::ActuatorControls => {
+                let (c, saturated) = self.limits.normalize(w);
+                self.applied = self.limits.wrench_from_controls(&c);
+                report.saturated = saturated;
+                Setpoint::ActuatorControls(c)
+            }
+            CommandPath::AttitudeTarget => {
+                // Omega_sp = Omega + h I^-1 (tau - Omega x I Omega): the rate the
+                // commanded torque reaches after h; a rate loop of gain 1/h gives tau back.
+                let i = &self.inertia_kg_m2;
+                let omega = self.latest.omega_body_rad_s;
+                let h = self.config.body_rate_horizon_s;
+                let tau = if w.is_finite() { w.torque_body_nm } else { Vector3::zeros() };
+                let accel =
+                    i.try_inverse().unwrap_or_else(Matrix3::identity) * (tau - omega.cross(&(i * omega)));
+                let rates = omega + h * accel;
+                let (c, saturated) =
+                    self.limits.normalize(&Wrench { thrust_n: w.thrust_n, torque_body_nm: Vector3::zeros() });
+                report.saturated = saturated;
+                self.applied =
+                    Wrench { thrust_n: c.throttle * self.limits.max_thrust_n, torque_body_nm: tau };
+                Setpoint::AttitudeTarget {
+                    thrust: c.throttle,
+                    body_rates_frd_rad_s: frd_from_flu_vector(&rates).into(),
+                }
+            }
+        };
+        if report.saturated {
+            self.stats.saturated_steps += 1;
+            if w.is_finite() {
+                report.thrust_shortfall_n = (w.thrust_n - self.applied.thrust_n).abs();
+                report.torque_shortfall_nm = (w.torque_body_nm - self.applied.torque_body_nm).norm();
+            }
+        }
+        (Some(setpoint), report)
+    }
+
+    /// Sends what is due at the current time with `setpoint` (none: stop streaming).
+    fn transmit(&mut self, setpoint: Option<Setpoint>) {
+        self.outgoing.clear();
+        self.core.poll(self.now, setpoint, &mut self.outgoing);
+        self.tx.clear();
+        for i in 0..self.outgoing.len() {
+            let header = self.core.next_header();
+            encode_into(&mut self.tx, header, &self.outgoing[i]);
+        }
+        if !self.tx.is_empty() && self.transport.send(&self.tx).is_err() {
+            self.stats.transport_errors += 1;
+        }
+    }
+}
+
+impl<T: MavTransport> PlantBackend for PixhawkBackend<T> {
+    /// Reads the link, sends this step's setpoint (stamped at the step's
+    /// start), then advances the backend clock by `dt_s`. The autopilot
+    /// integrates itself.
+    fn step(&mut self, dt_s: f64, input: &PlantInput) -> ActuationReport {
+        self.pump();
+        let (setpoint, report) = self.setpoint_for(input);
+        self.transmit(setpoint);
+        self.now += Time::from_secs_f64(dt_s);
+        report
+    }
+
+    fn sample(&mut self) -> RigidBodyState {
+        self.pump();
+        self.latest
+    }
+
+    fn truth(&self) -> Option<RigidBodyState> {
+        None
+    }
+
+    fn info(&self) -> BackendInfo {
+        self.info
+    }
+
+    fn motor_speeds_rad_s(&self) -> [f64; 4] {
+        [0.0; 4]
+    }
+
+    fn applied_wrench(&self) -> Wrench {
+        self.applied
+    }
+}
+
+/// The backend and the emulator on an in-memory link, stepped together:
+/// each step the backend reads the emulator's latest messages and sends its
+/// setpoint, then the emulator handles it and advances the plant by the
+/// same `dt_s`. Deterministic; truth comes from the emulator's plant.
+pub struct EmulatedPixhawk {
+    backend: PixhawkBackend<MemoryTransport>,
+    emulator: Px4Emulator,
+    link: MemoryTransport,
+    bytes: Vec<u8>,
+}
+
+impl EmulatedPixhawk {
+    pub fn new(config: &VehicleConfig, seed: u64) -> Result<EmulatedPixhawk, ConfigError> {
+        let (backend_end, emulator_end) = memory_pair();
+        Ok(EmulatedPixhawk {
+            backend: PixhawkBackend::new(config, backend_end)?,
+            emulator: Px4Emulator::new(config, seed)?,
+            link: emulator_end,
+            bytes: Vec::new(),
+        })
+    }
+
+    pub fn backend(&self) -> &PixhawkBackend<MemoryTransport> {
+        &self.backend
+    }
+
+    pub fn emulator(&self) -> &Px4Emulator {
+        &self.emulator
+    }
+
+    /// The emulator's end of the link (to inject traffic in tests).
+    pub fn emulator_link(&mut self) -> &mut MemoryTransport {
+        &mut self.link
+    }
+}
+
+impl PlantBackend for EmulatedPixhawk {
+    fn step(&mut self, dt_s: f64, input: &PlantInput) -> ActuationReport {
+        let report = self.backend.step(dt_s, input);
+        self.bytes.clear();
+        let _ = self.link.recv(&mut self.bytes, usize::MAX);
+        self.emulator.receive(&self.bytes);
+        self.emulator.step(dt_s);
+        self.bytes.clear();
+        self.emulator.take_output(&mut self.bytes);
+        let _ = self.link.send(&self.bytes);
+        report
+    }
+
+    fn sample(&mut self) -> RigidBodyState {
+        self.backend.sample()
+    }
+
+    fn truth(&self) -> Option<RigidBodyState> {
+        Some(self.emulator.truth())
+    }
+
+    fn info(&self) -> BackendInfo {
+        self.backend.info()
+    }
+
+    fn motor_speeds_rad_s(&self) -> [f64; 4] {
+        self.emulator.plant().motor_speeds_rad_s()
+    }
+
+    fn applied_wrench(&self) -> Wrench {
+        self.emulator.plant().applied_wrench()
+    }
+}
+
+/// The plant a lockstep run drives for `config.plant`: the simulated plant,
+/// or the Pixhawk backend against the PX4 emulator on an in-memory link.
+pub fn lockstep_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBackend>, ConfigError> {
+    Ok(match config.plant {
+        PlantKind::Sim => Box::new(SimulatedPlant::new(config, seed)?),
+        PlantKind::Px4Emu => Box::new(EmulatedPixhawk::new(config, seed)?),
+    })
+}

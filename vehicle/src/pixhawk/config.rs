@@ -1,0 +1,211 @@
+//! Settings of the Pixhawk backend, the offboard protocol and the PX4
+//! emulator: the `[vehicle.pixhawk]` section of a scenario file.
+
+use crate::error::{check, ConfigError};
+use serde::{Deserialize, Serialize};
+
+/// The plant behind the motor loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum PlantKind {
+    /// The simulated rigid body of SPEC section 4.
+    #[default]
+    #[serde(rename = "sim")]
+    Sim,
+    /// The Pixhawk backend over MAVLink talking to the PX4 emulator (which
+    /// itself runs the simulated plant) through an in-memory byte link:
+    /// the whole MAVLink path, deterministic, for lockstep runs.
+    #[serde(rename = "px4-emu")]
+    Px4Emu,
+}
+
+/// How ground commands reach the autopilot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum CommandPath {
+    /// SET_ACTUATOR_CONTROL_TARGET group 0 (PX4 up to v1.13, the thesis's
+    /// hardware): roll/pitch/yaw torque normalised to [-1, 1] (FRD) and
+    /// throttle in [0, 1]; PX4's mixer turns them into motor outputs.
+    #[default]
+    #[serde(rename = "actuator-controls")]
+    ActuatorControls,
+    /// SET_ATTITUDE_TARGET (PX4 v1.14+, which dropped actuator controls):
+    /// normalised `thrust_body` and body rates; PX4's own rate loop closes
+    /// the inner loop. The rates are `Omega + h I^-1 (tau - Omega x I Omega)`,
+    /// the body rate the commanded torque would reach after the horizon
+    /// `h = body_rate_horizon_s`, so a rate loop with gain `1/h` reproduces
+    /// the commanded torque.
+    #[serde(rename = "attitude-target")]
+    AttitudeTarget,
+}
+
+/// What the emulator does when offboard setpoints stop (PX4's `COM_OBL_ACT`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OffboardLossAction {
+    /// Descend at `land_descent_rate_m_s`, disarm on touchdown.
+    #[default]
+    Land,
+    /// Hold the position where the setpoints stopped.
+    Hold,
+}
+
+/// The PX4 emulator's own parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EmulatorConfig {
+    /// PX4 `COM_OF_LOSS_T`: setpoints silent this long leave offboard, s; default 1.
+    pub offboard_loss_timeout_s: f64,
+    /// PX4 `COM_OBL_ACT`: `land` or `hold`; default `land`.
+    pub offboard_loss_action: OffboardLossAction,
+    /// Descent speed of the `land` action, m/s; default 0.5 (PX4 `MPC_LAND_SPEED` 0.7; slower here as the vehicle is light).
+    pub land_descent_rate_m_s: f64,
+    /// Gain of the emulated PX4 body-rate loop (attitude-target path):
+    /// torque `I k (Omega_sp - Omega) + Omega x I Omega`, 1/s; default 20 (= 1 / the backend's default horizon).
+    pub rate_gain_1_s: f64,
+    /// Setpoints must have streamed this long before offboard is granted
+    /// (PX4 needs a live offboard signal before switching), s; default 0.5.
+    pub offboard_signal_required_s: f64,
+    /// Default rate of ATTITUDE_QUATERNION before any interval request, Hz; default 50.
+    pub default_attitude_rate_hz: f64,
+    /// Default rate of LOCAL_POSITION_NED before any interval request, Hz; default 30.
+    pub default_position_rate_hz: f64,
+}
+
+impl Default for EmulatorConfig {
+    fn default() -> Self {
+        EmulatorConfig {
+            offboard_loss_timeout_s: 1.0,
+            offboard_loss_action: OffboardLossAction::Land,
+            land_descent_rate_m_s: 0.5,
+            rate_gain_1_s: 20.0,
+            offboard_signal_required_s: 0.5,
+            default_attitude_rate_hz: 50.0,
+            default_position_rate_hz: 30.0,
+        }
+    }
+}
+
+/// MAVLink and offboard settings of the Pixhawk backend.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PixhawkConfig {
+    /// `actuator-controls` (PX4 <= v1.13) or `attitude-target` (PX4 >= v1.14); default `actuator-controls`.
+    pub command_path: CommandPath,
+    /// Live link to the autopilot: `udpin:HOST:PORT` (listen, answer the
+    /// sender) or `udpout:HOST:PORT` (send there); default `udpout:127.0.0.1:14540`.
+    pub connection: String,
+    /// Our MAVLink system id; default 245 (a companion computer's usual range).
+    pub system_id: u8,
+    /// Our MAVLink component id; default 191 (`MAV_COMP_ID_ONBOARD_COMPUTER`).
+    pub component_id: u8,
+    /// The autopilot's system id: traffic from others is ignored; default 1.
+    pub target_system_id: u8,
+    /// The autopilot's component id; default 1 (`MAV_COMP_ID_AUTOPILOT1`).
+    pub target_component_id: u8,
+    /// Our heartbeat rate, Hz; default 1.
+    pub heartbeat_rate_hz: f64,
+    /// Most setpoints streamed per second (one per motor-loop step at most), Hz; default 1000.
+    pub setpoint_rate_hz: f64,
+    /// Setpoints stream this long before offboard mode is requested (PX4
+    /// wants more than 1 s above 2 Hz), s; default 1.2.
+    pub setpoint_warmup_s: f64,
+    /// A COMMAND_LONG not acknowledged within this is resent, s; default 0.5.
+    pub command_timeout_s: f64,
+    /// Transmissions of one command (first plus retries) before giving up; default 5.
+    pub command_attempts: u32,
+    /// After a refusal (COMMAND_ACK not accepted) wait this long before asking again, s; default 1.
+    pub refusal_retry_delay_s: f64,
+    /// Requested ATTITUDE_QUATERNION rate, Hz; default 250.
+    pub attitude_rate_hz: f64,
+    /// Requested LOCAL_POSITION_NED rate, Hz; default 250.
+    pub position_rate_hz: f64,
+    /// Requested HIGHRES_IMU rate, Hz (0: not requested); default 50.
+    pub imu_rate_hz: f64,
+    /// TIMESYNC probe rate, Hz; default 1.
+    pub timesync_rate_hz: f64,
+    /// Horizon `h` over which the commanded torque is integrated into the
+    /// body-rate setpoint (attitude-target path), s; default 0.05.
+    pub body_rate_horizon_s: f64,
+    /// Most MAVLink messages decoded per motor-loop step (the rest wait, so
+    /// a flood never stalls the loop); default 64.
+    pub max_messages_per_step: u32,
+    /// Most bytes read from the transport per step; default 65536.
+    pub max_bytes_per_step: u32,
+    /// The emulator behind `plant = "px4-emu"` and `teleop px4-emu`.
+    pub emulator: EmulatorConfig,
+}
+
+impl Default for PixhawkConfig {
+    fn default() -> Self {
+        PixhawkConfig {
+            command_path: CommandPath::ActuatorControls,
+            connection: "udpout:127.0.0.1:14540".into(),
+            system_id: 245,
+            component_id: 191,
+            target_system_id: 1,
+            target_component_id: 1,
+            heartbeat_rate_hz: 1.0,
+            setpoint_rate_hz: 1000.0,
+            setpoint_warmup_s: 1.2,
+            command_timeout_s: 0.5,
+            command_attempts: 5,
+            refusal_retry_delay_s: 1.0,
+            attitude_rate_hz: 250.0,
+            position_rate_hz: 250.0,
+            imu_rate_hz: 50.0,
+            timesync_rate_hz: 1.0,
+            body_rate_horizon_s: 0.05,
+            max_messages_per_step: 64,
+            max_bytes_per_step: 65536,
+            emulator: EmulatorConfig::default(),
+        }
+    }
+}
+
+impl PixhawkConfig {
+    pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
+        let f = |name: &str| format!("{path}.{name}");
+        crate::pixhawk::transport::Endpoint::parse(&self.connection)
+            .map_err(|e| ConfigError::invalid(f("connection"), e.to_string(), &self.connection))?;
+        if self.system_id == 0 {
+            return Err(ConfigError::invalid(f("system_id"), "must be within [1, 255]", self.system_id));
+        }
+        if self.target_system_id == 0 {
+            return Err(ConfigError::invalid(
+                f("target_system_id"),
+                "must be within [1, 255]",
+                self.target_system_id,
+            ));
+        }
+        check::within(&f("heartbeat_rate_hz"), self.heartbeat_rate_hz, 0.1, 100.0)?;
+        check::within(&f("setpoint_rate_hz"), self.setpoint_rate_hz, 2.5, 1e6)?;
+        check::within(&f("setpoint_warmup_s"), self.setpoint_warmup_s, 1.0, 60.0)?;
+        check::positive(&f("command_timeout_s"), self.command_timeout_s)?;
+        if self.command_attempts == 0 {
+            return Err(ConfigError::invalid(f("command_attempts"), "must be at least 1", 0));
+        }
+        check::non_negative(&f("refusal_retry_delay_s"), self.refusal_retry_delay_s)?;
+        check::within(&f("attitude_rate_hz"), self.attitude_rate_hz, 1.0, 1000.0)?;
+        check::within(&f("position_rate_hz"), self.position_rate_hz, 1.0, 1000.0)?;
+        check::within(&f("imu_rate_hz"), self.imu_rate_hz, 0.0, 1000.0)?;
+        check::within(&f("timesync_rate_hz"), self.timesync_rate_hz, 0.0, 100.0)?;
+        check::positive(&f("body_rate_horizon_s"), self.body_rate_horizon_s)?;
+        if self.max_messages_per_step == 0 {
+            return Err(ConfigError::invalid(f("max_messages_per_step"), "must be at least 1", 0));
+        }
+        if self.max_bytes_per_step < 280 {
+            return Err(ConfigError::invalid(
+                f("max_bytes_per_step"),
+                "must hold one MAVLink frame (at least 280)",
+                self.max_bytes_per_step,
+            ));
+        }
+        let e = &self.emulator;
+        check::positive(&f("emulator.offboard_loss_timeout_s"), e.offboard_loss_timeout_s)?;
+        check::positive(&f("emulator.land_descent_rate_m_s"), e.land_descent_rate_m_s)?;
+        check::positive(&f("emulator.rate_gain_1_s"), e.rate_gain_1_s)?;
+        check::non_negative(&f("emulator.offboard_signal_required_s"), e.offboard_signal_required_s)?;
+        check::within(&f("emulator.default_attitude_rate_hz"), e.default_attitude_rate_hz, 1.0, 1000.0)?;
+        check::within(&f("emulator.default_position_rate_hz"), e.default_position_rate_hz, 1.0, 1000.0)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,22 @@
+//! The Pixhawk plant over MAVLink (SPEC sections 2 and 4: "Plants: the
+//! simulated rigid body or a Pixhawk over MAVLink"), and a PX4 emulator to
+//! test it. Sans-I/O first: the offboard protocol ([`offboard`]) and the
+//! emulator ([`emulator`]) are plain structs fed bytes and time; the
+//! backend ([`backend`]) sits on a non-blocking byte [`transport`].
+//! PX4's NED/FRD frames appear only in [`frames`] and past it.
+
+pub mod actuators;
+pub mod backend;
+pub mod codec;
+pub mod config;
+pub mod emulator;
+pub mod frames;
+pub mod offboard;
+pub mod transport;
+
+pub use actuators::{ActuatorLimits, NormalizedControls};
+pub use backend::{lockstep_plant, EmulatedPixhawk, PixhawkBackend, PixhawkStats};
+pub use config::{CommandPath, EmulatorConfig, OffboardLossAction, PixhawkConfig, PlantKind};
+pub use emulator::{EmulatorMode, Px4Emulator};
+pub use offboard::{OffboardCore, OffboardError, OffboardPhase, Setpoint};
+pub use transport::{memory_pair, MavTransport, MemoryTransport, UdpTransport};
