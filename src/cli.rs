@@ -28,8 +28,16 @@ pub enum Command {
     Certify(CertifyArgs),
     /// Write a new random 32-byte key file for packet authentication.
     Keygen(KeygenArgs),
+    /// Run the thesis's simulations (chapters 3, 4, 6, 7) and write docs/reproduction.md with plots.
+    Report(crate::commands::report::ReportArgs),
     /// Run the netsim relay between a ground-side and a vehicle-side zenoh network.
     Netsim(Box<crate::commands::netsim::NetsimArgs>),
+    /// Run one simulated vehicle node (live, over zenoh) until Ctrl-C.
+    Vehicle(Box<crate::commands::node::VehicleArgs>),
+    /// Run the ground station node (live, over zenoh): discovers vehicles and flies them.
+    Ground(Box<crate::commands::node::GroundArgs>),
+    /// Run a zenoh router, for nodes in client mode across machines.
+    Router(crate::commands::node::RouterArgs),
     /// Run the PX4 emulator (simulated plant behind MAVLink) on a UDP port in real time.
     Px4Emu(crate::commands::px4_emu::Px4EmuArgs),
 }

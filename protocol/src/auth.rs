@@ -2,9 +2,11 @@
 //! a 32-byte shared key, a tag over header + payload + link id + a strictly
 //! increasing 48-bit timestamp, replays and stale timestamps refused.
 //!
-//! Differences from MAVLink, on purpose: the tag is HMAC-SHA256 (not a bare
-//! SHA-256 over key-prefixed data) truncated to 16 bytes (MAVLink keeps 6), and
-//! the timestamp unit is the microsecond of the sender's clock.
+//! As in MAVLink, the timestamp counts 10-microsecond units of the sender's
+//! wall clock since 2015-01-01 00:00 UTC ([`SIGNING_EPOCH_UNIX_S`]), so a
+//! restarted sender continues above its old timestamps (48 bits last 89
+//! years). Difference from MAVLink, on purpose: the tag is HMAC-SHA256 (not a
+//! bare SHA-256 over key-prefixed data) truncated to 16 bytes (MAVLink keeps 6).
 
 use crate::messages::VehicleId;
 use crate::time::Time;
@@ -16,6 +18,10 @@ use std::collections::HashMap;
 pub const TAG_LEN: usize = 16;
 /// Bytes the signature adds to a packet: link id, 48-bit timestamp, tag.
 pub const SIGNATURE_LEN: usize = 1 + 6 + TAG_LEN;
+/// The signing epoch, 2015-01-01 00:00:00 UTC, in Unix seconds (MAVLink's).
+pub const SIGNING_EPOCH_UNIX_S: u64 = 1_420_070_400;
+/// Nanoseconds per timestamp unit (10 us, as in MAVLink).
+pub const TIMESTAMP_UNIT_NS: i64 = 10_000;
 /// Largest 48-bit timestamp.
 pub const TIMESTAMP_MAX: u64 = (1 << 48) - 1;
 
@@ -115,11 +121,11 @@ impl Signer {
         &self.key
     }
 
-    /// The timestamp for a packet sent at `now` (microseconds of the sender's
-    /// clock), bumped past the previous one so it strictly increases even when
-    /// two packets share a microsecond or the clock steps back.
+    /// The timestamp for a packet sent at `now` (the sender's wall clock
+    /// since the signing epoch), bumped past the previous one so it strictly
+    /// increases even when two packets share a unit or the clock steps back.
     pub(crate) fn next_timestamp(&mut self, now: Time) -> u64 {
-        let from_clock = (now.as_nanos().max(0) / 1_000) as u64 & TIMESTAMP_MAX;
+        let from_clock = (now.as_nanos().max(0) / TIMESTAMP_UNIT_NS) as u64 & TIMESTAMP_MAX;
         let next = match self.last_timestamp {
             Some(last) if from_clock <= last => (last + 1).min(TIMESTAMP_MAX),
             _ => from_clock,

@@ -5,8 +5,9 @@ mod common;
 use common::*;
 use teleop_protocol::*;
 
-fn signed_command(signer: &mut Signer, now_us: i64) -> Vec<u8> {
-    encode(&envelope(Message::Command(command())), Some(signer), Time::from_micros(now_us)).unwrap()
+/// Signed at `now_units` timestamp units (10 us) after the signing epoch.
+fn signed_command(signer: &mut Signer, now_units: i64) -> Vec<u8> {
+    encode(&envelope(Message::Command(command())), Some(signer), Time::from_micros(now_units * 10)).unwrap()
 }
 
 #[test]

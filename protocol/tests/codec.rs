@@ -68,7 +68,7 @@ fn golden_vector_signed_command() {
     let bytes = encode(
         &envelope(Message::Command(command())),
         Some(&mut signer),
-        Time::from_micros(0x0102_0304_0506),
+        Time::from_micros(0x0102_0304_0506 * 10),
     )
     .unwrap();
     let tail = &bytes[bytes.len() - 23..];

@@ -4,6 +4,9 @@
 mod certify;
 mod keygen;
 pub mod netsim;
+pub mod node;
+pub mod px4_emu;
+pub mod report;
 mod run;
 mod sweep;
 
@@ -19,7 +22,12 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Sweep(args) => sweep::sweep(args),
         Command::Certify(args) => certify::certify(args),
         Command::Keygen(args) => keygen::keygen(args),
+        Command::Report(args) => report::report(args),
         Command::Netsim(args) => netsim::netsim(*args),
+        Command::Vehicle(args) => node::vehicle(*args),
+        Command::Ground(args) => node::ground(*args),
+        Command::Router(args) => node::router(args),
+        Command::Px4Emu(args) => px4_emu::px4_emu(args),
     }
 }
 

@@ -4,6 +4,7 @@
 
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
+use teleop_protocol::auth::SIGNING_EPOCH_UNIX_S;
 use teleop_protocol::{
     decode, encode_into, DecodeError, Decoded, EncodeError, Envelope, Key, Message, Signer, Time, Verifier,
 };
@@ -85,9 +86,16 @@ impl LinkAuth {
         }
     }
 
-    /// The encoded (and signed) packet.
-    pub fn encode(&mut self, vehicle_id: u32, message: Message, now: Time) -> Result<&[u8], EncodeError> {
-        encode_into(&mut self.buffer, &Envelope { vehicle_id, message }, self.signer.as_mut(), now)?;
+    /// The encoded (and signed) packet. The signature timestamp comes from
+    /// the wall clock (MAVLink's rule), so it keeps increasing across
+    /// restarts of this node; the run clock is not used for it.
+    pub fn encode(&mut self, vehicle_id: u32, message: Message) -> Result<&[u8], EncodeError> {
+        encode_into(
+            &mut self.buffer,
+            &Envelope { vehicle_id, message },
+            self.signer.as_mut(),
+            signing_time(),
+        )?;
         Ok(&self.buffer)
     }
 
@@ -109,6 +117,13 @@ impl LinkAuth {
     }
 }
 
+/// The wall clock since the signing epoch (the one clock read of signing).
+fn signing_time() -> Time {
+    let since_unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+    let since_epoch = since_unix.saturating_sub(std::time::Duration::from_secs(SIGNING_EPOCH_UNIX_S));
+    Time::from_nanos(i64::try_from(since_epoch.as_nanos()).unwrap_or(i64::MAX))
+}
+
 /// A fresh random key (for runs whose nodes all live in one process).
 pub fn random_key() -> Result<Key> {
     use rand::TryRngCore;
@@ -128,16 +143,16 @@ mod tests {
         let mut ground = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);
         let mut vehicle = LinkAuth::new(Some(key), VEHICLE_LINK_ID);
         let ping = Message::Ping(Ping { seq: 1, sent_ground: Time::from_millis(5) });
-        let bytes = ground.encode(7, ping, Time::from_millis(5)).unwrap().to_vec();
+        let bytes = ground.encode(7, ping).unwrap().to_vec();
         assert_eq!(vehicle.decode(&bytes).unwrap().envelope.message, ping);
         assert!(vehicle.decode(&bytes).is_none(), "a replay is refused");
         assert_eq!(vehicle.rejected.replayed, 1);
 
         let mut intruder = LinkAuth::new(Some(random_key().unwrap()), GROUND_LINK_ID);
-        let forged = intruder.encode(7, ping, Time::from_millis(9)).unwrap().to_vec();
+        let forged = intruder.encode(7, ping).unwrap().to_vec();
         assert!(vehicle.decode(&forged).is_none());
         let mut insecure = LinkAuth::new(None, GROUND_LINK_ID);
-        let unsigned = insecure.encode(7, ping, Time::from_millis(10)).unwrap().to_vec();
+        let unsigned = insecure.encode(7, ping).unwrap().to_vec();
         assert!(vehicle.decode(&unsigned).is_none());
         assert_eq!(
             vehicle.rejected,

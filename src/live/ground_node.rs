@@ -202,7 +202,7 @@ impl GroundNode {
                         .map_err(|e| zerr("declaring a command publisher", e))?;
                         publishers.insert((id, topic), publisher);
                     }
-                    let Ok(bytes) = auth.encode(id, message, now) else { continue };
+                    let Ok(bytes) = auth.encode(id, message) else { continue };
                     if let Some(publisher) = publishers.get(&(id, topic)) {
                         if let Err(error) = publisher.put(bytes.to_vec()).await {
                             tracing::warn!(vehicle = id, %error, "publish failed");

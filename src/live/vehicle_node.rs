@@ -120,18 +120,17 @@ impl VehicleNode {
                     continue;
                 };
                 let pong = core.on_ping(sim_clock.vehicle_from_true(LiveClock::since(start)), &ping);
-                let now_sent = LiveClock::since(start);
-                if let Ok(bytes) = auth.encode(id, Message::Pong(pong), now_sent) {
+                if let Ok(bytes) = auth.encode(id, Message::Pong(pong)) {
                     publish(&pong_pub, bytes, id, "pong").await;
                 }
             }
             for state in core.tick(now_vehicle) {
-                if let Ok(bytes) = auth.encode(id, Message::State(state), now) {
+                if let Ok(bytes) = auth.encode(id, Message::State(state)) {
                     publish(&state_pub, bytes, id, "state").await;
                 }
             }
             if now >= next_info {
-                if let Ok(bytes) = auth.encode(id, Message::Info(core.info()), now) {
+                if let Ok(bytes) = auth.encode(id, Message::Info(core.info())) {
                     publish(&info_pub, bytes, id, "info").await;
                 }
                 next_info = now + INFO_PERIOD;

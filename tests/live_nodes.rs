@@ -1,0 +1,116 @@
+//! End to end with spawned `teleop` processes on loopback (issue 7): a
+//! vehicle reaches and holds its target through 100 ms each way with
+//! jitter; killing the ground puts it in failsafe; a restarted ground takes
+//! it back; a second ground with the wrong key cannot move it.
+
+mod support;
+
+use std::time::Duration;
+use support::*;
+use teleop_protocol::VehicleMode;
+
+const TARGET: [f64; 3] = [1.0, 0.0, 1.5];
+
+fn ground_args<'a>(ground_ep: &'a str, key: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "ground",
+        "--key",
+        key,
+        "--connect",
+        ground_ep,
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--set",
+        "ground.forward_delay_nominal_s=0.105",
+        "--set",
+        "ground.backward_delay_nominal_s=0.105",
+        "--set",
+        "ground.reference.kind=\"hover\"",
+        "--set",
+        "ground.reference.position_m=[1.0,0.0,1.5]",
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
+#[test]
+fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_crash() {
+    let dir = workdir("hold");
+    let (gp, vp) = (free_port(), free_port());
+    let (ground_ep, vehicle_ep) = (endpoint(gp), endpoint(vp));
+    let _netsim = Node::spawn(
+        "netsim",
+        &[
+            "netsim",
+            "--delay",
+            "100ms",
+            "--jitter",
+            "5ms",
+            "--ground-listen",
+            &ground_ep,
+            "--vehicle-listen",
+            &vehicle_ep,
+        ],
+        &dir,
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let _vehicle = Node::spawn(
+        "vehicle",
+        &[
+            "vehicle",
+            "--id",
+            "3",
+            "--key",
+            "k.key",
+            "--connect",
+            &vehicle_ep,
+            "--listen",
+            "tcp/127.0.0.1:0",
+            "--set",
+            "vehicle.initial.position_m=[0.0,0.0,1.0]",
+        ],
+        &dir,
+    );
+    let monitor = Monitor::connect(&vehicle_ep);
+    let ground = Node::spawn("ground", &ground_args(&ground_ep, "k.key", &[]), &dir);
+
+    // Reaches the target and holds it: 2 s on end within 5 cm (lockstep
+    // runs of this set-up settle inside 2 cm; 5 cm leaves room for the
+    // jitter of a loaded 2-core machine).
+    let settled = monitor.wait_settled(3, TARGET, 0.05, Duration::from_secs(2), Duration::from_secs(30));
+    assert!(settled.is_some(), "the vehicle never held within 5 cm of the target; logs in {}", dir.display());
+    std::thread::sleep(Duration::from_secs(1));
+    let held = monitor.drain();
+    assert!(!held.is_empty());
+    let worst = held.iter().map(|(_, s)| distance(s.position_m, TARGET)).fold(0.0, f64::max);
+    assert!(worst < 0.05, "drifted {worst} m from the target while holding");
+    assert!(held.iter().all(|(_, s)| s.mode == VehicleMode::Remote));
+
+    // A second station with the wrong key cannot move it: its commands are
+    // refused, and the vehicle keeps holding.
+    let intruder_dir = workdir("intruder");
+    let intruder_key = intruder_dir.join("k.key");
+    let intruder = Node::spawn(
+        "intruder",
+        &ground_args(
+            &ground_ep,
+            intruder_key.to_str().unwrap(),
+            &["--link-id", "9", "--set", "ground.reference.position_m=[-3.0,0.0,1.0]"],
+        ),
+        &dir,
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    let during = monitor.drain();
+    let worst = during.iter().map(|(_, s)| distance(s.position_m, TARGET)).fold(0.0, f64::max);
+    assert!(worst < 0.05, "the wrong-key station moved the vehicle {worst} m");
+    intruder.kill();
+
+    // Killing the ground puts the vehicle in failsafe (0.5 s timeout) ...
+    ground.kill();
+    let failsafe = monitor.wait_for(3, Duration::from_secs(3), |s| s.mode == VehicleMode::Failsafe);
+    assert!(failsafe.is_some(), "no failsafe after the ground died");
+    // ... and a restarted ground takes it back (after the hand-back hold-off).
+    let _ground = Node::spawn("ground2", &ground_args(&ground_ep, "k.key", &[]), &dir);
+    let back = monitor.wait_for(3, Duration::from_secs(15), |s| s.mode == VehicleMode::Remote);
+    assert!(back.is_some(), "the restarted ground did not take the vehicle back; logs in {}", dir.display());
+}

@@ -1,0 +1,152 @@
+//! Helpers for the end-to-end tests: `teleop` processes on loopback ports
+//! chosen at run time, killed when dropped, and a monitor session that
+//! watches the vehicles' state on the vehicle network.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use teleop_protocol::keys::{self, Topic};
+use teleop_protocol::{decode, Message, State};
+
+/// A `teleop` child process, killed on drop.
+pub struct Node {
+    pub name: String,
+    child: Child,
+}
+
+impl Node {
+    pub fn spawn(name: &str, args: &[&str], dir: &Path) -> Node {
+        let log = std::fs::File::create(dir.join(format!("{name}.log"))).expect("log file");
+        let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
+            .args(args)
+            .current_dir(dir)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::from(log.try_clone().expect("log file")))
+            .stderr(Stdio::from(log))
+            .spawn()
+            .expect("teleop starts");
+        Node { name: name.to_string(), child }
+    }
+
+    /// Kills the process at once (SIGKILL: a crash, not a clean stop).
+    pub fn kill(mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A loopback port free now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+pub fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A scratch directory with a fresh key file `k.key`.
+pub fn workdir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("teleop-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let status = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["keygen", "k.key"])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "keygen: {status:?}");
+    dir
+}
+
+/// Watches state packets on a network (parsed, not verified).
+pub struct Monitor {
+    runtime: tokio::runtime::Runtime,
+    _session: zenoh::Session,
+    states: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+}
+
+impl Monitor {
+    pub fn connect(endpoint: &str) -> Monitor {
+        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+        let (session, states) = runtime.block_on(async {
+            let mut config = zenoh::Config::default();
+            config.insert_json5("mode", "\"peer\"").unwrap();
+            config.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+            config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+            let session = zenoh::open(config).await.unwrap();
+            let states = session.declare_subscriber(keys::all_vehicles_key(Topic::State)).await.unwrap();
+            (session, states)
+        });
+        Monitor { runtime, _session: session, states }
+    }
+
+    /// Every state received so far: (vehicle id, state).
+    pub fn drain(&self) -> Vec<(u32, State)> {
+        let _guard = self.runtime.enter();
+        self.states
+            .drain()
+            .filter_map(|s| match decode(&s.payload().to_bytes(), None).ok()?.envelope {
+                e => match e.message {
+                    Message::State(state) => Some((e.vehicle_id, state)),
+                    _ => None,
+                },
+            })
+            .collect()
+    }
+
+    /// Waits up to `timeout` for a state of `id` satisfying `pred`.
+    pub fn wait_for(&self, id: u32, timeout: Duration, pred: impl Fn(&State) -> bool) -> Option<State> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some((_, s)) = self.drain().into_iter().rev().find(|(i, s)| *i == id && pred(s)) {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+impl Monitor {
+    /// Waits up to `timeout` until vehicle `id` has stayed within `band_m`
+    /// of `target` for `hold` of its own sample time; returns how long it took.
+    pub fn wait_settled(
+        &self,
+        id: u32,
+        target: [f64; 3],
+        band_m: f64,
+        hold: Duration,
+        timeout: Duration,
+    ) -> Option<Duration> {
+        let start = Instant::now();
+        let mut inside_since: Option<i64> = None;
+        while start.elapsed() < timeout {
+            for (_, s) in self.drain().into_iter().filter(|(i, _)| *i == id) {
+                let t = s.sample_time_vehicle.as_nanos();
+                if distance(s.position_m, target) > band_m {
+                    inside_since = None;
+                } else if let Some(since) = inside_since {
+                    if t - since >= hold.as_nanos() as i64 {
+                        return Some(start.elapsed());
+                    }
+                } else {
+                    inside_since = Some(t);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
