@@ -44,3 +44,19 @@ fn ch3_flight_plan_through_the_px4_emulator_tracks_like_the_simulated_plant() {
     // The commands reached the autopilot and none were late beyond the start.
     assert!(emu.packets.cmd_applied > 27_000);
 }
+
+#[test]
+fn ch3_flight_plan_on_the_attitude_target_path_tracks_too() {
+    // PX4 v1.14+: thrust and body rates; the emulator's rate loop (gain
+    // 1/h = 20 1/s, matched to the backend's horizon h = 0.05 s) closes the
+    // inner loop, so the commanded torque is reproduced from a fresh rate
+    // measurement; the result should match the actuator-controls path.
+    let att = fly(&["vehicle.pixhawk.command_path=attitude-target"]);
+    let act = fly(&[]);
+    println!("attitude-target: RMS {:?} m, max {:.3} m", att.rms_position_m, att.max_position_error_m);
+    for axis in 0..3 {
+        // 0.05 m: the two paths differ only in how the torque is carried.
+        assert!((att.rms_position_m[axis] - act.rms_position_m[axis]).abs() < 0.05, "axis {axis}");
+    }
+    assert_eq!(att.failsafe_events, 0);
+}

@@ -197,7 +197,8 @@ fn emulated_pixhawk_reaches_offboard_armed_and_flies_up() {
     // Armed at about 1.25 s, then 0.2 g up for about 1.75 s: z ~ 0.5 * 1.962 * 1.75^2 = 3.0 m.
     // Motor lag is off (ideal actuation); 20 % tolerance for the arming instant.
     assert!((z - 3.0).abs() < 0.6, "z = {z}");
-    // The sample is the emulator's state through MAVLink (f32): within 1e-4 m.
+    // The sample is the latest state message (f32, at most one 4 ms period
+    // old at about 3.4 m/s, so about 0.014 m behind): within 0.05 m.
     let sensed = plant.sample();
     assert!((sensed.position_m - plant.truth().unwrap().position_m).norm() < 0.05);
 }
@@ -308,4 +309,72 @@ fn malformed_and_flooding_traffic_never_stalls_a_step() {
     assert_eq!(plant.backend().offboard().phase(), OffboardPhase::Active);
     assert!(plant.emulator().armed());
     assert!(plant.backend().offboard().stats().foreign_ignored > 0);
+}
+
+#[test]
+fn offboard_loss_with_hold_hovers_in_place() {
+    let mut config = f450_config();
+    config.pixhawk.emulator.offboard_loss_action = OffboardLossAction::Hold;
+    let mut plant = EmulatedPixhawk::new(&config, 1).unwrap();
+    let up = PlantInput::Wrench(Wrench { thrust_n: 1.1 * 9.81, torque_body_nm: Vector3::zeros() });
+    for _ in 0..3000 {
+        plant.step(0.001, &up);
+    }
+    for _ in 0..1100 {
+        plant.step(0.001, &PlantInput::MotorsOff);
+    }
+    assert_eq!(plant.emulator().mode(), EmulatorMode::Hold);
+    let held = plant.truth().unwrap().position_m;
+    for _ in 0..10_000 {
+        plant.step(0.001, &PlantInput::MotorsOff);
+    }
+    let s = plant.truth().unwrap();
+    assert!(plant.emulator().armed());
+    // The hold point is where offboard was lost, while still climbing at
+    // ~1 m/s: the PD (kp 1.5, kv 2.5) overshoots it by a few decimetres and
+    // settles within 10 s; 0.5 m and 0.1 m/s allow for that.
+    assert!((s.position_m - held).norm() < 0.5, "{:?} vs {held:?}", s.position_m);
+    assert!(s.velocity_m_s.norm() < 0.1);
+    // The real-autopilot kind belongs to the live runtime only.
+    config.plant = PlantKind::Pixhawk;
+    let err = lockstep_plant(&config, 1).err().unwrap().to_string();
+    assert!(err.starts_with("plant"), "{err}");
+}
+
+#[test]
+fn the_pixhawk_section_parses_and_validation_names_the_field() {
+    let text = r#"
+        plant = "px4-emu"
+        [pixhawk]
+        command_path = "attitude-target"
+        connection = "udpin:0.0.0.0:14540"
+        [pixhawk.emulator]
+        offboard_loss_action = "hold"
+    "#;
+    let c: VehicleConfig = toml::from_str(text).unwrap();
+    c.validate().unwrap();
+    assert_eq!(c.plant, PlantKind::Px4Emu);
+    assert_eq!(c.pixhawk.command_path, CommandPath::AttitudeTarget);
+    assert_eq!(c.pixhawk.emulator.offboard_loss_action, OffboardLossAction::Hold);
+    assert_eq!(c.pixhawk.emulator.offboard_loss_timeout_s, 1.0);
+    let back: VehicleConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+    assert_eq!(back, c);
+    assert!(toml::from_str::<VehicleConfig>(
+        "[pixhawk]
+command_pth = 1"
+    )
+    .is_err());
+    let mut bad = c.clone();
+    bad.pixhawk.command_attempts = 0;
+    assert!(bad
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .starts_with("pixhawk.command_attempts must be at least 1"));
+    let mut bad = c.clone();
+    bad.pixhawk.connection = "tcpout:127.0.0.1:5760".into();
+    assert!(bad.validate().unwrap_err().to_string().starts_with("pixhawk.connection"));
+    let mut bad = c;
+    bad.pixhawk.emulator.offboard_loss_timeout_s = -1.0;
+    assert!(bad.validate().unwrap_err().to_string().starts_with("pixhawk.emulator.offboard_loss_timeout_s"));
 }

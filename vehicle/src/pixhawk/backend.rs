@@ -24,7 +24,7 @@ use crate::pixhawk::frames::{
     enu_from_ned_vector, flu_from_frd_vector, frd_from_flu_vector, world_from_body_from_px4_wxyz,
 };
 use crate::pixhawk::offboard::{OffboardCore, Setpoint};
-use crate::pixhawk::transport::{memory_pair, MavTransport, MemoryTransport};
+use crate::pixhawk::transport::{memory_pair, MavTransport, MemoryTransport, UdpTransport};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use mavlink::dialects::common::MavMessage;
@@ -73,10 +73,7 @@ impl<T: MavTransport> PixhawkBackend<T> {
     pub fn new(config: &VehicleConfig, transport: T) -> Result<PixhawkBackend<T>, ConfigError> {
         config.validate()?;
         let p = config.nominal_params();
-        let mut caps = Capabilities::MAVLINK;
-        if config.plant == PlantKind::Px4Emu {
-            caps |= Capabilities::SIMULATED;
-        }
+        let caps = Capabilities::MAVLINK;
         let i = &config.initial;
         let latest = RigidBodyState {
             position_m: Vector3::from(i.position_m),
@@ -338,8 +335,11 @@ impl PlantBackend for EmulatedPixhawk {
         Some(self.emulator.truth())
     }
 
+    /// The backend's, plus `SIMULATED`: truth is known here.
     fn info(&self) -> BackendInfo {
-        self.backend.info()
+        let mut info = self.backend.info();
+        info.capabilities = Capabilities(info.capabilities.0 | Capabilities::SIMULATED);
+        info
     }
 
     fn motor_speeds_rad_s(&self) -> [f64; 4] {
@@ -357,5 +357,38 @@ pub fn lockstep_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn Plant
     Ok(match config.plant {
         PlantKind::Sim => Box::new(SimulatedPlant::new(config, seed)?),
         PlantKind::Px4Emu => Box::new(EmulatedPixhawk::new(config, seed)?),
+        PlantKind::Pixhawk => {
+            return Err(ConfigError::invalid(
+                "plant",
+                "`pixhawk` (a real autopilot link) needs the live runtime; use `px4-emu` in lockstep",
+                "pixhawk",
+            ))
+        }
+    })
+}
+
+/// Why a live plant could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum LivePlantError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("pixhawk.connection {connection}: {source}")]
+    Connection { connection: String, source: std::io::Error },
+}
+
+/// The plant a live vehicle drives for `config.plant`: as
+/// [`lockstep_plant`] for `sim` and `px4-emu` (the emulator then runs in
+/// the vehicle's own steps), and for `pixhawk` the backend on a UDP link to
+/// `config.pixhawk.connection`.
+pub fn live_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBackend>, LivePlantError> {
+    Ok(match config.plant {
+        PlantKind::Sim | PlantKind::Px4Emu => lockstep_plant(config, seed)?,
+        PlantKind::Pixhawk => {
+            config.validate()?;
+            let link = UdpTransport::open(&config.pixhawk.connection).map_err(|source| {
+                LivePlantError::Connection { connection: config.pixhawk.connection.clone(), source }
+            })?;
+            Box::new(PixhawkBackend::new(config, link)?)
+        }
     })
 }

@@ -16,6 +16,10 @@ pub enum PlantKind {
     /// the whole MAVLink path, deterministic, for lockstep runs.
     #[serde(rename = "px4-emu")]
     Px4Emu,
+    /// A real autopilot (or `teleop px4-emu`, or PX4 SITL) over
+    /// `pixhawk.connection`, wall clock: live runtime only.
+    #[serde(rename = "pixhawk")]
+    Pixhawk,
 }
 
 /// How ground commands reach the autopilot.

@@ -15,7 +15,9 @@ pub mod offboard;
 pub mod transport;
 
 pub use actuators::{ActuatorLimits, NormalizedControls};
-pub use backend::{lockstep_plant, EmulatedPixhawk, PixhawkBackend, PixhawkStats};
+pub use backend::{
+    live_plant, lockstep_plant, EmulatedPixhawk, LivePlantError, PixhawkBackend, PixhawkStats,
+};
 pub use config::{CommandPath, EmulatorConfig, OffboardLossAction, PixhawkConfig, PlantKind};
 pub use emulator::{EmulatorMode, Px4Emulator};
 pub use offboard::{OffboardCore, OffboardError, OffboardPhase, Setpoint};
