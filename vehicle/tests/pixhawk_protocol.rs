@@ -249,6 +249,9 @@ fn motors_off_stops_setpoints_and_px4_offboard_loss_lands_after_com_of_loss_t() 
         plant.step(0.001, &PlantInput::MotorsOff);
     }
     assert_eq!(plant.backend().offboard().stats().setpoints_sent, sent);
+    // The backend asked to disarm; PX4 refuses that in the air.
+    assert!(plant.emulator().stats().refusals >= 1);
+    assert!(plant.emulator().armed());
     // Before COM_OF_LOSS_T (1 s) PX4 still holds offboard on the last setpoint.
     assert_eq!(plant.emulator().mode(), EmulatorMode::Offboard);
     for _ in 0..200 {

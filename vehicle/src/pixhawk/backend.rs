@@ -5,8 +5,9 @@
 //! offboard core asks for. It never resends a stale command: only the
 //! input of the step being taken is sent, and `PlantInput::MotorsOff`
 //! (disarm, or the motor loop's failsafe touchdown) sends no setpoint at
-//! all, so the autopilot's own offboard-loss failsafe (`COM_OF_LOSS_T`)
-//! acts. The motor loop's failsafe wrench (`VehicleCore` in failsafe) is a
+//! all, plus one disarm request: on the ground PX4 disarms at once; in the
+//! air it refuses, and its own offboard-loss failsafe (`COM_OF_LOSS_T`)
+//! acts because the setpoints have stopped. The motor loop's failsafe wrench (`VehicleCore` in failsafe) is a
 //! fresh onboard command computed from the current state and is streamed
 //! like any other: `PlantInput` does not tell the two apart.
 //!

@@ -299,8 +299,14 @@ impl Px4Emulator {
     fn on_command(&mut self, m: &COMMAND_LONG_DATA) -> MavResult {
         match m.command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                self.armed = m.param1 >= 0.5;
-                if self.armed {
+                let arm = m.param1 >= 0.5;
+                // PX4 refuses to disarm in the air unless forced (param2 = 21196).
+                let landed = self.truth().position_m.z <= TOUCHDOWN_HEIGHT_M;
+                if !arm && self.armed && !landed && m.param2.round() as i32 != 21196 {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+                self.armed = arm;
+                if arm {
                     self.hold_position_m = self.truth().position_m;
                 }
                 MavResult::MAV_RESULT_ACCEPTED

@@ -124,6 +124,8 @@ pub struct OffboardCore {
     current: Option<PendingCommand>,
     last_error: Option<OffboardError>,
     clock_offset: Option<(Time, Time)>,
+    /// A disarm was asked for during the current motors-off spell.
+    disarm_requested: bool,
     stats: OffboardStats,
 }
 
@@ -152,6 +154,7 @@ impl OffboardCore {
             current: None,
             last_error: None,
             clock_offset: None,
+            disarm_requested: false,
             stats: OffboardStats::default(),
         }
     }
@@ -273,7 +276,7 @@ impl OffboardCore {
                 let done = self.current.take();
                 self.last_error = None;
                 if let Some(done) = done {
-                    self.advance_after(done.command);
+                    self.advance_after(&done);
                 }
             }
             MavResult::MAV_RESULT_IN_PROGRESS => cur.sent_at = Some(now),
@@ -295,8 +298,14 @@ impl OffboardCore {
         }
     }
 
-    fn advance_after(&mut self, command: MavCmd) {
-        match (command, self.phase) {
+    fn advance_after(&mut self, done: &PendingCommand) {
+        if done.name == "DISARM" {
+            // Our disarm (motors off) went through; the entry sequence starts
+            // over once setpoints resume.
+            self.autopilot_armed = false;
+            return;
+        }
+        match (done.command, self.phase) {
             (MavCmd::MAV_CMD_DO_SET_MODE, OffboardPhase::RequestingOffboard) => {
                 self.phase = OffboardPhase::Arming;
                 self.current = Some(self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, "ARM", [1.0, 0.0]));
@@ -373,7 +382,24 @@ impl OffboardCore {
                 if self.last_setpoint_at.is_some_and(|t| now - t > STREAM_MAX_GAP) {
                     self.streaming_since = None;
                 }
+                // Motors off: ask the autopilot to disarm, once per motors-off
+                // spell. PX4 refuses in the air; then its offboard-loss
+                // failsafe takes over, as the setpoints have stopped.
+                let engaged = self.autopilot_armed
+                    || matches!(self.phase, OffboardPhase::Active | OffboardPhase::Arming);
+                if !self.disarm_requested && engaged {
+                    self.disarm_requested = true;
+                    let mut disarm = self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, "DISARM", [0.0, 0.0]);
+                    disarm.essential = false;
+                    if self.phase != OffboardPhase::Failed {
+                        self.phase = OffboardPhase::Warmup;
+                    }
+                    self.current = Some(disarm);
+                }
             }
+        }
+        if setpoint.is_some() {
+            self.disarm_requested = false;
         }
         if self.phase == OffboardPhase::Warmup && self.current.is_none() && self.queue.is_empty() {
             let warm = self.streaming_since.is_some_and(|s| now - s >= self.warmup)
