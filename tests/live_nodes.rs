@@ -114,3 +114,130 @@ fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_cra
     let back = monitor.wait_for(3, Duration::from_secs(15), |s| s.mode == VehicleMode::Remote);
     assert!(back.is_some(), "the restarted ground did not take the vehicle back; logs in {}", dir.display());
 }
+
+#[test]
+fn one_ground_flies_four_vehicles_in_separate_processes() {
+    let dir = workdir("fleet");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/formation-4.toml");
+    let (gp, vp) = (free_port(), free_port());
+    let (ground_ep, vehicle_ep) = (endpoint(gp), endpoint(vp));
+    let _netsim = Node::spawn(
+        "netsim",
+        &[
+            "netsim",
+            "--config",
+            &format!("{}/netsim-only.toml", dir.display()),
+            "--ground-listen",
+            &ground_ep,
+            "--vehicle-listen",
+            &vehicle_ep,
+        ],
+        &{
+            // The scenario's two links as the relay's own file.
+            std::fs::write(
+                dir.join("netsim-only.toml"),
+                "[forward]\ndelay_s = 0.1\njitter_s = 0.005\n[backward]\ndelay_s = 0.1\njitter_s = 0.005\n",
+            )
+            .unwrap();
+            dir.clone()
+        },
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let ids = ["1", "2", "3", "4"];
+    let _vehicles: Vec<Node> = ids
+        .iter()
+        .map(|id| {
+            Node::spawn(
+                &format!("vehicle{id}"),
+                &[
+                    "vehicle",
+                    "--id",
+                    id,
+                    "--scenario",
+                    scenario,
+                    "--key",
+                    "k.key",
+                    "--connect",
+                    &vehicle_ep,
+                    "--listen",
+                    "tcp/127.0.0.1:0",
+                ],
+                &dir,
+            )
+        })
+        .collect();
+    let monitor = Monitor::connect(&vehicle_ep);
+    let _ground = Node::spawn(
+        "ground",
+        &[
+            "ground",
+            "--scenario",
+            scenario,
+            "--key",
+            "k.key",
+            "--connect",
+            &ground_ep,
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ],
+        &dir,
+    );
+    // Each climbs to its corner of the square at 2 m and holds it (5 cm,
+    // as above); targets are the shared reference plus the fleet offsets.
+    let targets = [[1.0, 1.0, 2.0], [-1.0, 1.0, 2.0], [-1.0, -1.0, 2.0], [1.0, -1.0, 2.0]];
+    for (i, target) in targets.iter().enumerate() {
+        let id = i as u32 + 1;
+        let settled =
+            monitor.wait_settled(id, *target, 0.05, Duration::from_secs(1), Duration::from_secs(30));
+        assert!(settled.is_some(), "vehicle {id} never held its corner; logs in {}", dir.display());
+    }
+}
+
+#[test]
+fn nodes_in_client_mode_reach_each_other_through_the_router_only() {
+    let dir = workdir("router");
+    let router_ep = endpoint(free_port());
+    let _router = Node::spawn("router", &["router", "--listen", &router_ep], &dir);
+    std::thread::sleep(Duration::from_millis(500));
+    let _vehicle = Node::spawn(
+        "vehicle",
+        &[
+            "vehicle",
+            "--id",
+            "5",
+            "--key",
+            "k.key",
+            "--mode",
+            "client",
+            "--connect",
+            &router_ep,
+            "--set",
+            "vehicle.initial.position_m=[0.0,0.0,1.0]",
+        ],
+        &dir,
+    );
+    let monitor = Monitor::connect(&router_ep);
+    let _ground = Node::spawn(
+        "ground",
+        &[
+            "ground",
+            "--key",
+            "k.key",
+            "--mode",
+            "client",
+            "--connect",
+            &router_ep,
+            "--set",
+            "ground.reference.kind=\"hover\"",
+            "--set",
+            "ground.reference.position_m=[1.0,0.0,1.5]",
+        ],
+        &dir,
+    );
+    let settled = monitor.wait_settled(5, TARGET, 0.05, Duration::from_secs(1), Duration::from_secs(30));
+    assert!(
+        settled.is_some(),
+        "the vehicle never held its target through the router; logs in {}",
+        dir.display()
+    );
+}

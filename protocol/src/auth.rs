@@ -8,7 +8,7 @@
 //! years). Difference from MAVLink, on purpose: the tag is HMAC-SHA256 (not a
 //! bare SHA-256 over key-prefixed data) truncated to 16 bytes (MAVLink keeps 6).
 
-use crate::messages::VehicleId;
+use crate::messages::{MessageKind, VehicleId};
 use crate::time::Time;
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
@@ -135,13 +135,17 @@ impl Signer {
     }
 }
 
-/// Checks incoming packets: the tag, and that each (vehicle, link) stream's
-/// timestamps strictly increase.
+/// Checks incoming packets: the tag, and that each (vehicle, link, kind)
+/// stream's timestamps strictly increase. Kinds are streams of their own
+/// because packets of different kinds travel on different keys, which the
+/// transport does not order among themselves (a ping may be overtaken by a
+/// command signed after it); within a kind an older timestamp is a replay.
+/// The kind is in the signed header, so a packet cannot change stream.
 #[derive(Debug, Clone)]
 pub struct Verifier {
     key: Key,
     require_signed: bool,
-    last_timestamp: HashMap<(VehicleId, u8), u64>,
+    last_timestamp: HashMap<(VehicleId, u8, MessageKind), u64>,
 }
 
 impl Verifier {
@@ -159,8 +163,8 @@ impl Verifier {
     }
 
     /// The newest timestamp accepted on a stream, if any.
-    pub fn last_timestamp(&self, vehicle_id: VehicleId, link_id: u8) -> Option<u64> {
-        self.last_timestamp.get(&(vehicle_id, link_id)).copied()
+    pub fn last_timestamp(&self, vehicle_id: VehicleId, link_id: u8, kind: MessageKind) -> Option<u64> {
+        self.last_timestamp.get(&(vehicle_id, link_id, kind)).copied()
     }
 
     /// Accepts `timestamp` on the stream if it is newer than the last one;
@@ -169,12 +173,13 @@ impl Verifier {
         &mut self,
         vehicle_id: VehicleId,
         link_id: u8,
+        kind: MessageKind,
         timestamp: u64,
     ) -> Result<(), u64> {
-        match self.last_timestamp.get(&(vehicle_id, link_id)) {
+        match self.last_timestamp.get(&(vehicle_id, link_id, kind)) {
             Some(&last) if timestamp <= last => Err(last),
             _ => {
-                self.last_timestamp.insert((vehicle_id, link_id), timestamp);
+                self.last_timestamp.insert((vehicle_id, link_id, kind), timestamp);
                 Ok(())
             }
         }

@@ -217,7 +217,7 @@ pub fn decode(bytes: &[u8], verifier: Option<&mut Verifier>) -> Result<Decoded, 
                 return Err(DecodeError::BadSignature);
             }
             verifier
-                .accept_timestamp(vehicle_id, link_id, timestamp)
+                .accept_timestamp(vehicle_id, link_id, kind, timestamp)
                 .map_err(|last| DecodeError::Replay { link_id, timestamp, last })?;
         }
         Some(SignatureInfo { link_id, timestamp })

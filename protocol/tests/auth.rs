@@ -66,13 +66,29 @@ fn replayed_and_older_packets_are_refused() {
 }
 
 #[test]
+fn each_message_kind_is_its_own_replay_stream() {
+    // A ping signed before a command may arrive after it (different keys
+    // are not ordered): it is still fresh on the ping stream.
+    let mut signer = Signer::new(test_key(), 1);
+    let mut verifier = Verifier::new(test_key(), true);
+    let ping = Message::Ping(Ping { seq: 1, sent_ground: Time::ZERO });
+    let ping_bytes = encode(&envelope(ping), Some(&mut signer), Time::from_micros(10)).unwrap();
+    let cmd_bytes = signed_command(&mut signer, 2);
+    decode(&cmd_bytes, Some(&mut verifier)).unwrap();
+    decode(&ping_bytes, Some(&mut verifier)).unwrap();
+    // But replaying either is refused.
+    assert!(matches!(decode(&ping_bytes, Some(&mut verifier)), Err(DecodeError::Replay { .. })));
+    assert!(matches!(decode(&cmd_bytes, Some(&mut verifier)), Err(DecodeError::Replay { .. })));
+}
+
+#[test]
 fn a_forged_packet_does_not_advance_the_replay_counter() {
     let mut signer = Signer::new(test_key(), 1);
     let mut forger = Signer::new(Key::from_bytes([9; 32]), 1);
     let mut verifier = Verifier::new(test_key(), true);
     let forged = signed_command(&mut forger, 1_000_000);
     assert_eq!(decode(&forged, Some(&mut verifier)).unwrap_err(), DecodeError::BadSignature);
-    assert_eq!(verifier.last_timestamp(3, 1), None);
+    assert_eq!(verifier.last_timestamp(3, 1, MessageKind::Command), None);
     decode(&signed_command(&mut signer, 10), Some(&mut verifier)).unwrap();
 }
 
@@ -83,7 +99,7 @@ fn timestamps_strictly_increase_even_within_one_microsecond() {
     for _ in 0..5 {
         decode(&signed_command(&mut signer, 42), Some(&mut verifier)).unwrap();
     }
-    assert_eq!(verifier.last_timestamp(3, 1), Some(46));
+    assert_eq!(verifier.last_timestamp(3, 1, MessageKind::Command), Some(46));
 }
 
 #[test]

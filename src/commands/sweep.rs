@@ -7,6 +7,7 @@ use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use teleop_scenarios::plot::{sweep_plot, write_png};
 use teleop_scenarios::sweep::{parse_axis, run_sweep, to_csv};
 use teleop_scenarios::{Override, Scenario};
 
@@ -30,6 +31,10 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
     let points = run_sweep(&args.scenario, &axes, &extra, jobs, &|done, _| bar.set_position(done as u64));
     bar.finish_and_clear();
     write_file(&csv_path, to_csv(&axes, &points).as_bytes())?;
+    // The plot beside the CSV; a plot that cannot be drawn (no font) is
+    // reported but does not lose the runs.
+    let plot_path = args.plot.clone().unwrap_or_else(|| csv_path.with_extension("png"));
+    let plot_result = write_png(&plot_path, &sweep_plot(&scenario.name, &axes, &points));
     let failed = points.iter().filter(|p| p.outcome.is_err()).count();
     let unstable = points.iter().filter(|p| p.outcome.as_ref().is_ok_and(|m| !m.stable)).count();
     println!(
@@ -38,5 +43,12 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
         points.len() - unstable - failed,
         csv_path.display()
     );
+    match plot_result {
+        Ok(()) => println!("wrote {}", plot_path.display()),
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::FAILURE);
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }
