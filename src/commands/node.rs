@@ -50,6 +50,17 @@ pub struct VehicleArgs {
     pub id: u32,
     #[command(flatten)]
     pub source: ScenarioSource,
+    /// The plant: `sim` (simulated rigid body), `px4-emu` (the PX4 emulator
+    /// in this process, over an in-memory MAVLink link) or `pixhawk` (a real
+    /// autopilot over MAVLink, see --mavlink). Default: the scenario's
+    /// `vehicle.plant`, else `sim`.
+    #[arg(long, value_name = "KIND")]
+    pub plant: Option<String>,
+    /// MAVLink connection of a `pixhawk` plant, e.g. `udpin:0.0.0.0:14540`
+    /// or `udpout:127.0.0.1:14540`. Default: the scenario's
+    /// `vehicle.pixhawk.connection`.
+    #[arg(long, value_name = "CONNECTION")]
+    pub mavlink: Option<String>,
     #[command(flatten)]
     pub session: SessionArgs,
     #[command(flatten)]
@@ -88,7 +99,16 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 
 /// `teleop vehicle`: one simulated vehicle node.
 pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
-    let scenario = args.source.load()?;
+    // --plant and --mavlink are scenario overrides, checked like the file.
+    let mut source_set = args.source.set.clone();
+    if let Some(plant) = &args.plant {
+        source_set.push(format!("vehicle.plant=\"{plant}\""));
+    }
+    if let Some(connection) = &args.mavlink {
+        source_set.push(format!("vehicle.pixhawk.connection=\"{connection}\""));
+    }
+    let source = ScenarioSource { scenario: args.source.scenario.clone(), set: source_set };
+    let scenario = source.load()?;
     let key = args.auth.key()?;
     let member = scenario
         .members()

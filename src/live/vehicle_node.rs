@@ -10,6 +10,7 @@ use std::time::Duration;
 use teleop_netsim::relay::declare_link_publisher;
 use teleop_protocol::keys::{self, Direction, Topic};
 use teleop_protocol::{Key, Message, Time, VehicleMode};
+use teleop_vehicle::pixhawk::live_plant;
 use teleop_vehicle::{RigidBodyState, VehicleConfig, VehicleCore, VehicleStats, Wrench};
 use tokio::sync::watch;
 use zenoh::Session;
@@ -56,7 +57,10 @@ impl VehicleNode {
         mut cancel: watch::Receiver<bool>,
     ) -> Result<VehicleSnapshot> {
         let id = self.id;
-        let mut core = VehicleCore::new_simulated(id, &self.config, self.seed)?;
+        // The plant the configuration names: simulated, the PX4 emulator, or
+        // a real autopilot over MAVLink.
+        let plant = live_plant(&self.config, self.seed)?;
+        let mut core = VehicleCore::new(id, &self.config, plant)?;
         let sim_clock = self.config.clock;
         let mut auth = LinkAuth::new(self.key, VEHICLE_LINK_ID);
         let zerr = |what: &str, e: zenoh::Error| anyhow!("vehicle {id}: {what}: {e}");
