@@ -73,6 +73,8 @@ pub struct LinePlot {
     pub y_ceiling: f64,
     /// Legend entry for flagged points, if any are.
     pub flag_label: Option<String>,
+    /// Legend in the lower right corner instead of the upper left.
+    pub legend_lower_right: bool,
     pub series: Vec<PlotSeries>,
 }
 
@@ -86,6 +88,7 @@ impl LinePlot {
             y_floor: 1e-6,
             y_ceiling: f64::INFINITY,
             flag_label: None,
+            legend_lower_right: false,
             series: Vec::new(),
         }
     }
@@ -121,10 +124,14 @@ const COLOURS: [RGBColor; 7] = [
     RGBColor(0, 0, 0),
 ];
 
-/// Writes `plot` as a PNG at `path` (its directory must exist).
+/// Writes `plot` as a PNG at `path`, creating its directory.
 pub fn write_png(path: &Path, plot: &LinePlot) -> Result<(), PlotError> {
     ensure_font()?;
     let draw_err = |e: String| PlotError::Draw { path: path.to_path_buf(), message: e };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| draw_err(format!("cannot create {}: {e}", dir.display())))?;
+    }
     let to_y = |y: f64| -> f64 {
         let y = if y.is_nan() { plot.y_ceiling } else { y.min(plot.y_ceiling) };
         if plot.log_y {
@@ -235,7 +242,11 @@ pub fn write_png(path: &Path, plot: &LinePlot) -> Result<(), PlotError> {
         .label_font((FAMILY, 16))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(if plot.legend_lower_right {
+            SeriesLabelPosition::LowerRight
+        } else {
+            SeriesLabelPosition::UpperLeft
+        })
         .draw()
         .map_err(|e| draw_err(e.to_string()))?;
     root.present().map_err(|e| draw_err(e.to_string()))?;
@@ -297,6 +308,8 @@ pub fn sweep_plot(scenario: &str, axes: &[Axis], points: &[SweepPoint]) -> LineP
         y_floor: 1e-4,
         y_ceiling: SWEEP_ERROR_CEILING_M,
         flag_label: Some("unstable or refused".into()),
+        // Unstable points sit at the top: keep the legend off them.
+        legend_lower_right: true,
         series,
     }
 }

@@ -213,7 +213,7 @@ pub fn attitude_score(trace: &Trace) -> AttitudeScore {
         let psi = psi_of_euler(&row.true_euler_zyx_rad);
         final_psi = psi;
         max_psi = max_psi.max(psi);
-        if !(psi <= ATTITUDE_BAND_PSI) {
+        if psi.is_nan() || psi > ATTITUDE_BAND_PSI {
             last_outside = Some(row.t_s);
         }
     }
@@ -375,8 +375,18 @@ baseline of each pair is the same file with the overrides shown.\n\n\
 Ratio = ours / thesis. RMS figures are over the whole horizon (60 s; the thesis does not state \
 its horizon).\n\n";
 
+/// A figure with `digits` decimals, or in scientific notation once a run
+/// has blown up (beyond 1e4).
+fn fmt_num(v: f64, digits: usize) -> String {
+    if v.is_finite() && v.abs() < 1e4 {
+        format!("{v:.digits$}")
+    } else {
+        format!("{v:.2e}")
+    }
+}
+
 fn fmt3(v: [f64; 3], digits: usize) -> String {
-    format!("[{:.*}, {:.*}, {:.*}]", digits, v[0], digits, v[1], digits, v[2])
+    format!("[{}, {}, {}]", fmt_num(v[0], digits), fmt_num(v[1], digits), fmt_num(v[2], digits))
 }
 
 fn fmt_settle(s: Option<f64>) -> String {
@@ -589,8 +599,10 @@ fn link_section(experiments: &[Experiment], link: &[RunSummary]) -> String {
          `netsim.backward.delay_s`, the ground's nominal delays following), with no predictor \
          (the latest measurement as is), the model-replay predictor (SPEC 5.2), and the chapter-5 \
          predictor with automatic gains (SPEC 5.1; it models the thesis-ch5 Euler dynamics, so \
-         it is an approximation for the other controllers). Chapter 6's position is not scored: \
-         its column is the attitude (Psi <= 1e-4 from).\n\n\
+         it is an approximation for the other controllers, and singular at chapter 6's start, \
+         pitch pi/2). Chapter 6's position is not scored: its column is the attitude (Psi <= \
+         1e-4 from). A run stops (unstable) once the position error passes 50 m or a value \
+         becomes non-finite; its RMS is over the time it ran.\n\n\
          | scenario | delay each way (s) | predictor | outcome | RMS position error (m) | max position error (m) | attitude settled (s) |\n\
          |---|---|---|---|---|---|---|\n",
     );
@@ -602,7 +614,7 @@ fn link_section(experiments: &[Experiment], link: &[RunSummary]) -> String {
                 i += 1;
                 let (rms, max) = match (&r.metrics, e.is_attitude()) {
                     (Ok(m), false) => m.vehicles.first().map_or(("-".into(), "-".into()), |v| {
-                        (fmt3(v.rms_position_m, 3), format!("{:.3}", v.max_position_error_m))
+                        (fmt3(v.rms_position_m, 3), fmt_num(v.max_position_error_m, 3))
                     }),
                     _ => ("-".into(), "-".into()),
                 };
