@@ -38,6 +38,8 @@ pub enum Command {
     Ground(Box<crate::commands::node::GroundArgs>),
     /// Run a zenoh router, for nodes in client mode across machines.
     Router(crate::commands::node::RouterArgs),
+    /// Fly one vehicle by hand: keys move its setpoint; shows mode and link delay.
+    Pilot(Box<crate::commands::pilot::PilotArgs>),
     /// Run the PX4 emulator (simulated plant behind MAVLink) on a UDP port in real time.
     Px4Emu(crate::commands::px4_emu::Px4EmuArgs),
 }

@@ -5,6 +5,7 @@ mod certify;
 mod keygen;
 pub mod netsim;
 pub mod node;
+pub mod pilot;
 pub mod px4_emu;
 pub mod report;
 mod run;
@@ -27,6 +28,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Vehicle(args) => node::vehicle(*args),
         Command::Ground(args) => node::ground(*args),
         Command::Router(args) => node::router(args),
+        Command::Pilot(args) => pilot::pilot(*args),
         Command::Px4Emu(args) => px4_emu::px4_emu(args),
     }
 }
