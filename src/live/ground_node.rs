@@ -192,28 +192,28 @@ impl GroundNode {
                         }
                         Outgoing::Ping(ping) => (Topic::Ping, Message::Ping(ping)),
                     };
-                    if !publishers.contains_key(&(id, topic)) {
-                        let publisher = declare_link_publisher(
-                            &session,
-                            keys::vehicle_key(id, topic),
-                            Direction::Forward,
-                        )
-                        .await
-                        .map_err(|e| zerr("declaring a command publisher", e))?;
-                        publishers.insert((id, topic), publisher);
-                    }
+                    let publisher = match publishers.entry((id, topic)) {
+                        std::collections::btree_map::Entry::Occupied(entry) => entry.into_mut(),
+                        std::collections::btree_map::Entry::Vacant(entry) => entry.insert(
+                            declare_link_publisher(
+                                &session,
+                                keys::vehicle_key(id, topic),
+                                Direction::Forward,
+                            )
+                            .await
+                            .map_err(|e| zerr("declaring a command publisher", e))?,
+                        ),
+                    };
                     let Ok(bytes) = auth.encode(id, message) else { continue };
-                    if let Some(publisher) = publishers.get(&(id, topic)) {
-                        if let Err(error) = publisher.put(bytes.to_vec()).await {
-                            tracing::warn!(vehicle = id, %error, "publish failed");
-                        }
+                    if let Err(error) = publisher.put(bytes.to_vec()).await {
+                        tracing::warn!(vehicle = id, %error, "publish failed");
                     }
                 }
             }
             view.attached = station.vehicle_ids().into_iter().collect();
             for &id in &view.attached {
                 if let Some(record) = station.last_record(id) {
-                    view.records.insert(id, record.clone());
+                    view.records.insert(id, *record);
                 }
                 if let Some(stats) = station.vehicle_stats(id) {
                     view.stats.insert(id, stats);

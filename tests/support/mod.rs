@@ -93,11 +93,12 @@ impl Monitor {
         let _guard = self.runtime.enter();
         self.states
             .drain()
-            .filter_map(|s| match decode(&s.payload().to_bytes(), None).ok()?.envelope {
-                e => match e.message {
-                    Message::State(state) => Some((e.vehicle_id, state)),
+            .filter_map(|s| {
+                let envelope = decode(&s.payload().to_bytes(), None).ok()?.envelope;
+                match envelope.message {
+                    Message::State(state) => Some((envelope.vehicle_id, state)),
                     _ => None,
-                },
+                }
             })
             .collect()
     }
