@@ -40,6 +40,8 @@ pub enum Command {
     Router(crate::commands::node::RouterArgs),
     /// Fly one vehicle by hand: keys move its setpoint; shows mode and link delay.
     Pilot(Box<crate::commands::pilot::PilotArgs>),
+    /// Timing benchmarks of the live system on this machine.
+    Bench(crate::commands::bench::BenchArgs),
     /// Run the PX4 emulator (simulated plant behind MAVLink) on a UDP port in real time.
     Px4Emu(crate::commands::px4_emu::Px4EmuArgs),
 }

@@ -1,6 +1,7 @@
 //! One module per subcommand; each returns the process exit code or an error
 //! that `main` reports once.
 
+pub mod bench;
 mod certify;
 mod keygen;
 pub mod netsim;
@@ -29,6 +30,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Ground(args) => node::ground(*args),
         Command::Router(args) => node::router(args),
         Command::Pilot(args) => pilot::pilot(*args),
+        Command::Bench(args) => bench::bench(args),
         Command::Px4Emu(args) => px4_emu::px4_emu(args),
     }
 }

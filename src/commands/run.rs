@@ -23,7 +23,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     } else {
         let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
         let options = LiveOptions { trace, insecure: args.insecure };
-        runtime.block_on(run_live(&scenario, options, &mut progress))?
+        runtime.block_on(run_live(&scenario, options, &mut progress))?.output
     };
     bar.finish_and_clear();
     print!("{}", output.metrics.table());

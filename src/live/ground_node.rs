@@ -45,6 +45,9 @@ pub struct GroundShared {
     pub stats: BTreeMap<u32, GroundVehicleStats>,
     pub attached: BTreeSet<u32>,
     pub rejected: RejectionCounts,
+    /// Processing time of each loop iteration that ran the station, us
+    /// (the loop's deadline is its control period).
+    pub loop_times_us: Vec<u32>,
 }
 
 /// One ground station node.
@@ -110,6 +113,8 @@ impl GroundNode {
                 break;
             }
             let now = LiveClock::since(start);
+            let loop_start = std::time::Instant::now();
+            let mut ticked = false;
             for sample in alive_sub.drain().take(MAX_PACKETS_PER_LOOP) {
                 let Some(id) = keys::parse_vehicle_alive_key(sample.key_expr().as_str()) else { continue };
                 match sample.kind() {
@@ -179,6 +184,7 @@ impl GroundNode {
                 }
             }
             if station.next_tick_time() <= now {
+                ticked = true;
                 for (id, outgoing) in station.tick(now) {
                     let (topic, message) = match outgoing {
                         Outgoing::Command(cmd) => {
@@ -220,6 +226,9 @@ impl GroundNode {
                 }
             }
             view.rejected = auth.rejected;
+            if ticked && shared.is_some() {
+                view.loop_times_us.push(loop_start.elapsed().as_micros().min(u32::MAX as u128) as u32);
+            }
             if let Some(shared) = &shared {
                 if let Ok(mut s) = shared.lock() {
                     for (id, predictions) in std::mem::take(&mut view.predictions) {
@@ -229,6 +238,7 @@ impl GroundNode {
                     s.stats.clone_from(&view.stats);
                     s.attached.clone_from(&view.attached);
                     s.rejected = view.rejected;
+                    s.loop_times_us.append(&mut view.loop_times_us);
                 }
             }
         }

@@ -37,12 +37,21 @@ pub struct LiveOptions {
     pub insecure: bool,
 }
 
+/// A finished live run.
+#[derive(Debug, Clone)]
+pub struct LiveRun {
+    pub output: RunOutput,
+    /// The ground loop's processing time of every iteration that ran the
+    /// station, us (for `teleop bench fleet`).
+    pub ground_loop_us: Vec<u32>,
+}
+
 /// Runs `scenario` live for its duration (wall clock) or until divergence.
 pub async fn run_live(
     scenario: &Scenario,
     options: LiveOptions,
     progress: &mut dyn FnMut(f64),
-) -> Result<RunOutput> {
+) -> Result<LiveRun> {
     let key = if options.insecure {
         tracing::warn!("authentication is off (--insecure)");
         None
@@ -127,12 +136,14 @@ pub async fn run_live(
     let mut next_progress = 0.0;
     let mut diverged = false;
     let mut now = Time::ZERO;
+    let mut ground_loop_us = Vec::new();
     while now < end && !diverged {
         ticker.tick().await;
         now = LiveClock::since(start);
         let t_s = now.as_secs_f64();
         let ground_view = shared.lock().map(|mut g| {
             let predictions = std::mem::take(&mut g.predictions);
+            ground_loop_us.append(&mut g.loop_times_us);
             (predictions, g.records.clone())
         });
         let Ok((predictions, records)) = ground_view else { bail!("the ground node's state is poisoned") };
@@ -209,5 +220,5 @@ pub async fn run_live(
         stable,
         vehicles,
     };
-    Ok(RunOutput { metrics, trace })
+    Ok(LiveRun { output: RunOutput { metrics, trace }, ground_loop_us })
 }
