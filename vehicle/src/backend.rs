@@ -11,8 +11,25 @@ use teleop_protocol::{Capabilities, NominalParams};
 pub enum PlantInput {
     /// Produce this collective thrust and body torque (as well as the actuation can).
     Wrench(Wrench),
+    /// The vehicle's own lost-link failsafe is flying (SPEC: "on link loss
+    /// the vehicle's failsafe takes over"): this wrench from the onboard
+    /// loop. A plant driven directly (the simulated one) applies it like
+    /// [`PlantInput::Wrench`]; an autopilot (the Pixhawk backend) stops
+    /// streaming ground setpoints instead, so its own offboard-loss
+    /// failsafe (`COM_OF_LOSS_T`) acts.
+    Failsafe(Wrench),
     /// Motors off (disarmed): rotor speed commands go to zero.
     MotorsOff,
+}
+
+impl PlantInput {
+    /// The wrench asked for (ground or failsafe), `None` with motors off.
+    pub fn wrench(&self) -> Option<Wrench> {
+        match self {
+            PlantInput::Wrench(w) | PlantInput::Failsafe(w) => Some(*w),
+            PlantInput::MotorsOff => None,
+        }
+    }
 }
 
 /// How well one step's request was met.

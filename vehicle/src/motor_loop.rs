@@ -442,7 +442,7 @@ impl VehicleCore {
                     self.stats.touchdowns += 1;
                     PlantInput::MotorsOff
                 } else {
-                    PlantInput::Wrench(self.failsafe_wrench())
+                    PlantInput::Failsafe(self.failsafe_wrench())
                 }
             }
             VehicleMode::Disarmed => PlantInput::MotorsOff,

@@ -222,9 +222,11 @@ fn stale_link_stops_streaming_and_the_autopilot_failsafe_lands() {
     }
     let z_at_loss = core.truth().unwrap().position_m.z;
     assert!(z_at_loss > 1.0, "climbed to {z_at_loss}");
-    // Then the link goes silent for 20 s: the motor loop's failsafe descends
-    // and lands, touches down, turns the motors off, and streaming stops.
-    while t < Time(24_000 * MS) {
+    // Then the link goes silent for 36 s: the motor loop's failsafe stops
+    // the setpoint stream (PlantInput::Failsafe), PX4 holds the last
+    // setpoint for COM_OF_LOSS_T (1 s), then lands at 0.5 m/s from about
+    // 10 m; the motor loop sees the touchdown and turns the motors off.
+    while t < Time(40_000 * MS) {
         core.tick(t);
         t += Time(MS);
     }
@@ -375,7 +377,7 @@ command_pth = 1"
         .to_string()
         .starts_with("pixhawk.command_attempts must be at least 1"));
     let mut bad = c.clone();
-    bad.pixhawk.connection = "tcpout:127.0.0.1:5760".into();
+    bad.pixhawk.connection = "tcpout:127.0.0.1:0".into();
     assert!(bad.validate().unwrap_err().to_string().starts_with("pixhawk.connection"));
     let mut bad = c;
     bad.pixhawk.emulator.offboard_loss_timeout_s = -1.0;

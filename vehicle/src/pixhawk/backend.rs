@@ -7,9 +7,10 @@
 //! (disarm, or the motor loop's failsafe touchdown) sends no setpoint at
 //! all, plus one disarm request: on the ground PX4 disarms at once; in the
 //! air it refuses, and its own offboard-loss failsafe (`COM_OF_LOSS_T`)
-//! acts because the setpoints have stopped. The motor loop's failsafe wrench (`VehicleCore` in failsafe) is a
-//! fresh onboard command computed from the current state and is streamed
-//! like any other: `PlantInput` does not tell the two apart.
+//! acts because the setpoints have stopped. While the motor loop's own
+//! lost-link failsafe flies (`PlantInput::Failsafe`) nothing is streamed
+//! either, and no disarm is asked: the autopilot's offboard-loss failsafe
+//! (`COM_OF_LOSS_T`, then `COM_OBL_ACT`) takes over in the air.
 //!
 //! [`EmulatedPixhawk`] is the backend wired to a [`Px4Emulator`] through an
 //! in-memory byte link, stepped together: the lockstep `px4-emu` plant.
@@ -18,14 +19,14 @@ use crate::backend::{ActuationReport, BackendInfo, PlantBackend, PlantInput};
 use crate::config::VehicleConfig;
 use crate::error::ConfigError;
 use crate::pixhawk::actuators::ActuatorLimits;
-use crate::pixhawk::codec::{encode_into, Framer};
+use crate::pixhawk::codec::{encode_maybe_signed, Framer, MavSigning, MavSigningKey};
 use crate::pixhawk::config::{CommandPath, PixhawkConfig, PlantKind};
 use crate::pixhawk::emulator::Px4Emulator;
 use crate::pixhawk::frames::{
     enu_from_ned_vector, flu_from_frd_vector, frd_from_flu_vector, world_from_body_from_px4_wxyz,
 };
 use crate::pixhawk::offboard::{OffboardCore, Setpoint};
-use crate::pixhawk::transport::{memory_pair, MavTransport, MemoryTransport, UdpTransport};
+use crate::pixhawk::transport::{memory_pair, open_transport, MavTransport, MemoryTransport};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use mavlink::dialects::common::MavMessage;
@@ -64,7 +65,17 @@ pub struct PixhawkBackend<T: MavTransport> {
     rx: Vec<u8>,
     tx: Vec<u8>,
     outgoing: Vec<MavMessage>,
+    /// MAVLink 2 signing of what is sent (`pixhawk.signing_key_path`).
+    signing: Option<MavSigning>,
     stats: PixhawkStats,
+}
+
+/// The signing key `config.pixhawk.signing_key_path` names, if any.
+pub fn load_signing_key(config: &PixhawkConfig) -> Result<Option<MavSigningKey>, ConfigError> {
+    let Some(path) = &config.signing_key_path else { return Ok(None) };
+    MavSigningKey::load(path).map(Some).map_err(|e| {
+        ConfigError::invalid("pixhawk.signing_key_path", format!("must be a readable key file ({e})"), path)
+    })
 }
 
 impl<T: MavTransport> PixhawkBackend<T> {
@@ -82,11 +93,15 @@ impl<T: MavTransport> PixhawkBackend<T> {
             world_from_body: crate::frames::world_from_body_from_euler_zyx(&Vector3::from(i.euler_zyx_rad)),
             omega_body_rad_s: Vector3::from(i.omega_body_rad_s),
         };
+        let key = load_signing_key(&config.pixhawk)?;
+        let link_id = config.pixhawk.signing_link_id;
+        let mut framer = Framer::new();
+        framer.set_signing(key.as_ref().map(|k| MavSigning::new(k, link_id)));
         Ok(PixhawkBackend {
             core: OffboardCore::new(&config.pixhawk),
             config: config.pixhawk.clone(),
             transport,
-            framer: Framer::new(),
+            framer,
             limits: ActuatorLimits::from_params(&p),
             inertia_kg_m2: p.inertia_matrix_kg_m2(),
             info: BackendInfo { nominal: config.nominal(), capabilities: Capabilities(caps) },
@@ -97,6 +112,7 @@ impl<T: MavTransport> PixhawkBackend<T> {
             rx: Vec::new(),
             tx: Vec::new(),
             outgoing: Vec::new(),
+            signing: key.as_ref().map(|k| MavSigning::new(k, link_id)),
             stats: PixhawkStats::default(),
         })
     }
@@ -107,6 +123,11 @@ impl<T: MavTransport> PixhawkBackend<T> {
 
     pub fn stats(&self) -> PixhawkStats {
         self.stats
+    }
+
+    /// What the link's framer refused or skipped (bad CRCs, unsigned or badly signed frames).
+    pub fn framer_stats(&self) -> crate::pixhawk::codec::FramerStats {
+        self.framer.stats()
     }
 
     pub fn limits(&self) -> ActuatorLimits {
@@ -188,6 +209,7 @@ impl<T: MavTransport> PixhawkBackend<T> {
     /// This step's setpoint for `input` and its report.
     fn setpoint_for(&mut self, input: &PlantInput) -> (Option<Setpoint>, ActuationReport) {
         let PlantInput::Wrench(w) = input else {
+            // Motors off or failsafe: the autopilot flies (or idles) on its own.
             self.applied = Wrench::default();
             return (None, ActuationReport::default());
         };
@@ -230,14 +252,19 @@ impl<T: MavTransport> PixhawkBackend<T> {
         (Some(setpoint), report)
     }
 
-    /// Sends what is due at the current time with `setpoint` (none: stop streaming).
-    fn transmit(&mut self, setpoint: Option<Setpoint>) {
+    /// Sends what is due at the current time with `setpoint` (none: stop
+    /// streaming; `failsafe`: and ask no disarm).
+    fn transmit(&mut self, setpoint: Option<Setpoint>, failsafe: bool) {
         self.outgoing.clear();
-        self.core.poll(self.now, setpoint, &mut self.outgoing);
+        if failsafe {
+            self.core.poll_failsafe(self.now, &mut self.outgoing);
+        } else {
+            self.core.poll(self.now, setpoint, &mut self.outgoing);
+        }
         self.tx.clear();
         for i in 0..self.outgoing.len() {
             let header = self.core.next_header();
-            encode_into(&mut self.tx, header, &self.outgoing[i]);
+            encode_maybe_signed(&mut self.tx, header, &self.outgoing[i], self.signing.as_ref());
         }
         if !self.tx.is_empty() && self.transport.send(&self.tx).is_err() {
             self.stats.transport_errors += 1;
@@ -252,7 +279,7 @@ impl<T: MavTransport> PlantBackend for PixhawkBackend<T> {
     fn step(&mut self, dt_s: f64, input: &PlantInput) -> ActuationReport {
         self.pump();
         let (setpoint, report) = self.setpoint_for(input);
-        self.transmit(setpoint);
+        self.transmit(setpoint, matches!(input, PlantInput::Failsafe(_)));
         self.now += Time::from_secs_f64(dt_s);
         report
     }
@@ -293,9 +320,12 @@ pub struct EmulatedPixhawk {
 impl EmulatedPixhawk {
     pub fn new(config: &VehicleConfig, seed: u64) -> Result<EmulatedPixhawk, ConfigError> {
         let (backend_end, emulator_end) = memory_pair();
+        let mut emulator = Px4Emulator::new(config, seed)?;
+        // With a signing key, the emulator holds the same key (as PX4 would).
+        emulator.set_signing_key(load_signing_key(&config.pixhawk)?.as_ref());
         Ok(EmulatedPixhawk {
             backend: PixhawkBackend::new(config, backend_end)?,
-            emulator: Px4Emulator::new(config, seed)?,
+            emulator,
             link: emulator_end,
             bytes: Vec::new(),
         })
@@ -379,14 +409,14 @@ pub enum LivePlantError {
 
 /// The plant a live vehicle drives for `config.plant`: as
 /// [`lockstep_plant`] for `sim` and `px4-emu` (the emulator then runs in
-/// the vehicle's own steps), and for `pixhawk` the backend on a UDP link to
-/// `config.pixhawk.connection`.
+/// the vehicle's own steps), and for `pixhawk` the backend on the link
+/// `config.pixhawk.connection` names (UDP, TCP or serial: [`open_transport`]).
 pub fn live_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBackend>, LivePlantError> {
     Ok(match config.plant {
         PlantKind::Sim | PlantKind::Px4Emu => lockstep_plant(config, seed)?,
         PlantKind::Pixhawk => {
             config.validate()?;
-            let link = UdpTransport::open(&config.pixhawk.connection).map_err(|source| {
+            let link = open_transport(&config.pixhawk.connection).map_err(|source| {
                 LivePlantError::Connection { connection: config.pixhawk.connection.clone(), source }
             })?;
             Box::new(PixhawkBackend::new(config, link)?)

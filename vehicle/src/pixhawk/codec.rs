@@ -27,6 +27,103 @@ pub fn encode_into(out: &mut Vec<u8>, header: MavHeader, message: &MavMessage) {
     let _ = mavlink::write_v2_msg(out, header, message);
 }
 
+/// A MAVLink 2 signing key (mavlink.io "Message signing": SHA-256 over the
+/// key and the frame, 48-bit tag, 10 us timestamps since 2015). The key
+/// file is the format `teleop keygen` writes (64 hex digits; `#` lines and
+/// whitespace ignored). `Debug` never shows the bytes.
+#[derive(Clone, PartialEq, Eq)]
+pub struct MavSigningKey([u8; 32]);
+
+impl std::fmt::Debug for MavSigningKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("MavSigningKey(<redacted>)")
+    }
+}
+
+/// Why a signing key file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SigningKeyError {
+    #[error("cannot read signing key file {path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("signing key file {path}: {source}")]
+    Format { path: String, source: teleop_protocol::KeyError },
+}
+
+impl MavSigningKey {
+    pub fn from_bytes(bytes: [u8; 32]) -> MavSigningKey {
+        MavSigningKey(bytes)
+    }
+
+    /// Parses a key file's contents; checked by `teleop_protocol::Key::from_key_file_contents`
+    /// (same format and errors as the ground link's keys).
+    pub fn from_key_file_contents(text: &str) -> Result<MavSigningKey, teleop_protocol::KeyError> {
+        teleop_protocol::Key::from_key_file_contents(text)?;
+        // `Key` does not expose its bytes; the digits were just checked (64 hex digits).
+        let digits: Vec<u8> = text
+            .lines()
+            .filter(|line| !line.trim_start().starts_with('#'))
+            .flat_map(|line| line.chars())
+            .filter_map(|c| c.to_digit(16))
+            .map(|d| d as u8)
+            .collect();
+        let mut bytes = [0u8; 32];
+        for (i, pair) in digits.chunks(2).take(32).enumerate() {
+            bytes[i] = (pair[0] << 4) | pair.get(1).copied().unwrap_or(0);
+        }
+        Ok(MavSigningKey(bytes))
+    }
+
+    /// Reads and parses a key file.
+    pub fn load(path: &std::path::Path) -> Result<MavSigningKey, SigningKeyError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| SigningKeyError::Read { path: name.clone(), source })?;
+        MavSigningKey::from_key_file_contents(&text)
+            .map_err(|source| SigningKeyError::Format { path: name, source })
+    }
+}
+
+/// Signing state of one end of a link: signs what it sends (with its link
+/// id) and refuses received frames that are unsigned, wrongly signed or
+/// replayed (older timestamp on the same link/system/component stream).
+/// The `mavlink` crate's `SigningData` does the work; it stamps frames with
+/// the wall clock, as the MAVLink signing spec requires.
+pub struct MavSigning {
+    data: mavlink::SigningData,
+}
+
+impl std::fmt::Debug for MavSigning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("MavSigning")
+    }
+}
+
+impl MavSigning {
+    pub fn new(key: &MavSigningKey, link_id: u8) -> MavSigning {
+        MavSigning {
+            data: mavlink::SigningData::from_config(mavlink::SigningConfig::new(key.0, link_id, true, false)),
+        }
+    }
+}
+
+/// Serialises `message` as one signed MAVLink 2 frame appended to `out`.
+pub fn encode_signed_into(out: &mut Vec<u8>, header: MavHeader, message: &MavMessage, signing: &MavSigning) {
+    let _ = mavlink::write_v2_msg_signed(out, header, message, Some(&signing.data));
+}
+
+/// Serialises `message` signed when `signing` is given, else unsigned.
+pub fn encode_maybe_signed(
+    out: &mut Vec<u8>,
+    header: MavHeader,
+    message: &MavMessage,
+    signing: Option<&MavSigning>,
+) {
+    match signing {
+        Some(s) => encode_signed_into(out, header, message, s),
+        None => encode_into(out, header, message),
+    }
+}
+
 /// Counters of what the framer saw.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct FramerStats {
@@ -40,6 +137,10 @@ pub struct FramerStats {
     pub skipped_bytes: u64,
     /// Bytes refused because the buffer was full.
     pub dropped_bytes: u64,
+    /// Good frames refused for carrying no signature (signing required).
+    pub unsigned_refused: u64,
+    /// Good frames refused for a wrong or replayed signature.
+    pub bad_signatures: u64,
 }
 
 /// Incremental MAVLink 2 frame decoder.
@@ -48,6 +149,8 @@ pub struct Framer {
     buf: Vec<u8>,
     start: usize,
     stats: FramerStats,
+    /// When set, only frames signed with its key are accepted.
+    signing: Option<MavSigning>,
 }
 
 impl Framer {
@@ -57,6 +160,11 @@ impl Framer {
 
     pub fn stats(&self) -> FramerStats {
         self.stats
+    }
+
+    /// Requires every accepted frame to be signed with `signing`'s key (`None`: accept all).
+    pub fn set_signing(&mut self, signing: Option<MavSigning>) {
+        self.signing = signing;
     }
 
     /// Bytes waiting to be framed.
@@ -101,7 +209,6 @@ impl Framer {
             let msg_id = u32::from_le_bytes([data[7], data[8], data[9], 0]);
             let crc_at = HEADER_LEN + payload_len;
             let crc = u16::from_le_bytes([data[crc_at], data[crc_at + 1]]);
-            let payload = &data[HEADER_LEN..crc_at];
             let header = MavHeader { system_id: data[5] as u32, component_id: data[6], sequence: data[4] };
             if MavMessage::default_message_from_id(msg_id).is_none() {
                 // Outside the dialect: its CRC cannot be checked (no CRC_EXTRA);
@@ -116,6 +223,22 @@ impl Framer {
                 self.start += 1;
                 continue;
             }
+            if let Some(signing) = &self.signing {
+                if !signed {
+                    self.stats.unsigned_refused += 1;
+                    self.start += total;
+                    continue;
+                }
+                let mut raw = [0u8; mavlink::consts::MAX_FRAME_SIZE];
+                raw[..total].copy_from_slice(&data[..total]);
+                if !signing.data.verify_signature(&mavlink::MAVLinkV2MessageRaw::from_bytes_unparsed(raw)) {
+                    self.stats.bad_signatures += 1;
+                    self.start += total;
+                    continue;
+                }
+            }
+            let data = &self.buf[self.start..];
+            let payload = &data[HEADER_LEN..crc_at];
             match MavMessage::parse(MavlinkVersion::V2, msg_id, payload) {
                 Ok(message) => {
                     self.start += total;

@@ -95,7 +95,9 @@ pub struct PixhawkConfig {
     /// `actuator-controls` (PX4 <= v1.13) or `attitude-target` (PX4 >= v1.14); default `actuator-controls`.
     pub command_path: CommandPath,
     /// Live link to the autopilot: `udpin:HOST:PORT` (listen, answer the
-    /// sender) or `udpout:HOST:PORT` (send there); default `udpout:127.0.0.1:14540`.
+    /// sender), `udpout:HOST:PORT` (send there), `tcpout:HOST:PORT`
+    /// (connect, reconnect on loss) or `serial:PATH:BAUD` (e.g.
+    /// `serial:/dev/ttyACM0:921600`); default `udpout:127.0.0.1:14540`.
     pub connection: String,
     /// Our MAVLink system id; default 245 (a companion computer's usual range).
     pub system_id: u8,
@@ -134,6 +136,14 @@ pub struct PixhawkConfig {
     pub max_messages_per_step: u32,
     /// Most bytes read from the transport per step; default 65536.
     pub max_bytes_per_step: u32,
+    /// MAVLink 2 signing key file (64 hex digits, as `teleop keygen`
+    /// writes; the same key must be set on the autopilot, PX4 `MAV_SIGN_CFG`):
+    /// when set, every frame sent is signed and unsigned or wrongly signed
+    /// frames received are refused; default none (unsigned).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub signing_key_path: Option<std::path::PathBuf>,
+    /// Our MAVLink signing link id (part of the signature); default 1.
+    pub signing_link_id: u8,
     /// The emulator behind `plant = "px4-emu"` and `teleop px4-emu`.
     pub emulator: EmulatorConfig,
 }
@@ -160,6 +170,8 @@ impl Default for PixhawkConfig {
             body_rate_horizon_s: 0.05,
             max_messages_per_step: 64,
             max_bytes_per_step: 65536,
+            signing_key_path: None,
+            signing_link_id: 1,
             emulator: EmulatorConfig::default(),
         }
     }
@@ -202,6 +214,9 @@ impl PixhawkConfig {
                 "must hold one MAVLink frame (at least 280)",
                 self.max_bytes_per_step,
             ));
+        }
+        if self.signing_key_path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
+            return Err(ConfigError::invalid(f("signing_key_path"), "must name a key file when set", ""));
         }
         let e = &self.emulator;
         check::positive(&f("emulator.offboard_loss_timeout_s"), e.offboard_loss_timeout_s)?;

@@ -17,7 +17,7 @@ use crate::config::VehicleConfig;
 use crate::error::ConfigError;
 use crate::frames::{e3, euler_zyx_from_world_from_body, rotation_about, vee, GRAVITY_M_S2};
 use crate::pixhawk::actuators::{ActuatorLimits, NormalizedControls};
-use crate::pixhawk::codec::{encode_into, Framer};
+use crate::pixhawk::codec::{encode_maybe_signed, Framer, MavSigning, MavSigningKey};
 use crate::pixhawk::config::{EmulatorConfig, OffboardLossAction};
 use crate::pixhawk::frames::{
     flu_from_frd_vector, frd_from_flu_vector, ned_from_enu_vector, px4_wxyz_from_world_from_body,
@@ -112,6 +112,8 @@ pub struct Px4Emulator {
     framer: Framer,
     out: Vec<u8>,
     max_messages_per_step: usize,
+    /// MAVLink 2 signing of what the emulator sends (PX4 with `MAV_SIGN_CFG` set).
+    signing: Option<MavSigning>,
     stats: EmulatorStats,
 }
 
@@ -157,8 +159,17 @@ impl Px4Emulator {
             framer: Framer::new(),
             out: Vec::new(),
             max_messages_per_step: config.pixhawk.max_messages_per_step as usize,
+            signing: None,
             stats: EmulatorStats::default(),
         })
+    }
+
+    /// Requires MAVLink 2 signing with `key` (`None`: off, the default):
+    /// unsigned, wrongly signed and replayed frames are refused and counted
+    /// in [`Self::framer_stats`], and everything sent is signed (link id 0).
+    pub fn set_signing_key(&mut self, key: Option<&MavSigningKey>) {
+        self.framer.set_signing(key.map(|k| MavSigning::new(k, 0)));
+        self.signing = key.map(|k| MavSigning::new(k, 0));
     }
 
     /// Bytes from the link (framed and handled at the next [`Self::step`]).
@@ -186,6 +197,11 @@ impl Px4Emulator {
 
     pub fn stats(&self) -> EmulatorStats {
         self.stats
+    }
+
+    /// What the emulator's MAVLink framer saw (bad CRCs, skipped bytes).
+    pub fn framer_stats(&self) -> crate::pixhawk::codec::FramerStats {
+        self.framer.stats()
     }
 
     pub fn truth(&self) -> RigidBodyState {
@@ -219,7 +235,7 @@ impl Px4Emulator {
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
-        encode_into(&mut self.out, header, message);
+        encode_maybe_signed(&mut self.out, header, message, self.signing.as_ref());
     }
 
     fn for_us(&mut self, target_system: u8) -> bool {

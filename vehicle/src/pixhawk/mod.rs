@@ -16,9 +16,14 @@ pub mod transport;
 
 pub use actuators::{ActuatorLimits, NormalizedControls};
 pub use backend::{
-    live_plant, lockstep_plant, EmulatedPixhawk, LivePlantError, PixhawkBackend, PixhawkStats,
+    live_plant, load_signing_key, lockstep_plant, EmulatedPixhawk, LivePlantError, PixhawkBackend,
+    PixhawkStats,
 };
+pub use codec::{MavSigningKey, SigningKeyError};
 pub use config::{CommandPath, EmulatorConfig, OffboardLossAction, PixhawkConfig, PlantKind};
 pub use emulator::{EmulatorMode, Px4Emulator};
 pub use offboard::{OffboardCore, OffboardError, OffboardPhase, Setpoint};
-pub use transport::{memory_pair, MavTransport, MemoryTransport, UdpTransport};
+pub use transport::{
+    memory_pair, open_transport, Endpoint, EndpointError, MavTransport, MemoryTransport, SerialTransport,
+    StreamStats, TcpTransport, UdpTransport,
+};

@@ -334,6 +334,24 @@ impl OffboardCore {
     /// autopilot's own offboard-loss failsafe acts), and the next command
     /// of the sequence. Bounded: at most four messages per call.
     pub fn poll(&mut self, now: Time, setpoint: Option<Setpoint>, out: &mut Vec<MavMessage>) {
+        self.poll_with(now, setpoint, true, out);
+    }
+
+    /// As [`Self::poll`] with no setpoint while the vehicle's own failsafe
+    /// flies (SPEC: on link loss offboard streaming stops, so the
+    /// autopilot's offboard-loss failsafe also acts), but without the
+    /// disarm request of motors off: the vehicle is in the air.
+    pub fn poll_failsafe(&mut self, now: Time, out: &mut Vec<MavMessage>) {
+        self.poll_with(now, None, false, out);
+    }
+
+    fn poll_with(
+        &mut self,
+        now: Time,
+        setpoint: Option<Setpoint>,
+        disarm_on_stop: bool,
+        out: &mut Vec<MavMessage>,
+    ) {
         let c = self.config.clone();
         if now >= self.next_heartbeat {
             self.next_heartbeat = now + self.heartbeat_period;
@@ -387,7 +405,7 @@ impl OffboardCore {
                 // failsafe takes over, as the setpoints have stopped.
                 let engaged = self.autopilot_armed
                     || matches!(self.phase, OffboardPhase::Active | OffboardPhase::Arming);
-                if !self.disarm_requested && engaged {
+                if disarm_on_stop && !self.disarm_requested && engaged {
                     self.disarm_requested = true;
                     let mut disarm = self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, "DISARM", [0.0, 0.0]);
                     disarm.essential = false;

@@ -1,14 +1,18 @@
 //! Byte transports under the MAVLink framer: non-blocking send and receive.
 //! UDP (`udpin:` listens and answers the latest sender, `udpout:` sends to a
-//! fixed address) for live links; an in-memory pair of byte queues for
-//! lockstep. `tcpout:` and `serial:` are not implemented (the `mavlink`
-//! crate's connections are blocking and own their framing; ours must be
-//! non-blocking and bounded): they are refused with a clear error.
+//! fixed address) and TCP (`tcpout:` connects, reconnecting on loss) for
+//! network links, a serial port (`serial:PATH:BAUD`, a telemetry radio or
+//! the autopilot's USB port) for wired ones, and an in-memory pair of byte
+//! queues for lockstep. The `mavlink` crate's own connections are not used:
+//! they block and own their framing, ours must be non-blocking and bounded
+//! (the motor loop steps at 1 kHz and must never wait on a link).
 
 use std::collections::VecDeque;
-use std::io;
-use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::io::{self, Read, Write};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 /// A non-blocking byte link to the autopilot (or to the backend, for the emulator).
 pub trait MavTransport: Send {
@@ -20,36 +24,97 @@ pub trait MavTransport: Send {
     fn recv(&mut self, out: &mut Vec<u8>, max_bytes: usize) -> io::Result<usize>;
 }
 
-/// Where a live link goes.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Endpoint {
-    /// Bind here, answer whoever sent last.
-    UdpIn(String),
-    /// Bind an ephemeral port, send here.
-    UdpOut(String),
+impl MavTransport for Box<dyn MavTransport> {
+    fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
+        (**self).send(bytes)
+    }
+
+    fn recv(&mut self, out: &mut Vec<u8>, max_bytes: usize) -> io::Result<usize> {
+        (**self).recv(out, max_bytes)
+    }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum EndpointError {
-    #[error("expected udpin:HOST:PORT or udpout:HOST:PORT (tcpout: and serial: are not implemented)")]
-    Scheme,
-    #[error("`{0}` is not HOST:PORT")]
-    Address(String),
+/// Where a live link goes: one parser for every connection string.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Endpoint {
+    /// `udpin:HOST:PORT` (or `udp:`): bind here, answer whoever sent last.
+    UdpIn(String),
+    /// `udpout:HOST:PORT`: bind an ephemeral port, send here.
+    UdpOut(String),
+    /// `tcpout:HOST:PORT`: connect here (and again after a loss).
+    TcpOut(String),
+    /// `serial:PATH:BAUD`: a serial device at `baud` bit/s, 8N1, no flow control.
+    Serial { path: String, baud: u32 },
 }
+
+/// Why a connection string was refused; each names the part that is wrong.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EndpointError {
+    #[error("`{0}` has no scheme: expected udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT or serial:PATH:BAUD")]
+    NoScheme(String),
+    #[error("unknown scheme `{0}`: expected udpin, udp, udpout, tcpout or serial")]
+    Scheme(String),
+    #[error("`{0}` is not HOST:PORT (port an integer in [0, 65535])")]
+    Address(String),
+    #[error("tcpout needs a port in [1, 65535], got 0")]
+    TcpPortZero,
+    #[error("`{0}` is not PATH:BAUD")]
+    SerialSpec(String),
+    #[error("serial device path is empty in `{0}`")]
+    SerialPath(String),
+    #[error("serial baud rate `{0}` is not an integer in [1, 4000000]")]
+    SerialBaud(String),
+}
+
+/// Highest baud rate accepted (well above the Pixhawk's 921600 and 3 Mbit/s USB-serial bridges).
+const MAX_BAUD: u32 = 4_000_000;
 
 impl Endpoint {
     pub fn parse(text: &str) -> Result<Endpoint, EndpointError> {
-        let (scheme, addr) = text.split_once(':').ok_or(EndpointError::Scheme)?;
-        let ok_addr = addr.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok());
-        if !ok_addr {
-            return Err(EndpointError::Address(addr.to_string()));
-        }
+        let (scheme, rest) = text.split_once(':').ok_or_else(|| EndpointError::NoScheme(text.to_string()))?;
+        let host_port = |addr: &str| -> Result<u16, EndpointError> {
+            match addr.rsplit_once(':') {
+                Some((h, p)) if !h.is_empty() => {
+                    p.parse::<u16>().map_err(|_| EndpointError::Address(addr.to_string()))
+                }
+                _ => Err(EndpointError::Address(addr.to_string())),
+            }
+        };
         match scheme {
-            "udpin" | "udp" => Ok(Endpoint::UdpIn(addr.to_string())),
-            "udpout" => Ok(Endpoint::UdpOut(addr.to_string())),
-            _ => Err(EndpointError::Scheme),
+            "udpin" | "udp" => host_port(rest).map(|_| Endpoint::UdpIn(rest.to_string())),
+            "udpout" => host_port(rest).map(|_| Endpoint::UdpOut(rest.to_string())),
+            "tcpout" | "tcp" => match host_port(rest)? {
+                0 => Err(EndpointError::TcpPortZero),
+                _ => Ok(Endpoint::TcpOut(rest.to_string())),
+            },
+            "serial" => {
+                // The path may itself hold colons; the baud rate is after the last.
+                let (path, baud) =
+                    rest.rsplit_once(':').ok_or_else(|| EndpointError::SerialSpec(rest.to_string()))?;
+                if path.is_empty() {
+                    return Err(EndpointError::SerialPath(rest.to_string()));
+                }
+                match baud.parse::<u32>() {
+                    Ok(b) if (1..=MAX_BAUD).contains(&b) => {
+                        Ok(Endpoint::Serial { path: path.to_string(), baud: b })
+                    }
+                    _ => Err(EndpointError::SerialBaud(baud.to_string())),
+                }
+            }
+            other => Err(EndpointError::Scheme(other.to_string())),
         }
     }
+}
+
+/// Opens the link `connection` names (see [`Endpoint`]): the live Pixhawk plant's transport.
+pub fn open_transport(connection: &str) -> io::Result<Box<dyn MavTransport>> {
+    let endpoint = Endpoint::parse(connection)
+        .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
+    Ok(match endpoint {
+        Endpoint::UdpIn(_) | Endpoint::UdpOut(_) => Box::new(UdpTransport::open(connection)?),
+        Endpoint::TcpOut(addr) => Box::new(TcpTransport::connect(&addr)),
+        Endpoint::Serial { path, baud } => Box::new(SerialTransport::open(&path, baud)?),
+    })
 }
 
 /// UDP, non-blocking.
@@ -81,6 +146,12 @@ impl UdpTransport {
                     .parse()
                     .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "bad wildcard address"))?;
                 (UdpSocket::bind(any)?, Some(peer), true)
+            }
+            _ => {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    format!("`{connection}` is not a UDP link (udpin:HOST:PORT or udpout:HOST:PORT)"),
+                ))
             }
         };
         socket.set_nonblocking(true)?;
@@ -122,6 +193,355 @@ impl MavTransport for UdpTransport {
             }
         }
         Ok(total)
+    }
+}
+
+/// Most bytes a stream link holds while the peer cannot take them; beyond
+/// it whole `send` calls are dropped, so the stream never carries a torn frame.
+pub const MAX_PENDING_BYTES: usize = 1 << 16;
+/// A failed TCP connection attempt is retried after this.
+const TCP_RETRY_DELAY: Duration = Duration::from_millis(500);
+/// One TCP connection attempt (in its own thread) gives up after this.
+const TCP_CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
+/// A lost serial device is reopened this often.
+const SERIAL_RETRY_DELAY: Duration = Duration::from_secs(1);
+
+/// Counters of a stream (TCP or serial) link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StreamStats {
+    /// Connections made (TCP) or device opens (serial), the first included.
+    pub connects: u64,
+    /// Connections or devices lost (each logged).
+    pub losses: u64,
+    /// Bytes dropped because the link was down or `MAX_PENDING_BYTES` were waiting.
+    pub dropped_bytes: u64,
+}
+
+/// Bytes waiting for a stream that would block, written as it takes them.
+#[derive(Debug, Default)]
+struct Outbox {
+    pending: Vec<u8>,
+}
+
+impl Outbox {
+    /// Queues `bytes` (all or nothing) and writes as much as `w` takes now.
+    /// `Ok(dropped)`: bytes refused; `Err`: the stream failed.
+    fn send<W: Write + ?Sized>(&mut self, w: &mut W, bytes: &[u8]) -> io::Result<usize> {
+        let dropped = if self.pending.len() + bytes.len() > MAX_PENDING_BYTES {
+            bytes.len()
+        } else {
+            self.pending.extend_from_slice(bytes);
+            0
+        };
+        self.flush(w)?;
+        Ok(dropped)
+    }
+
+    fn flush<W: Write + ?Sized>(&mut self, w: &mut W) -> io::Result<()> {
+        let mut written = 0;
+        let result = loop {
+            if written == self.pending.len() {
+                break Ok(());
+            }
+            match w.write(&self.pending[written..]) {
+                Ok(0) => break Err(io::Error::new(io::ErrorKind::WriteZero, "link took no bytes")),
+                Ok(n) => written += n,
+                Err(e) if would_block(&e) => break Ok(()),
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => break Err(e),
+            }
+        };
+        self.pending.drain(..written);
+        result
+    }
+}
+
+/// "Nothing to do now" on a non-blocking stream (a serial port with a zero timeout says `TimedOut`).
+fn would_block(e: &io::Error) -> bool {
+    matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut)
+}
+
+/// Reads what `r` has now, up to `max_bytes`. `Ok(None)`: end of stream.
+fn read_available<R: Read + ?Sized>(
+    r: &mut R,
+    chunk: &mut [u8],
+    out: &mut Vec<u8>,
+    max_bytes: usize,
+) -> io::Result<Option<usize>> {
+    let mut total = 0;
+    while total < max_bytes {
+        let want = chunk.len().min(max_bytes - total);
+        match r.read(&mut chunk[..want]) {
+            Ok(0) => return if total > 0 { Ok(Some(total)) } else { Ok(None) },
+            Ok(n) => {
+                out.extend_from_slice(&chunk[..n]);
+                total += n;
+            }
+            Err(e) if would_block(&e) => break,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(Some(total))
+}
+
+/// TCP, non-blocking. `tcpout:` connects in a helper thread (a connect can
+/// take seconds; the motor loop must not wait for it) and, when the
+/// connection is lost, logs it and connects again; while down, sends are
+/// dropped like lost datagrams. An accepted stream ([`TcpTransport::from_stream`],
+/// the emulator's side in tests) is not reconnected.
+#[derive(Debug)]
+pub struct TcpTransport {
+    /// `HOST:PORT` to (re)connect to; `None` for an accepted stream.
+    target: Option<String>,
+    stream: Option<TcpStream>,
+    connecting: Option<mpsc::Receiver<io::Result<TcpStream>>>,
+    retry_at: Instant,
+    /// The latest connection failure was logged (one log line per outage).
+    failure_logged: bool,
+    outbox: Outbox,
+    chunk: Vec<u8>,
+    stats: StreamStats,
+}
+
+impl TcpTransport {
+    /// Starts connecting to `addr` (`HOST:PORT`); returns at once.
+    pub fn connect(addr: &str) -> TcpTransport {
+        TcpTransport {
+            target: Some(addr.to_string()),
+            stream: None,
+            connecting: None,
+            retry_at: Instant::now(),
+            failure_logged: false,
+            outbox: Outbox::default(),
+            chunk: vec![0; 4096],
+            stats: StreamStats::default(),
+        }
+    }
+
+    /// An established stream (e.g. from a `TcpListener`), made non-blocking.
+    pub fn from_stream(stream: TcpStream) -> io::Result<TcpTransport> {
+        stream.set_nonblocking(true)?;
+        let _ = stream.set_nodelay(true);
+        let mut t = TcpTransport::connect("");
+        t.target = None;
+        t.stream = Some(stream);
+        t.stats.connects = 1;
+        Ok(t)
+    }
+
+    pub fn is_connected(&self) -> bool {
+        self.stream.is_some()
+    }
+
+    pub fn stats(&self) -> StreamStats {
+        self.stats
+    }
+
+    /// Picks up a finished connection attempt or starts one when due.
+    fn poll_connection(&mut self) {
+        if self.stream.is_some() {
+            return;
+        }
+        let Some(target) = self.target.clone() else { return };
+        if let Some(rx) = &self.connecting {
+            let result = match rx.try_recv() {
+                Ok(result) => result,
+                Err(mpsc::TryRecvError::Empty) => return,
+                Err(mpsc::TryRecvError::Disconnected) => Err(io::Error::other("connect thread ended")),
+            };
+            self.connecting = None;
+            match result.and_then(|s| s.set_nonblocking(true).map(|_| s)) {
+                Ok(stream) => {
+                    let _ = stream.set_nodelay(true);
+                    tracing::info!("mavlink tcpout:{target}: connected");
+                    self.stream = Some(stream);
+                    self.stats.connects += 1;
+                    self.failure_logged = false;
+                }
+                Err(e) => {
+                    if !self.failure_logged {
+                        tracing::error!("mavlink tcpout:{target}: cannot connect ({e}); retrying every {TCP_RETRY_DELAY:?}");
+                        self.failure_logged = true;
+                    }
+                    self.retry_at = Instant::now() + TCP_RETRY_DELAY;
+                }
+            }
+            return;
+        }
+        if Instant::now() < self.retry_at {
+            return;
+        }
+        let (tx, rx) = mpsc::channel();
+        let spawned = std::thread::Builder::new().name("mavlink-tcp-connect".into()).spawn(move || {
+            let result = resolve(&target).and_then(|a| TcpStream::connect_timeout(&a, TCP_CONNECT_TIMEOUT));
+            let _ = tx.send(result);
+        });
+        match spawned {
+            Ok(_) => self.connecting = Some(rx),
+            Err(_) => self.retry_at = Instant::now() + TCP_RETRY_DELAY,
+        }
+    }
+
+    /// Drops a failed connection (and its half-sent bytes) and schedules a reconnect.
+    fn lose(&mut self, e: &io::Error) {
+        let target = self.target.as_deref().unwrap_or("accepted stream");
+        tracing::error!("mavlink tcpout:{target}: connection lost ({e}); reconnecting");
+        self.stream = None;
+        self.outbox.pending.clear();
+        self.stats.losses += 1;
+        self.retry_at = Instant::now();
+        self.failure_logged = false;
+    }
+}
+
+impl MavTransport for TcpTransport {
+    fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.poll_connection();
+        let Some(stream) = self.stream.as_mut() else {
+            self.stats.dropped_bytes += bytes.len() as u64;
+            return Ok(());
+        };
+        match self.outbox.send(stream, bytes) {
+            Ok(dropped) => {
+                self.stats.dropped_bytes += dropped as u64;
+                Ok(())
+            }
+            Err(e) => {
+                self.lose(&e);
+                Err(e)
+            }
+        }
+    }
+
+    fn recv(&mut self, out: &mut Vec<u8>, max_bytes: usize) -> io::Result<usize> {
+        self.poll_connection();
+        let Some(stream) = self.stream.as_mut() else { return Ok(0) };
+        match read_available(stream, &mut self.chunk, out, max_bytes) {
+            Ok(Some(n)) => Ok(n),
+            Ok(None) => {
+                let e = io::Error::new(io::ErrorKind::ConnectionAborted, "closed by the peer");
+                self.lose(&e);
+                Err(e)
+            }
+            Err(e) => {
+                self.lose(&e);
+                Err(e)
+            }
+        }
+    }
+}
+
+/// A serial device (telemetry radio, or the autopilot's USB CDC port), 8N1,
+/// no flow control, zero timeout so reads and writes never wait. A device
+/// that fails (unplugged) is logged and reopened every second. Not tested
+/// against hardware here (none is attached to the build machine): the tests
+/// cover the connection-string parser and the error for a missing device.
+pub struct SerialTransport {
+    path: String,
+    baud: u32,
+    port: Option<Box<dyn serialport::SerialPort>>,
+    retry_at: Instant,
+    outbox: Outbox,
+    chunk: Vec<u8>,
+    stats: StreamStats,
+}
+
+fn open_serial(path: &str, baud: u32) -> io::Result<Box<dyn serialport::SerialPort>> {
+    serialport::new(path, baud)
+        .data_bits(serialport::DataBits::Eight)
+        .parity(serialport::Parity::None)
+        .stop_bits(serialport::StopBits::One)
+        .flow_control(serialport::FlowControl::None)
+        .timeout(Duration::ZERO)
+        .open()
+        .map_err(|e| {
+            let kind = match e.kind() {
+                serialport::ErrorKind::NoDevice => io::ErrorKind::NotFound,
+                serialport::ErrorKind::InvalidInput => io::ErrorKind::InvalidInput,
+                serialport::ErrorKind::Io(kind) => kind,
+                serialport::ErrorKind::Unknown => io::ErrorKind::Other,
+            };
+            io::Error::new(kind, format!("serial device {path} at {baud} baud: {e}"))
+        })
+}
+
+impl SerialTransport {
+    /// Opens `path` at `baud`; a missing device is an error naming the path.
+    pub fn open(path: &str, baud: u32) -> io::Result<SerialTransport> {
+        let port = open_serial(path, baud)?;
+        Ok(SerialTransport {
+            path: path.to_string(),
+            baud,
+            port: Some(port),
+            retry_at: Instant::now(),
+            outbox: Outbox::default(),
+            chunk: vec![0; 4096],
+            stats: StreamStats { connects: 1, ..Default::default() },
+        })
+    }
+
+    pub fn stats(&self) -> StreamStats {
+        self.stats
+    }
+
+    fn poll_device(&mut self) {
+        if self.port.is_some() || Instant::now() < self.retry_at {
+            return;
+        }
+        match open_serial(&self.path, self.baud) {
+            Ok(port) => {
+                tracing::info!("mavlink serial:{}: reopened", self.path);
+                self.port = Some(port);
+                self.stats.connects += 1;
+            }
+            Err(_) => self.retry_at = Instant::now() + SERIAL_RETRY_DELAY,
+        }
+    }
+
+    fn lose(&mut self, e: &io::Error) {
+        tracing::error!(
+            "mavlink serial:{}: device lost ({e}); reopening every {SERIAL_RETRY_DELAY:?}",
+            self.path
+        );
+        self.port = None;
+        self.outbox.pending.clear();
+        self.stats.losses += 1;
+        self.retry_at = Instant::now() + SERIAL_RETRY_DELAY;
+    }
+}
+
+impl MavTransport for SerialTransport {
+    fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.poll_device();
+        let Some(port) = self.port.as_mut() else {
+            self.stats.dropped_bytes += bytes.len() as u64;
+            return Ok(());
+        };
+        match self.outbox.send(port.as_mut(), bytes) {
+            Ok(dropped) => {
+                self.stats.dropped_bytes += dropped as u64;
+                Ok(())
+            }
+            Err(e) => {
+                self.lose(&e);
+                Err(e)
+            }
+        }
+    }
+
+    fn recv(&mut self, out: &mut Vec<u8>, max_bytes: usize) -> io::Result<usize> {
+        self.poll_device();
+        let Some(port) = self.port.as_mut() else { return Ok(0) };
+        match read_available(port.as_mut(), &mut self.chunk, out, max_bytes) {
+            Ok(Some(n)) => Ok(n),
+            // A tty read of 0 with data expected: treat as nothing yet (not end of stream).
+            Ok(None) => Ok(0),
+            Err(e) => {
+                self.lose(&e);
+                Err(e)
+            }
+        }
     }
 }
 
@@ -168,16 +588,88 @@ mod tests {
     use super::*;
 
     #[test]
-    fn endpoints_parse_and_unsupported_schemes_are_refused() {
+    fn endpoints_parse_and_bad_parts_are_named() {
         assert_eq!(Endpoint::parse("udpin:0.0.0.0:14540").unwrap(), Endpoint::UdpIn("0.0.0.0:14540".into()));
         assert_eq!(Endpoint::parse("udp:127.0.0.1:0").unwrap(), Endpoint::UdpIn("127.0.0.1:0".into()));
         assert_eq!(
             Endpoint::parse("udpout:127.0.0.1:14540").unwrap(),
             Endpoint::UdpOut("127.0.0.1:14540".into())
         );
-        assert!(Endpoint::parse("tcpout:127.0.0.1:5760").is_err());
-        assert!(Endpoint::parse("serial:/dev/ttyACM0:921600").is_err());
-        assert!(Endpoint::parse("udpin:nohost").is_err());
+        assert_eq!(
+            Endpoint::parse("tcpout:127.0.0.1:5760").unwrap(),
+            Endpoint::TcpOut("127.0.0.1:5760".into())
+        );
+        assert_eq!(
+            Endpoint::parse("serial:/dev/ttyACM0:921600").unwrap(),
+            Endpoint::Serial { path: "/dev/ttyACM0".into(), baud: 921600 }
+        );
+        // A path with colons keeps them; the baud rate is after the last one.
+        assert_eq!(
+            Endpoint::parse("serial:/dev/serial/by-id/usb-PX4:if00:57600").unwrap(),
+            Endpoint::Serial { path: "/dev/serial/by-id/usb-PX4:if00".into(), baud: 57600 }
+        );
+        let err = |s: &str| Endpoint::parse(s).unwrap_err().to_string();
+        assert!(err("udpin:nohost").contains("`nohost` is not HOST:PORT"), "{}", err("udpin:nohost"));
+        assert!(err("tcpout:host:99999").contains("`host:99999`"));
+        assert!(err("tcpout:127.0.0.1:0").contains("port in [1, 65535]"));
+        assert!(err("ftp:host:1").contains("unknown scheme `ftp`"));
+        assert!(err("/dev/ttyACM0").contains("no scheme"));
+        assert!(err("serial:/dev/ttyACM0").contains("`/dev/ttyACM0` is not PATH:BAUD"));
+        assert!(err("serial::57600").contains("path is empty"));
+        assert!(err("serial:/dev/ttyACM0:fast").contains("baud rate `fast`"));
+        assert!(err("serial:/dev/ttyACM0:0").contains("baud rate `0`"));
+    }
+
+    #[test]
+    fn a_missing_serial_device_is_a_clear_error() {
+        let path = "/dev/teleop-no-such-serial-device";
+        let e = SerialTransport::open(path, 57600).err().expect("no such device");
+        assert!(e.to_string().contains(path), "{e}");
+        let e = open_transport(&format!("serial:{path}:57600")).err().expect("no such device");
+        assert!(e.to_string().contains(path), "{e}");
+        assert_eq!(e.kind(), io::ErrorKind::NotFound, "{e}");
+    }
+
+    /// A loopback TCP server takes frames whole and the client reconnects after the server drops it.
+    #[test]
+    fn tcp_reconnects_after_the_peer_closes() {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let mut client = TcpTransport::connect(&addr.to_string());
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let accept = |l: &std::net::TcpListener| l.accept().unwrap().0;
+        // The first send starts the (threaded) connect.
+        client.send(b"x").unwrap();
+        let first = accept(&listener);
+        while !client.is_connected() {
+            assert!(Instant::now() < deadline, "no connection");
+            client.send(b"x").unwrap();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        drop(first);
+        let mut out = Vec::new();
+        // The loss shows as one error; then a new connection is made.
+        let mut errors = 0;
+        let second = loop {
+            assert!(Instant::now() < deadline, "no reconnection");
+            if client.recv(&mut out, 100).is_err() {
+                errors += 1;
+            }
+            if client.stats().connects == 2 {
+                break accept(&listener);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        assert_eq!(errors, 1);
+        assert_eq!(client.stats().losses, 1);
+        client.send(b"hello").unwrap();
+        let mut server = TcpTransport::from_stream(second).unwrap();
+        let mut got = Vec::new();
+        while got.len() < 5 {
+            assert!(Instant::now() < deadline, "nothing received");
+            server.recv(&mut got, 100).unwrap();
+        }
+        assert_eq!(got, b"hello");
     }
 
     #[test]

@@ -134,12 +134,13 @@ impl PlantBackend for SimulatedPlant {
         let mut report = ActuationReport::default();
         let mut gyro = Vector3::zeros();
         match (&mut self.motors, input) {
-            (None, PlantInput::Wrench(w)) => {
+            // The onboard failsafe's wrench is applied like any other.
+            (None, PlantInput::Wrench(w) | PlantInput::Failsafe(w)) => {
                 self.applied = if w.is_finite() { *w } else { Wrench::default() };
                 report.saturated = !w.is_finite();
             }
             (None, PlantInput::MotorsOff) => self.applied = Wrench::default(),
-            (Some(motors), PlantInput::Wrench(w)) => {
+            (Some(motors), PlantInput::Wrench(w) | PlantInput::Failsafe(w)) => {
                 let alloc = self.mixer.allocate(w);
                 motors.advance(&alloc.speeds_rad_s, dt_s);
                 self.applied = self.mixer.wrench_from_speeds(&motors.speeds_rad_s);
