@@ -8,7 +8,7 @@ use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use teleop_vehicle::pixhawk::{MavTransport, Px4Emulator, UdpTransport};
+use teleop_vehicle::pixhawk::{MavSigningKey, MavTransport, Px4Emulator, UdpTransport};
 use teleop_vehicle::{Preset, VehicleConfig};
 
 #[derive(Debug, Args)]
@@ -30,6 +30,12 @@ pub struct Px4EmuArgs {
     /// Seed of the plant's disturbances and sensor noise; default 1.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// MAVLink 2 signing key file (64 hex digits, as `teleop keygen` writes):
+    /// only frames signed with it are accepted, and everything sent is
+    /// signed (PX4 with `MAV_SIGN_CFG` set); give the vehicle the same file
+    /// as `vehicle.pixhawk.signing_key_path`. Default: unsigned.
+    #[arg(long, value_name = "PATH")]
+    pub signing_key: Option<PathBuf>,
 }
 
 pub fn px4_emu(args: Px4EmuArgs) -> Result<ExitCode> {
@@ -49,6 +55,11 @@ pub fn px4_emu(args: Px4EmuArgs) -> Result<ExitCode> {
     let mut link =
         UdpTransport::open(&listen).with_context(|| format!("cannot listen on {}", args.listen))?;
     let mut emulator = Px4Emulator::new(&config, args.seed)?;
+    if let Some(path) = &args.signing_key {
+        let key = MavSigningKey::load(path)?;
+        emulator.set_signing_key(Some(&key));
+        tracing::info!("px4-emu: MAVLink 2 signing required (key {})", path.display());
+    }
     tracing::info!("px4-emu listening on {}", link.local_addr()?);
     let step = Duration::from_millis(1);
     let start = Instant::now();

@@ -43,10 +43,11 @@ impl std::fmt::Debug for MavSigningKey {
 /// Why a signing key file was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum SigningKeyError {
-    #[error("cannot read signing key file {path}: {source}")]
-    Read { path: String, source: std::io::Error },
-    #[error("signing key file {path}: {source}")]
-    Format { path: String, source: teleop_protocol::KeyError },
+    // The cause is part of the message (not a `source`), so it shows once in every report.
+    #[error("cannot read signing key file {path}: {reason}")]
+    Read { path: String, reason: std::io::Error },
+    #[error("signing key file {path}: {reason}")]
+    Format { path: String, reason: teleop_protocol::KeyError },
 }
 
 impl MavSigningKey {
@@ -77,9 +78,9 @@ impl MavSigningKey {
     pub fn load(path: &std::path::Path) -> Result<MavSigningKey, SigningKeyError> {
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path)
-            .map_err(|source| SigningKeyError::Read { path: name.clone(), source })?;
+            .map_err(|reason| SigningKeyError::Read { path: name.clone(), reason })?;
         MavSigningKey::from_key_file_contents(&text)
-            .map_err(|source| SigningKeyError::Format { path: name, source })
+            .map_err(|reason| SigningKeyError::Format { path: name, reason })
     }
 }
 
