@@ -52,6 +52,12 @@ impl Key {
         Key(bytes)
     }
 
+    /// The secret itself, for another signing scheme keyed from the same
+    /// file (MAVLink 2 signing on the autopilot link). Never log it.
+    pub fn secret_bytes(&self) -> &[u8; 32] {
+        &self.0
+    }
+
     /// Parses a key file's contents: 64 hex digits; whitespace and lines
     /// starting with `#` are ignored.
     pub fn from_key_file_contents(text: &str) -> Result<Key, KeyError> {

@@ -55,23 +55,10 @@ impl MavSigningKey {
         MavSigningKey(bytes)
     }
 
-    /// Parses a key file's contents; checked by `teleop_protocol::Key::from_key_file_contents`
-    /// (same format and errors as the ground link's keys).
+    /// Parses a key file's contents (the format and errors of the ground
+    /// link's keys: `teleop_protocol::Key`).
     pub fn from_key_file_contents(text: &str) -> Result<MavSigningKey, teleop_protocol::KeyError> {
-        teleop_protocol::Key::from_key_file_contents(text)?;
-        // `Key` does not expose its bytes; the digits were just checked (64 hex digits).
-        let digits: Vec<u8> = text
-            .lines()
-            .filter(|line| !line.trim_start().starts_with('#'))
-            .flat_map(|line| line.chars())
-            .filter_map(|c| c.to_digit(16))
-            .map(|d| d as u8)
-            .collect();
-        let mut bytes = [0u8; 32];
-        for (i, pair) in digits.chunks(2).take(32).enumerate() {
-            bytes[i] = (pair[0] << 4) | pair.get(1).copied().unwrap_or(0);
-        }
-        Ok(MavSigningKey(bytes))
+        Ok(MavSigningKey(*teleop_protocol::Key::from_key_file_contents(text)?.secret_bytes()))
     }
 
     /// Reads and parses a key file.
