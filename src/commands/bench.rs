@@ -21,6 +21,17 @@ pub enum BenchKind {
     /// each timed for the ground loop's p99 processing time against the
     /// control period, and for the control rate achieved.
     Fleet(FleetArgs),
+    /// Command-state round trip over zenoh on loopback, no injected delay:
+    /// the teleop protocol (encode + sign, verify + decode at both ends)
+    /// against a raw zenoh echo of the same bytes, in the same run.
+    Roundtrip(RoundtripArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RoundtripArgs {
+    /// Round trips per case.
+    #[arg(long, default_value_t = 2000)]
+    pub samples: usize,
 }
 
 #[derive(Debug, Args)]
@@ -39,6 +50,7 @@ pub struct FleetArgs {
 pub fn bench(args: BenchArgs) -> Result<ExitCode> {
     match args.which {
         BenchKind::Fleet(a) => fleet(a),
+        BenchKind::Roundtrip(a) => roundtrip(a),
     }
 }
 
@@ -103,5 +115,137 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
         n *= 2;
     }
     println!("most vehicles kept at {} Hz with the deadline met at p99: {best}", args.rate_hz);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// One round trip: the "ground" puts `request` on `teleop/bench/req`, the
+/// "vehicle" answers on `teleop/bench/rep` with what `respond` makes of it.
+async fn round_trips(
+    samples: usize,
+    request: impl Fn(u64) -> Vec<u8>,
+    respond: impl Fn(&[u8]) -> Option<Vec<u8>> + Send + Sync + 'static,
+    accept: impl Fn(&[u8]) -> bool,
+) -> Result<Vec<u32>> {
+    use crate::live::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
+    let endpoint = loopback_endpoint(free_loopback_port()?);
+    let ground = open_session_with(&SessionConfig::listening(&endpoint)).await?;
+    let vehicle = open_session_with(&SessionConfig::connecting(&endpoint)).await?;
+    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let reply_pub = vehicle.declare_publisher("teleop/bench/rep").express(true).await.map_err(zerr)?;
+    let _echo = vehicle
+        .declare_subscriber("teleop/bench/req")
+        .callback(move |sample| {
+            if let Some(reply) = respond(&sample.payload().to_bytes()) {
+                use zenoh::Wait;
+                let _ = reply_pub.put(reply).wait();
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    let replies = ground.declare_subscriber("teleop/bench/rep").await.map_err(zerr)?;
+    let request_pub = ground.declare_publisher("teleop/bench/req").express(true).await.map_err(zerr)?;
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await; // routes up
+    let mut times = Vec::with_capacity(samples);
+    for i in 0..samples as u64 + 100 {
+        let start = std::time::Instant::now();
+        request_pub.put(request(i)).await.map_err(zerr)?;
+        let reply = tokio::time::timeout(std::time::Duration::from_secs(1), replies.recv_async())
+            .await
+            .context("no reply within 1 s")?
+            .map_err(zerr)?;
+        if !accept(&reply.payload().to_bytes()) {
+            anyhow::bail!("reply {i} refused");
+        }
+        if i >= 100 {
+            // The first 100 warm the routes and caches.
+            times.push(start.elapsed().as_micros().min(u32::MAX as u128) as u32);
+        }
+    }
+    Ok(times)
+}
+
+fn roundtrip(args: RoundtripArgs) -> Result<ExitCode> {
+    use crate::live::auth::{random_key, LinkAuth, GROUND_LINK_ID, VEHICLE_LINK_ID};
+    use std::sync::Mutex;
+    use teleop_protocol::{Command, CommandMode, Message, State, Time, VehicleMode};
+    let runtime =
+        tokio::runtime::Builder::new_multi_thread().enable_all().build().context("tokio runtime")?;
+    let key = random_key()?;
+    let command = |seq: u64| Command {
+        seq,
+        issue_time_ground: Time::from_millis(seq as i64),
+        apply_at_vehicle: Time::from_millis(seq as i64 + 100),
+        thrust_n: 4.6,
+        torque_body_nm: [0.01, -0.02, 0.003],
+        mode: CommandMode::Fly,
+    };
+    let state = |seq: u64| State {
+        seq,
+        sample_time_vehicle: Time::from_millis(seq as i64),
+        position_m: [1.0, 2.0, 3.0],
+        velocity_m_s: [0.1, 0.2, 0.3],
+        world_from_body_wxyz: [1.0, 0.0, 0.0, 0.0],
+        omega_body_rad_s: [0.0; 3],
+        motor_speeds_rad_s: [600.0; 4],
+        mode: VehicleMode::Remote,
+        acting_cmd_seq: seq,
+    };
+    // Raw: the same byte counts, echoed as they are.
+    let mut sizer = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);
+    let request_len = sizer.encode(1, Message::Command(command(0)))?.len();
+    let reply_len = sizer.encode(1, Message::State(state(0)))?.len();
+    let raw_case = || {
+        runtime.block_on(round_trips(
+            args.samples,
+            |_| vec![0u8; request_len],
+            move |_| Some(vec![1u8; reply_len]),
+            |_| true,
+        ))
+    };
+    // Protocol: signed command -> verify + decode -> signed state -> verify + decode.
+    let protocol_case = || {
+        let ground = Mutex::new(LinkAuth::new(Some(key.clone()), GROUND_LINK_ID));
+        let vehicle = Mutex::new(LinkAuth::new(Some(key.clone()), VEHICLE_LINK_ID));
+        let encode = |i| {
+            ground
+                .lock()
+                .map(|mut g| {
+                    g.encode(1, Message::Command(command(i))).map(<[u8]>::to_vec).unwrap_or_default()
+                })
+                .unwrap_or_default()
+        };
+        runtime.block_on(round_trips(
+            args.samples,
+            encode,
+            move |bytes| {
+                let mut v = vehicle.lock().ok()?;
+                let Message::Command(cmd) = v.decode(bytes)?.envelope.message else { return None };
+                v.encode(1, Message::State(state(cmd.seq))).ok().map(<[u8]>::to_vec)
+            },
+            |bytes| ground.lock().is_ok_and(|mut g| g.decode(bytes).is_some()),
+        ))
+    };
+    // A-B-A-B, reporting the second pair: the first warms the process.
+    let (_, _) = (raw_case()?, protocol_case()?);
+    let (raw, protocol) = (raw_case()?, protocol_case()?);
+    let stats = |mut t: Vec<u32>| {
+        t.sort_unstable();
+        (percentile(&t, 0.5), percentile(&t, 0.99))
+    };
+    let ((raw50, raw99), (p50, p99)) = (stats(raw), stats(protocol));
+    println!(
+        "command-state round trip on loopback, {} samples each ({request_len} B out, {reply_len} B back)",
+        args.samples
+    );
+    println!("{:<34} {:>9} {:>9}", "", "p50 (us)", "p99 (us)");
+    println!("{:<34} {raw50:>9} {raw99:>9}", "raw zenoh echo (baseline)");
+    println!("{:<34} {p50:>9} {p99:>9}", "teleop protocol, signed both ways");
+    println!("{:<34} {:>9} {:>9}", "overhead (us)", p50 as i64 - raw50 as i64, p99 as i64 - raw99 as i64);
+    println!(
+        "{:<34} {:>9.2} {:>9.2}",
+        "ratio",
+        p50 as f64 / raw50.max(1) as f64,
+        p99 as f64 / raw99.max(1) as f64
+    );
     Ok(ExitCode::SUCCESS)
 }
