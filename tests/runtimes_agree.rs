@@ -35,17 +35,20 @@ fn lockstep_and_live_agree_on_the_metrics() {
     assert_eq!(lockstep["stable"], true);
     assert_eq!(live["stable"], true);
     let (a, b) = (&lockstep["vehicles"][0], &live["vehicles"][0]);
-    // Tolerance 10 % on RMS and 1 s on settling: the live loop runs on a
+    // Tolerance 10 % on RMS and 1.5 s on settling: the live loop runs on a
     // 1 ms timer (control near 900 Hz instead of 1 kHz, millisecond
     // scheduling jitter) and its clock estimate is off by a fraction of a
-    // millisecond; measured differences are about 2 %.
+    // millisecond; measured RMS differences are about 2 %. Settling is the
+    // last exit from the 2 cm band, on the tail of a slow oscillation: a
+    // millimetre of difference can move it by up to half a period (about
+    // 1 s; 1.03 s seen on a loaded machine).
     for axis in 0..3 {
         let (ra, rb) =
             (a["rms_position_m"][axis].as_f64().unwrap(), b["rms_position_m"][axis].as_f64().unwrap());
         assert!((ra - rb).abs() <= 0.1 * ra, "axis {axis}: rms lockstep {ra} vs live {rb}");
         let (sa, sb) =
             (a["settling_time_s"][axis].as_f64().unwrap(), b["settling_time_s"][axis].as_f64().unwrap());
-        assert!((sa - sb).abs() <= 1.0, "axis {axis}: settling lockstep {sa} s vs live {sb} s");
+        assert!((sa - sb).abs() <= 1.5, "axis {axis}: settling lockstep {sa} s vs live {sb} s");
     }
     let late = b["packets"]["cmd_late"].as_u64().unwrap();
     let sent = b["packets"]["cmd_sent"].as_u64().unwrap();
