@@ -64,6 +64,12 @@ pub struct RunArgs {
     /// of live (every node in this process over zenoh on loopback, wall clock).
     #[arg(long)]
     pub lockstep: bool,
+    /// Live runs: start every node as its own process (this executable as
+    /// `teleop netsim`, `teleop vehicle` per fleet member, `teleop ground`)
+    /// instead of all in this process; children's logs go to a temporary
+    /// directory (kept if the run fails), or to this terminal with -v.
+    #[arg(long, conflicts_with = "lockstep")]
+    pub spawn: bool,
     /// Live runs: send unsigned packets (authentication is on by default,
     /// with a fresh key shared by the nodes of this process).
     #[arg(long)]
@@ -81,7 +87,25 @@ pub struct RunArgs {
     #[arg(long)]
     pub quiet: bool,
     #[command(flatten)]
+    pub rerun: RerunArgs,
+    #[command(flatten)]
     pub overrides: Overrides,
+}
+
+/// Rerun logging flags shared by `run` and `ground`.
+#[derive(Debug, Clone, Args)]
+pub struct RerunArgs {
+    /// Rerun log: `spawn` (start a viewer: `rerun` on PATH, from
+    /// `pip install rerun-sdk==0.36.3`), `save=PATH` (.rrd file),
+    /// `connect=URL` (a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy)
+    /// or `off`. Default: `teleop run` saves out/<scenario>.rrd; `teleop
+    /// ground` logs nothing.
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<crate::viz::RerunTarget>,
+    /// Rows logged to Rerun per second of run time (poses and plots; the
+    /// trails and link statistics have their own, lower rates).
+    #[arg(long, value_name = "HZ", default_value_t = crate::viz::DEFAULT_RERUN_RATE_HZ)]
+    pub rerun_rate: f64,
 }
 
 #[derive(Debug, Args)]

@@ -4,6 +4,7 @@
 mod cli;
 mod commands;
 mod live;
+mod viz;
 
 use clap::Parser;
 use std::process::ExitCode;

@@ -7,7 +7,7 @@ use std::process::Command;
 fn run(runtime_flag: Option<&str>, json: &std::path::Path) -> serde_json::Value {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_teleop"));
-    cmd.args(["run", scenario, "--quiet", "--json", json.to_str().unwrap()]);
+    cmd.args(["run", scenario, "--quiet", "--rerun", "off", "--json", json.to_str().unwrap()]);
     cmd.args([
         "--set",
         "vehicle.clock.offset_s=3.2",
@@ -52,5 +52,10 @@ fn lockstep_and_live_agree_on_the_metrics() {
     }
     let late = b["packets"]["cmd_late"].as_u64().unwrap();
     let sent = b["packets"]["cmd_sent"].as_u64().unwrap();
-    assert!(late * 10 < sent, "{late} of {sent} live commands were late: the clock estimate is off");
+    // A clock estimate off by the 3.2 s offset would make almost every
+    // command late (or hold it 3.2 s). With the estimate right, lateness is
+    // set by the 2 ms transport margin against scheduling jitter: about 2 %
+    // usually, up to 20 % seen on a loaded 2-core machine when the
+    // minimum-RTT estimate lands a fraction of a millisecond off. Bound 25 %.
+    assert!(late * 4 < sent, "{late} of {sent} live commands were late: the clock estimate is off");
 }

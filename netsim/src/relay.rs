@@ -119,6 +119,12 @@ pub fn load_netsim_config(path: &Path) -> Result<NetsimConfig, ConfigError> {
     Ok(config)
 }
 
+/// The text of a link file for `config` (what [`load_netsim_config`] reads),
+/// so a scenario's resolved `[netsim]` can be handed to a relay process.
+pub fn netsim_config_to_toml(config: &NetsimConfig) -> Result<String, ConfigError> {
+    toml::to_string(config).map_err(|e| ConfigError::Parse(format!("writing the link file: {e}")))
+}
+
 /// Why the relay could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum RelayError {
@@ -681,6 +687,9 @@ mod tests {
         let config = load_netsim_config(&good).unwrap();
         assert_eq!(config.forward.delay_s, 0.1);
         assert_eq!(config.backward.loss.p, 0.02);
+        let written = dir.join("written.toml");
+        std::fs::write(&written, netsim_config_to_toml(&config).unwrap()).unwrap();
+        assert_eq!(load_netsim_config(&written).unwrap(), config, "a written link file reads back");
         let bad = dir.join("bad.toml");
         std::fs::write(&bad, "[forward.loss]\np = 1.5\n").unwrap();
         assert_eq!(

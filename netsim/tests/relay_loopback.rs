@@ -123,11 +123,26 @@ async fn payloads_cross_byte_for_byte_on_every_link_key_and_local_keys_do_not() 
         }
     }
 
-    // A local topic is not relayed: the networks are otherwise separate.
-    let setpoints = subscriber(&n.vehicle, &keys::all_vehicles_key(Topic::Setpoint)).await;
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    n.ground.put(keys::vehicle_key(3, Topic::Setpoint), b"stay".to_vec()).await.unwrap();
-    assert!(tokio::time::timeout(Duration::from_millis(300), setpoints.recv_async()).await.is_err());
+    // Local topics (setpoints, stats, observer telemetry) are not relayed
+    // either way: the networks are otherwise separate. A subscriber on the
+    // sending side proves each put went out.
+    let local: Vec<Topic> =
+        Topic::ALL.into_iter().filter(|t| t.direction() == keys::Direction::Local).collect();
+    assert!(
+        local.contains(&Topic::Truth) && local.contains(&Topic::Record) && local.contains(&Topic::Setpoint)
+    );
+    for topic in local {
+        for (from, to, side) in [(&n.ground, &n.vehicle, "ground"), (&n.vehicle, &n.ground, "vehicle")] {
+            let across = subscriber(to, &keys::all_vehicles_key(topic)).await;
+            let here = subscriber(from, &keys::all_vehicles_key(topic)).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            from.put(keys::vehicle_key(3, topic), b"stay".to_vec()).await.unwrap();
+            let local_copy = tokio::time::timeout(Duration::from_secs(2), here.recv_async()).await;
+            assert!(local_copy.is_ok(), "{topic:?} put on the {side} side was not seen there");
+            let crossed = tokio::time::timeout(Duration::from_millis(300), across.recv_async()).await;
+            assert!(crossed.is_err(), "{topic:?} crossed the relay from the {side} side");
+        }
+    }
 
     let stats = relay.stop().await;
     assert_eq!(stats.forward.publish_failures + stats.backward.publish_failures, 0);

@@ -140,6 +140,8 @@ pub fn encode_into(
         Message::Pong(m) => write_payload(out, m)?,
         Message::LinkStats(m) => write_payload(out, m)?,
         Message::Setpoint(m) => write_payload(out, m)?,
+        Message::Truth(m) => write_payload(out, m)?,
+        Message::GroundRecord(m) => write_payload(out, m)?,
     }
     let payload_len = out.len() - HEADER_LEN;
     if payload_len > MAX_PAYLOAD_LEN {
@@ -201,6 +203,8 @@ pub fn decode(bytes: &[u8], verifier: Option<&mut Verifier>) -> Result<Decoded, 
         MessageKind::Pong => Message::Pong(read_payload(kind, payload)?),
         MessageKind::LinkStats => Message::LinkStats(read_payload(kind, payload)?),
         MessageKind::Setpoint => Message::Setpoint(read_payload(kind, payload)?),
+        MessageKind::Truth => Message::Truth(read_payload(kind, payload)?),
+        MessageKind::GroundRecord => Message::GroundRecord(read_payload(kind, payload)?),
     };
     if let Some(field) = message.first_non_finite_field() {
         return Err(DecodeError::NonFinite { field });

@@ -27,6 +27,12 @@ pub enum Topic {
     Setpoint,
     /// Link statistics published about this vehicle's link.
     Stats,
+    /// A simulated vehicle's ground truth, for an observer on the vehicle
+    /// network (`teleop run --spawn`); never crosses the link.
+    Truth,
+    /// The ground's record of each control tick, for an observer on the
+    /// ground network; never crosses the link.
+    Record,
 }
 
 /// Which way a topic crosses the ground-vehicle link.
@@ -41,8 +47,17 @@ pub enum Direction {
 }
 
 impl Topic {
-    pub const ALL: [Topic; 7] =
-        [Topic::State, Topic::Cmd, Topic::Info, Topic::Ping, Topic::Pong, Topic::Setpoint, Topic::Stats];
+    pub const ALL: [Topic; 9] = [
+        Topic::State,
+        Topic::Cmd,
+        Topic::Info,
+        Topic::Ping,
+        Topic::Pong,
+        Topic::Setpoint,
+        Topic::Stats,
+        Topic::Truth,
+        Topic::Record,
+    ];
 
     /// The last key segment.
     pub fn segment(self) -> &'static str {
@@ -54,6 +69,8 @@ impl Topic {
             Topic::Pong => "pong",
             Topic::Setpoint => "setpoint",
             Topic::Stats => "stats",
+            Topic::Truth => "truth",
+            Topic::Record => "record",
         }
     }
 
@@ -61,7 +78,7 @@ impl Topic {
         match self {
             Topic::Cmd | Topic::Ping => Direction::Forward,
             Topic::State | Topic::Info | Topic::Pong => Direction::Backward,
-            Topic::Setpoint | Topic::Stats => Direction::Local,
+            Topic::Setpoint | Topic::Stats | Topic::Truth | Topic::Record => Direction::Local,
         }
     }
 
@@ -175,5 +192,13 @@ mod tests {
             keys_in_direction(Direction::Backward),
             vec!["teleop/v/*/state", "teleop/v/*/info", "teleop/v/*/pong"]
         );
+        // Observer telemetry stays on its own network (the relay subscribes
+        // to the Forward and Backward keys only).
+        assert_eq!(vehicle_key(3, Topic::Truth), "teleop/v/3/truth");
+        assert_eq!(vehicle_key(3, Topic::Record), "teleop/v/3/record");
+        for topic in [Topic::Setpoint, Topic::Stats, Topic::Truth, Topic::Record] {
+            assert_eq!(topic.direction(), Direction::Local, "{topic:?}");
+            assert!(keys_in_direction(Direction::Local).contains(&all_vehicles_key(topic)));
+        }
     }
 }

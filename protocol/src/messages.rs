@@ -178,6 +178,103 @@ pub struct Setpoint {
     pub yaw_rad: f64,
 }
 
+/// The vehicle's cumulative counters, as `VehicleStats` in the vehicle crate
+/// keeps them (the fields a run's metrics need), plus the packets its link
+/// authentication refused.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct VehicleCounters {
+    pub cmd_received: u64,
+    pub cmd_applied: u64,
+    pub cmd_late: u64,
+    pub cmd_duplicate: u64,
+    pub cmd_out_of_order: u64,
+    pub cmd_invalid: u64,
+    pub cmd_missing: u64,
+    pub cmd_superseded: u64,
+    pub failsafe_events: u64,
+    pub touchdowns: u64,
+    pub state_samples: u64,
+    /// Plant time during which the actuation could not meet the request.
+    pub saturation_time_s: f64,
+    pub saturation_max_thrust_shortfall_n: f64,
+    pub saturation_max_torque_shortfall_nm: f64,
+    /// Packets refused on receipt (unsigned, bad tag, replayed, malformed).
+    pub rejected: u64,
+}
+
+/// A simulated vehicle's ground truth, vehicle to an observer scoring the
+/// run from another process (`teleop run --spawn`). Simulation only, and
+/// never crosses the link (its key is [`crate::keys::Topic::Truth`], local).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    /// True time of the sample as UNIX wall-clock time: nanoseconds since
+    /// 1970-01-01 00:00 UTC (processes share no other clock).
+    pub sample_time_unix: Time,
+    /// True position of the geometric centre, world frame.
+    pub position_m: [f64; 3],
+    pub velocity_m_s: [f64; 3],
+    /// True `world_from_body` as a unit quaternion `[w, x, y, z]`.
+    pub world_from_body_wxyz: [f64; 4],
+    pub omega_body_rad_s: [f64; 3],
+    /// The wrench acting on the plant (after mixing and saturation).
+    pub thrust_n: f64,
+    pub torque_body_nm: [f64; 3],
+    pub motor_speeds_rad_s: [f64; 4],
+    pub mode: VehicleMode,
+    pub counters: VehicleCounters,
+}
+
+/// The ground station's per-vehicle counters (`GroundVehicleStats` in the
+/// ground crate), plus the packets its link authentication refused (all
+/// vehicles together).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct GroundCounters {
+    pub states_received: u64,
+    pub states_out_of_order_dropped: u64,
+    pub states_rejected: u64,
+    pub commands_sent: u64,
+    pub pings_sent: u64,
+    pub pongs_received: u64,
+    pub pongs_rejected: u64,
+    pub ticks_without_command: u64,
+    pub controller_fallbacks: u64,
+    pub setpoints_applied: u64,
+    pub rejected: u64,
+}
+
+/// One control tick of the ground station for one vehicle (its `TickRecord`),
+/// ground to an observer: sent with every command, so every prediction can be
+/// scored. Never crosses the link ([`crate::keys::Topic::Record`], local).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GroundRecord {
+    /// When the ground clock read zero, as UNIX wall-clock time
+    /// (nanoseconds since 1970-01-01 00:00 UTC): the observer maps the
+    /// ground-clock times below to wall-clock time with it.
+    pub ground_start_unix: Time,
+    /// When the tick ran, ground clock.
+    pub now_ground: Time,
+    /// When the command acts, ground clock (the instant of the prediction).
+    pub apply_at_ground: Time,
+    pub apply_at_vehicle: Time,
+    /// The predicted state at the apply time, world frame.
+    pub predicted_position_m: [f64; 3],
+    pub predicted_velocity_m_s: [f64; 3],
+    pub predicted_world_from_body_wxyz: [f64; 4],
+    pub predicted_omega_body_rad_s: [f64; 3],
+    /// The reference at the apply time.
+    pub reference_position_m: [f64; 3],
+    pub reference_yaw_rad: f64,
+    /// The commanded wrench.
+    pub thrust_n: f64,
+    pub torque_body_nm: [f64; 3],
+    /// The newest measurement, as received.
+    pub measurement: State,
+    /// Its sample time converted to the ground clock.
+    pub measurement_sample_time_ground: Time,
+    pub command_seq: u64,
+    pub counters: GroundCounters,
+}
+
 /// Every message the protocol carries; the codec writes its kind byte.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Message {
@@ -188,6 +285,8 @@ pub enum Message {
     Pong(Pong),
     LinkStats(LinkStats),
     Setpoint(Setpoint),
+    Truth(Truth),
+    GroundRecord(GroundRecord),
 }
 
 /// The kind byte of each message on the wire. Values are part of the format:
@@ -202,10 +301,12 @@ pub enum MessageKind {
     Pong = 5,
     LinkStats = 6,
     Setpoint = 7,
+    Truth = 8,
+    GroundRecord = 9,
 }
 
 impl MessageKind {
-    pub const ALL: [MessageKind; 7] = [
+    pub const ALL: [MessageKind; 9] = [
         MessageKind::Info,
         MessageKind::State,
         MessageKind::Command,
@@ -213,6 +314,8 @@ impl MessageKind {
         MessageKind::Pong,
         MessageKind::LinkStats,
         MessageKind::Setpoint,
+        MessageKind::Truth,
+        MessageKind::GroundRecord,
     ];
 
     pub fn from_byte(byte: u8) -> Option<MessageKind> {
@@ -230,6 +333,8 @@ impl Message {
             Message::Pong(_) => MessageKind::Pong,
             Message::LinkStats(_) => MessageKind::LinkStats,
             Message::Setpoint(_) => MessageKind::Setpoint,
+            Message::Truth(_) => MessageKind::Truth,
+            Message::GroundRecord(_) => MessageKind::GroundRecord,
         }
     }
 
@@ -263,6 +368,38 @@ impl Message {
                 &[("thrust_n", all(&[c.thrust_n])), ("torque_body_nm", all(&c.torque_body_nm))]
             }
             Message::Setpoint(p) => &[("position_m", all(&p.position_m)), ("yaw_rad", all(&[p.yaw_rad]))],
+            Message::Truth(t) => &[
+                ("position_m", all(&t.position_m)),
+                ("velocity_m_s", all(&t.velocity_m_s)),
+                ("world_from_body_wxyz", all(&t.world_from_body_wxyz)),
+                ("omega_body_rad_s", all(&t.omega_body_rad_s)),
+                ("thrust_n", all(&[t.thrust_n])),
+                ("torque_body_nm", all(&t.torque_body_nm)),
+                ("motor_speeds_rad_s", all(&t.motor_speeds_rad_s)),
+                (
+                    "counters.saturation",
+                    all(&[
+                        t.counters.saturation_time_s,
+                        t.counters.saturation_max_thrust_shortfall_n,
+                        t.counters.saturation_max_torque_shortfall_nm,
+                    ]),
+                ),
+            ],
+            Message::GroundRecord(r) => &[
+                ("predicted_position_m", all(&r.predicted_position_m)),
+                ("predicted_velocity_m_s", all(&r.predicted_velocity_m_s)),
+                ("predicted_world_from_body_wxyz", all(&r.predicted_world_from_body_wxyz)),
+                ("predicted_omega_body_rad_s", all(&r.predicted_omega_body_rad_s)),
+                ("reference_position_m", all(&r.reference_position_m)),
+                ("reference_yaw_rad", all(&[r.reference_yaw_rad])),
+                ("thrust_n", all(&[r.thrust_n])),
+                ("torque_body_nm", all(&r.torque_body_nm)),
+                ("measurement.position_m", all(&r.measurement.position_m)),
+                ("measurement.velocity_m_s", all(&r.measurement.velocity_m_s)),
+                ("measurement.world_from_body_wxyz", all(&r.measurement.world_from_body_wxyz)),
+                ("measurement.omega_body_rad_s", all(&r.measurement.omega_body_rad_s)),
+                ("measurement.motor_speeds_rad_s", all(&r.measurement.motor_speeds_rad_s)),
+            ],
             Message::Ping(_) | Message::Pong(_) | Message::LinkStats(_) => &[],
         };
         checks.iter().find(|(_, ok)| !ok).map(|(name, _)| *name)

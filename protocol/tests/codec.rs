@@ -11,6 +11,14 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The generic tests below iterate `every_kind()`: it must hold every kind,
+/// in `MessageKind::ALL` order, so a new kind cannot skip them.
+#[test]
+fn the_samples_cover_every_kind() {
+    let kinds: Vec<MessageKind> = every_kind().iter().map(Message::kind).collect();
+    assert_eq!(kinds, MessageKind::ALL.to_vec());
+}
+
 #[test]
 fn every_kind_round_trips_unsigned() {
     for message in every_kind() {
@@ -53,7 +61,30 @@ fn golden_vectors_per_kind() {
         // Setpoint
         "01070003000000280005000000000000000000000000000040000000000000004000000000000000401f \
          85eb51b81ee93f",
+        // Truth
+        "010800030000002c0180b23dcf7e681618000000000000f03f00000000000004c00000000000000a4000 \
+         0000000000e03f0000000000000000000000000000c0bf000000000000e03f000000000000e03f000000 \
+         000000e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f5c8fc2f528 \
+         5c12407b14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f0000000000c0824000000000001083 \
+         4000000000006083400000000000b0834002000000e803000000000000de030000000000000300000000 \
+         000000010000000000000002000000000000000000000000000000040000000000000005000000000000 \
+         0001000000000000000000000000000000d007000000000000000000000000c03f000000000000e03f00 \
+         0000000000d03f0600000000000000",
+        // GroundRecord
+        "01090003000000d401000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
+         0000000000f03f00000000000000400000000000000840000000000000e0bf000000000000d03f000000 \
+         0000000000000000000000f03f0000000000000000000000000000000000000000000000000000000000 \
+         000000000000000000c03f000000000000d0bf00000000000000000000000000000000000000000000f8 \
+         3f1f85eb51b81ee93f5c8fc2f5285c12407b14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f92 \
+         1000000000000040c0d1df02000000000000000000f03f00000000000004c00000000000000a40000000 \
+         000000e03f0000000000000000000000000000c0bf000000000000e03f000000000000e03f0000000000 \
+         00e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f0000000000c082 \
+         40000000000010834000000000006083400000000000b083400100000068100000000000000003164e02 \
+         0000004d00000000000000d00700000000000001000000000000000000000000000000e8030000000000 \
+         001400000000000000130000000000000001000000000000000300000000000000000000000000000002 \
+         000000000000000700000000000000",
     ];
+    assert_eq!(expected.len(), MessageKind::ALL.len(), "one golden vector per kind");
     for (message, want) in every_kind().into_iter().zip(expected) {
         let bytes = encode(&envelope(message), None, Time::ZERO).unwrap();
         let want: String = want.split_whitespace().collect();
@@ -171,6 +202,15 @@ fn nan_and_infinities_are_refused_both_ways() {
         s.world_from_body_wxyz[2] = bad;
         let err = encode(&envelope(Message::State(s)), None, Time::ZERO).unwrap_err();
         assert_eq!(err, EncodeError::NonFinite { field: "world_from_body_wxyz" });
+
+        let mut t = truth();
+        t.counters.saturation_time_s = bad;
+        let err = encode(&envelope(Message::Truth(t)), None, Time::ZERO).unwrap_err();
+        assert_eq!(err, EncodeError::NonFinite { field: "counters.saturation" });
+        let mut r = ground_record();
+        r.measurement.position_m[1] = bad;
+        let err = encode(&envelope(Message::GroundRecord(r)), None, Time::ZERO).unwrap_err();
+        assert_eq!(err, EncodeError::NonFinite { field: "measurement.position_m" });
     }
 }
 
@@ -210,8 +250,8 @@ fn mode() -> impl Strategy<Value = VehicleMode> {
     ]
 }
 
-fn any_message() -> impl Strategy<Value = Message> {
-    let state = (
+fn any_state() -> impl Strategy<Value = State> {
+    (
         any::<u64>(),
         time(),
         [finite(), finite(), finite()],
@@ -222,19 +262,21 @@ fn any_message() -> impl Strategy<Value = Message> {
         mode(),
         any::<u64>(),
     )
-        .prop_map(|(seq, t, p, v, q, w, m, mode, acting)| {
-            Message::State(State {
-                seq,
-                sample_time_vehicle: t,
-                position_m: p,
-                velocity_m_s: v,
-                world_from_body_wxyz: q,
-                omega_body_rad_s: w,
-                motor_speeds_rad_s: m,
-                mode,
-                acting_cmd_seq: acting,
-            })
-        });
+        .prop_map(|(seq, t, p, v, q, w, m, mode, acting)| State {
+            seq,
+            sample_time_vehicle: t,
+            position_m: p,
+            velocity_m_s: v,
+            world_from_body_wxyz: q,
+            omega_body_rad_s: w,
+            motor_speeds_rad_s: m,
+            mode,
+            acting_cmd_seq: acting,
+        })
+}
+
+fn any_message() -> impl Strategy<Value = Message> {
+    let state = any_state().prop_map(Message::State);
     let command = (any::<u64>(), time(), time(), finite(), [finite(), finite(), finite()], any::<bool>())
         .prop_map(|(seq, issue, apply, f, tau, disarm)| {
             Message::Command(Command {
@@ -286,7 +328,86 @@ fn any_message() -> impl Strategy<Value = Message> {
     });
     let setpoint = (any::<u64>(), [finite(), finite(), finite()], finite())
         .prop_map(|(seq, p, yaw)| Message::Setpoint(Setpoint { seq, position_m: p, yaw_rad: yaw }));
-    prop_oneof![state, command, info, ping, pong, stats, setpoint]
+    let truth = (
+        time(),
+        [finite(), finite(), finite()],
+        [finite(), finite(), finite(), finite()],
+        [finite(), finite(), finite(), finite()],
+        mode(),
+        any::<[u64; 12]>(),
+        [finite(), finite(), finite()],
+    )
+        .prop_map(|(t, p, q, m, mode, n, sat)| {
+            Message::Truth(Truth {
+                sample_time_unix: t,
+                position_m: p,
+                velocity_m_s: [q[1], q[2], q[3]],
+                world_from_body_wxyz: q,
+                omega_body_rad_s: [m[0], m[1], m[2]],
+                thrust_n: m[3],
+                torque_body_nm: p,
+                motor_speeds_rad_s: m,
+                mode,
+                counters: VehicleCounters {
+                    cmd_received: n[0],
+                    cmd_applied: n[1],
+                    cmd_late: n[2],
+                    cmd_duplicate: n[3],
+                    cmd_out_of_order: n[4],
+                    cmd_invalid: n[5],
+                    cmd_missing: n[6],
+                    cmd_superseded: n[7],
+                    failsafe_events: n[8],
+                    touchdowns: n[9],
+                    state_samples: n[10],
+                    saturation_time_s: sat[0],
+                    saturation_max_thrust_shortfall_n: sat[1],
+                    saturation_max_torque_shortfall_nm: sat[2],
+                    rejected: n[11],
+                },
+            })
+        });
+    let record = (
+        [time(), time(), time(), time(), time()],
+        [finite(), finite(), finite()],
+        [finite(), finite(), finite(), finite()],
+        [finite(), finite(), finite(), finite()],
+        any::<[u64; 12]>(),
+        any_state(),
+    )
+        .prop_map(|(t, p, q, w, n, measurement)| {
+            Message::GroundRecord(GroundRecord {
+                ground_start_unix: t[0],
+                now_ground: t[1],
+                apply_at_ground: t[2],
+                apply_at_vehicle: t[3],
+                predicted_position_m: p,
+                predicted_velocity_m_s: [q[0], q[1], q[2]],
+                predicted_world_from_body_wxyz: q,
+                predicted_omega_body_rad_s: [w[0], w[1], w[2]],
+                reference_position_m: [p[2], p[0], p[1]],
+                reference_yaw_rad: w[3],
+                thrust_n: q[3],
+                torque_body_nm: [w[1], w[2], w[3]],
+                measurement,
+                measurement_sample_time_ground: t[4],
+                command_seq: n[11],
+                counters: GroundCounters {
+                    states_received: n[0],
+                    states_out_of_order_dropped: n[1],
+                    states_rejected: n[2],
+                    commands_sent: n[3],
+                    pings_sent: n[4],
+                    pongs_received: n[5],
+                    pongs_rejected: n[6],
+                    ticks_without_command: n[7],
+                    controller_fallbacks: n[8],
+                    setpoints_applied: n[9],
+                    rejected: n[10],
+                },
+            })
+        });
+    prop_oneof![state, command, info, ping, pong, stats, setpoint, truth, record]
 }
 
 proptest! {

@@ -10,7 +10,7 @@ pub mod scenario;
 pub mod sweep;
 pub mod trace;
 
-pub use lockstep::{run_lockstep, RunError, RunOptions, RunOutput};
+pub use lockstep::{run_lockstep, run_lockstep_observed, RunError, RunOptions, RunOutput};
 pub use metrics::{PacketCounts, RunMetrics, VehicleMetrics};
 pub use scenario::{Override, Scenario, ScenarioError};
-pub use trace::Trace;
+pub use trace::{RunObserver, Trace};

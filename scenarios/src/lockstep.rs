@@ -10,11 +10,11 @@
 use crate::metrics::RunMetrics;
 use crate::recorder::VehicleRecorder;
 use crate::scenario::{derive_seed, Scenario, STREAM_BACKWARD, STREAM_FORWARD, STREAM_VEHICLE};
-use crate::trace::{Trace, TraceRow, VehicleView};
+use crate::trace::{Cadence, RunObserver, Trace, TraceRow, VehicleView, LINK_STATS_PERIOD};
 use nalgebra::Vector3;
 use teleop_ground::station::{Outgoing, StationCore};
 use teleop_netsim::DelayLine;
-use teleop_protocol::{decode, Envelope, Message, State, Time, VehicleMode};
+use teleop_protocol::{decode, Envelope, Message, State, StatsSource, Time, VehicleMode};
 use teleop_vehicle::frames::world_from_body_from_euler_zyx;
 use teleop_vehicle::{RigidBodyState, SimClock, VehicleConfig, VehicleCore};
 
@@ -59,6 +59,17 @@ pub fn run_lockstep(
     options: RunOptions,
     progress: &mut dyn FnMut(f64),
 ) -> Result<RunOutput, RunError> {
+    run_lockstep_observed(scenario, options, progress, None)
+}
+
+/// [`run_lockstep`], with an observer fed rows and link statistics as the
+/// run goes (in virtual time: as fast as the run computes).
+pub fn run_lockstep_observed(
+    scenario: &Scenario,
+    options: RunOptions,
+    progress: &mut dyn FnMut(f64),
+    mut observer: Option<&mut dyn RunObserver>,
+) -> Result<RunOutput, RunError> {
     let start = Time::ZERO;
     let end = Time::from_secs_f64(scenario.duration_s);
     let mut station =
@@ -97,10 +108,11 @@ pub fn run_lockstep(
     }
 
     let plant_step = Time::from_secs_f64(1.0 / scenario.vehicle.step_hz);
-    let trace_period = Time::from_secs_f64(1.0 / scenario.metrics.trace_rate_hz);
     let mut trace = options.trace.then(Trace::default);
+    let mut trace_cadence = Cadence::from_rate_hz(scenario.metrics.trace_rate_hz);
+    let mut view_cadence = Cadence::from_rate_hz(observer.as_ref().map_or(0.0, |o| o.rows_per_s()));
+    let mut link_cadence = Cadence::from_period(LINK_STATS_PERIOD);
     let mut next_plant = start;
-    let mut next_trace = start;
     let mut next_progress = 0.0;
     let mut diverged = false;
     let mut now = start;
@@ -166,6 +178,8 @@ pub fn run_lockstep(
         // 5. Score on the plant-step grid.
         if now >= next_plant {
             let t_s = (now - start).as_secs_f64();
+            let trace_due = trace.is_some() && trace_cadence.is_due(now);
+            let view_due = observer.is_some() && view_cadence.is_due(now);
             for v in &mut vehicles {
                 let Some(truth) = v.core.truth() else { continue };
                 let id = v.recorder.id;
@@ -178,8 +192,8 @@ pub fn run_lockstep(
                     &reference_m,
                     scenario.metrics.divergence_m,
                 );
-                if let Some(trace) = trace.as_mut().filter(|_| now >= next_trace) {
-                    trace.rows.push(TraceRow::capture(
+                if trace_due || view_due {
+                    let row = TraceRow::capture(
                         t_s,
                         id,
                         &truth,
@@ -187,12 +201,25 @@ pub fn run_lockstep(
                         station.last_record(id),
                         v.recorder.last_prediction_error_m(),
                         reference.as_ref(),
-                    ));
+                    );
+                    if let Some(observer) = observer.as_mut().filter(|_| view_due) {
+                        observer.on_row(&row);
+                    }
+                    if let Some(trace) = trace.as_mut().filter(|_| trace_due) {
+                        trace.rows.push(row);
+                    }
                 }
             }
-            if now >= next_trace {
-                next_trace += trace_period;
+            if let Some(observer) = observer.as_mut().filter(|_| link_cadence.is_due(now)) {
+                for v in &vehicles {
+                    let forward = v.forward.stats().to_wire(StatsSource::NetsimForward);
+                    let backward = v.backward.stats().to_wire(StatsSource::NetsimBackward);
+                    observer.on_link_stats(t_s, Some(v.recorder.id), &forward, &backward);
+                }
             }
+            trace_cadence.advance(now);
+            view_cadence.advance(now);
+            link_cadence.advance(now);
             next_plant += plant_step;
         }
         let fraction = (now - start).as_secs_f64() / scenario.duration_s;

@@ -6,7 +6,7 @@
 use nalgebra::Vector3;
 use teleop_ground::controllers::ReferenceSample;
 use teleop_ground::station::TickRecord;
-use teleop_protocol::VehicleMode;
+use teleop_protocol::{LinkStats, Time, VehicleMode};
 use teleop_vehicle::frames::euler_zyx_from_world_from_body;
 use teleop_vehicle::{RigidBodyState, VehicleCore, Wrench};
 
@@ -143,5 +143,55 @@ impl Trace {
 
     pub fn column_names() -> Vec<&'static str> {
         HEADER.split(',').collect()
+    }
+}
+
+/// Watches a run as it goes (the Rerun log): rows at its own rate, link
+/// statistics about once a second. Both runtimes feed it the same way, from
+/// the same [`TraceRow`]s as the trace.
+pub trait RunObserver {
+    /// Rows per second wanted: the runtimes decimate to it (they sample at
+    /// most once per plant step).
+    fn rows_per_s(&self) -> f64;
+    fn on_row(&mut self, row: &TraceRow);
+    /// Cumulative netsim statistics at `t_s`, per vehicle in lockstep (each
+    /// vehicle has its own delay lines) and `None` live (the relay's lines
+    /// carry every vehicle).
+    fn on_link_stats(&mut self, t_s: f64, vehicle: Option<u32>, forward: &LinkStats, backward: &LinkStats);
+}
+
+/// Period of [`RunObserver::on_link_stats`] calls.
+pub const LINK_STATS_PERIOD: Time = Time::from_millis(1000);
+
+/// A periodic deadline on a run's clock: due at 0, then every period.
+#[derive(Debug, Clone, Copy)]
+pub struct Cadence {
+    period: Time,
+    next: Time,
+}
+
+impl Cadence {
+    /// `rate_hz` must be positive (the scenario and the CLI check it); a
+    /// non-positive or non-finite rate is due at every call.
+    pub fn from_rate_hz(rate_hz: f64) -> Cadence {
+        let period =
+            if rate_hz.is_finite() && rate_hz > 0.0 { Time::from_secs_f64(1.0 / rate_hz) } else { Time(0) };
+        Cadence { period, next: Time::ZERO }
+    }
+
+    pub fn from_period(period: Time) -> Cadence {
+        Cadence { period, next: Time::ZERO }
+    }
+
+    /// Whether `now` has reached the deadline (does not advance it).
+    pub fn is_due(&self, now: Time) -> bool {
+        now >= self.next
+    }
+
+    /// Moves the deadline one period on, if due.
+    pub fn advance(&mut self, now: Time) {
+        if self.is_due(now) {
+            self.next += self.period;
+        }
     }
 }

@@ -109,3 +109,64 @@ fn same_file_and_seed_give_identical_json_and_csv() {
     other.seed += 1;
     assert_ne!(json(&a), json(&run(&other, false)));
 }
+
+/// Records what an observer is given.
+#[derive(Default)]
+struct Collect {
+    rate_hz: f64,
+    rows: Vec<teleop_scenarios::trace::TraceRow>,
+    link_stats: Vec<(f64, Option<u32>, u64)>,
+}
+
+impl teleop_scenarios::RunObserver for Collect {
+    fn rows_per_s(&self) -> f64 {
+        self.rate_hz
+    }
+    fn on_row(&mut self, row: &teleop_scenarios::trace::TraceRow) {
+        self.rows.push(row.clone());
+    }
+    fn on_link_stats(
+        &mut self,
+        t_s: f64,
+        vehicle: Option<u32>,
+        forward: &teleop_protocol::LinkStats,
+        _backward: &teleop_protocol::LinkStats,
+    ) {
+        self.link_stats.push((t_s, vehicle, forward.packets_in));
+    }
+}
+
+#[test]
+fn an_observer_sees_the_trace_rows_at_its_rate_and_changes_nothing() {
+    let scenario = load("ch5-regulation.toml", &["duration_s=3", "netsim.forward.jitter_s=0.01"]);
+    let plain = run(&scenario, true);
+    // At the trace rate (100 Hz) it gets exactly the trace's rows.
+    let mut same_rate = Collect { rate_hz: scenario.metrics.trace_rate_hz, ..Collect::default() };
+    let observed = teleop_scenarios::run_lockstep_observed(
+        &scenario,
+        RunOptions { trace: true },
+        &mut |_| {},
+        Some(&mut same_rate),
+    )
+    .unwrap();
+    let json = |o: &RunOutput| serde_json::to_string(&o.metrics).unwrap();
+    assert_eq!(json(&plain), json(&observed), "observing must not change the run");
+    assert_eq!(plain.trace.as_ref().unwrap().rows, same_rate.rows);
+    // At 10 Hz: every tenth row of the 100 Hz trace, t = 0, 0.1, ... 3.0.
+    let mut decimated = Collect { rate_hz: 10.0, ..Collect::default() };
+    teleop_scenarios::run_lockstep_observed(
+        &scenario,
+        RunOptions::default(),
+        &mut |_| {},
+        Some(&mut decimated),
+    )
+    .unwrap();
+    let every_tenth: Vec<_> = plain.trace.as_ref().unwrap().rows.iter().step_by(10).cloned().collect();
+    assert_eq!(decimated.rows, every_tenth);
+    assert_eq!(decimated.rows.len(), 31);
+    // Link statistics once a second (t = 0, 1, 2, 3), for vehicle 1, growing.
+    let times: Vec<f64> = decimated.link_stats.iter().map(|s| s.0).collect();
+    assert_eq!(times, [0.0, 1.0, 2.0, 3.0]);
+    assert!(decimated.link_stats.iter().all(|s| s.1 == Some(1)));
+    assert!(decimated.link_stats.windows(2).all(|w| w[1].2 > w[0].2));
+}

@@ -94,7 +94,7 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
     let mut n = 1;
     while n <= args.max {
         let scenario = fleet_scenario(n, args.rate_hz, args.duration)?;
-        let run = runtime.block_on(run_live(&scenario, LiveOptions::default(), &mut |_| {}))?;
+        let run = runtime.block_on(run_live(&scenario, LiveOptions::default(), &mut |_| {}, None))?;
         let mut loop_us = run.ground_loop_us;
         loop_us.sort_unstable();
         let (p50, p99) = (percentile(&loop_us, 0.5), percentile(&loop_us, 0.99));

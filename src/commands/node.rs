@@ -3,18 +3,26 @@
 //! ground, `--duration`), then prints what it counted.
 
 use super::parse_overrides;
+use crate::cli::RerunArgs;
 use crate::live::auth::{AuthArgs, GROUND_LINK_ID};
-use crate::live::clock::LiveClock;
-use crate::live::ground_node::GroundNode;
+use crate::live::clock::{instant_at_unix, LiveClock};
+use crate::live::ground_node::{GroundNode, GroundShared, KnownVehicle};
 use crate::live::session::{open_session_with, NodeRole, SessionArgs, SessionMode};
 use crate::live::vehicle_node::VehicleNode;
-use anyhow::{Context, Result};
+use crate::viz::{RerunLog, RerunTarget};
+use anyhow::{bail, Context, Result};
 use clap::Args;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
+use teleop_protocol::{keys, Message, Time};
+use teleop_scenarios::lockstep::initial_state_packet;
 use teleop_scenarios::scenario::{derive_seed, FleetMember, STREAM_VEHICLE};
+use teleop_scenarios::RunObserver;
 use teleop_scenarios::Scenario;
+use teleop_vehicle::VehicleCore;
 use tokio::sync::watch;
 
 /// Where a node's settings come from: a scenario file (its `[vehicle]` or
@@ -61,6 +69,13 @@ pub struct VehicleArgs {
     /// `vehicle.pixhawk.connection`.
     #[arg(long, value_name = "CONNECTION")]
     pub mavlink: Option<String>,
+    /// Publish the simulation truth on teleop/v/<id>/truth this many times
+    /// a second, for an observer scoring the run (`teleop run --spawn`).
+    /// Default: off.
+    #[arg(long, value_name = "HZ", value_parser = positive_hz)]
+    pub telemetry_hz: Option<f64>,
+    #[command(flatten)]
+    pub start: StartArgs,
     #[command(flatten)]
     pub session: SessionArgs,
     #[command(flatten)]
@@ -77,6 +92,20 @@ pub struct GroundArgs {
     /// Link id this station signs with (give a second station its own).
     #[arg(long, default_value_t = GROUND_LINK_ID)]
     pub link_id: u8,
+    /// Publish a record of every control tick (prediction, reference,
+    /// measurement, counters) on teleop/v/<id>/record, for an observer
+    /// scoring the run (`teleop run --spawn`). Default: off.
+    #[arg(long)]
+    pub telemetry: bool,
+    /// Attach the scenario's fleet at start as simulated vehicles (with the
+    /// initial-state prior when the scenario gives the ground one), as the
+    /// in-process run does, instead of waiting to discover them.
+    #[arg(long)]
+    pub fleet_known: bool,
+    #[command(flatten)]
+    pub start: StartArgs,
+    #[command(flatten)]
+    pub rerun: RerunArgs,
     #[command(flatten)]
     pub session: SessionArgs,
     #[command(flatten)]
@@ -91,6 +120,66 @@ pub struct RouterArgs {
     /// zenoh JSON5 configuration file for anything else.
     #[arg(long, value_name = "PATH")]
     pub zenoh_config: Option<PathBuf>,
+}
+
+/// How a node's run clock starts.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct StartArgs {
+    /// Hold the run clock until a line with the UNIX start time (integer
+    /// nanoseconds since 1970) arrives on stdin, and stop when stdin closes
+    /// (for an orchestrator starting several processes together, as
+    /// `teleop run --spawn` does). Default: start at once.
+    #[arg(long)]
+    pub start_from_stdin: bool,
+}
+
+impl StartArgs {
+    /// The node's clock and a receiver that turns true when the node must
+    /// stop because its orchestrator has gone (never, without the flag).
+    fn clock(self) -> (LiveClock, watch::Receiver<bool>) {
+        let (gone_tx, gone) = watch::channel(false);
+        if !self.start_from_stdin {
+            // With the sender dropped, `gone` stays false for good.
+            return (LiveClock::starting_now(), gone);
+        }
+        let (starter, clock) = LiveClock::pending();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            let mut lines = std::io::stdin().lock().lines();
+            match lines.next() {
+                Some(Ok(line)) => match line.trim().parse::<i64>() {
+                    Ok(at_unix_ns) => {
+                        starter.start_at(instant_at_unix(Time::from_nanos(at_unix_ns)));
+                        // Stdin stays open while the orchestrator lives.
+                        for _ in lines.by_ref() {}
+                    }
+                    Err(error) => tracing::error!(%error, line, "start time on stdin is not an integer"),
+                },
+                Some(Err(error)) => tracing::error!(%error, "reading the start time from stdin"),
+                None => tracing::error!("stdin closed before a start time arrived"),
+            }
+            let _ = gone_tx.send(true);
+        });
+        (clock, gone)
+    }
+}
+
+/// Waits until `gone` turns true (forever if its sender is dropped first).
+async fn orchestrator_gone(mut gone: watch::Receiver<bool>) {
+    while !*gone.borrow_and_update() {
+        if gone.changed().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    }
+}
+
+/// A rate flag: finite and above zero.
+fn positive_hz(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(hz) if hz.is_finite() && hz > 0.0 => Ok(hz),
+        Ok(hz) => Err(format!("must be finite and > 0, got {hz}")),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
@@ -122,11 +211,17 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
         key,
     };
     let session_config = args.session.to_config().or_role_default(NodeRole::Vehicle);
+    let telemetry_hz = args.telemetry_hz;
+    let start = args.start;
     runtime()?.block_on(async move {
+        let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
-        let task = tokio::spawn(node.run(session, LiveClock::starting_now(), None, cancel));
-        tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+        let task = tokio::spawn(node.run_with_telemetry(session, clock, None, telemetry_hz, cancel));
+        tokio::select! {
+            signal = tokio::signal::ctrl_c() => signal.context("waiting for Ctrl-C")?,
+            _ = orchestrator_gone(gone) => tracing::info!("stdin closed: stopping"),
+        }
         let _ = cancel_tx.send(true);
         let last = task.await.context("the vehicle node panicked")??;
         let s = last.stats;
@@ -150,22 +245,54 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
     let references = scenario.members().iter().map(|m| (m.id, scenario.reference(m))).collect();
     let mut config = scenario.ground.clone();
     config.forward_delay_nominal_s += scenario.live_transport_margin_s;
-    let node = GroundNode { config, key, link_id: args.link_id, references, known: Vec::new() };
+    let known = if args.fleet_known { known_fleet(&scenario)? } else { Vec::new() };
+    let node = GroundNode { config, key, link_id: args.link_id, references, known };
     let session_config = args.session.to_config().or_role_default(NodeRole::Ground);
     let duration = args.duration;
+    let telemetry = args.telemetry;
+    let start = args.start;
+    let target = args.rerun.rerun.clone().unwrap_or(RerunTarget::Off);
+    let rerun = RerunLog::open(&target, &format!("{} (ground)", scenario.name), args.rerun.rerun_rate)?;
     runtime()?.block_on(async move {
+        let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
-        let task = tokio::spawn(node.run(session, LiveClock::starting_now(), None, cancel));
-        match duration {
-            Some(seconds) => tokio::select! {
-                _ = tokio::time::sleep(Duration::from_secs_f64(seconds.max(0.0))) => {}
-                signal = tokio::signal::ctrl_c() => signal.context("waiting for Ctrl-C")?,
-            },
-            None => tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?,
+        let shared = rerun.is_some().then(|| Arc::new(Mutex::new(GroundShared::default())));
+        let task = tokio::spawn(node.run_with_telemetry(
+            session.clone(),
+            clock.clone(),
+            shared.clone(),
+            telemetry,
+            cancel.clone(),
+        ));
+        let logger = match (rerun, shared) {
+            (Some(log), Some(shared)) => {
+                Some(tokio::spawn(log_ground(log, session, clock.clone(), shared, cancel.clone())))
+            }
+            _ => None,
+        };
+        // --duration counts from the run clock's start.
+        let elapsed = async {
+            let start = clock.started().await;
+            // A duration too long to represent runs until Ctrl-C.
+            let end = duration
+                .and_then(|seconds| Duration::try_from_secs_f64(seconds.max(0.0)).ok())
+                .and_then(|d| start.checked_add(d));
+            match end {
+                Some(end) => tokio::time::sleep_until(end.into()).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = elapsed => {}
+            signal = tokio::signal::ctrl_c() => signal.context("waiting for Ctrl-C")?,
+            _ = orchestrator_gone(gone) => tracing::info!("stdin closed: stopping"),
         }
         let _ = cancel_tx.send(true);
         let last = task.await.context("the ground node panicked")??;
+        if let Some(logger) = logger {
+            logger.await.context("the Rerun logger panicked")??;
+        }
         for (id, s) in &last.stats {
             println!(
                 "vehicle {id}: states received {} commands sent {} pongs {}",
@@ -175,6 +302,83 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
         println!("packets refused: {}", last.rejected.total());
         Ok(ExitCode::SUCCESS)
     })
+}
+
+/// The scenario's fleet as the ground would discover it (simulated
+/// vehicles), with the initial-state prior when the scenario gives it.
+fn known_fleet(scenario: &Scenario) -> Result<Vec<KnownVehicle>> {
+    let mut known = Vec::new();
+    for member in scenario.members() {
+        let config = scenario.vehicle_config(&member);
+        let seed = derive_seed(scenario.seed, member.id, STREAM_VEHICLE);
+        let info = VehicleCore::new_simulated(member.id, &config, seed)?.info();
+        let prior = scenario
+            .ground_knows_initial_state
+            .then(|| initial_state_packet(&config, config.clock.vehicle_from_true(Time::ZERO)));
+        known.push(KnownVehicle { info, reference: scenario.reference(&member), prior });
+    }
+    Ok(known)
+}
+
+/// The ground node's Rerun log: its newest record per vehicle at the log's
+/// rate, its loop times, and the relay's link statistics (from
+/// `teleop/netsim/*/stats` on the ground network).
+async fn log_ground(
+    mut log: RerunLog,
+    session: zenoh::Session,
+    clock: LiveClock,
+    shared: Arc<Mutex<GroundShared>>,
+    mut cancel: watch::Receiver<bool>,
+) -> Result<()> {
+    let stats_sub = session
+        .declare_subscriber(keys::netsim_stats_key("*"))
+        .await
+        .map_err(|e| anyhow::anyhow!("ground: subscribing to netsim statistics: {e}"))?;
+    let start = clock.started().await;
+    // At most one pass per millisecond (the ground loop's own period).
+    let period = Duration::try_from_secs_f64(1.0 / log.rows_per_s()).unwrap_or(Duration::from_secs(1));
+    let mut ticker = tokio::time::interval(period.max(Duration::from_millis(1)));
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut logged: BTreeMap<u32, Time> = BTreeMap::new();
+    let mut arms_known = BTreeSet::new();
+    loop {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = cancel.changed() => {}
+        }
+        if *cancel.borrow() {
+            break;
+        }
+        let now_s = LiveClock::since(start).as_secs_f64();
+        let Ok((records, arms, loop_times_us)) = shared
+            .lock()
+            .map(|mut g| (g.records.clone(), g.arms_m.clone(), std::mem::take(&mut g.loop_times_us)))
+        else {
+            bail!("the ground node's state is poisoned");
+        };
+        for (id, arm_m) in arms {
+            if arms_known.insert(id) {
+                log.set_arm_m(id, arm_m);
+            }
+        }
+        for (id, record) in &records {
+            if logged.get(id) != Some(&record.now_ground) {
+                log.on_ground_record(record.now_ground.as_secs_f64(), *id, record);
+                logged.insert(*id, record.now_ground);
+            }
+        }
+        if let Some(&worst_us) = loop_times_us.iter().max() {
+            log.on_ground_loop_us(now_s, worst_us);
+        }
+        for sample in stats_sub.drain() {
+            if let Ok(decoded) = teleop_protocol::decode(&sample.payload().to_bytes(), None) {
+                if let Message::LinkStats(stats) = decoded.envelope.message {
+                    log.on_netsim_stats(now_s, &stats);
+                }
+            }
+        }
+    }
+    log.finish()
 }
 
 /// `teleop router`: zenoh's own router, for setups across machines (nodes

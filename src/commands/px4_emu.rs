@@ -63,7 +63,11 @@ pub fn px4_emu(args: Px4EmuArgs) -> Result<ExitCode> {
     tracing::info!("px4-emu listening on {}", link.local_addr()?);
     let step = Duration::from_millis(1);
     let start = Instant::now();
-    let end = args.duration_s.map(|s| start + Duration::from_secs_f64(s.max(0.0)));
+    // A duration too long to represent runs until Ctrl-C.
+    let end = args
+        .duration_s
+        .and_then(|s| Duration::try_from_secs_f64(s.max(0.0)).ok())
+        .and_then(|d| start.checked_add(d));
     let mut next = start;
     let mut next_report = start;
     let (mut rx, mut tx) = (Vec::new(), Vec::new());

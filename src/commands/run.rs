@@ -1,13 +1,16 @@
 //! `teleop run`: one scenario, its metrics table, and optionally the metrics
-//! JSON and the trace CSV.
+//! JSON, the trace CSV and the Rerun log (saved to out/<scenario>.rrd by
+//! default).
 
 use super::{parse_overrides, write_file};
-use crate::cli::RunArgs;
+use crate::cli::{RerunArgs, RunArgs};
 use crate::live::run::{run_live, LiveOptions};
+use crate::live::spawn::{run_spawned, SpawnOptions};
+use crate::viz::{default_rrd_path, RerunLog, RerunTarget};
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::process::ExitCode;
-use teleop_scenarios::{run_lockstep, Override, RunOptions, Scenario};
+use teleop_scenarios::{run_lockstep_observed, Override, RunObserver, RunOptions, Scenario};
 
 pub fn run(args: RunArgs) -> Result<ExitCode> {
     let mut overrides = parse_overrides(&args.overrides.set)?;
@@ -15,15 +18,28 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         overrides.push("ground.require_certified_gains=false".parse::<Override>()?);
     }
     let scenario = Scenario::load(&args.scenario, &overrides)?;
+    let target =
+        args.rerun.rerun.clone().unwrap_or_else(|| RerunTarget::Save(default_rrd_path(&scenario.name)));
+    let mut rerun = open_rerun(&target, &args.rerun, &scenario)?;
     let bar = progress_bar(args.quiet, &scenario.name);
     let mut progress = |f: f64| bar.set_position((f * 1000.0) as u64);
     let trace = args.trace.is_some();
+    let observer = rerun.as_mut().map(|log| log as &mut dyn RunObserver);
     let output = if args.lockstep {
-        run_lockstep(&scenario, RunOptions { trace }, &mut progress)?
+        run_lockstep_observed(&scenario, RunOptions { trace }, &mut progress, observer)?
+    } else if args.spawn {
+        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+        let mut set = args.overrides.set.clone();
+        if args.force {
+            set.push("ground.require_certified_gains=false".into());
+        }
+        let options =
+            SpawnOptions { scenario_path: args.scenario.clone(), set, trace, insecure: args.insecure };
+        runtime.block_on(run_spawned(&scenario, &options, &mut progress, observer))?
     } else {
         let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
         let options = LiveOptions { trace, insecure: args.insecure };
-        runtime.block_on(run_live(&scenario, options, &mut progress))?.output
+        runtime.block_on(run_live(&scenario, options, &mut progress, observer))?.output
     };
     bar.finish_and_clear();
     print!("{}", output.metrics.table());
@@ -35,7 +51,24 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     if let (Some(path), Some(trace)) = (&args.trace, &output.trace) {
         write_file(path, trace.to_csv().as_bytes())?;
     }
+    if let Some(log) = rerun {
+        log.finish()?;
+        if let (RerunTarget::Save(path), false) = (&target, args.quiet) {
+            eprintln!("Rerun log saved to {} (view it with `rerun {}`)", path.display(), path.display());
+        }
+    }
     Ok(if output.metrics.stable { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+/// Opens the Rerun log of a run, with each vehicle's arm length for its shape.
+fn open_rerun(target: &RerunTarget, args: &RerunArgs, scenario: &Scenario) -> Result<Option<RerunLog>> {
+    let mut log = RerunLog::open(target, &scenario.name, args.rerun_rate)?;
+    if let Some(log) = log.as_mut() {
+        for member in scenario.members() {
+            log.set_arm_m(member.id, scenario.vehicle_config(&member).params().arm_m);
+        }
+    }
+    Ok(log)
 }
 
 fn progress_bar(quiet: bool, name: &str) -> ProgressBar {

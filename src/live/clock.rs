@@ -32,11 +32,13 @@ impl LiveClock {
         (ClockStarter { start: tx }, LiveClock { start: rx })
     }
 
-    /// The start instant, once released.
+    /// The start instant, once released and reached.
     pub async fn started(&self) -> Instant {
         let mut rx = self.start.clone();
         loop {
-            if let Some(start) = *rx.borrow_and_update() {
+            let released = *rx.borrow_and_update();
+            if let Some(start) = released {
+                tokio::time::sleep_until(start.into()).await;
                 return start;
             }
             if rx.changed().await.is_err() {
@@ -55,8 +57,27 @@ impl LiveClock {
 impl ClockStarter {
     /// Releases the clock at this instant and returns it.
     pub fn start(self) -> Instant {
-        let now = Instant::now();
-        let _ = self.start.send(Some(now));
-        now
+        self.start_at(Instant::now())
+    }
+
+    /// Releases the clock with start `at` (which may be in the future: the
+    /// nodes then wait for it) and returns it.
+    pub fn start_at(self, at: Instant) -> Instant {
+        let _ = self.start.send(Some(at));
+        at
+    }
+}
+
+/// The monotonic instant at UNIX wall-clock time `at_unix` (ns since 1970),
+/// so that processes given the same wall-clock time start together.
+pub fn instant_at_unix(at_unix: Time) -> Instant {
+    let now = Instant::now();
+    let now_unix = super::telemetry::unix_time_of(now);
+    let ahead = at_unix.saturating_sub(now_unix).as_nanos();
+    let offset = std::time::Duration::from_nanos(ahead.unsigned_abs());
+    if ahead >= 0 {
+        now + offset
+    } else {
+        now.checked_sub(offset).unwrap_or(now)
     }
 }

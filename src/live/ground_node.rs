@@ -4,6 +4,7 @@
 //! commands and pings; one station serves every vehicle.
 
 use super::auth::{LinkAuth, RejectionCounts};
+use super::telemetry::{declare_telemetry_publisher, ground_record_message, unix_time_of};
 use super::LiveClock;
 use anyhow::{anyhow, Result};
 use nalgebra::Vector3;
@@ -44,6 +45,8 @@ pub struct GroundShared {
     pub records: BTreeMap<u32, TickRecord>,
     pub stats: BTreeMap<u32, GroundVehicleStats>,
     pub attached: BTreeSet<u32>,
+    /// Arm length of each vehicle attached so far (from its info), m.
+    pub arms_m: BTreeMap<u32, f64>,
     pub rejected: RejectionCounts,
     /// Processing time of each loop iteration that ran the station, us
     /// (the loop's deadline is its control period).
@@ -67,6 +70,21 @@ impl GroundNode {
         session: Session,
         clock: LiveClock,
         shared: Option<Arc<Mutex<GroundShared>>>,
+        cancel: watch::Receiver<bool>,
+    ) -> Result<GroundShared> {
+        self.run_with_telemetry(session, clock, shared, false, cancel).await
+    }
+
+    /// [`GroundNode::run`], also publishing (when `telemetry`) a
+    /// [`teleop_protocol::GroundRecord`] on [`Topic::Record`] for every
+    /// command sent, signed like the commands: every prediction, none
+    /// decimated, so an observer in another process can score them all.
+    pub async fn run_with_telemetry(
+        self,
+        session: Session,
+        clock: LiveClock,
+        shared: Option<Arc<Mutex<GroundShared>>>,
+        telemetry: bool,
         mut cancel: watch::Receiver<bool>,
     ) -> Result<GroundShared> {
         let zerr = |what: &str, e: zenoh::Error| anyhow!("ground: {what}: {e}");
@@ -94,9 +112,13 @@ impl GroundNode {
         let mut degraded: BTreeSet<u32> = BTreeSet::new();
         let mut view = GroundShared::default();
 
+        let mut record_publishers: BTreeMap<u32, Publisher<'static>> = BTreeMap::new();
+
         let start = clock.started().await;
+        let start_unix = unix_time_of(start);
         for known in &self.known {
             station.attach_with_reference(Time::ZERO, &known.info, known.reference.clone());
+            view.arms_m.insert(known.info.id, known.info.nominal.arm_m);
             if let Some(prior) = &known.prior {
                 station.on_state(Time::ZERO, known.info.id, prior);
             }
@@ -143,6 +165,7 @@ impl GroundNode {
                 let reference =
                     self.references.get(&info.id).cloned().unwrap_or_else(|| self.config.reference.clone());
                 station.attach_with_reference(now, &info, reference);
+                view.arms_m.insert(info.id, info.nominal.arm_m);
                 tracing::info!(
                     vehicle = info.id,
                     t_s = now.as_secs_f64(),
@@ -210,9 +233,35 @@ impl GroundNode {
                             .map_err(|e| zerr("declaring a command publisher", e))?,
                         ),
                     };
+                    let is_command = matches!(message, Message::Command(_));
                     let Ok(bytes) = auth.encode(id, message) else { continue };
                     if let Err(error) = publisher.put(bytes.to_vec()).await {
                         tracing::warn!(vehicle = id, %error, "publish failed");
+                    }
+                    if telemetry && is_command {
+                        let (Some(record), Some(stats)) =
+                            (station.last_record(id), station.vehicle_stats(id))
+                        else {
+                            continue;
+                        };
+                        let message = Message::GroundRecord(ground_record_message(
+                            start_unix,
+                            record,
+                            &stats,
+                            auth.rejected.total(),
+                        ));
+                        let publisher = match record_publishers.entry(id) {
+                            std::collections::btree_map::Entry::Occupied(entry) => entry.into_mut(),
+                            std::collections::btree_map::Entry::Vacant(entry) => entry.insert(
+                                declare_telemetry_publisher(&session, keys::vehicle_key(id, Topic::Record))
+                                    .await
+                                    .map_err(|e| zerr("declaring a record publisher", e))?,
+                            ),
+                        };
+                        let Ok(bytes) = auth.encode(id, message) else { continue };
+                        if let Err(error) = publisher.put(bytes.to_vec()).await {
+                            tracing::warn!(vehicle = id, %error, "record publish failed");
+                        }
                     }
                 }
             }
@@ -237,6 +286,7 @@ impl GroundNode {
                     s.records.clone_from(&view.records);
                     s.stats.clone_from(&view.stats);
                     s.attached.clone_from(&view.attached);
+                    s.arms_m.clone_from(&view.arms_m);
                     s.rejected = view.rejected;
                     s.loop_times_us.append(&mut view.loop_times_us);
                 }

@@ -5,7 +5,10 @@ pub mod auth;
 pub mod clock;
 pub mod ground_node;
 pub mod run;
+pub mod score;
 pub mod session;
+pub mod spawn;
+pub mod telemetry;
 pub mod vehicle_node;
 
 pub use clock::LiveClock;

@@ -8,18 +8,19 @@
 use super::auth::{random_key, GROUND_LINK_ID};
 use super::clock::LiveClock;
 use super::ground_node::{GroundNode, GroundShared, KnownVehicle};
+use super::score::{LiveScorer, TruthSample};
 use super::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
 use super::vehicle_node::{VehicleNode, VehicleSnapshot};
 use anyhow::{bail, Context, Result};
+use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use teleop_netsim::relay::{Relay, RelayConfig};
-use teleop_protocol::{keys, Time, VehicleMode};
+use teleop_protocol::{keys, StatsSource, Time, VehicleMode};
 use teleop_scenarios::lockstep::initial_state_packet;
 use teleop_scenarios::metrics::RunMetrics;
-use teleop_scenarios::recorder::VehicleRecorder;
 use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY, STREAM_VEHICLE};
-use teleop_scenarios::trace::{Trace, TraceRow, VehicleView};
+use teleop_scenarios::trace::{RunObserver, VehicleView};
 use teleop_scenarios::{RunOutput, Scenario};
 use teleop_vehicle::VehicleCore;
 use tokio::sync::watch;
@@ -46,11 +47,13 @@ pub struct LiveRun {
     pub ground_loop_us: Vec<u32>,
 }
 
-/// Runs `scenario` live for its duration (wall clock) or until divergence.
+/// Runs `scenario` live for its duration (wall clock) or until divergence;
+/// `observer`, if given, watches it as it goes.
 pub async fn run_live(
     scenario: &Scenario,
     options: LiveOptions,
     progress: &mut dyn FnMut(f64),
+    observer: Option<&mut dyn RunObserver>,
 ) -> Result<LiveRun> {
     let key = if options.insecure {
         tracing::warn!("authentication is off (--insecure)");
@@ -74,7 +77,7 @@ pub async fn run_live(
     let members = scenario.members();
     let mut known = Vec::new();
     let mut vehicle_tasks = Vec::new();
-    let mut snapshots = Vec::new();
+    let mut snapshots = BTreeMap::new();
     for member in &members {
         let config = scenario.vehicle_config(member);
         let seed = derive_seed(scenario.seed, member.id, STREAM_VEHICLE);
@@ -85,7 +88,7 @@ pub async fn run_live(
         known.push(KnownVehicle { info, reference: scenario.reference(member), prior });
         let session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
         let snapshot = Arc::new(Mutex::new(VehicleSnapshot::default()));
-        snapshots.push((member.id, scenario.reference(member), snapshot.clone()));
+        snapshots.insert(member.id, snapshot.clone());
         let node = VehicleNode { id: member.id, config, seed, key: key.clone() };
         vehicle_tasks.push(tokio::spawn(node.run(session, clock.clone(), Some(snapshot), cancel.clone())));
     }
@@ -125,11 +128,7 @@ pub async fn run_live(
     }
     let start = starter.start();
 
-    let mut recorders: Vec<VehicleRecorder> =
-        members.iter().map(|m| VehicleRecorder::new(m.id, scenario.metrics.band_m)).collect();
-    let mut trace = options.trace.then(Trace::default);
-    let trace_period = Time::from_secs_f64(1.0 / scenario.metrics.trace_rate_hz);
-    let mut next_trace = Time::ZERO;
+    let mut scorer = LiveScorer::new(scenario, options.trace, observer);
     let end = Time::from_secs_f64(scenario.duration_s);
     let mut ticker = tokio::time::interval(SAMPLE_PERIOD);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -140,50 +139,49 @@ pub async fn run_live(
     while now < end && !diverged {
         ticker.tick().await;
         now = LiveClock::since(start);
-        let t_s = now.as_secs_f64();
         let ground_view = shared.lock().map(|mut g| {
             let predictions = std::mem::take(&mut g.predictions);
             ground_loop_us.append(&mut g.loop_times_us);
             (predictions, g.records.clone())
         });
         let Ok((predictions, records)) = ground_view else { bail!("the ground node's state is poisoned") };
-        for ((id, reference, snapshot), recorder) in snapshots.iter().zip(recorders.iter_mut()) {
-            for &(at, predicted) in predictions.get(id).into_iter().flatten() {
-                recorder.on_prediction(at, predicted);
+        for (&id, predictions) in &predictions {
+            for &(at, predicted) in predictions {
+                scorer.on_prediction(id, at, predicted);
             }
-            let Ok(vehicle) = snapshot.lock().map(|s| s.clone()) else {
-                bail!("vehicle {id}'s state is poisoned")
+        }
+        let mut poisoned = None;
+        diverged |= scorer.sample(now, |id| {
+            let truth = match snapshots.get(&id).map(|s| s.lock().map(|s| s.clone())) {
+                Some(Ok(vehicle)) => vehicle.truth.map(|truth| TruthSample {
+                    now: vehicle.now,
+                    truth,
+                    view: VehicleView {
+                        applied: vehicle.applied,
+                        motor_speeds_rad_s: vehicle.motor_speeds_rad_s,
+                        mode: vehicle.mode.unwrap_or(VehicleMode::Idle),
+                    },
+                }),
+                Some(Err(_)) => {
+                    poisoned = Some(id);
+                    None
+                }
+                None => None,
             };
-            let Some(truth) = vehicle.truth else { continue };
-            let reference = reference.sample(vehicle.now.as_secs_f64());
-            diverged |= recorder.on_truth(
-                vehicle.now,
-                vehicle.now.as_secs_f64(),
-                &truth.position_m,
-                &reference.position_m,
-                scenario.metrics.divergence_m,
+            (truth, records.get(&id).copied())
+        });
+        if let Some(id) = poisoned {
+            bail!("vehicle {id}'s state is poisoned");
+        }
+        if scorer.link_stats_due(now) {
+            let stats = relay.stats();
+            scorer.on_link_stats(
+                now,
+                &stats.forward.link.to_wire(StatsSource::NetsimForward),
+                &stats.backward.link.to_wire(StatsSource::NetsimBackward),
             );
-            if let Some(trace) = trace.as_mut().filter(|_| now >= next_trace) {
-                let view = VehicleView {
-                    applied: vehicle.applied,
-                    motor_speeds_rad_s: vehicle.motor_speeds_rad_s,
-                    mode: vehicle.mode.unwrap_or(VehicleMode::Idle),
-                };
-                trace.rows.push(TraceRow::capture(
-                    t_s,
-                    *id,
-                    &truth,
-                    &view,
-                    records.get(id),
-                    recorder.last_prediction_error_m(),
-                    Some(&reference),
-                ));
-            }
         }
-        if now >= next_trace {
-            next_trace += trace_period;
-        }
-        let fraction = t_s / scenario.duration_s;
+        let fraction = now.as_secs_f64() / scenario.duration_s;
         if fraction >= next_progress {
             progress(fraction.min(1.0));
             next_progress += 0.01;
@@ -201,6 +199,7 @@ pub async fn run_live(
     let cmd_in_flight = (forward.packets_in + forward.duplicated)
         .saturating_sub(forward.packets_out + forward.lost + forward.queue_drops + forward.outage_drops);
 
+    let (mut recorders, trace) = scorer.finish();
     let mut stable = !diverged;
     let mut vehicles = Vec::new();
     for ((recorder, vehicle), member) in recorders.iter_mut().zip(&finals).zip(&members) {

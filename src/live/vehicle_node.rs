@@ -3,6 +3,7 @@
 //! state, pongs and info, and announces itself with a liveliness token.
 
 use super::auth::{LinkAuth, RejectionCounts, VEHICLE_LINK_ID};
+use super::telemetry::{declare_telemetry_publisher, truth_message, unix_time_of, VehicleSample};
 use super::LiveClock;
 use anyhow::{anyhow, Result};
 use std::sync::{Arc, Mutex};
@@ -54,6 +55,21 @@ impl VehicleNode {
         session: Session,
         clock: LiveClock,
         snapshot: Option<Arc<Mutex<VehicleSnapshot>>>,
+        cancel: watch::Receiver<bool>,
+    ) -> Result<VehicleSnapshot> {
+        self.run_with_telemetry(session, clock, snapshot, None, cancel).await
+    }
+
+    /// [`VehicleNode::run`], also publishing the simulation truth
+    /// ([`Topic::Truth`], signed like everything else) `telemetry_hz` times a
+    /// second, for an observer in another process (`teleop run --spawn`).
+    /// Plants without a truth (MAVLink) publish none.
+    pub async fn run_with_telemetry(
+        self,
+        session: Session,
+        clock: LiveClock,
+        snapshot: Option<Arc<Mutex<VehicleSnapshot>>>,
+        telemetry_hz: Option<f64>,
         mut cancel: watch::Receiver<bool>,
     ) -> Result<VehicleSnapshot> {
         let id = self.id;
@@ -89,9 +105,21 @@ impl VehicleNode {
             .declare_token(keys::vehicle_alive_key(id))
             .await
             .map_err(|e| zerr("declaring the liveliness token", e))?;
-        tracing::info!(vehicle = id, "vehicle node up");
+        let telemetry_period =
+            telemetry_hz.filter(|hz| hz.is_finite() && *hz > 0.0).map(|hz| Time::from_secs_f64(1.0 / hz));
+        let truth_pub = match telemetry_period {
+            Some(_) => Some(
+                declare_telemetry_publisher(&session, keys::vehicle_key(id, Topic::Truth))
+                    .await
+                    .map_err(|e| zerr("declaring the truth publisher", e))?,
+            ),
+            None => None,
+        };
+        tracing::info!(vehicle = id, telemetry_hz, "vehicle node up");
 
         let start = clock.started().await;
+        let start_unix = unix_time_of(start);
+        let mut next_truth = Time::ZERO;
         let mut ticker = tokio::time::interval(LOOP_PERIOD);
         ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut next_info = Time::ZERO;
@@ -153,6 +181,26 @@ impl VehicleNode {
                 stats: core.stats(),
                 rejected: auth.rejected,
             };
+            if let (Some(period), Some(publisher), Some(truth)) =
+                (telemetry_period, &truth_pub, &latest.truth)
+            {
+                if now >= next_truth {
+                    let message = truth_message(&VehicleSample {
+                        sample_time_unix: start_unix + now,
+                        truth,
+                        applied: &latest.applied,
+                        motor_speeds_rad_s: latest.motor_speeds_rad_s,
+                        mode,
+                        stats: &latest.stats,
+                        rejected: latest.rejected.total(),
+                    });
+                    if let Ok(bytes) = auth.encode(id, Message::Truth(message)) {
+                        publish(publisher, bytes, id, "truth").await;
+                    }
+                    // Catch up without bursts after a stall.
+                    next_truth = (next_truth + period).max(now);
+                }
+            }
             if let Some(shared) = &snapshot {
                 if let Ok(mut s) = shared.lock() {
                     *s = latest.clone();

@@ -3,6 +3,7 @@
 //! watches the vehicles' state on the vehicle network.
 #![allow(dead_code)]
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -150,4 +151,79 @@ impl Monitor {
 
 pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+// Reading .rrd files back with Rerun's own reader: the `rerun` CLI of the
+// rerun-sdk Python package (0.36.3, the SDK's version; `.ci/run` installs
+// it), run as `python3 -m rerun`.
+
+/// Entity path -> (data columns, rows), from `rerun rrd print`.
+pub type Entities = BTreeMap<String, (Vec<String>, u64)>;
+
+/// `rerun rrd verify` passes, and `rerun rrd print` lists every chunk:
+/// `Chunk(..) with N rows (..) - /entity - data columns: [A:b, C:d]`.
+pub fn read_back(rrd: &Path) -> Entities {
+    read(rrd, true)
+}
+
+/// `rerun rrd print` of `rrd`; `verify`: also `rerun rrd verify` it (a file
+/// still being written by a server has no footer yet, so no verify there).
+pub fn read(rrd: &Path, verify: bool) -> Entities {
+    let rerun = |args: &[&str]| {
+        Command::new("python3")
+            .args(["-m", "rerun"])
+            .args(args)
+            .env("RERUN_ANALYTICS", "0")
+            .output()
+            .expect("the `rerun` CLI runs (pip install rerun-sdk==0.36.3; .ci/run installs it)")
+    };
+    let verified =
+        if verify { rerun(&["rrd", "verify", rrd.to_str().unwrap()]) } else { rerun(&["--version"]) };
+    assert!(
+        verified.status.success(),
+        "rerun rrd verify failed: {}{}",
+        String::from_utf8_lossy(&verified.stdout),
+        String::from_utf8_lossy(&verified.stderr)
+    );
+    let version = rerun(&["--version"]);
+    let version = String::from_utf8_lossy(&version.stdout);
+    assert!(version.contains("0.36.3"), "the reader must be the SDK's version 0.36.3, got {version}");
+    let print = rerun(&["rrd", "print", "--continue-on-error", "true", rrd.to_str().unwrap()]);
+    assert!(print.status.success(), "rerun rrd print failed: {}", String::from_utf8_lossy(&print.stderr));
+    let mut entities = Entities::new();
+    for line in String::from_utf8_lossy(&print.stdout).lines() {
+        let Some(rest) = line.strip_prefix("Chunk(") else { continue };
+        let rows: u64 = rest
+            .split(" with ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("chunk line without a row count: {line}"));
+        let mut parts = rest.split(" - ");
+        let _ = parts.next();
+        let path = parts.next().unwrap_or_else(|| panic!("chunk line without a path: {line}")).to_string();
+        let columns = parts
+            .next()
+            .and_then(|c| c.strip_prefix("data columns: ["))
+            .and_then(|c| c.strip_suffix(']'))
+            .map(|c| c.split(", ").map(str::to_string).collect::<Vec<_>>())
+            .unwrap_or_default();
+        let entry = entities.entry(path).or_default();
+        entry.1 += rows;
+        for column in columns {
+            if !entry.0.contains(&column) {
+                entry.0.push(column);
+            }
+        }
+    }
+    entities
+}
+
+pub fn has(entities: &Entities, path: &str, archetype: &str) -> bool {
+    entities.get(path).is_some_and(|(columns, _)| columns.iter().any(|c| c.starts_with(archetype)))
+}
+
+/// Rows of `archetype` data logged at `path` (static and timed together).
+pub fn rows(entities: &Entities, path: &str) -> u64 {
+    entities.get(path).map_or(0, |(_, rows)| *rows)
 }

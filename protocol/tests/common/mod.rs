@@ -74,7 +74,74 @@ pub fn every_kind() -> Vec<Message> {
             delay_max: Time::from_millis(140),
         }),
         Message::Setpoint(Setpoint { seq: 5, position_m: [2.0, 2.0, 2.0], yaw_rad: 0.785 }),
+        Message::Truth(truth()),
+        Message::GroundRecord(ground_record()),
     ]
+}
+
+pub fn truth() -> Truth {
+    Truth {
+        // 2025-01-01 00:00:00.25 UTC.
+        sample_time_unix: Time::from_nanos(1_735_689_600_250_000_000),
+        position_m: [1.0, -2.5, 3.25],
+        velocity_m_s: [0.5, 0.0, -0.125],
+        world_from_body_wxyz: [0.5, 0.5, -0.5, 0.5],
+        omega_body_rad_s: [0.1, -0.2, 0.3],
+        thrust_n: 4.59,
+        torque_body_nm: [0.01, -0.02, 0.003],
+        motor_speeds_rad_s: [600.0, 610.0, 620.0, 630.0],
+        mode: VehicleMode::Failsafe,
+        counters: VehicleCounters {
+            cmd_received: 1000,
+            cmd_applied: 990,
+            cmd_late: 3,
+            cmd_duplicate: 1,
+            cmd_out_of_order: 2,
+            cmd_invalid: 0,
+            cmd_missing: 4,
+            cmd_superseded: 5,
+            failsafe_events: 1,
+            touchdowns: 0,
+            state_samples: 2000,
+            saturation_time_s: 0.125,
+            saturation_max_thrust_shortfall_n: 0.5,
+            saturation_max_torque_shortfall_nm: 0.25,
+            rejected: 6,
+        },
+    }
+}
+
+pub fn ground_record() -> GroundRecord {
+    GroundRecord {
+        ground_start_unix: Time::from_nanos(1_735_689_600_000_000_000),
+        now_ground: Time::from_millis(10_000),
+        apply_at_ground: Time::from_millis(10_100),
+        apply_at_vehicle: Time::from_millis(10_105),
+        predicted_position_m: [1.0, 2.0, 3.0],
+        predicted_velocity_m_s: [-0.5, 0.25, 0.0],
+        predicted_world_from_body_wxyz: [1.0, 0.0, 0.0, 0.0],
+        predicted_omega_body_rad_s: [0.0, 0.125, -0.25],
+        reference_position_m: [0.0, 0.0, 1.5],
+        reference_yaw_rad: 0.785,
+        thrust_n: 4.59,
+        torque_body_nm: [0.01, -0.02, 0.003],
+        measurement: state(),
+        measurement_sample_time_ground: Time::from_millis(9_900),
+        command_seq: 77,
+        counters: GroundCounters {
+            states_received: 2000,
+            states_out_of_order_dropped: 1,
+            states_rejected: 0,
+            commands_sent: 1000,
+            pings_sent: 20,
+            pongs_received: 19,
+            pongs_rejected: 1,
+            ticks_without_command: 3,
+            controller_fallbacks: 0,
+            setpoints_applied: 2,
+            rejected: 7,
+        },
+    }
 }
 
 pub fn envelope(message: Message) -> Envelope {

@@ -1,0 +1,535 @@
+//! `teleop run SCENARIO --spawn` (issue 7): the live run with every node in
+//! its own process. This executable is started as `teleop netsim` (the
+//! scenario's `[netsim]`, hub ports picked at run time), one `teleop vehicle`
+//! per fleet member and `teleop ground`, all with the scenario file, the
+//! same `--set` overrides and a fresh key in a temporary directory. The
+//! children hold their run clocks until this process writes one UNIX start
+//! time to their stdin, so they start together, and stop when their stdin
+//! closes (this process gone).
+//!
+//! Scoring needs no shared memory: the vehicles publish their truth and
+//! the ground a record of every control tick (src/live/telemetry.rs) on
+//! local topics, which this process reads through two sessions, one on each
+//! hub (a single session on both networks would let gossip join them and
+//! bypass the relay). Wall-clock times become run time with t = 0 at the
+//! ground's clock start; the recorders are the in-process run's.
+
+use super::auth::{random_key, LinkAuth, GROUND_LINK_ID};
+use super::score::{LiveScorer, TruthSample};
+use super::session::{
+    free_loopback_port, loopback_endpoint, open_session_with, SessionConfig, EPHEMERAL_LOOPBACK,
+};
+use super::telemetry::{ground_stats, tick_record, truth_state, truth_wrench, unix_time_of, vehicle_stats};
+use anyhow::{anyhow, bail, Context, Result};
+use std::collections::{BTreeMap, VecDeque};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+use teleop_netsim::relay::netsim_config_to_toml;
+use teleop_protocol::keys::{self, Topic};
+use teleop_protocol::{GroundRecord, LinkStats, Message, StatsSource, Time, Truth};
+use teleop_scenarios::metrics::RunMetrics;
+use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY};
+use teleop_scenarios::trace::{RunObserver, VehicleView};
+use teleop_scenarios::{RunOutput, Scenario};
+
+/// How long the processes may take to start and find each other.
+const DISCOVERY_TIMEOUT: Duration = Duration::from_secs(30);
+/// Rate of the vehicles' truth telemetry: the in-process run samples the
+/// truth every 1 ms too.
+const TRUTH_RATE_HZ: f64 = 1000.0;
+/// The start time is this far ahead when written, so every child has read
+/// it before it comes.
+const START_LEAD: Duration = Duration::from_millis(200);
+/// The ground flies this long past the run's end, so scoring ends first.
+const GROUND_OVERRUN_S: f64 = 1.0;
+/// Period of the scoring loop.
+const SAMPLE_PERIOD: Duration = Duration::from_millis(1);
+/// How often the children are checked for an early exit.
+const CHILD_CHECK_PERIOD: Time = Time::from_millis(100);
+/// Lines of a failed child's stderr shown in the error.
+const STDERR_TAIL_LINES: usize = 15;
+/// How long children get to stop once their stdin closes before they are killed.
+const STOP_GRACE: Duration = Duration::from_secs(2);
+/// Most telemetry samples taken per loop from one subscription.
+const MAX_SAMPLES_PER_LOOP: usize = 4096;
+
+/// What `--spawn` passes on to its children besides the loaded scenario.
+#[derive(Debug, Clone)]
+pub struct SpawnOptions {
+    /// The scenario file, as given to `teleop run`.
+    pub scenario_path: PathBuf,
+    /// The `--set` overrides, as given (the children load the file the same way).
+    pub set: Vec<String>,
+    pub trace: bool,
+    /// Unsigned packets (no authentication).
+    pub insecure: bool,
+}
+
+/// Runs `scenario` live with every node in its own process;
+/// `observer`, if given, watches it as it goes.
+pub async fn run_spawned(
+    scenario: &Scenario,
+    options: &SpawnOptions,
+    progress: &mut dyn FnMut(f64),
+    observer: Option<&mut dyn RunObserver>,
+) -> Result<RunOutput> {
+    let exe = this_executable()?;
+    let scenario_path = std::fs::canonicalize(&options.scenario_path)
+        .with_context(|| format!("scenario file {}", options.scenario_path.display()))?;
+    let dir = RunDir::create()?;
+    // Children log warnings and errors to files, or everything to this
+    // terminal when this process logs at info (-v).
+    let verbose = tracing::enabled!(tracing::Level::INFO);
+    let mut children = Children { list: Vec::new(), dir: dir.path.clone(), verbose };
+
+    let key = if options.insecure {
+        tracing::warn!("authentication is off (--insecure)");
+        None
+    } else {
+        Some(random_key()?)
+    };
+    let mut auth_args: Vec<String> = Vec::new();
+    if let Some(key) = &key {
+        let path = dir.path.join("teleop.key");
+        write_private(&path, key.to_key_file_contents().as_bytes())?;
+        auth_args.extend(["--key".into(), path.display().to_string()]);
+    } else {
+        auth_args.push("--insecure".into());
+    }
+    let netsim_path = dir.path.join("netsim.toml");
+    std::fs::write(&netsim_path, netsim_config_to_toml(&scenario.netsim)?)
+        .with_context(|| format!("writing {}", netsim_path.display()))?;
+    let ground_endpoint = loopback_endpoint(free_loopback_port()?);
+    let vehicle_endpoint = loopback_endpoint(free_loopback_port()?);
+    let scenario_args = |extra: &[String]| -> Vec<String> {
+        let mut args = vec!["--scenario".to_string(), scenario_path.display().to_string()];
+        for set in &options.set {
+            args.extend(["--set".to_string(), set.clone()]);
+        }
+        args.extend_from_slice(extra);
+        args.extend(auth_args.iter().cloned());
+        args
+    };
+
+    let relay_seed = derive_seed(scenario.seed, 0, STREAM_RELAY);
+    children.spawn(
+        "netsim",
+        &[
+            "netsim".into(),
+            "--config".into(),
+            netsim_path.display().to_string(),
+            "--seed".into(),
+            relay_seed.to_string(),
+            "--ground-listen".into(),
+            ground_endpoint.clone(),
+            "--vehicle-listen".into(),
+            vehicle_endpoint.clone(),
+        ],
+        &exe,
+        false,
+    )?;
+    // The observer's two sessions, one per network.
+    let vehicle_session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
+    let ground_session = open_session_with(&SessionConfig::connecting(&ground_endpoint)).await?;
+    let zerr = |what: &str, e: zenoh::Error| anyhow!("{what}: {e}");
+    let truth_sub = vehicle_session
+        .declare_subscriber(keys::all_vehicles_key(Topic::Truth))
+        .await
+        .map_err(|e| zerr("subscribing to the vehicles' truth", e))?;
+    let record_sub = ground_session
+        .declare_subscriber(keys::all_vehicles_key(Topic::Record))
+        .await
+        .map_err(|e| zerr("subscribing to the ground's records", e))?;
+    // The ground subscribes to setpoints and nothing else on the ground
+    // network does (the topic is local): a match means the ground is up.
+    let stats_sub = ground_session
+        .declare_subscriber(keys::netsim_stats_key("*"))
+        .await
+        .map_err(|e| zerr("subscribing to the relay's statistics", e))?;
+    let ground_probe = ground_session
+        .declare_publisher(keys::all_vehicles_key(Topic::Setpoint))
+        .await
+        .map_err(|e| zerr("declaring the ground probe", e))?;
+
+    let members = scenario.members();
+    for member in &members {
+        let id = member.id.to_string();
+        let args = [
+            vec!["vehicle".to_string(), "--id".into(), id.clone()],
+            scenario_args(&[
+                "--telemetry-hz".into(),
+                TRUTH_RATE_HZ.to_string(),
+                "--start-from-stdin".into(),
+                "--connect".into(),
+                vehicle_endpoint.clone(),
+                "--listen".into(),
+                EPHEMERAL_LOOPBACK.into(),
+            ]),
+        ]
+        .concat();
+        children.spawn(&format!("vehicle-{id}"), &args, &exe, true)?;
+    }
+    let ground_args = [
+        vec!["ground".to_string()],
+        scenario_args(&[
+            "--duration".into(),
+            (scenario.duration_s + GROUND_OVERRUN_S).to_string(),
+            "--link-id".into(),
+            GROUND_LINK_ID.to_string(),
+            "--telemetry".into(),
+            "--fleet-known".into(),
+            "--start-from-stdin".into(),
+            "--connect".into(),
+            ground_endpoint.clone(),
+            "--listen".into(),
+            EPHEMERAL_LOOPBACK.into(),
+        ]),
+    ]
+    .concat();
+    children.spawn("ground", &ground_args, &exe, true)?;
+
+    // Start once every vehicle's token has crossed to the ground network
+    // (the relay's paths are up both ways), this observer sees them on the
+    // vehicle network, and the ground is on its network.
+    let deadline = Instant::now() + DISCOVERY_TIMEOUT;
+    loop {
+        children.check()?;
+        let crossed = count_vehicles_alive(&ground_session).await?;
+        let seen = count_vehicles_alive(&vehicle_session).await?;
+        let ground_up = ground_probe
+            .matching_status()
+            .await
+            .map_err(|e| zerr("the ground probe's matching status", e))?
+            .matching();
+        if crossed >= members.len() && seen >= members.len() && ground_up {
+            break;
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "the nodes did not find each other within {DISCOVERY_TIMEOUT:?}: {crossed} of {} vehicles \
+                 across the relay, {seen} on the vehicle network, ground {}; logs in {}",
+                members.len(),
+                if ground_up { "up" } else { "not seen" },
+                dir.path.display()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let released = Instant::now();
+    let start = released + START_LEAD;
+    let start_unix = unix_time_of(released) + Time::from_nanos(START_LEAD.as_nanos() as i64);
+    children.release(start_unix)?;
+    tokio::time::sleep_until(start.into()).await;
+    tracing::info!(start_unix_ns = start_unix.as_nanos(), dir = %dir.path.display(), "spawned run started");
+
+    let mut auth = LinkAuth::new(key, GROUND_LINK_ID);
+    let mut scorer = LiveScorer::new(scenario, options.trace, observer);
+    let mut latest: BTreeMap<u32, Latest> = BTreeMap::new();
+    let mut link: (Option<LinkStats>, Option<LinkStats>) = (None, None);
+    let mut ground_start_unix = start_unix;
+    let end = Time::from_secs_f64(scenario.duration_s);
+    let mut ticker = tokio::time::interval(SAMPLE_PERIOD);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut next_progress = 0.0;
+    let mut next_check = Time::ZERO;
+    let mut diverged = false;
+    let mut now = Time::ZERO;
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
+    while now < end && !diverged {
+        tokio::select! {
+            _ = ticker.tick() => {}
+            _ = &mut ctrl_c => bail!("interrupted"),
+        }
+        now = Time::from_nanos(i64::try_from(start.elapsed().as_nanos()).unwrap_or(i64::MAX));
+        if now >= next_check {
+            children.check()?;
+            next_check = now + CHILD_CHECK_PERIOD;
+        }
+        for sample in record_sub.drain().take(MAX_SAMPLES_PER_LOOP) {
+            let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
+            let Message::GroundRecord(record) = decoded.envelope.message else { continue };
+            let id = decoded.envelope.vehicle_id;
+            ground_start_unix = record.ground_start_unix;
+            // The ground clock is the run clock: its times need no mapping.
+            scorer.on_prediction(id, record.apply_at_ground, record.predicted_position_m.into());
+            latest.entry(id).or_default().on_record(record);
+        }
+        for sample in truth_sub.drain().take(MAX_SAMPLES_PER_LOOP) {
+            let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
+            let Message::Truth(truth) = decoded.envelope.message else { continue };
+            let at = truth.sample_time_unix - ground_start_unix;
+            latest.entry(decoded.envelope.vehicle_id).or_default().on_truth(at, truth);
+        }
+        for sample in stats_sub.drain() {
+            // The relay does not sign its statistics (they are informative).
+            let Ok(decoded) = teleop_protocol::decode(&sample.payload().to_bytes(), None) else { continue };
+            match decoded.envelope.message {
+                Message::LinkStats(s) if s.source == StatsSource::NetsimForward => link.0 = Some(s),
+                Message::LinkStats(s) if s.source == StatsSource::NetsimBackward => link.1 = Some(s),
+                _ => {}
+            }
+        }
+        diverged |= scorer.sample(now, |id| {
+            let Some(vehicle) = latest.get(&id) else { return (None, None) };
+            let truth = vehicle.truth.map(|(at, truth)| TruthSample {
+                now: at,
+                truth: truth_state(&truth),
+                view: VehicleView {
+                    applied: truth_wrench(&truth),
+                    motor_speeds_rad_s: truth.motor_speeds_rad_s,
+                    mode: truth.mode,
+                },
+            });
+            (truth, vehicle.record.as_ref().map(tick_record))
+        });
+        if let (true, (Some(forward), Some(backward))) = (scorer.link_stats_due(now), &link) {
+            scorer.on_link_stats(now, forward, backward);
+        }
+        let fraction = now.as_secs_f64() / scenario.duration_s;
+        if fraction >= next_progress {
+            progress(fraction.min(1.0));
+            next_progress += 0.01;
+        }
+    }
+    progress(1.0);
+
+    // Final counts: the last telemetry of each node.
+    let forward_delay =
+        Time::from_secs_f64(scenario.ground.forward_delay_nominal_s + scenario.live_transport_margin_s);
+    let (mut recorders, trace) = scorer.finish();
+    let mut stable = !diverged;
+    let mut vehicles = Vec::new();
+    for (recorder, member) in recorders.iter_mut().zip(&members) {
+        let vehicle = latest.remove(&member.id).unwrap_or_default();
+        let Some((truth_at, truth)) = vehicle.truth else {
+            bail!(
+                "no truth telemetry from vehicle {} during the run; logs in {}",
+                member.id,
+                dir.path.display()
+            )
+        };
+        let stats = vehicle_stats(&truth.counters);
+        let ground = vehicle.record.map(|r| ground_stats(&r.counters)).unwrap_or_default();
+        recorder.packets.cmd_sent = ground.commands_sent;
+        recorder.packets.state_received = ground.states_received;
+        recorder.packets.state_sent = stats.state_samples;
+        if stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
+            stable = false;
+        }
+        // Commands sent within one nominal forward delay of the vehicle's
+        // last sample may still be on the link: not lost.
+        let cmd_in_flight =
+            vehicle.sent_ground.iter().filter(|&&sent| sent + forward_delay > truth_at).count() as u64;
+        vehicles.push(recorder.finish(&stats, cmd_in_flight));
+    }
+    let metrics = RunMetrics {
+        scenario: scenario.name.clone(),
+        runtime: "live-spawn".into(),
+        duration_s: now.min(end).as_secs_f64(),
+        stable,
+        vehicles,
+    };
+    drop(children);
+    dir.remove();
+    Ok(RunOutput { metrics, trace })
+}
+
+/// One vehicle's newest telemetry.
+#[derive(Debug, Default)]
+struct Latest {
+    /// Run time and contents of the newest truth.
+    truth: Option<(Time, Truth)>,
+    record: Option<GroundRecord>,
+    /// Send times (ground clock) of the recent commands, for the in-flight count.
+    sent_ground: VecDeque<Time>,
+}
+
+impl Latest {
+    /// Send times older than this are dropped (far beyond any link delay).
+    const SENT_MEMORY: Time = Time::from_millis(5_000);
+
+    fn on_truth(&mut self, at: Time, truth: Truth) {
+        if self.truth.is_none_or(|(last, _)| at >= last) {
+            self.truth = Some((at, truth));
+        }
+    }
+
+    fn on_record(&mut self, record: GroundRecord) {
+        self.sent_ground.push_back(record.now_ground);
+        while self.sent_ground.front().is_some_and(|&t| t + Self::SENT_MEMORY < record.now_ground) {
+            self.sent_ground.pop_front();
+        }
+        if self.record.is_none_or(|last| record.command_seq >= last.command_seq) {
+            self.record = Some(record);
+        }
+    }
+}
+
+/// The file to start the children from. On Linux `/proc/self/exe`, which
+/// execs the very binary this process runs even if its file has been
+/// replaced since (a rebuild during a run), so the children always match.
+fn this_executable() -> Result<PathBuf> {
+    let proc_self = Path::new("/proc/self/exe");
+    if proc_self.exists() {
+        return Ok(proc_self.to_path_buf());
+    }
+    std::env::current_exe().context("finding this executable")
+}
+
+/// How many vehicle liveliness tokens `session` sees.
+async fn count_vehicles_alive(session: &zenoh::Session) -> Result<usize> {
+    let replies = session
+        .liveliness()
+        .get(keys::all_vehicles_alive_key())
+        .await
+        .map_err(|e| anyhow!("liveliness query: {e}"))?;
+    let mut seen = 0;
+    while let Ok(reply) = replies.recv_async().await {
+        seen += reply.result().is_ok() as usize;
+    }
+    Ok(seen)
+}
+
+/// The run's scratch directory (key file, link file, children's logs):
+/// removed after a successful run, kept after a failure for its logs.
+struct RunDir {
+    path: PathBuf,
+}
+
+impl RunDir {
+    fn create() -> Result<RunDir> {
+        let nanos = unix_time_of(Instant::now()).as_nanos();
+        let path = std::env::temp_dir().join(format!("teleop-spawn-{}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(RunDir { path })
+    }
+
+    fn remove(self) {
+        if let Err(error) = std::fs::remove_dir_all(&self.path) {
+            tracing::warn!(%error, dir = %self.path.display(), "could not remove the run directory");
+        }
+    }
+}
+
+/// Writes a file only its owner can read (the key).
+fn write_private(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .with_context(|| format!("creating {}", path.display()))?;
+    file.write_all(bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+struct Spawned {
+    name: String,
+    child: Child,
+    /// Reads its start time from stdin and stops when stdin closes.
+    held: bool,
+    /// Open while the child should run.
+    stdin: Option<ChildStdin>,
+    /// Where its stderr goes (`None`: inherited).
+    log: Option<PathBuf>,
+}
+
+/// The run's child processes: stopped (stdin closed, then killed) and
+/// waited for when dropped, on every exit path.
+struct Children {
+    list: Vec<Spawned>,
+    dir: PathBuf,
+    verbose: bool,
+}
+
+impl Children {
+    /// Starts `exe args`; `held` children get a piped stdin for the start time.
+    fn spawn(&mut self, name: &str, args: &[String], exe: &Path, held: bool) -> Result<()> {
+        let mut command = Command::new(exe);
+        if self.verbose {
+            command.arg("-v");
+        }
+        command.args(args).stdin(if held { Stdio::piped() } else { Stdio::null() });
+        let log = if self.verbose {
+            command.stdout(Stdio::null()).stderr(Stdio::inherit());
+            None
+        } else {
+            let path = self.dir.join(format!("{name}.log"));
+            let file =
+                std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+            command.stdout(Stdio::null()).stderr(Stdio::from(file));
+            Some(path)
+        };
+        let mut child = command.spawn().with_context(|| format!("starting {name} ({})", exe.display()))?;
+        tracing::info!(child = name, pid = child.id(), "started");
+        let stdin = child.stdin.take();
+        self.list.push(Spawned { name: name.to_string(), child, held, stdin, log });
+        Ok(())
+    }
+
+    /// Fails if any child has exited, with its status and stderr's tail.
+    fn check(&mut self) -> Result<()> {
+        for spawned in &mut self.list {
+            let status = spawned.child.try_wait().with_context(|| format!("waiting for {}", spawned.name))?;
+            if let Some(status) = status {
+                bail!("{} exited early ({}){}", spawned.name, describe(status), tail(spawned.log.as_deref()));
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the start time to every held child.
+    fn release(&mut self, start_unix: Time) -> Result<()> {
+        for spawned in &mut self.list {
+            if let Some(stdin) = spawned.stdin.as_mut() {
+                writeln!(stdin, "{}", start_unix.as_nanos())
+                    .and_then(|_| stdin.flush())
+                    .with_context(|| format!("sending the start time to {}", spawned.name))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        // Closing stdin stops the held nodes cleanly; then whatever still
+        // runs (the relay, which does not read stdin) is killed.
+        for spawned in &mut self.list {
+            spawned.stdin = None;
+        }
+        let deadline = Instant::now() + STOP_GRACE;
+        for spawned in self.list.iter_mut().filter(|s| s.held) {
+            while Instant::now() < deadline && matches!(spawned.child.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        for spawned in &mut self.list {
+            let _ = spawned.child.kill();
+            let _ = spawned.child.wait();
+        }
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    match status.code() {
+        Some(code) => format!("exit status {code}"),
+        None => format!("{status}"),
+    }
+}
+
+/// The last lines of a child's log, as an error suffix.
+fn tail(log: Option<&Path>) -> String {
+    let Some(path) = log else { return String::new() };
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    let tail = lines[lines.len().saturating_sub(STDERR_TAIL_LINES)..].join("\n");
+    if tail.is_empty() {
+        format!("; its stderr ({}) is empty", path.display())
+    } else {
+        format!("; the end of its stderr ({}):\n{tail}", path.display())
+    }
+}

@@ -1,0 +1,319 @@
+//! Observer telemetry (issue 7, `teleop run --spawn`): what a vehicle node
+//! and a ground node publish so that a run can be scored from another
+//! process. Vehicles publish their simulation truth ([`Truth`] on
+//! `teleop/v/{id}/truth`), the ground a [`GroundRecord`] of every control
+//! tick (`teleop/v/{id}/record`); both topics are local, the relay never
+//! forwards them. Processes share no clock but the wall clock, so the
+//! messages carry UNIX time: the conversions here are the one place that
+//! maps the cores' types to the wire and back.
+
+use nalgebra::Vector3;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use teleop_ground::station::{GroundVehicleStats, TickRecord};
+use teleop_ground::ReferenceSample;
+use teleop_protocol::keys::Direction;
+use teleop_protocol::{GroundCounters, GroundRecord, Time, Truth, VehicleCounters, VehicleMode};
+use teleop_vehicle::{RigidBodyState, VehicleStats, Wrench};
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Session;
+
+/// The UNIX wall-clock time (ns since 1970-01-01 UTC) at which `start`
+/// was taken: the wall clock now minus the monotonic time since `start`.
+/// Read once per node, when its run clock starts.
+pub fn unix_time_of(start: Instant) -> Time {
+    let now_unix = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default();
+    let since_unix = now_unix.saturating_sub(start.elapsed());
+    Time::from_nanos(i64::try_from(since_unix.as_nanos()).unwrap_or(i64::MAX))
+}
+
+/// A publisher for observer telemetry: below the link traffic's priority
+/// (it must not delay commands or states on a shared hub), sent at once,
+/// dropped rather than blocking the node's loop under congestion.
+pub async fn declare_telemetry_publisher(
+    session: &Session,
+    key: String,
+) -> zenoh::Result<Publisher<'static>> {
+    debug_assert_eq!(
+        teleop_protocol::keys::parse_vehicle_key(&key).map(|(_, topic)| topic.direction()),
+        Some(Direction::Local)
+    );
+    session
+        .declare_publisher(key)
+        .priority(Priority::DataHigh)
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .await
+}
+
+/// What a vehicle node knows at one instant, for [`truth_message`].
+#[derive(Debug, Clone, Copy)]
+pub struct VehicleSample<'a> {
+    /// True time of the sample, UNIX wall clock.
+    pub sample_time_unix: Time,
+    pub truth: &'a RigidBodyState,
+    pub applied: &'a Wrench,
+    pub motor_speeds_rad_s: [f64; 4],
+    pub mode: VehicleMode,
+    pub stats: &'a VehicleStats,
+    /// Packets the node's authentication refused.
+    pub rejected: u64,
+}
+
+pub fn truth_message(sample: &VehicleSample<'_>) -> Truth {
+    let (position_m, velocity_m_s, world_from_body_wxyz, omega_body_rad_s) = sample.truth.to_wire_arrays();
+    let s = sample.stats;
+    Truth {
+        sample_time_unix: sample.sample_time_unix,
+        position_m,
+        velocity_m_s,
+        world_from_body_wxyz,
+        omega_body_rad_s,
+        thrust_n: sample.applied.thrust_n,
+        torque_body_nm: sample.applied.torque_body_nm.into(),
+        motor_speeds_rad_s: sample.motor_speeds_rad_s,
+        mode: sample.mode,
+        counters: VehicleCounters {
+            cmd_received: s.cmd_received,
+            cmd_applied: s.cmd_applied,
+            cmd_late: s.cmd_late,
+            cmd_duplicate: s.cmd_duplicate,
+            cmd_out_of_order: s.cmd_out_of_order,
+            cmd_invalid: s.cmd_invalid,
+            cmd_missing: s.cmd_missing,
+            cmd_superseded: s.cmd_superseded,
+            failsafe_events: s.failsafe_events,
+            touchdowns: s.touchdowns,
+            state_samples: s.state_samples,
+            saturation_time_s: s.saturation_time_s,
+            saturation_max_thrust_shortfall_n: s.saturation_max_thrust_shortfall_n,
+            saturation_max_torque_shortfall_nm: s.saturation_max_torque_shortfall_nm,
+            rejected: sample.rejected,
+        },
+    }
+}
+
+/// The true rigid-body state of a [`Truth`].
+pub fn truth_state(truth: &Truth) -> RigidBodyState {
+    RigidBodyState::from_wire(&teleop_protocol::State {
+        seq: 0,
+        sample_time_vehicle: Time::ZERO,
+        position_m: truth.position_m,
+        velocity_m_s: truth.velocity_m_s,
+        world_from_body_wxyz: truth.world_from_body_wxyz,
+        omega_body_rad_s: truth.omega_body_rad_s,
+        motor_speeds_rad_s: truth.motor_speeds_rad_s,
+        mode: truth.mode,
+        acting_cmd_seq: 0,
+    })
+}
+
+/// The applied wrench of a [`Truth`].
+pub fn truth_wrench(truth: &Truth) -> Wrench {
+    Wrench { thrust_n: truth.thrust_n, torque_body_nm: Vector3::from(truth.torque_body_nm) }
+}
+
+/// The vehicle's counters of a [`Truth`].
+pub fn vehicle_stats(counters: &VehicleCounters) -> VehicleStats {
+    VehicleStats {
+        cmd_received: counters.cmd_received,
+        cmd_applied: counters.cmd_applied,
+        cmd_late: counters.cmd_late,
+        cmd_duplicate: counters.cmd_duplicate,
+        cmd_out_of_order: counters.cmd_out_of_order,
+        cmd_invalid: counters.cmd_invalid,
+        cmd_missing: counters.cmd_missing,
+        cmd_superseded: counters.cmd_superseded,
+        failsafe_events: counters.failsafe_events,
+        touchdowns: counters.touchdowns,
+        saturation_time_s: counters.saturation_time_s,
+        saturation_max_thrust_shortfall_n: counters.saturation_max_thrust_shortfall_n,
+        saturation_max_torque_shortfall_nm: counters.saturation_max_torque_shortfall_nm,
+        state_samples: counters.state_samples,
+    }
+}
+
+pub fn ground_record_message(
+    ground_start_unix: Time,
+    record: &TickRecord,
+    stats: &GroundVehicleStats,
+    rejected: u64,
+) -> GroundRecord {
+    let (position_m, velocity_m_s, world_from_body_wxyz, omega_body_rad_s) =
+        record.predicted.to_wire_arrays();
+    GroundRecord {
+        ground_start_unix,
+        now_ground: record.now_ground,
+        apply_at_ground: record.apply_at_ground,
+        apply_at_vehicle: record.apply_at_vehicle,
+        predicted_position_m: position_m,
+        predicted_velocity_m_s: velocity_m_s,
+        predicted_world_from_body_wxyz: world_from_body_wxyz,
+        predicted_omega_body_rad_s: omega_body_rad_s,
+        reference_position_m: record.reference.position_m.into(),
+        reference_yaw_rad: record.reference.yaw_rad,
+        thrust_n: record.wrench.thrust_n,
+        torque_body_nm: record.wrench.torque_body_nm.into(),
+        measurement: record.measurement,
+        measurement_sample_time_ground: record.measurement_sample_time_ground,
+        command_seq: record.command_seq,
+        counters: GroundCounters {
+            states_received: stats.states_received,
+            states_out_of_order_dropped: stats.states_out_of_order_dropped,
+            states_rejected: stats.states_rejected,
+            commands_sent: stats.commands_sent,
+            pings_sent: stats.pings_sent,
+            pongs_received: stats.pongs_received,
+            pongs_rejected: stats.pongs_rejected,
+            ticks_without_command: stats.ticks_without_command,
+            controller_fallbacks: stats.controller_fallbacks,
+            setpoints_applied: stats.setpoints_applied,
+            rejected,
+        },
+    }
+}
+
+/// The tick record of a [`GroundRecord`]. The reference carries only what
+/// the wire does (position and yaw); its derivatives are zero.
+pub fn tick_record(record: &GroundRecord) -> TickRecord {
+    let predicted = RigidBodyState::from_wire(&teleop_protocol::State {
+        seq: 0,
+        sample_time_vehicle: Time::ZERO,
+        position_m: record.predicted_position_m,
+        velocity_m_s: record.predicted_velocity_m_s,
+        world_from_body_wxyz: record.predicted_world_from_body_wxyz,
+        omega_body_rad_s: record.predicted_omega_body_rad_s,
+        motor_speeds_rad_s: [0.0; 4],
+        mode: VehicleMode::Remote,
+        acting_cmd_seq: 0,
+    });
+    TickRecord {
+        now_ground: record.now_ground,
+        apply_at_ground: record.apply_at_ground,
+        apply_at_vehicle: record.apply_at_vehicle,
+        predicted,
+        reference: reference_sample(record),
+        wrench: Wrench { thrust_n: record.thrust_n, torque_body_nm: Vector3::from(record.torque_body_nm) },
+        measurement: record.measurement,
+        measurement_sample_time_ground: record.measurement_sample_time_ground,
+        command_seq: record.command_seq,
+    }
+}
+
+/// The reference of a [`GroundRecord`] (position and yaw; derivatives zero).
+pub fn reference_sample(record: &GroundRecord) -> ReferenceSample {
+    ReferenceSample::hover(Vector3::from(record.reference_position_m), record.reference_yaw_rad)
+}
+
+/// The ground's counters of a [`GroundRecord`].
+pub fn ground_stats(counters: &GroundCounters) -> GroundVehicleStats {
+    GroundVehicleStats {
+        states_received: counters.states_received,
+        states_out_of_order_dropped: counters.states_out_of_order_dropped,
+        states_rejected: counters.states_rejected,
+        commands_sent: counters.commands_sent,
+        pings_sent: counters.pings_sent,
+        pongs_received: counters.pongs_received,
+        pongs_rejected: counters.pongs_rejected,
+        ticks_without_command: counters.ticks_without_command,
+        controller_fallbacks: counters.controller_fallbacks,
+        setpoints_applied: counters.setpoints_applied,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_protocol::{decode, encode, Envelope, Message, State};
+
+    fn through_the_codec(message: Message) -> Message {
+        let bytes = encode(&Envelope { vehicle_id: 4, message }, None, Time::ZERO).unwrap();
+        decode(&bytes, None).unwrap().envelope.message
+    }
+
+    #[test]
+    fn truth_survives_the_wire() {
+        let truth = RigidBodyState {
+            position_m: Vector3::new(1.0, -2.0, 3.0),
+            velocity_m_s: Vector3::new(0.1, 0.2, -0.3),
+            // 90 degrees about z: a rotation the quaternion round trip must keep.
+            world_from_body: nalgebra::Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+            omega_body_rad_s: Vector3::new(0.0, 0.5, -0.5),
+        };
+        let applied = Wrench { thrust_n: 4.5, torque_body_nm: Vector3::new(0.01, 0.0, -0.02) };
+        let stats =
+            VehicleStats { cmd_received: 9, cmd_late: 2, saturation_time_s: 0.25, ..Default::default() };
+        let sample = VehicleSample {
+            sample_time_unix: Time::from_millis(1_700_000_000_000),
+            truth: &truth,
+            applied: &applied,
+            motor_speeds_rad_s: [1.0, 2.0, 3.0, 4.0],
+            mode: VehicleMode::Remote,
+            stats: &stats,
+            rejected: 3,
+        };
+        let Message::Truth(wire) = through_the_codec(Message::Truth(truth_message(&sample))) else {
+            panic!("kind changed")
+        };
+        let back = truth_state(&wire);
+        assert_eq!(back.position_m, truth.position_m);
+        assert_eq!(back.velocity_m_s, truth.velocity_m_s);
+        // The rotation goes through a quaternion: exact up to rounding.
+        assert!((back.world_from_body - truth.world_from_body).norm() < 1e-12);
+        assert_eq!(truth_wrench(&wire), applied);
+        assert_eq!(vehicle_stats(&wire.counters), stats);
+        assert_eq!(wire.counters.rejected, 3);
+        assert_eq!(wire.sample_time_unix, sample.sample_time_unix);
+    }
+
+    #[test]
+    fn ground_records_survive_the_wire() {
+        let measurement = State {
+            seq: 5,
+            sample_time_vehicle: Time::from_millis(90),
+            position_m: [0.0, 0.0, 1.0],
+            velocity_m_s: [0.0; 3],
+            world_from_body_wxyz: [1.0, 0.0, 0.0, 0.0],
+            omega_body_rad_s: [0.0; 3],
+            motor_speeds_rad_s: [500.0; 4],
+            mode: VehicleMode::Remote,
+            acting_cmd_seq: 4,
+        };
+        let record = tick_record_fixture(measurement);
+        let stats = GroundVehicleStats { commands_sent: 11, states_received: 20, ..Default::default() };
+        let start = Time::from_millis(1_700_000_000_000);
+        let wire = ground_record_message(start, &record, &stats, 2);
+        let Message::GroundRecord(wire) = through_the_codec(Message::GroundRecord(wire)) else {
+            panic!("kind changed")
+        };
+        assert_eq!(wire.ground_start_unix, start);
+        let back = tick_record(&wire);
+        assert_eq!(back.predicted.position_m, record.predicted.position_m);
+        assert!((back.predicted.world_from_body - record.predicted.world_from_body).norm() < 1e-12);
+        assert_eq!(back.reference.position_m, record.reference.position_m);
+        assert_eq!(back.reference.yaw_rad, 0.5);
+        assert_eq!(back.wrench, record.wrench);
+        assert_eq!(back.measurement, measurement);
+        assert_eq!(
+            (back.now_ground, back.apply_at_ground, back.apply_at_vehicle, back.command_seq),
+            (record.now_ground, record.apply_at_ground, record.apply_at_vehicle, record.command_seq)
+        );
+        assert_eq!(back.measurement_sample_time_ground, record.measurement_sample_time_ground);
+        assert_eq!(ground_stats(&wire.counters), stats);
+        assert_eq!(wire.counters.rejected, 2);
+    }
+
+    fn tick_record_fixture(measurement: State) -> TickRecord {
+        TickRecord {
+            now_ground: Time::from_millis(100),
+            apply_at_ground: Time::from_millis(250),
+            apply_at_vehicle: Time::from_millis(260),
+            predicted: RigidBodyState { position_m: Vector3::new(0.0, 0.1, 1.2), ..Default::default() },
+            reference: ReferenceSample::hover(Vector3::new(0.0, 0.0, 1.5), 0.5),
+            wrench: Wrench { thrust_n: 4.6, torque_body_nm: Vector3::new(0.0, 0.01, 0.0) },
+            measurement,
+            measurement_sample_time_ground: Time::from_millis(95),
+            command_seq: 7,
+        }
+    }
+}

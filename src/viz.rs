@@ -1,0 +1,453 @@
+//! Rerun logging (issue 7): a [`RunObserver`] that logs a run to a live
+//! viewer or an `.rrd` file, in both runtimes, and the ground node's view
+//! (no truth there) through the same entities.
+//!
+//! Entities (world frame z up, SPEC section 1), per vehicle `v{id}`:
+//! - `world/v{id}/{true,measured,predicted,reference}`: 3D transforms
+//!   (`world_from_body`) carrying a "+" quadrotor shape (front arm, rotor 1
+//!   on +x, drawn red); the reference carries its position and heading.
+//! - `world/v{id}/paths/{true,measured,predicted,reference}`: the last
+//!   [`TRAIL_S`] seconds of each, as line strips.
+//! - `plots/v{id}/...`: position error (x, y, z, norm), prediction error,
+//!   measurement age (the backward delay plus sampling), thrust, body
+//!   torques, motor speeds; `events/v{id}`: mode changes.
+//! - `links/{forward,backward}[/v{id}]/...`: netsim delay percentiles and
+//!   packet counts.
+//!
+//! Time: the `run_time` timeline, seconds since the run's start (lockstep:
+//! virtual time; live: the wall clock since the start).
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{UnitQuaternion, Vector3};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use teleop_ground::station::TickRecord;
+use teleop_protocol::{LinkStats, StatsSource};
+use teleop_scenarios::trace::{RunObserver, TraceRow};
+use teleop_vehicle::frames::{euler_zyx_from_world_from_body, world_from_body_from_euler_zyx};
+use teleop_vehicle::RigidBodyState;
+
+/// Rows per second logged by default: smooth in the viewer, small files.
+pub const DEFAULT_RERUN_RATE_HZ: f64 = 30.0;
+/// Length of the trailing paths, s.
+pub const TRAIL_S: f64 = 10.0;
+/// The trailing paths are re-logged at this rate, Hz (each is a whole strip).
+const TRAIL_RATE_HZ: f64 = 5.0;
+/// The timeline every entity is logged on.
+pub const TIMELINE: &str = "run_time";
+/// Longest wait for the log to reach its sink at the end.
+pub const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+/// Drawn arm length when the vehicle's is unknown, m.
+const DEFAULT_ARM_M: f64 = 0.25;
+
+/// Where the log goes (`--rerun`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RerunTarget {
+    /// Start a viewer (`rerun` on PATH, e.g. from `pip install rerun-sdk`)
+    /// and stream to it.
+    Spawn,
+    /// Write an `.rrd` file (open it later with `rerun FILE`).
+    Save(PathBuf),
+    /// Stream to a running viewer, e.g. `rerun+http://127.0.0.1:9876/proxy`.
+    Connect(String),
+    /// No logging.
+    Off,
+}
+
+impl FromStr for RerunTarget {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<RerunTarget, String> {
+        match text.split_once('=') {
+            None if text == "spawn" => Ok(RerunTarget::Spawn),
+            None if text == "off" => Ok(RerunTarget::Off),
+            Some(("save", path)) if !path.is_empty() => Ok(RerunTarget::Save(PathBuf::from(path))),
+            Some(("connect", url)) if !url.is_empty() => Ok(RerunTarget::Connect(url.to_string())),
+            _ => Err(format!("`{text}`: expected spawn, save=PATH, connect=URL or off")),
+        }
+    }
+}
+
+/// The default of `teleop run`: `out/<scenario name>.rrd`.
+pub fn default_rrd_path(scenario_name: &str) -> PathBuf {
+    Path::new("out").join(format!("{scenario_name}.rrd"))
+}
+
+/// One of the four poses drawn per vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum PoseKind {
+    True,
+    Measured,
+    Predicted,
+    Reference,
+}
+
+impl PoseKind {
+    fn name(self) -> &'static str {
+        match self {
+            PoseKind::True => "true",
+            PoseKind::Measured => "measured",
+            PoseKind::Predicted => "predicted",
+            PoseKind::Reference => "reference",
+        }
+    }
+
+    fn color(self) -> rerun::Color {
+        match self {
+            PoseKind::True => rerun::Color::from_rgb(230, 230, 230),
+            PoseKind::Measured => rerun::Color::from_rgb(255, 160, 40),
+            PoseKind::Predicted => rerun::Color::from_rgb(60, 170, 255),
+            PoseKind::Reference => rerun::Color::from_rgb(80, 220, 100),
+        }
+    }
+}
+
+/// Per-vehicle state kept between rows.
+#[derive(Debug, Default)]
+struct VehicleLog {
+    /// Poses whose static shape is logged already.
+    shapes_logged: BTreeSet<PoseKind>,
+    arm_m: Option<f64>,
+    trails: BTreeMap<PoseKind, VecDeque<(f64, [f32; 3])>>,
+    next_trail_s: f64,
+    last_mode: Option<String>,
+}
+
+/// A Rerun recording of one run or one ground node.
+pub struct RerunLog {
+    stream: rerun::RecordingStream,
+    rows_per_s: f64,
+    vehicles: BTreeMap<u32, VehicleLog>,
+    /// The first logging error, reported once at [`RerunLog::finish`]: a
+    /// viewer that goes away must not stop the flight.
+    first_error: Option<String>,
+}
+
+impl RerunLog {
+    /// Opens the target; `None` for [`RerunTarget::Off`]. `recording` names
+    /// the recording (the scenario). A save target's directory is created.
+    pub fn open(target: &RerunTarget, recording: &str, rows_per_s: f64) -> Result<Option<RerunLog>> {
+        if !(rows_per_s.is_finite() && rows_per_s > 0.0) {
+            bail!("--rerun-rate must be a positive number of rows per second, got {rows_per_s}");
+        }
+        let builder = rerun::RecordingStreamBuilder::new("teleop").recording_name(recording);
+        let stream = match target {
+            RerunTarget::Off => return Ok(None),
+            RerunTarget::Spawn => builder
+                .spawn()
+                .context("starting the Rerun viewer (is `rerun` on PATH? `pip install rerun-sdk==0.36.3`)")?,
+            RerunTarget::Save(path) => {
+                if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                }
+                builder.save(path).with_context(|| format!("opening {} for the Rerun log", path.display()))?
+            }
+            RerunTarget::Connect(url) => builder
+                .connect_grpc_opts(url.clone())
+                .with_context(|| format!("connecting to the Rerun viewer at {url}"))?,
+        };
+        let log = RerunLog { stream, rows_per_s, vehicles: BTreeMap::new(), first_error: None };
+        log.check(log.stream.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
+        Ok(Some(log))
+    }
+
+    /// The vehicle's arm length, for its drawn shape (else [`DEFAULT_ARM_M`]).
+    pub fn set_arm_m(&mut self, id: u32, arm_m: f64) {
+        self.vehicles.entry(id).or_default().arm_m = (arm_m.is_finite() && arm_m > 0.0).then_some(arm_m);
+    }
+
+    /// Flushes everything logged (waiting at most [`FLUSH_TIMEOUT`]: a
+    /// viewer that never answers must not hang the command) and reports the
+    /// first logging error, if any.
+    pub fn finish(self) -> Result<()> {
+        let RerunLog { stream, first_error, .. } = self;
+        if let Err(error) = stream.flush_with_timeout(FLUSH_TIMEOUT) {
+            // The gRPC sink's drop waits without limit for a peer that took
+            // the connection but reads nothing: leave it to the exit.
+            std::mem::forget(stream);
+            bail!("flushing the Rerun log: {error}");
+        }
+        match first_error {
+            Some(error) => bail!("the Rerun log is incomplete: {error}"),
+            None => Ok(()),
+        }
+    }
+
+    fn check(&self, result: rerun::RecordingStreamResult<()>) {
+        if let Err(error) = result {
+            tracing::warn!(%error, "rerun: logging failed");
+        }
+    }
+
+    /// Logs `archetype` at `path`, keeping the first error.
+    fn log(&mut self, path: impl Into<rerun::EntityPath>, archetype: &impl rerun::AsComponents) {
+        if let Err(error) = self.stream.log(path, archetype) {
+            if self.first_error.is_none() {
+                tracing::warn!(%error, "rerun: logging failed");
+                self.first_error = Some(error.to_string());
+            }
+        }
+    }
+
+    fn scalar(&mut self, path: String, value: f64) {
+        if value.is_finite() {
+            self.log(path, &rerun::Scalars::single(value));
+        }
+    }
+
+    /// One pose of one vehicle at the current time; its shape the first time.
+    fn pose(
+        &mut self,
+        id: u32,
+        kind: PoseKind,
+        t_s: f64,
+        position_m: &Vector3<f64>,
+        euler_zyx_rad: &Vector3<f64>,
+    ) {
+        if !(position_m.iter().chain(euler_zyx_rad.iter()).all(|x| x.is_finite())) {
+            return;
+        }
+        let path = format!("world/v{id}/{}", kind.name());
+        let world_from_body = UnitQuaternion::from_matrix(&world_from_body_from_euler_zyx(euler_zyx_rad));
+        let q = world_from_body.coords;
+        let translation = position_m.map(|x| x as f32);
+        self.log(
+            path.clone(),
+            &rerun::Transform3D::from_translation_rotation(
+                [translation.x, translation.y, translation.z],
+                rerun::Quaternion::from_xyzw([q.x as f32, q.y as f32, q.z as f32, q.w as f32]),
+            ),
+        );
+        let vehicle = self.vehicles.entry(id).or_default();
+        if vehicle.shapes_logged.insert(kind) {
+            let arm_m = vehicle.arm_m.unwrap_or(DEFAULT_ARM_M) as f32;
+            let (strips, colors) = quadrotor_shape(arm_m, kind);
+            let shape = rerun::LineStrips3D::new(strips).with_colors(colors).with_radii([0.04 * arm_m]);
+            if let Err(error) = self.stream.log_static(path, &shape) {
+                self.first_error.get_or_insert(error.to_string());
+            }
+        }
+        let vehicle = self.vehicles.entry(id).or_default();
+        let trail = vehicle.trails.entry(kind).or_default();
+        if trail.back().is_none_or(|&(t, _)| t_s - t >= 1.0 / (2.0 * TRAIL_RATE_HZ)) {
+            trail.push_back((t_s, [translation.x, translation.y, translation.z]));
+        }
+        while trail.front().is_some_and(|&(t, _)| t_s - t > TRAIL_S) {
+            trail.pop_front();
+        }
+    }
+
+    /// The trails, re-logged at [`TRAIL_RATE_HZ`].
+    fn trails(&mut self, id: u32, t_s: f64) {
+        let vehicle = self.vehicles.entry(id).or_default();
+        if t_s < vehicle.next_trail_s {
+            return;
+        }
+        vehicle.next_trail_s = t_s + 1.0 / TRAIL_RATE_HZ;
+        let strips: Vec<(PoseKind, Vec<[f32; 3]>)> =
+            vehicle.trails.iter().map(|(k, t)| (*k, t.iter().map(|(_, p)| *p).collect())).collect();
+        for (kind, points) in strips {
+            self.log(
+                format!("world/v{id}/paths/{}", kind.name()),
+                &rerun::LineStrips3D::new([points]).with_colors([kind.color()]),
+            );
+        }
+    }
+
+    fn mode(&mut self, id: u32, mode: &str) {
+        let vehicle = self.vehicles.entry(id).or_default();
+        if vehicle.last_mode.as_deref() == Some(mode) {
+            return;
+        }
+        let text = match &vehicle.last_mode {
+            Some(from) => format!("vehicle {id}: {from} -> {mode}"),
+            None => format!("vehicle {id}: {mode}"),
+        };
+        vehicle.last_mode = Some(mode.to_string());
+        self.log(format!("events/v{id}"), &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::INFO));
+    }
+
+    fn set_time(&self, t_s: f64) {
+        self.stream.set_duration_secs(TIMELINE, t_s);
+    }
+
+    /// The ground node's view at `t_s` (ground clock): the measurement, the
+    /// prediction and the reference of the command just sent.
+    pub fn on_ground_record(&mut self, t_s: f64, id: u32, record: &TickRecord) {
+        self.set_time(t_s);
+        let measured = RigidBodyState::from_wire(&record.measurement);
+        let euler = |r: &RigidBodyState| euler_zyx_from_world_from_body(&r.world_from_body);
+        self.pose(id, PoseKind::Measured, t_s, &measured.position_m, &euler(&measured));
+        self.pose(id, PoseKind::Predicted, t_s, &record.predicted.position_m, &euler(&record.predicted));
+        let reference = &record.reference;
+        self.pose(
+            id,
+            PoseKind::Reference,
+            t_s,
+            &reference.position_m,
+            &Vector3::new(0.0, 0.0, reference.yaw_rad),
+        );
+        self.trails(id, t_s);
+        let plots = format!("plots/v{id}");
+        self.scalar(
+            format!("{plots}/measurement_age_s"),
+            (record.now_ground - record.measurement_sample_time_ground).as_secs_f64(),
+        );
+        self.scalar(format!("{plots}/thrust_n/commanded"), record.wrench.thrust_n);
+        for (axis, value) in ["x", "y", "z"].iter().zip(record.wrench.torque_body_nm.iter()) {
+            self.scalar(format!("{plots}/torque_nm/commanded_{axis}"), *value);
+        }
+        self.mode(id, &format!("{:?}", record.measurement.mode));
+    }
+
+    /// One direction's statistics as the relay publishes them (the ground
+    /// node's view): the direction comes from `stats.source`.
+    pub fn on_netsim_stats(&mut self, t_s: f64, stats: &LinkStats) {
+        let direction = match stats.source {
+            StatsSource::NetsimForward => "forward",
+            StatsSource::NetsimBackward => "backward",
+            StatsSource::Vehicle | StatsSource::Ground => return,
+        };
+        self.set_time(t_s);
+        self.link_direction(format!("links/{direction}"), stats);
+    }
+
+    /// The ground loop's processing time of one control tick, us.
+    pub fn on_ground_loop_us(&mut self, t_s: f64, loop_us: u32) {
+        self.set_time(t_s);
+        self.scalar("plots/ground/loop_us".to_string(), f64::from(loop_us));
+    }
+
+    fn link_direction(&mut self, prefix: String, stats: &LinkStats) {
+        self.scalar(format!("{prefix}/delay_s/p50"), stats.delay_p50.as_secs_f64());
+        self.scalar(format!("{prefix}/delay_s/p99"), stats.delay_p99.as_secs_f64());
+        self.scalar(format!("{prefix}/delay_s/max"), stats.delay_max.as_secs_f64());
+        self.scalar(format!("{prefix}/packets/out"), stats.packets_out as f64);
+        self.scalar(format!("{prefix}/packets/lost"), stats.lost as f64);
+        self.scalar(format!("{prefix}/packets/reordered"), stats.reordered as f64);
+        self.scalar(format!("{prefix}/packets/duplicated"), stats.duplicated as f64);
+    }
+}
+
+impl RunObserver for RerunLog {
+    fn rows_per_s(&self) -> f64 {
+        self.rows_per_s
+    }
+
+    fn on_row(&mut self, row: &TraceRow) {
+        let (t_s, id) = (row.t_s, row.id);
+        self.set_time(t_s);
+        self.pose(id, PoseKind::True, t_s, &row.true_position_m, &row.true_euler_zyx_rad);
+        if let (Some(p), Some(e)) = (row.measured_position_m, row.measured_euler_zyx_rad) {
+            self.pose(id, PoseKind::Measured, t_s, &p, &e);
+        }
+        if let (Some(p), Some(e)) = (row.predicted_position_m, row.predicted_euler_zyx_rad) {
+            self.pose(id, PoseKind::Predicted, t_s, &p, &e);
+        }
+        if let (Some(p), Some(yaw)) = (row.reference_position_m, row.reference_yaw_rad) {
+            self.pose(id, PoseKind::Reference, t_s, &p, &Vector3::new(0.0, 0.0, yaw));
+            let error = row.true_position_m - p;
+            for (axis, value) in ["x", "y", "z"].iter().zip(error.iter()) {
+                self.scalar(format!("plots/v{id}/position_error_m/{axis}"), *value);
+            }
+            self.scalar(format!("plots/v{id}/position_error_m/norm"), error.norm());
+        }
+        self.trails(id, t_s);
+        let plots = format!("plots/v{id}");
+        if let Some(error) = row.prediction_error_m {
+            self.scalar(format!("{plots}/prediction_error_m"), error);
+        }
+        if let Some(sample_s) = row.measured_sample_time_s {
+            self.scalar(format!("{plots}/measurement_age_s"), t_s - sample_s);
+        }
+        self.scalar(format!("{plots}/thrust_n/applied"), row.thrust_n);
+        for (axis, value) in ["x", "y", "z"].iter().zip(row.torque_body_nm.iter()) {
+            self.scalar(format!("{plots}/torque_nm/applied_{axis}"), *value);
+        }
+        for (i, speed) in row.motor_speeds_rad_s.iter().enumerate() {
+            self.scalar(format!("{plots}/motor_rad_s/{}", i + 1), *speed);
+        }
+        self.mode(id, &row.mode);
+    }
+
+    fn on_link_stats(&mut self, t_s: f64, vehicle: Option<u32>, forward: &LinkStats, backward: &LinkStats) {
+        self.set_time(t_s);
+        let suffix = vehicle.map(|id| format!("/v{id}")).unwrap_or_default();
+        self.link_direction(format!("links/forward{suffix}"), forward);
+        self.link_direction(format!("links/backward{suffix}"), backward);
+    }
+}
+
+/// The "+" quadrotor (SPEC section 1: rotor 1 on +x, 2 on +y, 3 on -x, 4 on
+/// -y) in body coordinates: two arms and a ring per rotor; the front arm and
+/// rotor 1 are red so the heading shows. The reference is drawn as a
+/// heading arrow only.
+fn quadrotor_shape(arm_m: f32, kind: PoseKind) -> (Vec<Vec<[f32; 3]>>, Vec<rerun::Color>) {
+    let red = rerun::Color::from_rgb(230, 50, 50);
+    if kind == PoseKind::Reference {
+        let a = arm_m;
+        let arrow = vec![
+            [0.0, 0.0, 0.0],
+            [a, 0.0, 0.0],
+            [0.8 * a, 0.15 * a, 0.0],
+            [a, 0.0, 0.0],
+            [0.8 * a, -0.15 * a, 0.0],
+        ];
+        return (vec![arrow], vec![kind.color()]);
+    }
+    let rotors = [[arm_m, 0.0], [0.0, arm_m], [-arm_m, 0.0], [0.0, -arm_m]];
+    let mut strips = vec![
+        vec![[0.0, 0.0, 0.0], [arm_m, 0.0, 0.0]],
+        vec![[0.0, arm_m, 0.0], [0.0, -arm_m, 0.0]],
+        vec![[0.0, 0.0, 0.0], [-arm_m, 0.0, 0.0]],
+    ];
+    let mut colors = vec![red, kind.color(), kind.color()];
+    let ring_m = 0.4 * arm_m;
+    for (i, [x, y]) in rotors.into_iter().enumerate() {
+        let ring = (0..=16)
+            .map(|k| {
+                let a = k as f32 * std::f32::consts::TAU / 16.0;
+                [x + ring_m * a.cos(), y + ring_m * a.sin(), 0.0]
+            })
+            .collect();
+        strips.push(ring);
+        colors.push(if i == 0 { red } else { kind.color() });
+    }
+    (strips, colors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn targets_parse_and_bad_ones_say_what_is_expected() {
+        assert_eq!("spawn".parse(), Ok(RerunTarget::Spawn));
+        assert_eq!("off".parse(), Ok(RerunTarget::Off));
+        assert_eq!("save=out/a.rrd".parse(), Ok(RerunTarget::Save(PathBuf::from("out/a.rrd"))));
+        assert_eq!(
+            "connect=rerun+http://127.0.0.1:9876/proxy".parse(),
+            Ok(RerunTarget::Connect("rerun+http://127.0.0.1:9876/proxy".into()))
+        );
+        for bad in ["", "save=", "connect=", "file=x", "spawn=1"] {
+            let error = bad.parse::<RerunTarget>().unwrap_err();
+            assert!(error.contains("expected spawn, save=PATH, connect=URL or off"), "{bad}: {error}");
+        }
+    }
+
+    #[test]
+    fn the_quadrotor_has_two_arms_and_four_rotor_rings_with_rotor_1_in_front() {
+        let (strips, colors) = quadrotor_shape(0.2, PoseKind::True);
+        assert_eq!(strips.len(), 3 + 4);
+        assert_eq!(strips.len(), colors.len());
+        // The front arm ends at rotor 1 on +x.
+        assert_eq!(strips[0][1], [0.2, 0.0, 0.0]);
+        // Every ring point is 0.4 arm from its rotor's centre (f32: 1e-6).
+        for (ring, [x, y]) in strips[3..].iter().zip([[0.2f32, 0.0], [0.0, 0.2], [-0.2, 0.0], [0.0, -0.2]]) {
+            for p in ring {
+                assert!(((p[0] - x).hypot(p[1] - y) - 0.08).abs() < 1e-6);
+            }
+        }
+    }
+}

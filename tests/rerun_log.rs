@@ -1,0 +1,261 @@
+//! The Rerun log (issue 7): `teleop run --rerun save=PATH` in both runtimes,
+//! and `teleop ground --rerun`, read back with Rerun's own reader, the
+//! `rerun` CLI of the `rerun-sdk` Python package pinned to the SDK's version
+//! (0.36.3; `.ci/run` installs it). Without it these tests fail, they do not
+//! skip.
+
+mod support;
+
+use std::path::Path;
+use std::process::Command;
+use support::{endpoint, free_port, has, read, read_back, rows, workdir, Entities, Node};
+
+/// Rows per second asked of the log in these tests.
+const RATE_HZ: f64 = 20.0;
+
+fn run_scenario(dir: &Path, rrd: &Path, extra: &[&str]) {
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .current_dir(dir)
+        .args(["run", scenario, "--quiet", "--set", "duration_s=3"])
+        .args(["--rerun", &format!("save={}", rrd.display()), "--rerun-rate", &RATE_HZ.to_string()])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "teleop run failed: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// What both runtimes log for the ch5 regulation's one vehicle.
+fn assert_run_entities(entities: &Entities) {
+    for kind in ["true", "measured", "predicted", "reference"] {
+        let pose = format!("/world/v1/{kind}");
+        assert!(has(entities, &pose, "Transform3D"), "{pose} transform missing: {entities:#?}");
+        assert!(has(entities, &pose, "LineStrips3D"), "{pose} shape missing");
+        let path = format!("/world/v1/paths/{kind}");
+        assert!(has(entities, &path, "LineStrips3D"), "{path} missing");
+    }
+    for plot in [
+        "position_error_m/x",
+        "position_error_m/norm",
+        "prediction_error_m",
+        "measurement_age_s",
+        "thrust_n/applied",
+        "torque_nm/applied_x",
+        "torque_nm/applied_z",
+        "motor_rad_s/1",
+        "motor_rad_s/4",
+    ] {
+        let path = format!("/plots/v1/{plot}");
+        assert!(has(entities, &path, "Scalars"), "{path} missing");
+    }
+    assert!(has(entities, "/events/v1", "TextLog"), "mode events missing");
+}
+
+#[test]
+fn lockstep_run_saves_a_readable_rrd_with_every_entity_at_the_asked_rate() {
+    let dir = workdir("rerun-lockstep");
+    let rrd = dir.join("lockstep.rrd");
+    run_scenario(&dir, &rrd, &["--lockstep"]);
+    let entities = read_back(&rrd);
+    assert_run_entities(&entities);
+    // Netsim statistics per vehicle (each vehicle has its own delay lines).
+    assert!(has(&entities, "/links/forward/v1/delay_s/p50", "Scalars"));
+    assert!(has(&entities, "/links/backward/v1/packets/out", "Scalars"));
+    // Decimation: 3 s at 20 rows/s from t = 0 is 61 rows in virtual time
+    // (exact: the plant grid of 1 ms divides the period).
+    assert_eq!(rows(&entities, "/plots/v1/thrust_n/applied"), 61);
+}
+
+#[test]
+fn live_run_saves_a_readable_rrd_with_every_entity_at_the_asked_rate() {
+    let dir = workdir("rerun-live");
+    let rrd = dir.join("live.rrd");
+    run_scenario(&dir, &rrd, &["--insecure"]);
+    let entities = read_back(&rrd);
+    assert_run_entities(&entities);
+    // Live: the relay's statistics, every vehicle together.
+    assert!(has(&entities, "/links/forward/delay_s/p50", "Scalars"));
+    assert!(has(&entities, "/links/backward/packets/out", "Scalars"));
+    // Decimation on the wall clock: 60 periods in 3 s; the sampling loop may
+    // skip a late 1 ms tick, so allow 55-62 rows.
+    let thrust_rows = rows(&entities, "/plots/v1/thrust_n/applied");
+    assert!((55..=62).contains(&thrust_rows), "{thrust_rows} rows at 20 Hz over 3 s");
+}
+
+#[test]
+fn default_run_saves_out_scenario_rrd() {
+    let dir = workdir("rerun-default");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .current_dir(&dir)
+        .args(["run", scenario, "--lockstep", "--set", "duration_s=1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "teleop run failed: {}", String::from_utf8_lossy(&out.stderr));
+    let rrd = dir.join("out/ch5-regulation.rrd");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("out/ch5-regulation.rrd"), "the path is reported");
+    assert!(has(&read_back(&rrd), "/world/v1/true", "Transform3D"));
+}
+
+#[test]
+fn bad_rerun_targets_are_refused_before_the_run() {
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
+    for (flag, value, expected) in [
+        ("--rerun", "file=x.rrd", "expected spawn, save=PATH, connect=URL or off"),
+        ("--rerun-rate", "0", "--rerun-rate must be a positive number"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+            .args(["run", scenario, "--lockstep", "--quiet", flag, value])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{flag} {value} accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(expected), "{flag} {value}: {stderr}");
+    }
+}
+
+/// `teleop ground --rerun`: the ground has no truth; it logs what it
+/// received, what it predicted, its reference, its commands and the relay's
+/// statistics.
+#[test]
+fn ground_node_logs_its_view_to_an_rrd() {
+    let dir = workdir("rerun-ground");
+    let ground_port = free_port();
+    let vehicle_port = free_port();
+    let _netsim = Node::spawn(
+        "netsim",
+        &[
+            "netsim",
+            "--ground-listen",
+            &endpoint(ground_port),
+            "--vehicle-listen",
+            &endpoint(vehicle_port),
+            "--delay",
+            "20ms",
+            "--stats-interval",
+            "500ms",
+        ],
+        &dir,
+    );
+    let _vehicle = Node::spawn(
+        "vehicle",
+        &[
+            "vehicle",
+            "--id",
+            "1",
+            "--key",
+            "k.key",
+            "--connect",
+            &endpoint(vehicle_port),
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ],
+        &dir,
+    );
+    let ground = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .current_dir(&dir)
+        .args([
+            "ground",
+            "--key",
+            "k.key",
+            "--connect",
+            &endpoint(ground_port),
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ])
+        .args(["--duration", "4"])
+        .args(["--rerun", "save=ground.rrd", "--rerun-rate", &RATE_HZ.to_string()])
+        .output()
+        .unwrap();
+    assert!(ground.status.success(), "teleop ground failed: {}", String::from_utf8_lossy(&ground.stderr));
+    let entities = read_back(&dir.join("ground.rrd"));
+    for kind in ["measured", "predicted", "reference"] {
+        assert!(has(&entities, &format!("/world/v1/{kind}"), "Transform3D"), "{kind}: {entities:#?}");
+    }
+    assert!(!entities.contains_key("/world/v1/true"), "the ground has no truth to log");
+    assert!(has(&entities, "/plots/v1/measurement_age_s", "Scalars"));
+    assert!(has(&entities, "/plots/v1/thrust_n/commanded", "Scalars"));
+    assert!(has(&entities, "/links/forward/delay_s/p50", "Scalars"));
+    assert!(has(&entities, "/plots/ground/loop_us", "Scalars"));
+}
+
+/// `--rerun connect=URL`: the run streams to a running Rerun server (here
+/// `rerun --port P --save FILE`, which writes what it receives).
+#[test]
+fn connect_streams_to_a_running_viewer() {
+    use std::os::unix::process::CommandExt;
+    let dir = workdir("rerun-connect");
+    let port = free_port();
+    let received = dir.join("received.rrd");
+    // Its own process group: `python3 -m rerun` runs the CLI as a child,
+    // and both must go at the end.
+    let server = Command::new("python3")
+        .args(["-m", "rerun", "--port", &port.to_string(), "--save", received.to_str().unwrap()])
+        .env("RERUN_ANALYTICS", "0")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .process_group(0)
+        .spawn()
+        .expect("the `rerun` CLI runs (pip install rerun-sdk==0.36.3)");
+    struct Group(std::process::Child);
+    impl Drop for Group {
+        fn drop(&mut self) {
+            let _ = Command::new("kill").args(["-s", "KILL", "--", &format!("-{}", self.0.id())]).status();
+            let _ = self.0.wait();
+        }
+    }
+    let _server = Group(server);
+    let listening = (0..200).any(|_| {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
+    });
+    assert!(listening, "the Rerun server never listened on {port}");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .current_dir(&dir)
+        .args(["run", scenario, "--lockstep", "--quiet", "--set", "duration_s=1"])
+        .args(["--rerun", &format!("connect=rerun+http://127.0.0.1:{port}/proxy")])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "teleop run failed: {}", String::from_utf8_lossy(&out.stderr));
+    // The run flushed before exiting; the server writes as data arrives:
+    // allow it up to 10 s to have written the last entities.
+    let mut entities = Entities::new();
+    for _ in 0..20 {
+        entities = read(&received, false);
+        if has(&entities, "/plots/v1/position_error_m/norm", "Scalars") {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    }
+    assert!(has(&entities, "/world/v1/true", "Transform3D"), "{entities:#?}");
+    assert!(has(&entities, "/world/v1/predicted", "Transform3D"));
+    assert!(has(&entities, "/plots/v1/position_error_m/norm", "Scalars"));
+}
+
+#[test]
+fn a_viewer_that_never_answers_loses_the_log_not_the_run() {
+    // A port that accepts connections and never answers (held by this
+    // test, so no other test can take it): the run completes, its table and
+    // JSON are written, the wait for the log is bounded, and the lost log is
+    // reported (exit status 1).
+    let dir = workdir("rerun-connect-nothing");
+    let silent = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = silent.local_addr().unwrap().port();
+    let json = dir.join("m.json");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .current_dir(&dir)
+        .args(["run", scenario, "--lockstep", "--quiet", "--set", "duration_s=1"])
+        .args(["--json", json.to_str().unwrap()])
+        .args(["--rerun", &format!("connect=rerun+http://127.0.0.1:{port}/proxy")])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("scenario ch5-regulation (lockstep runtime, 1.00 s): stable"), "{stdout}");
+    assert!(json.exists(), "the metrics JSON is written before the log is flushed");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("error: flushing the Rerun log"), "{stderr}");
+    drop(silent);
+}
