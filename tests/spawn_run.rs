@@ -1,7 +1,7 @@
 //! `teleop run --spawn` end to end (issue 7): the scenario with every node
 //! in its own process, scored from their telemetry, agrees with the
-//! lockstep run; a child that dies fails the run, and no process is left
-//! behind either way.
+//! lockstep run; a child that dies fails the run; no process is left
+//! behind, even when the orchestrator itself is killed.
 
 mod support;
 
@@ -199,4 +199,73 @@ fn a_child_that_dies_fails_the_run_and_nothing_is_left_behind() {
     assert!(stderr.contains("vehicle-1 exited early"), "the error names the child: {stderr}");
     assert!(stderr.contains("SIGKILL") || stderr.contains("signal"), "and how it ended: {stderr}");
     assert_eq!(processes_with(&name), vec![], "children left behind");
+}
+
+/// The pids of `parent`'s live children (Linux /proc; zombies count as gone).
+fn live_children_of(parent: u32) -> Vec<u32> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        if let Some((state, ppid)) = state_and_parent(pid) {
+            if ppid == parent && state != 'Z' {
+                found.push(pid);
+            }
+        }
+    }
+    found
+}
+
+/// A process's state letter and parent pid, from /proc/PID/stat (the fields
+/// after the parenthesised command name); `None` once it is gone.
+fn state_and_parent(pid: u32) -> Option<(char, u32)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let mut fields = stat[stat.rfind(')')? + 1..].split_whitespace();
+    let state = fields.next()?.chars().next()?;
+    Some((state, fields.next()?.parse().ok()?))
+}
+
+#[test]
+fn killing_the_orchestrator_stops_every_child() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut run = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["run", SCENARIO, "--spawn", "--quiet", "--rerun", "off", "--set", "duration_s=60"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The relay, one vehicle and the ground.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let children = loop {
+        let children = live_children_of(run.id());
+        if children.len() == 3 {
+            break children;
+        }
+        assert!(Instant::now() < deadline, "children after 30 s: {children:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_secs(1));
+    // SIGKILL: the orchestrator runs no clean-up of its own.
+    run.kill().unwrap();
+    run.wait().unwrap();
+
+    // Each child sees its stdin close and stops; the relay and the ground
+    // close their zenoh sessions (2 s timeout each), so 10 s is ample.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let alive: Vec<u32> = children
+            .iter()
+            .copied()
+            .filter(|&pid| state_and_parent(pid).is_some_and(|(s, _)| s != 'Z'))
+            .collect();
+        if alive.is_empty() {
+            break;
+        }
+        if Instant::now() > deadline {
+            for pid in &alive {
+                let _ = Command::new("kill").args(["-KILL", &pid.to_string()]).status();
+            }
+            panic!("children outlived their orchestrator: {alive:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }

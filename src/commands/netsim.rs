@@ -1,6 +1,8 @@
 //! `teleop netsim`: the netsim relay as its own process (SPEC section 2),
-//! between the ground network and the vehicle network, until Ctrl-C.
+//! between the ground network and the vehicle network, until Ctrl-C (or,
+//! with `--stop-on-stdin-close`, until its orchestrator goes).
 
+use crate::live::orchestrator::{never_gone, orchestrator_gone, watch_stdin_close};
 use crate::live::session::{open_session_with, NodeRole, SessionConfig, SessionMode};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -92,6 +94,10 @@ pub struct NetsimArgs {
     /// How often to log and publish link statistics.
     #[arg(long, default_value = "1s", value_parser = duration_s, value_name = "DURATION")]
     pub stats_interval: f64,
+    /// Also stop when stdin closes (for an orchestrator: `teleop run
+    /// --spawn` keeps it open while it lives).
+    #[arg(long)]
+    pub stop_on_stdin_close: bool,
 
     /// Base one-way delay, both directions (netem delay).
     #[arg(long, value_parser = duration_s, value_name = "DURATION", help_heading = "Link (both directions)")]
@@ -323,6 +329,7 @@ pub fn netsim(args: NetsimArgs) -> Result<ExitCode> {
     let relay_config = args.relay_config()?;
     let ground = args.ground.to_config();
     let vehicle = args.vehicle.to_config();
+    let stop_on_stdin_close = args.stop_on_stdin_close;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -344,7 +351,11 @@ pub fn netsim(args: NetsimArgs) -> Result<ExitCode> {
             netsim.forward.delay_s,
             netsim.backward.delay_s
         );
-        tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+        let gone = if stop_on_stdin_close { watch_stdin_close() } else { never_gone() };
+        tokio::select! {
+            signal = tokio::signal::ctrl_c() => signal.context("waiting for Ctrl-C")?,
+            _ = orchestrator_gone(gone) => tracing::info!("stdin closed: stopping"),
+        }
         let stats = relay.stop().await;
         println!("final statistics:");
         print_direction("forward", &stats.forward);

@@ -7,6 +7,7 @@ use crate::cli::RerunArgs;
 use crate::live::auth::{AuthArgs, GROUND_LINK_ID};
 use crate::live::clock::{instant_at_unix, LiveClock};
 use crate::live::ground_node::{GroundNode, GroundShared, KnownVehicle};
+use crate::live::orchestrator::{never_gone, orchestrator_gone, watch_stdin};
 use crate::live::session::{open_session_with, NodeRole, SessionArgs, SessionMode};
 use crate::live::vehicle_node::VehicleNode;
 use crate::viz::{RerunLog, RerunTarget};
@@ -137,39 +138,21 @@ impl StartArgs {
     /// The node's clock and a receiver that turns true when the node must
     /// stop because its orchestrator has gone (never, without the flag).
     fn clock(self) -> (LiveClock, watch::Receiver<bool>) {
-        let (gone_tx, gone) = watch::channel(false);
         if !self.start_from_stdin {
-            // With the sender dropped, `gone` stays false for good.
-            return (LiveClock::starting_now(), gone);
+            return (LiveClock::starting_now(), never_gone());
         }
         let (starter, clock) = LiveClock::pending();
-        std::thread::spawn(move || {
-            use std::io::BufRead;
-            let mut lines = std::io::stdin().lock().lines();
-            match lines.next() {
-                Some(Ok(line)) => match line.trim().parse::<i64>() {
-                    Ok(at_unix_ns) => {
-                        starter.start_at(instant_at_unix(Time::from_nanos(at_unix_ns)));
-                        // Stdin stays open while the orchestrator lives.
-                        for _ in lines.by_ref() {}
-                    }
-                    Err(error) => tracing::error!(%error, line, "start time on stdin is not an integer"),
-                },
-                Some(Err(error)) => tracing::error!(%error, "reading the start time from stdin"),
-                None => tracing::error!("stdin closed before a start time arrived"),
+        let gone = watch_stdin(move |line| match line.trim().parse::<i64>() {
+            Ok(at_unix_ns) => {
+                starter.start_at(instant_at_unix(Time::from_nanos(at_unix_ns)));
+                true
             }
-            let _ = gone_tx.send(true);
+            Err(error) => {
+                tracing::error!(%error, line, "start time on stdin is not an integer");
+                false
+            }
         });
         (clock, gone)
-    }
-}
-
-/// Waits until `gone` turns true (forever if its sender is dropped first).
-async fn orchestrator_gone(mut gone: watch::Receiver<bool>) {
-    while !*gone.borrow_and_update() {
-        if gone.changed().await.is_err() {
-            std::future::pending::<()>().await;
-        }
     }
 }
 

@@ -4,6 +4,7 @@
 pub mod auth;
 pub mod clock;
 pub mod ground_node;
+pub mod orchestrator;
 pub mod run;
 pub mod score;
 pub mod session;

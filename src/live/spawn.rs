@@ -4,8 +4,9 @@
 //! per fleet member and `teleop ground`, all with the scenario file, the
 //! same `--set` overrides and a fresh key in a temporary directory. The
 //! children hold their run clocks until this process writes one UNIX start
-//! time to their stdin, so they start together, and stop when their stdin
-//! closes (this process gone).
+//! time to their stdin, so they start together; every child (the relay
+//! too) stops when its stdin closes, which the kernel does when this
+//! process ends however it ends, so no child outlives the run.
 //!
 //! Scoring needs no shared memory: the vehicles publish their truth and
 //! the ground a record of every control tick (src/live/telemetry.rs) on
@@ -126,9 +127,10 @@ pub async fn run_spawned(
             ground_endpoint.clone(),
             "--vehicle-listen".into(),
             vehicle_endpoint.clone(),
+            "--stop-on-stdin-close".into(),
         ],
         &exe,
-        false,
+        StdinUse::StopOnly,
     )?;
     // The observer's two sessions, one per network.
     let vehicle_session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
@@ -169,7 +171,7 @@ pub async fn run_spawned(
             ]),
         ]
         .concat();
-        children.spawn(&format!("vehicle-{id}"), &args, &exe, true)?;
+        children.spawn(&format!("vehicle-{id}"), &args, &exe, StdinUse::StartTimeAndStop)?;
     }
     let ground_args = [
         vec!["ground".to_string()],
@@ -188,7 +190,7 @@ pub async fn run_spawned(
         ]),
     ]
     .concat();
-    children.spawn("ground", &ground_args, &exe, true)?;
+    children.spawn("ground", &ground_args, &exe, StdinUse::StartTimeAndStop)?;
 
     // Start once every vehicle's token has crossed to the ground network
     // (the relay's paths are up both ways), this observer sees them on the
@@ -426,11 +428,19 @@ fn write_private(path: &Path, bytes: &[u8]) -> Result<()> {
     file.write_all(bytes).with_context(|| format!("writing {}", path.display()))
 }
 
+/// What a child reads on its stdin.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StdinUse {
+    /// Its run clock's start time, then it stops when stdin closes.
+    StartTimeAndStop,
+    /// Nothing: it only stops when stdin closes.
+    StopOnly,
+}
+
 struct Spawned {
     name: String,
     child: Child,
-    /// Reads its start time from stdin and stops when stdin closes.
-    held: bool,
+    stdin_use: StdinUse,
     /// Open while the child should run.
     stdin: Option<ChildStdin>,
     /// Where its stderr goes (`None`: inherited).
@@ -446,13 +456,13 @@ struct Children {
 }
 
 impl Children {
-    /// Starts `exe args`; `held` children get a piped stdin for the start time.
-    fn spawn(&mut self, name: &str, args: &[String], exe: &Path, held: bool) -> Result<()> {
+    /// Starts `exe args` with a piped stdin, used as `stdin_use` says.
+    fn spawn(&mut self, name: &str, args: &[String], exe: &Path, stdin_use: StdinUse) -> Result<()> {
         let mut command = Command::new(exe);
         if self.verbose {
             command.arg("-v");
         }
-        command.args(args).stdin(if held { Stdio::piped() } else { Stdio::null() });
+        command.args(args).stdin(Stdio::piped());
         let log = if self.verbose {
             command.stdout(Stdio::null()).stderr(Stdio::inherit());
             None
@@ -466,7 +476,7 @@ impl Children {
         let mut child = command.spawn().with_context(|| format!("starting {name} ({})", exe.display()))?;
         tracing::info!(child = name, pid = child.id(), "started");
         let stdin = child.stdin.take();
-        self.list.push(Spawned { name: name.to_string(), child, held, stdin, log });
+        self.list.push(Spawned { name: name.to_string(), child, stdin_use, stdin, log });
         Ok(())
     }
 
@@ -481,9 +491,9 @@ impl Children {
         Ok(())
     }
 
-    /// Writes the start time to every held child.
+    /// Writes the start time to every child that waits for one.
     fn release(&mut self, start_unix: Time) -> Result<()> {
-        for spawned in &mut self.list {
+        for spawned in self.list.iter_mut().filter(|s| s.stdin_use == StdinUse::StartTimeAndStop) {
             if let Some(stdin) = spawned.stdin.as_mut() {
                 writeln!(stdin, "{}", start_unix.as_nanos())
                     .and_then(|_| stdin.flush())
@@ -496,13 +506,13 @@ impl Children {
 
 impl Drop for Children {
     fn drop(&mut self) {
-        // Closing stdin stops the held nodes cleanly; then whatever still
-        // runs (the relay, which does not read stdin) is killed.
+        // Closing stdin stops every child cleanly; whatever still runs
+        // after the grace period is killed.
         for spawned in &mut self.list {
             spawned.stdin = None;
         }
         let deadline = Instant::now() + STOP_GRACE;
-        for spawned in self.list.iter_mut().filter(|s| s.held) {
+        for spawned in &mut self.list {
             while Instant::now() < deadline && matches!(spawned.child.try_wait(), Ok(None)) {
                 std::thread::sleep(Duration::from_millis(20));
             }
