@@ -81,3 +81,53 @@ pub fn instant_at_unix(at_unix: Time) -> Instant {
         now.checked_sub(offset).unwrap_or(now)
     }
 }
+
+/// A periodic tick for the live loops, timed by a thread of its own that
+/// sleeps with the kernel's high-resolution timers. tokio's timer wheel has
+/// millisecond granularity: a 1 ms `interval` fires every 1-2 ms, and on a
+/// VM that is slow to wake from idle the control rate fell to about 550 Hz
+/// (lockstep runs at 1 kHz). Missed ticks are skipped, not bunched: at most
+/// one tick waits when the loop is busy.
+#[derive(Debug)]
+pub struct Ticker {
+    notify: std::sync::Arc<tokio::sync::Notify>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Ticker {
+    /// Ticks every `period` from one period after now.
+    pub fn new(period: std::time::Duration) -> Ticker {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::Arc;
+        let notify = Arc::new(tokio::sync::Notify::new());
+        let stop = Arc::new(AtomicBool::new(false));
+        let (thread_notify, thread_stop) = (notify.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut next = Instant::now() + period;
+            while !thread_stop.load(Ordering::Relaxed) {
+                let now = Instant::now();
+                if next > now {
+                    std::thread::sleep(next - now);
+                }
+                thread_notify.notify_one();
+                next += period;
+                let now = Instant::now();
+                if next <= now {
+                    next = now + period;
+                }
+            }
+        });
+        Ticker { notify, stop }
+    }
+
+    /// Waits for the next tick (at once if one came while the loop worked).
+    pub async fn tick(&self) {
+        self.notify.notified().await;
+    }
+}
+
+impl Drop for Ticker {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+}

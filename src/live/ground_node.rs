@@ -124,8 +124,7 @@ impl GroundNode {
             }
             tracing::info!(vehicle = known.info.id, "vehicle attached (known at start)");
         }
-        let mut ticker = tokio::time::interval(LOOP_PERIOD);
-        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let ticker = crate::live::clock::Ticker::new(LOOP_PERIOD);
         loop {
             tokio::select! {
                 _ = ticker.tick() => {}

@@ -130,8 +130,7 @@ pub async fn run_live(
 
     let mut scorer = LiveScorer::new(scenario, options.trace, observer);
     let end = Time::from_secs_f64(scenario.duration_s);
-    let mut ticker = tokio::time::interval(SAMPLE_PERIOD);
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let ticker = crate::live::clock::Ticker::new(SAMPLE_PERIOD);
     let mut next_progress = 0.0;
     let mut diverged = false;
     let mut now = Time::ZERO;

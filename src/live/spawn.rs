@@ -232,8 +232,7 @@ pub async fn run_spawned(
     let mut link: (Option<LinkStats>, Option<LinkStats>) = (None, None);
     let mut ground_start_unix = start_unix;
     let end = Time::from_secs_f64(scenario.duration_s);
-    let mut ticker = tokio::time::interval(SAMPLE_PERIOD);
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let ticker = crate::live::clock::Ticker::new(SAMPLE_PERIOD);
     let mut next_progress = 0.0;
     let mut next_check = Time::ZERO;
     let mut diverged = false;

@@ -120,8 +120,7 @@ impl VehicleNode {
         let start = clock.started().await;
         let start_unix = unix_time_of(start);
         let mut next_truth = Time::ZERO;
-        let mut ticker = tokio::time::interval(LOOP_PERIOD);
-        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let ticker = crate::live::clock::Ticker::new(LOOP_PERIOD);
         let mut next_info = Time::ZERO;
         let mut last_mode = None;
         let mut latest = VehicleSnapshot::default();
