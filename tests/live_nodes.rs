@@ -35,6 +35,7 @@ fn ground_args<'a>(ground_ep: &'a str, key: &'a str, extra: &[&'a str]) -> Vec<&
 
 #[test]
 fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_crash() {
+    let _serial = exclusive();
     let dir = workdir("hold");
     let (gp, vp) = (free_port(), free_port());
     let (ground_ep, vehicle_ep) = (endpoint(gp), endpoint(vp));
@@ -78,7 +79,12 @@ fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_cra
     // runs of this set-up settle inside 2 cm; 5 cm leaves room for the
     // jitter of a loaded 2-core machine).
     let settled = monitor.wait_settled(3, TARGET, 0.05, Duration::from_secs(2), Duration::from_secs(30));
-    assert!(settled.is_some(), "the vehicle never held within 5 cm of the target; logs in {}", dir.display());
+    assert!(
+        settled.is_some(),
+        "the vehicle never held within 5 cm of the target ({}); logs in {}",
+        monitor.describe_latest(3),
+        dir.display()
+    );
     std::thread::sleep(Duration::from_secs(1));
     let held = monitor.drain();
     assert!(!held.is_empty());
@@ -112,11 +118,17 @@ fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_cra
     // ... and a restarted ground takes it back (after the hand-back hold-off).
     let _ground = Node::spawn("ground2", &ground_args(&ground_ep, "k.key", &[]), &dir);
     let back = monitor.wait_for(3, Duration::from_secs(15), |s| s.mode == VehicleMode::Remote);
-    assert!(back.is_some(), "the restarted ground did not take the vehicle back; logs in {}", dir.display());
+    assert!(
+        back.is_some(),
+        "the restarted ground did not take the vehicle back ({}); logs in {}",
+        monitor.describe_latest(3),
+        dir.display()
+    );
 }
 
 #[test]
 fn one_ground_flies_four_vehicles_in_separate_processes() {
+    let _serial = exclusive();
     let dir = workdir("fleet");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/formation-4.toml");
     let (gp, vp) = (free_port(), free_port());
@@ -195,6 +207,7 @@ fn one_ground_flies_four_vehicles_in_separate_processes() {
 
 #[test]
 fn nodes_in_client_mode_reach_each_other_through_the_router_only() {
+    let _serial = exclusive();
     let dir = workdir("router");
     let router_ep = endpoint(free_port());
     let _router = Node::spawn("router", &["router", "--listen", &router_ep], &dir);
@@ -237,7 +250,8 @@ fn nodes_in_client_mode_reach_each_other_through_the_router_only() {
     let settled = monitor.wait_settled(5, TARGET, 0.05, Duration::from_secs(1), Duration::from_secs(30));
     assert!(
         settled.is_some(),
-        "the vehicle never held its target through the router; logs in {}",
+        "the vehicle never held its target through the router ({}); logs in {}",
+        monitor.describe_latest(5),
         dir.display()
     );
 }

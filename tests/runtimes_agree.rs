@@ -2,12 +2,15 @@
 //! vehicle clock offset by 3.2 s and drifting 50 ppm, so the live run also
 //! exercises ping/pong clock sync end to end.
 
+mod support;
+
 use std::process::Command;
 
 fn run(runtime_flag: Option<&str>, json: &std::path::Path) -> serde_json::Value {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_teleop"));
     cmd.args(["run", scenario, "--quiet", "--rerun", "off", "--json", json.to_str().unwrap()]);
+    cmd.args(support::AGREEMENT_SETTINGS);
     cmd.args([
         "--set",
         "vehicle.clock.offset_s=3.2",
@@ -32,30 +35,17 @@ fn lockstep_and_live_agree_on_the_metrics() {
     let live = run(None, &dir.join("live.json"));
     assert_eq!(lockstep["runtime"], "lockstep");
     assert_eq!(live["runtime"], "live");
-    assert_eq!(lockstep["stable"], true);
-    assert_eq!(live["stable"], true);
-    let (a, b) = (&lockstep["vehicles"][0], &live["vehicles"][0]);
-    // Tolerance 10 % on RMS and 1.5 s on settling: the live loop runs on a
-    // 1 ms timer (control near 900 Hz instead of 1 kHz, millisecond
-    // scheduling jitter) and its clock estimate is off by a fraction of a
-    // millisecond; measured RMS differences are about 2 %. Settling is the
-    // last exit from the 2 cm band, on the tail of a slow oscillation: a
-    // millimetre of difference can move it by up to half a period (about
-    // 1 s; 1.03 s seen on a loaded machine).
-    for axis in 0..3 {
-        let (ra, rb) =
-            (a["rms_position_m"][axis].as_f64().unwrap(), b["rms_position_m"][axis].as_f64().unwrap());
-        assert!((ra - rb).abs() <= 0.1 * ra, "axis {axis}: rms lockstep {ra} vs live {rb}");
-        let (sa, sb) =
-            (a["settling_time_s"][axis].as_f64().unwrap(), b["settling_time_s"][axis].as_f64().unwrap());
-        assert!((sa - sb).abs() <= 1.5, "axis {axis}: settling lockstep {sa} s vs live {sb} s");
-    }
-    let late = b["packets"]["cmd_late"].as_u64().unwrap();
-    let sent = b["packets"]["cmd_sent"].as_u64().unwrap();
-    // A clock estimate off by the 3.2 s offset would make almost every
-    // command late (or hold it 3.2 s). With the estimate right, lateness is
-    // set by the 2 ms transport margin against scheduling jitter: about 2 %
-    // usually, up to 20 % seen on a loaded 2-core machine when the
-    // minimum-RTT estimate lands a fraction of a millisecond off. Bound 25 %.
-    assert!(late * 4 < sent, "{late} of {sent} live commands were late: the clock estimate is off");
+    support::assert_runs_agree(&lockstep, &live);
+    // The ground's clock estimate, scored against the simulated vehicle
+    // clock for every command. Lockstep: exact exchanges, so only the drift
+    // not yet fitted (50 ppm over the seconds before the fit, under 1 ms).
+    // Live: bounded by half the asymmetry of the fastest exchanges, a
+    // fraction of a millisecond once running, but the first estimate rests
+    // on exchanges made while the nodes start, seen up to 12 ms off on this
+    // VM. Bound 25 ms: an offset not applied is 3200 ms off.
+    let lockstep_error = lockstep["vehicles"][0]["clock_error_max_s"].as_f64().unwrap();
+    assert!(lockstep_error < 1e-3, "lockstep clock estimate off by {lockstep_error} s");
+    let live_error = live["vehicles"][0]["clock_error_max_s"].as_f64().unwrap();
+    assert!(live_error < 0.025, "live clock estimate off by {live_error} s");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -14,10 +14,6 @@ const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regul
 /// nothing to the comparison.
 const DURATION: &str = "duration_s=6.0";
 
-/// The runs start several processes on a 2-core machine: one at a time,
-/// so one run's load does not disturb the other's timing.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("teleop-spawn-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -55,7 +51,7 @@ fn processes_with(marker: &str) -> Vec<(u32, String)> {
 
 #[test]
 fn a_spawned_run_agrees_with_lockstep_and_writes_its_trace() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = support::exclusive();
     let dir = scratch("agree");
     let name = marker("agree");
     let name_set = format!("name=\"{name}\"");
@@ -75,6 +71,8 @@ fn a_spawned_run_agrees_with_lockstep_and_writes_its_trace() {
         DURATION,
         "--set",
         &name_set,
+        support::AGREEMENT_SETTINGS[0],
+        support::AGREEMENT_SETTINGS[1],
     ]);
     assert!(
         spawned.status.success(),
@@ -92,27 +90,15 @@ fn a_spawned_run_agrees_with_lockstep_and_writes_its_trace() {
         lockstep_json.to_str().unwrap(),
         "--set",
         DURATION,
+        support::AGREEMENT_SETTINGS[0],
+        support::AGREEMENT_SETTINGS[1],
     ]);
     assert!(lockstep.status.success(), "lockstep: {}", String::from_utf8_lossy(&lockstep.stderr));
 
     let (spawned, lockstep) = (json(&spawn_json), json(&lockstep_json));
     assert_eq!(spawned["runtime"], "live-spawn");
-    assert_eq!(spawned["stable"], true);
-    assert_eq!(lockstep["stable"], true);
-    let (a, b) = (&lockstep["vehicles"][0], &spawned["vehicles"][0]);
-    // The tolerances of tests/runtimes_agree.rs, for the same reasons (a
-    // live loop on a 1 ms timer, control near 900 Hz; settling is the last
-    // exit from the 2 cm band on the tail of a slow oscillation, which a
-    // millimetre can move by half a period, about 1 s). Measured here:
-    // settling within 0.25 s of lockstep, RMS within 2 %.
-    for axis in 0..3 {
-        let (ra, rb) =
-            (a["rms_position_m"][axis].as_f64().unwrap(), b["rms_position_m"][axis].as_f64().unwrap());
-        assert!((ra - rb).abs() <= 0.1 * ra, "axis {axis}: rms lockstep {ra} vs spawned {rb}");
-        let sa = a["settling_time_s"][axis].as_f64().unwrap();
-        let sb = b["settling_time_s"][axis].as_f64().unwrap_or(f64::INFINITY);
-        assert!((sa - sb).abs() <= 1.5, "axis {axis}: settling lockstep {sa} s vs spawned {sb} s");
-    }
+    support::assert_runs_agree(&lockstep, &spawned);
+    let b = &spawned["vehicles"][0];
     // Every node's counters reached the observer: commands and states flowed.
     let packets = &b["packets"];
     let sent = packets["cmd_sent"].as_u64().unwrap();
@@ -148,7 +134,7 @@ fn a_spawned_run_agrees_with_lockstep_and_writes_its_trace() {
 
 #[test]
 fn a_child_that_dies_fails_the_run_and_nothing_is_left_behind() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = support::exclusive();
     let name = marker("kill");
     let name_set = format!("name=\"{name}\"");
     let mut run = Command::new(env!("CARGO_BIN_EXE_teleop"))
@@ -226,7 +212,7 @@ fn state_and_parent(pid: u32) -> Option<(char, u32)> {
 
 #[test]
 fn killing_the_orchestrator_stops_every_child() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = support::exclusive();
     let mut run = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .args(["run", SCENARIO, "--spawn", "--quiet", "--rerun", "off", "--set", "duration_s=60"])
         .stdout(Stdio::null())

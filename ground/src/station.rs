@@ -39,8 +39,15 @@ pub struct GroundConfig {
     /// Nominal backward delay `tau_b` [s], for the chapter-5 predictor's
     /// automatic gains and its certificate. Default 0.1.
     pub backward_delay_nominal_s: f64,
-    /// Interval between pings to each vehicle [s]. Default 1.
+    /// Interval between pings to each vehicle once its clock is synced [s]. Default 1.
     pub ping_interval_s: f64,
+    /// Interval between pings while a vehicle's clock is not synced yet
+    /// (fewer than `clock_sync.min_samples` pongs used) [s]. Default 0.02:
+    /// with `wait_for_clock_estimate` nothing flies before the first pong,
+    /// so a lost or slow first exchange (a new zenoh route) must cost 20 ms,
+    /// not a whole `ping_interval_s`; the burst also gives the minimum-RTT
+    /// filter several exchanges to choose from at once.
+    pub sync_ping_interval_s: f64,
     /// Send no command before the first pong gives a clock estimate.
     /// Default true (set false only when both clocks are known to agree).
     pub wait_for_clock_estimate: bool,
@@ -69,6 +76,7 @@ impl Default for GroundConfig {
             forward_delay_nominal_s: 0.1,
             backward_delay_nominal_s: 0.1,
             ping_interval_s: 1.0,
+            sync_ping_interval_s: 0.02,
             wait_for_clock_estimate: true,
             require_certified_gains: true,
             prop52_rate_bound_rad_s: 2.0,
@@ -89,6 +97,7 @@ impl GroundConfig {
         non_negative("forward_delay_nominal_s", self.forward_delay_nominal_s)?;
         non_negative("backward_delay_nominal_s", self.backward_delay_nominal_s)?;
         positive("ping_interval_s", self.ping_interval_s)?;
+        positive("sync_ping_interval_s", self.sync_ping_interval_s)?;
         positive("prop52_rate_bound_rad_s", self.prop52_rate_bound_rad_s)?;
         positive("prop52_thrust_bound_ratio", self.prop52_thrust_bound_ratio)?;
         self.predictor.validate().map_err(|e| e.within("predictor"))?;
@@ -173,6 +182,7 @@ pub struct StationCore {
     period: Time,
     forward_delay: Time,
     ping_interval: Time,
+    sync_ping_interval: Time,
     vehicles: BTreeMap<VehicleId, VehicleSlot>,
     rejected_infos: u64,
 }
@@ -205,6 +215,7 @@ impl StationCore {
             period: Time::from_secs_f64(1.0 / config.control_rate_hz).max(Time::from_nanos(1)),
             forward_delay: Time::from_secs_f64(config.forward_delay_nominal_s),
             ping_interval: Time::from_secs_f64(config.ping_interval_s).max(Time::from_nanos(1)),
+            sync_ping_interval: Time::from_secs_f64(config.sync_ping_interval_s).max(Time::from_nanos(1)),
             vehicles: BTreeMap::new(),
             rejected_infos: 0,
         })
@@ -363,9 +374,11 @@ impl StationCore {
                 slot.ping_seq += 1;
                 out.push((id, Outgoing::Ping(Ping { seq: slot.ping_seq, sent_ground: now_ground })));
                 slot.stats.pings_sent += 1;
-                slot.next_ping += self.ping_interval;
+                let interval =
+                    if slot.clock.is_synced() { self.ping_interval } else { self.sync_ping_interval };
+                slot.next_ping += interval;
                 if slot.next_ping <= now_ground {
-                    slot.next_ping = now_ground + self.ping_interval;
+                    slot.next_ping = now_ground + interval;
                 }
             }
             if now_ground < slot.next_tick {

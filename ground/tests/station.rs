@@ -126,9 +126,10 @@ fn start_up_waits_for_a_measurement_and_a_clock_estimate() {
     };
     station.on_pong(ms(100), 1, &pong);
     let out = station.tick(ms(100));
+    // Not synced yet (1 of 3 pongs): the ping burst goes on beside the command.
     let cmd = match out.as_slice() {
-        [(1, Outgoing::Command(c))] => *c,
-        other => panic!("expected one command, got {other:?}"),
+        [(1, Outgoing::Ping(p)), (1, Outgoing::Command(c))] if p.seq == 2 => *c,
+        other => panic!("expected a ping and a command, got {other:?}"),
     };
     assert_eq!(cmd.seq, 1);
     assert_eq!(cmd.issue_time_ground, ms(100));
@@ -144,7 +145,7 @@ fn start_up_waits_for_a_measurement_and_a_clock_estimate() {
     assert_eq!(record.apply_at_ground, ms(200));
     assert!((record.measurement_sample_time_ground - ms(-97)).abs() <= Time::from_nanos(1));
     let stats = station.vehicle_stats(1).expect("attached");
-    assert_eq!((stats.commands_sent, stats.pings_sent, stats.pongs_received), (1, 1, 1));
+    assert_eq!((stats.commands_sent, stats.pings_sent, stats.pongs_received), (1, 2, 1));
     assert_eq!(stats.ticks_without_command, 2);
 }
 
@@ -204,4 +205,46 @@ fn unusable_vehicle_info_is_refused() {
     assert!(station.vehicle_ids().is_empty());
     assert_eq!(station.rejected_infos(), 1);
     assert_eq!(station.next_tick_time(), Time::MAX);
+}
+
+#[test]
+fn pings_come_in_a_burst_until_the_clock_is_synced_then_once_a_second() {
+    let config = GroundConfig::default();
+    let (burst, slow) = (ms(20), ms(1000));
+    assert_eq!(Time::from_secs_f64(config.sync_ping_interval_s), burst);
+    assert_eq!(Time::from_secs_f64(config.ping_interval_s), slow);
+    let mut station = StationCore::new(&config, Time::ZERO).expect("default config");
+    station.attach(Time::ZERO, &info(1));
+    // The vehicle's clock equals the ground's; each ping is answered at
+    // once and its pong arrives 100 ms after it left.
+    let mut in_flight = Vec::new();
+    let mut ping_times = Vec::new();
+    for now_ms in 0..3000 {
+        let now = ms(now_ms);
+        in_flight.retain(|&(arrives, pong): &(Time, Pong)| {
+            if arrives > now {
+                return true;
+            }
+            station.on_pong(now, 1, &pong);
+            false
+        });
+        for (_, out) in station.tick(now) {
+            if let Outgoing::Ping(ping) = out {
+                ping_times.push(now_ms);
+                let at_vehicle = now + ms(50);
+                let pong = Pong {
+                    seq: ping.seq,
+                    sent_ground: ping.sent_ground,
+                    received_vehicle: at_vehicle,
+                    sent_vehicle: at_vehicle,
+                };
+                in_flight.push((now + ms(100), pong));
+            }
+        }
+    }
+    // Every 20 ms until the third pong (sent at 40 ms, back at 140 ms), so
+    // the last burst ping leaves at 140 ms; then one per second from there.
+    let expected: Vec<i64> = (0..=140).step_by(20).chain([1140, 2140]).collect();
+    assert_eq!(ping_times, expected);
+    assert!(station.clock(1).expect("attached").is_synced());
 }

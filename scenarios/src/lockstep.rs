@@ -169,6 +169,8 @@ pub fn run_lockstep_observed(
                         send(&mut v.forward, &mut buffer, now, id, Message::Command(cmd));
                         if let Some(record) = station.last_record(id) {
                             v.recorder.on_prediction(record.apply_at_ground, record.predicted.position_m);
+                            let true_reading = v.clock.vehicle_from_true(record.apply_at_ground);
+                            v.recorder.on_apply_time(record.apply_at_vehicle, true_reading);
                         }
                     }
                     Outgoing::Ping(ping) => send(&mut v.forward, &mut buffer, now, id, Message::Ping(ping)),

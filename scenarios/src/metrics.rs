@@ -33,6 +33,13 @@ pub struct VehicleMetrics {
     pub saturation_time_s: f64,
     pub packets: PacketCounts,
     pub failsafe_events: u64,
+    /// Largest error of the ground's clock estimate over the commands sent:
+    /// the vehicle-clock apply time it stamped against the vehicle clock's
+    /// true reading at that instant (SPEC section 3). Simulated vehicles
+    /// only (`None` when the true clock is unknown, or before any command);
+    /// in a spawned run it also holds the processes' start skew.
+    #[serde(default)]
+    pub clock_error_max_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -166,6 +173,7 @@ impl VehicleScore {
             saturation_time_s,
             packets,
             failsafe_events,
+            clock_error_max_s: None,
         }
     }
 }
@@ -222,6 +230,9 @@ impl RunMetrics {
                 p.cmd_sent, p.cmd_applied, p.cmd_late, p.cmd_lost, p.state_sent, p.state_received
             );
             let _ = writeln!(out, "  failsafe events             {}", v.failsafe_events);
+            if let Some(error_s) = v.clock_error_max_s {
+                let _ = writeln!(out, "  clock estimate error max    {:.3} ms", error_s * 1e3);
+            }
         }
         out
     }

@@ -346,6 +346,7 @@ mod tests {
                 saturation_time_s: 0.0,
                 packets: PacketCounts::default(),
                 failsafe_events: 0,
+                clock_error_max_s: None,
             }],
         }
     }

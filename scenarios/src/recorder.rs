@@ -19,6 +19,8 @@ pub struct VehicleRecorder {
     /// The previous truth sample, to interpolate predictions between samples.
     previous_truth: Option<(Time, Vector3<f64>)>,
     last_prediction_error_m: Option<f64>,
+    /// Largest clock estimate error seen, see [`VehicleRecorder::on_apply_time`].
+    clock_error_max: Option<Time>,
     /// Counted by the runtime as packets cross its links.
     pub packets: PacketCounts,
 }
@@ -31,6 +33,7 @@ impl VehicleRecorder {
             pending_predictions: VecDeque::new(),
             previous_truth: None,
             last_prediction_error_m: None,
+            clock_error_max: None,
             packets: PacketCounts::default(),
         }
     }
@@ -38,6 +41,14 @@ impl VehicleRecorder {
     /// The ground predicted `predicted_position_m` for `at` (true time).
     pub fn on_prediction(&mut self, at: Time, predicted_position_m: Vector3<f64>) {
         self.pending_predictions.push_back((at, predicted_position_m));
+    }
+
+    /// A command was stamped to act at `estimated` on the vehicle clock, for
+    /// an instant at which that clock truly reads `true_reading`: the
+    /// difference is the ground's clock estimate error (SPEC section 3).
+    pub fn on_apply_time(&mut self, estimated: Time, true_reading: Time) {
+        let error = (estimated - true_reading).abs();
+        self.clock_error_max = Some(self.clock_error_max.map_or(error, |e| e.max(error)));
     }
 
     /// One truth sample at true time `now` (`t_s` seconds into the run);
@@ -78,7 +89,9 @@ impl VehicleRecorder {
         packets.cmd_applied = stats.cmd_applied;
         packets.cmd_late = stats.cmd_late;
         packets.cmd_lost = packets.cmd_sent.saturating_sub(stats.cmd_received + cmd_in_flight);
-        self.score.finish(self.id, stats.saturation_time_s, packets, stats.failsafe_events)
+        let mut metrics = self.score.finish(self.id, stats.saturation_time_s, packets, stats.failsafe_events);
+        metrics.clock_error_max_s = self.clock_error_max.map(Time::as_secs_f64);
+        metrics
     }
 }
 

@@ -57,15 +57,18 @@ pub struct Scenario {
     #[serde(default)]
     pub metrics: MetricsConfig,
     /// Live runs add this to the ground's nominal forward delay, s: the
-    /// transport's own latency (zenoh on loopback, well under a
-    /// millisecond), so commands reach the vehicle before their apply time
-    /// and wait in its jitter buffer instead of arriving late. Default 0.002.
+    /// transport's own latency (zenoh through the relay on loopback: a
+    /// fraction of a millisecond on an idle host, but 2-5 ms at the median
+    /// on a 2-core VM slow to wake its threads), so commands reach the
+    /// vehicle before their apply time and wait in its jitter buffer
+    /// instead of arriving late. Default 0.005 (0.002 left three quarters
+    /// of the commands late on such a VM, 0.005 about a quarter).
     #[serde(default = "default_live_transport_margin_s")]
     pub live_transport_margin_s: f64,
 }
 
 fn default_live_transport_margin_s() -> f64 {
-    0.002
+    0.005
 }
 
 fn default_seed() -> u64 {

@@ -39,9 +39,8 @@ pub struct KnownVehicle {
 /// What a ground node shares with an in-process observer.
 #[derive(Debug, Clone, Default)]
 pub struct GroundShared {
-    /// Predictions made since the observer last took them:
-    /// (apply time on the ground clock, predicted position).
-    pub predictions: BTreeMap<u32, Vec<(Time, Vector3<f64>)>>,
+    /// Predictions made since the observer last took them, one per command.
+    pub predictions: BTreeMap<u32, Vec<SentPrediction>>,
     pub records: BTreeMap<u32, TickRecord>,
     pub stats: BTreeMap<u32, GroundVehicleStats>,
     pub attached: BTreeSet<u32>,
@@ -51,6 +50,17 @@ pub struct GroundShared {
     /// Processing time of each loop iteration that ran the station, us
     /// (the loop's deadline is its control period).
     pub loop_times_us: Vec<u32>,
+}
+
+/// What the ground predicted for one command it sent.
+#[derive(Debug, Clone, Copy)]
+pub struct SentPrediction {
+    /// When the command acts, ground clock (the prediction's instant).
+    pub apply_at_ground: Time,
+    /// The same instant as stamped on the command, vehicle clock (through
+    /// the clock estimate).
+    pub apply_at_vehicle: Time,
+    pub position_m: Vector3<f64>,
 }
 
 /// One ground station node.
@@ -114,6 +124,11 @@ impl GroundNode {
 
         let mut record_publishers: BTreeMap<u32, Publisher<'static>> = BTreeMap::new();
 
+        for known in &self.known {
+            for topic in [Topic::Ping, Topic::Cmd] {
+                link_publisher(&session, &mut publishers, known.info.id, topic).await?;
+            }
+        }
         let start = clock.started().await;
         let start_unix = unix_time_of(start);
         for known in &self.known {
@@ -163,6 +178,9 @@ impl GroundNode {
                 }
                 let reference =
                     self.references.get(&info.id).cloned().unwrap_or_else(|| self.config.reference.clone());
+                for topic in [Topic::Ping, Topic::Cmd] {
+                    link_publisher(&session, &mut publishers, info.id, topic).await?;
+                }
                 station.attach_with_reference(now, &info, reference);
                 view.arms_m.insert(info.id, info.nominal.arm_m);
                 tracing::info!(
@@ -186,7 +204,20 @@ impl GroundNode {
             for sample in pong_sub.drain().take(MAX_PACKETS_PER_LOOP) {
                 let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
                 if let Message::Pong(pong) = decoded.envelope.message {
-                    station.on_pong(now, decoded.envelope.vehicle_id, &pong);
+                    let id = decoded.envelope.vehicle_id;
+                    station.on_pong(now, id, &pong);
+                    if let Some(clock) = station.clock(id) {
+                        let rtt = (now - pong.sent_ground) - (pong.sent_vehicle - pong.received_vehicle);
+                        tracing::debug!(
+                            vehicle = id,
+                            seq = pong.seq,
+                            t_s = now.as_secs_f64(),
+                            rtt_ms = rtt.as_secs_f64() * 1e3,
+                            offset_s = clock.offset_at(now).as_secs_f64(),
+                            drift_ppm = clock.drift() * 1e6,
+                            "pong"
+                        );
+                    }
                 }
             }
             for sample in setpoint_sub.drain().take(MAX_PACKETS_PER_LOOP) {
@@ -211,27 +242,17 @@ impl GroundNode {
                     let (topic, message) = match outgoing {
                         Outgoing::Command(cmd) => {
                             if let Some(record) = station.last_record(id) {
-                                view.predictions
-                                    .entry(id)
-                                    .or_default()
-                                    .push((record.apply_at_ground, record.predicted.position_m));
+                                view.predictions.entry(id).or_default().push(SentPrediction {
+                                    apply_at_ground: record.apply_at_ground,
+                                    apply_at_vehicle: record.apply_at_vehicle,
+                                    position_m: record.predicted.position_m,
+                                });
                             }
                             (Topic::Cmd, Message::Command(cmd))
                         }
                         Outgoing::Ping(ping) => (Topic::Ping, Message::Ping(ping)),
                     };
-                    let publisher = match publishers.entry((id, topic)) {
-                        std::collections::btree_map::Entry::Occupied(entry) => entry.into_mut(),
-                        std::collections::btree_map::Entry::Vacant(entry) => entry.insert(
-                            declare_link_publisher(
-                                &session,
-                                keys::vehicle_key(id, topic),
-                                Direction::Forward,
-                            )
-                            .await
-                            .map_err(|e| zerr("declaring a command publisher", e))?,
-                        ),
-                    };
+                    let publisher = link_publisher(&session, &mut publishers, id, topic).await?;
                     let is_command = matches!(message, Message::Command(_));
                     let Ok(bytes) = auth.encode(id, message) else { continue };
                     if let Err(error) = publisher.put(bytes.to_vec()).await {
@@ -293,5 +314,25 @@ impl GroundNode {
         }
         tracing::info!(rejected = auth.rejected.total(), "ground node down");
         Ok(view)
+    }
+}
+
+/// The command or ping publisher for vehicle `id`, declared on first use.
+/// Declared when the vehicle attaches, so the first ping (which the clock
+/// estimate, and with it the first command, waits for) does not wait for a
+/// declaration in the loop.
+async fn link_publisher<'a>(
+    session: &Session,
+    publishers: &'a mut BTreeMap<(u32, Topic), Publisher<'static>>,
+    id: u32,
+    topic: Topic,
+) -> Result<&'a Publisher<'static>> {
+    match publishers.entry((id, topic)) {
+        std::collections::btree_map::Entry::Occupied(entry) => Ok(entry.into_mut()),
+        std::collections::btree_map::Entry::Vacant(entry) => Ok(entry.insert(
+            declare_link_publisher(session, keys::vehicle_key(id, topic), Direction::Forward)
+                .await
+                .map_err(|e| anyhow!("ground: declaring the {topic:?} publisher of vehicle {id}: {e}"))?,
+        )),
     }
 }

@@ -145,8 +145,13 @@ pub async fn run_live(
         });
         let Ok((predictions, records)) = ground_view else { bail!("the ground node's state is poisoned") };
         for (&id, predictions) in &predictions {
-            for &(at, predicted) in predictions {
-                scorer.on_prediction(id, at, predicted);
+            for prediction in predictions {
+                scorer.on_prediction(
+                    id,
+                    prediction.apply_at_ground,
+                    prediction.apply_at_vehicle,
+                    prediction.position_m,
+                );
             }
         }
         let mut poisoned = None;

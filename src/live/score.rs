@@ -10,7 +10,7 @@ use teleop_protocol::{LinkStats, Time};
 use teleop_scenarios::recorder::VehicleRecorder;
 use teleop_scenarios::trace::{Cadence, RunObserver, Trace, TraceRow, VehicleView, LINK_STATS_PERIOD};
 use teleop_scenarios::Scenario;
-use teleop_vehicle::RigidBodyState;
+use teleop_vehicle::{RigidBodyState, SimClock};
 
 /// One vehicle's latest truth, as its node reports it.
 #[derive(Debug, Clone, Copy)]
@@ -23,6 +23,8 @@ pub struct TruthSample {
 
 struct ScoredVehicle {
     reference: ReferenceConfig,
+    /// The simulated vehicle clock, to score the ground's clock estimate.
+    clock: SimClock,
     recorder: VehicleRecorder,
 }
 
@@ -49,6 +51,7 @@ impl<'a> LiveScorer<'a> {
             .iter()
             .map(|m| ScoredVehicle {
                 reference: scenario.reference(m),
+                clock: scenario.vehicle_config(m).clock,
                 recorder: VehicleRecorder::new(m.id, scenario.metrics.band_m),
             })
             .collect();
@@ -64,10 +67,12 @@ impl<'a> LiveScorer<'a> {
         }
     }
 
-    /// The ground predicted `position_m` for `at` (run clock) for vehicle `id`.
-    pub fn on_prediction(&mut self, id: u32, at: Time, position_m: Vector3<f64>) {
+    /// The ground predicted `position_m` for `at` (run clock) for vehicle
+    /// `id`, and stamped the command to act at `at_vehicle` (vehicle clock).
+    pub fn on_prediction(&mut self, id: u32, at: Time, at_vehicle: Time, position_m: Vector3<f64>) {
         if let Some(v) = self.vehicles.iter_mut().find(|v| v.recorder.id == id) {
             v.recorder.on_prediction(at, position_m);
+            v.recorder.on_apply_time(at_vehicle, v.clock.vehicle_from_true(at));
         }
     }
 

@@ -189,9 +189,26 @@ impl SessionConfig {
             insert(&mut config, "connect/endpoints", &serde_json::to_string(&self.connect)?)?;
         }
         insert(&mut config, "scouting/multicast/enabled", if self.multicast { "true" } else { "false" })?;
+        // Control traffic is express (one batch per message) and dropped
+        // after `wait_before_drop` (1 ms) when its priority queue has no free
+        // batch. zenoh's 2 batches per queue lose a third of 1 kHz states on a
+        // VM whose transmit task is late by a few ms; 16 (the most zenoh
+        // allows) rides out 16 ms. Only where the file left zenoh's default.
+        for priority in CONTROL_QUEUES {
+            let key = format!("transport/link/tx/queue/size/{priority}");
+            if config.get_json(&key).ok().as_deref() == Some(ZENOH_DEFAULT_QUEUE_SIZE) {
+                insert(&mut config, &key, CONTROL_QUEUE_SIZE)?;
+            }
+        }
         Ok(config)
     }
 }
+
+/// The priority queues of link traffic (`teleop_netsim::relay::data_priority`:
+/// commands and pings real-time, states and pongs interactive-high).
+const CONTROL_QUEUES: [&str; 2] = ["real_time", "interactive_high"];
+const ZENOH_DEFAULT_QUEUE_SIZE: &str = "2";
+const CONTROL_QUEUE_SIZE: &str = "16";
 
 fn insert(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
     config
@@ -241,6 +258,10 @@ mod tests {
         let config = SessionConfig::default().to_zenoh_config().unwrap();
         assert_eq!(json(&config, "mode"), "\"peer\"");
         assert_eq!(json(&config, "scouting/multicast/enabled"), "false");
+        // Control queues deepened, the others left at zenoh's default.
+        assert_eq!(json(&config, "transport/link/tx/queue/size/real_time"), CONTROL_QUEUE_SIZE);
+        assert_eq!(json(&config, "transport/link/tx/queue/size/interactive_high"), CONTROL_QUEUE_SIZE);
+        assert_eq!(json(&config, "transport/link/tx/queue/size/data"), ZENOH_DEFAULT_QUEUE_SIZE);
     }
 
     #[test]

@@ -255,7 +255,12 @@ pub async fn run_spawned(
             let id = decoded.envelope.vehicle_id;
             ground_start_unix = record.ground_start_unix;
             // The ground clock is the run clock: its times need no mapping.
-            scorer.on_prediction(id, record.apply_at_ground, record.predicted_position_m.into());
+            scorer.on_prediction(
+                id,
+                record.apply_at_ground,
+                record.apply_at_vehicle,
+                record.predicted_position_m.into(),
+            );
             latest.entry(id).or_default().on_record(record);
         }
         for sample in truth_sub.drain().take(MAX_SAMPLES_PER_LOOP) {

@@ -22,7 +22,7 @@ impl Node {
         let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
             .args(args)
             .current_dir(dir)
-            .env("RUST_LOG", "info")
+            .env("RUST_LOG", "info,teleop::live::ground_node=debug")
             .stdout(Stdio::from(log.try_clone().expect("log file")))
             .stderr(Stdio::from(log))
             .spawn()
@@ -118,6 +118,20 @@ impl Monitor {
 }
 
 impl Monitor {
+    /// The newest state of vehicle `id` received now, for failure messages.
+    pub fn describe_latest(&self, id: u32) -> String {
+        let latest = self.drain().into_iter().rev().find(|(i, _)| *i == id);
+        match latest {
+            Some((_, s)) => format!(
+                "vehicle {id} last seen at {:?} m in mode {:?} (vehicle clock {:.3} s)",
+                s.position_m,
+                s.mode,
+                s.sample_time_vehicle.as_secs_f64()
+            ),
+            None => format!("no state of vehicle {id} received in the last moments"),
+        }
+    }
+
     /// Waits up to `timeout` until vehicle `id` has stayed within `band_m`
     /// of `target` for `hold` of its own sample time; returns how long it took.
     pub fn wait_settled(
@@ -226,4 +240,46 @@ pub fn has(entities: &Entities, path: &str, archetype: &str) -> bool {
 /// Rows of `archetype` data logged at `path` (static and timed together).
 pub fn rows(entities: &Entities, path: &str) -> u64 {
     entities.get(path).map_or(0, |(_, rows)| *rows)
+}
+
+/// One heavy live test at a time within a test binary: each starts several
+/// processes (or a whole live run) on a 2-core machine, and in parallel
+/// their 1 kHz loops starve one another.
+pub fn exclusive() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// The lockstep-vs-live comparisons run `scenarios/ch5-regulation.toml`
+/// from a level start instead of its 45-degree roll, pitch and yaw: from
+/// the tilted start the vehicle falls sideways until the first command
+/// acts, and the recovery is so close to the edge that 4 ms of unmodelled
+/// delay plus 4 ms of jitter moves lockstep's RMS by 40 % (8 ms: it
+/// diverges). That measures the scenario's margin, not whether the
+/// runtimes agree; from the level start the same perturbations move
+/// lockstep's RMS by under 10 %.
+pub const AGREEMENT_SETTINGS: [&str; 2] = ["--set", "vehicle.initial.euler_zyx_rad=[0.0,0.0,0.0]"];
+
+/// Lockstep and live metrics (`teleop run --json`) of the same scenario
+/// agree. Tolerances:
+/// - RMS position error within 25 % per axis: the live loops run on a
+///   VM's timers (control 600-950 Hz instead of 1 kHz, commands a few
+///   ms late now and then); in 10 live runs on this 2-core VM the RMS
+///   differed from lockstep by 0-18 %. A broken clock estimate or
+///   prediction diverges (tens of metres), far outside it.
+/// - settling time within 1.5 s: it is the last exit from the 2 cm band,
+///   on the tail of a slow oscillation, which a millimetre can move by up
+///   to half a period (about 1 s).
+pub fn assert_runs_agree(lockstep: &serde_json::Value, live: &serde_json::Value) {
+    assert_eq!(lockstep["stable"], true, "lockstep run unstable: {lockstep}");
+    assert_eq!(live["stable"], true, "live run unstable: {live}");
+    let (a, b) = (&lockstep["vehicles"][0], &live["vehicles"][0]);
+    for axis in 0..3 {
+        let (ra, rb) =
+            (a["rms_position_m"][axis].as_f64().unwrap(), b["rms_position_m"][axis].as_f64().unwrap());
+        assert!((ra - rb).abs() <= 0.25 * ra, "axis {axis}: rms lockstep {ra} vs live {rb}");
+        let sa = a["settling_time_s"][axis].as_f64().unwrap();
+        let sb = b["settling_time_s"][axis].as_f64().unwrap_or(f64::INFINITY);
+        assert!((sa - sb).abs() <= 1.5, "axis {axis}: settling lockstep {sa} s vs live {sb} s");
+    }
 }

@@ -181,6 +181,9 @@ impl VehicleCore {
             self.stats.cmd_invalid += 1;
             return;
         }
+        if self.last_valid_arrival.is_some_and(|a| now_vehicle - a > self.timeout) {
+            self.start_new_stream(now_vehicle);
+        }
         if let Some(newest) = self.newest_seq {
             if cmd.seq <= newest {
                 if cmd.seq == newest || self.recent_seqs.contains(&cmd.seq) {
@@ -223,6 +226,24 @@ impl VehicleCore {
             }
         }
         self.pending.push(Pending { cmd: *cmd, arrived: now_vehicle });
+    }
+
+    /// Commands resuming after a silence longer than the failsafe timeout
+    /// are a new stream: a restarted ground numbers its commands from 1
+    /// again, and reordering moves packets by milliseconds, not by a
+    /// timeout. The old stream's numbering and leftovers are forgotten (the
+    /// mode is brought up to date first, so the failsafe is already on and
+    /// the hand-back hold-off applies to the new stream as to any other).
+    fn start_new_stream(&mut self, now_vehicle: Time) {
+        self.update_mode(now_vehicle);
+        self.newest_seq = None;
+        self.recent_seqs.clear();
+        self.stats.cmd_superseded += self.pending.len() as u64;
+        self.pending.clear();
+        self.latest_due = None;
+        if self.mode != VehicleMode::Remote {
+            self.acting = None;
+        }
     }
 
     /// Answers a clock probe (SPEC section 3): receive and send stamps are

@@ -426,3 +426,34 @@ fn failsafe_also_lands_through_the_motors_from_a_tilted_start() {
     assert_eq!((core.stats().failsafe_events, core.stats().touchdowns), (1, 1));
     assert_eq!(core.truth().unwrap().position_m.z, 0.0);
 }
+
+#[test]
+fn a_restarted_ground_numbering_from_one_takes_the_vehicle_back() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(5.0), 1).unwrap();
+    let (mut seq, mut states) = (0, Vec::new());
+    // The first ground streams 500 commands (seq 1..=500), then dies.
+    stream(&mut core, &mut seq, 0, 4990, &mut states);
+    assert_eq!((seq, core.mode()), (500, VehicleMode::Remote));
+    run(&mut core, 4991, 5600);
+    assert_eq!(core.mode(), VehicleMode::Failsafe);
+    // A new ground starts its own numbering at 1: after the hold-off
+    // (0.5 s of the new stream) the vehicle follows it.
+    let mut new_seq = 0;
+    let mut back = None;
+    for t in 5600..=6500 {
+        if t % 10 == 0 {
+            new_seq += 1;
+            core.on_command(ms(t), &cmd(new_seq, ms(t + 50), hover()));
+        }
+        core.tick(ms(t));
+        if back.is_none() && core.mode() == VehicleMode::Remote {
+            back = Some(t);
+        }
+    }
+    assert_eq!(back, Some(6100), "hand-back 0.5 s after the new stream began");
+    assert_eq!(core.stats().cmd_out_of_order, 0, "the new stream's commands were not refused as old");
+    // Within a live stream, an old number is still refused (a repeat).
+    let duplicates = core.stats().cmd_duplicate;
+    core.on_command(ms(6500), &cmd(3, ms(6550), hover()));
+    assert_eq!(core.stats().cmd_duplicate, duplicates + 1);
+}
