@@ -118,18 +118,27 @@ impl Monitor {
 }
 
 impl Monitor {
-    /// The newest state of vehicle `id` received now, for failure messages.
+    /// Vehicle `id` over the next second, for failure messages: the range
+    /// of its position (an offset or an oscillation) and its last mode.
     pub fn describe_latest(&self, id: u32) -> String {
-        let latest = self.drain().into_iter().rev().find(|(i, _)| *i == id);
-        match latest {
-            Some((_, s)) => format!(
-                "vehicle {id} last seen at {:?} m in mode {:?} (vehicle clock {:.3} s)",
-                s.position_m,
-                s.mode,
-                s.sample_time_vehicle.as_secs_f64()
-            ),
-            None => format!("no state of vehicle {id} received in the last moments"),
-        }
+        self.drain();
+        std::thread::sleep(Duration::from_secs(1));
+        let states: Vec<State> = self.drain().into_iter().filter(|(i, _)| *i == id).map(|(_, s)| s).collect();
+        let Some(last) = states.last() else { return format!("no state of vehicle {id} in the last second") };
+        let range = |axis: usize| {
+            let values = states.iter().map(|s| s.position_m[axis]);
+            let (lo, hi) =
+                values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+            format!("{lo:.3}..{hi:.3}")
+        };
+        format!(
+            "vehicle {id} over the last second: x {} y {} z {} m, mode {:?}, {} states",
+            range(0),
+            range(1),
+            range(2),
+            last.mode,
+            states.len()
+        )
     }
 
     /// Waits up to `timeout` until vehicle `id` has stayed within `band_m`
