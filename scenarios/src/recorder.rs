@@ -47,7 +47,8 @@ impl VehicleRecorder {
     /// an instant at which that clock truly reads `true_reading`: the
     /// difference is the ground's clock estimate error (SPEC section 3).
     pub fn on_apply_time(&mut self, estimated: Time, true_reading: Time) {
-        let error = (estimated - true_reading).abs();
+        // Saturating: in a spawned run `estimated` comes off the network.
+        let error = estimated.saturating_sub(true_reading).abs();
         self.clock_error_max = Some(self.clock_error_max.map_or(error, |e| e.max(error)));
     }
 

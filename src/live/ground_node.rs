@@ -207,7 +207,10 @@ impl GroundNode {
                     let id = decoded.envelope.vehicle_id;
                     station.on_pong(now, id, &pong);
                     if let Some(clock) = station.clock(id) {
-                        let rtt = (now - pong.sent_ground) - (pong.sent_vehicle - pong.received_vehicle);
+                        // Saturating: the stamps come off the network.
+                        let rtt = now
+                            .saturating_sub(pong.sent_ground)
+                            .saturating_sub(pong.sent_vehicle.saturating_sub(pong.received_vehicle));
                         tracing::debug!(
                             vehicle = id,
                             seq = pong.seq,
