@@ -154,6 +154,23 @@ fn stream(core: &mut VehicleCore, seq: &mut u64, from_ms: i64, to_ms: i64, state
     }
 }
 
+/// Streams a command every 10 ms (as [`stream`]) from `from_ms` to `to_ms`
+/// and returns the first tick at which the vehicle is back in Remote.
+fn stream_until_remote(core: &mut VehicleCore, seq: &mut u64, from_ms: i64, to_ms: i64) -> Option<i64> {
+    let mut back = None;
+    for t in from_ms..=to_ms {
+        if t % 10 == 0 {
+            *seq += 1;
+            core.on_command(ms(t), &cmd(*seq, ms(t + 50), hover()));
+        }
+        core.tick(ms(t));
+        if back.is_none() && core.mode() == VehicleMode::Remote {
+            back = Some(t);
+        }
+    }
+    back
+}
+
 #[test]
 fn lost_link_enters_failsafe_descends_lands_and_disarms() {
     let mut config = airborne(3.0);
@@ -218,17 +235,7 @@ fn control_returns_only_after_the_handback_holdoff() {
     core.on_command(ms(1150), &cmd(seq, ms(1200), hover()));
     run(&mut core, 1201, 1299);
     assert_eq!(core.mode(), VehicleMode::Failsafe);
-    let mut back = None;
-    for t in 1300..=2500 {
-        if t % 10 == 0 {
-            seq += 1;
-            core.on_command(ms(t), &cmd(seq, ms(t + 50), hover()));
-        }
-        core.tick(ms(t));
-        if back.is_none() && core.mode() == VehicleMode::Remote {
-            back = Some(t);
-        }
-    }
+    let back = stream_until_remote(&mut core, &mut seq, 1300, 2500);
     // Streak from 1300 ms; hold-off 0.5 s: back at 1800 ms exactly (a due
     // command that arrived within the streak exists from 1350 ms on).
     assert_eq!(back, Some(1800));
@@ -250,17 +257,7 @@ fn a_gap_longer_than_the_allowed_restarts_the_holdoff() {
     stream(&mut core, &mut seq, 801, 1100, &mut states);
     run(&mut core, 1101, 1299);
     assert_eq!(core.mode(), VehicleMode::Failsafe);
-    let mut back = None;
-    for t in 1300..=2000 {
-        if t % 10 == 0 {
-            seq += 1;
-            core.on_command(ms(t), &cmd(seq, ms(t + 50), hover()));
-        }
-        core.tick(ms(t));
-        if back.is_none() && core.mode() == VehicleMode::Remote {
-            back = Some(t);
-        }
-    }
+    let back = stream_until_remote(&mut core, &mut seq, 1300, 2000);
     assert_eq!(back, Some(1800));
 }
 
@@ -439,17 +436,7 @@ fn a_restarted_ground_numbering_from_one_takes_the_vehicle_back() {
     // A new ground starts its own numbering at 1: after the hold-off
     // (0.5 s of the new stream) the vehicle follows it.
     let mut new_seq = 0;
-    let mut back = None;
-    for t in 5600..=6500 {
-        if t % 10 == 0 {
-            new_seq += 1;
-            core.on_command(ms(t), &cmd(new_seq, ms(t + 50), hover()));
-        }
-        core.tick(ms(t));
-        if back.is_none() && core.mode() == VehicleMode::Remote {
-            back = Some(t);
-        }
-    }
+    let back = stream_until_remote(&mut core, &mut new_seq, 5600, 6500);
     assert_eq!(back, Some(6100), "hand-back 0.5 s after the new stream began");
     assert_eq!(core.stats().cmd_out_of_order, 0, "the new stream's commands were not refused as old");
     // Within a live stream, an old number is still refused (a repeat).
