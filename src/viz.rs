@@ -361,6 +361,9 @@ impl RunObserver for RerunLog {
         if let Some(sample_s) = row.measured_sample_time_s {
             self.scalar(format!("{plots}/measurement_age_s"), t_s - sample_s);
         }
+        if let Some(delay_s) = row.playout_delay_s {
+            self.scalar(format!("{plots}/playout_delay_s"), delay_s);
+        }
         self.scalar(format!("{plots}/thrust_n/applied"), row.thrust_n);
         for (axis, value) in ["x", "y", "z"].iter().zip(row.torque_body_nm.iter()) {
             self.scalar(format!("{plots}/torque_nm/applied_{axis}"), *value);

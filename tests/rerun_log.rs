@@ -17,7 +17,7 @@ fn run_scenario(dir: &Path, rrd: &Path, extra: &[&str]) {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .current_dir(dir)
-        .args(["run", scenario, "--quiet", "--set", "duration_s=3"])
+        .args(["run", scenario, "--quiet", "--set", "duration_s=3", "--set", "metrics.expect_settled=false"])
         .args(["--rerun", &format!("save={}", rrd.display()), "--rerun-rate", &RATE_HZ.to_string()])
         .args(extra)
         .output()
@@ -88,7 +88,15 @@ fn default_run_saves_out_scenario_rrd() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .current_dir(&dir)
-        .args(["run", scenario, "--lockstep", "--set", "duration_s=1"])
+        .args([
+            "run",
+            scenario,
+            "--lockstep",
+            "--set",
+            "duration_s=1",
+            "--set",
+            "metrics.expect_settled=false",
+        ])
         .output()
         .unwrap();
     assert!(out.status.success(), "teleop run failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -187,16 +195,15 @@ fn connect_streams_to_a_running_viewer() {
     let dir = workdir("rerun-connect");
     let port = free_port();
     let received = dir.join("received.rrd");
-    // Its own process group: `python3 -m rerun` runs the CLI as a child,
+    // Its own process group: `python -m rerun` runs the CLI as a child,
     // and both must go at the end.
-    let server = Command::new("python3")
-        .args(["-m", "rerun", "--port", &port.to_string(), "--save", received.to_str().unwrap()])
-        .env("RERUN_ANALYTICS", "0")
+    let server = teleop_testkit::python_module("rerun")
+        .args(["--port", &port.to_string(), "--save", received.to_str().unwrap()])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .process_group(0)
         .spawn()
-        .expect("the `rerun` CLI runs (pip install rerun-sdk==0.36.3)");
+        .expect("the `rerun` CLI of the test environment runs");
     struct Group(std::process::Child);
     impl Drop for Group {
         fn drop(&mut self) {
@@ -213,7 +220,16 @@ fn connect_streams_to_a_running_viewer() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .current_dir(&dir)
-        .args(["run", scenario, "--lockstep", "--quiet", "--set", "duration_s=1"])
+        .args([
+            "run",
+            scenario,
+            "--lockstep",
+            "--quiet",
+            "--set",
+            "duration_s=1",
+            "--set",
+            "metrics.expect_settled=false",
+        ])
         .args(["--rerun", &format!("connect=rerun+http://127.0.0.1:{port}/proxy")])
         .output()
         .unwrap();
@@ -246,7 +262,16 @@ fn a_viewer_that_never_answers_loses_the_log_not_the_run() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .current_dir(&dir)
-        .args(["run", scenario, "--lockstep", "--quiet", "--set", "duration_s=1"])
+        .args([
+            "run",
+            scenario,
+            "--lockstep",
+            "--quiet",
+            "--set",
+            "duration_s=1",
+            "--set",
+            "metrics.expect_settled=false",
+        ])
         .args(["--json", json.to_str().unwrap()])
         .args(["--rerun", &format!("connect=rerun+http://127.0.0.1:{port}/proxy")])
         .output()

@@ -26,6 +26,7 @@ fn info() -> VehicleInfo {
         },
         capabilities: Capabilities(Capabilities::SIMULATED),
         state_rate_hz: 200.0,
+        plant_step: Time::from_millis(1),
     }
 }
 
@@ -47,6 +48,9 @@ fn state(seq: u64, t: Time) -> State {
         motor_speeds_rad_s: [0.0; 4],
         mode: VehicleMode::Remote,
         acting_cmd_seq: 0,
+        acting_since_vehicle: Time::ZERO,
+        arrival_cmd_seq: 0,
+        arrival_vehicle: Time::ZERO,
     }
 }
 

@@ -10,19 +10,31 @@
 //! [`GroundVehicleStats::ticks_without_command`]. Measurements that arrive
 //! before the clock estimate are kept and the newest is handed to the
 //! predictor when the estimate appears.
+//!
+//! Through a real network (SPEC section 3): commands are stamped to act a
+//! playout delay after issue that adapts to the measured forward delays
+//! ([`PlayoutDelay`]; apply times never go backwards); the newest state
+//! packet wins and older ones arriving late are counted as reordered (their
+//! delay and feedback still measured), duplicates as duplicates; each state's
+//! applied-command feedback tells the predictor what really acted. With the
+//! chapter-5 predictor and fixed gains, the playout delay is capped at the
+//! certified bound `k_max (tau_f + tau_b) < pi/2` (policy: cap and report,
+//! never fly uncertified); `gains = "auto"` retunes instead.
 
 use crate::certify::{certify, Certificate, Prop52Bounds};
 use crate::clock_sync::{ClockSync, ClockSyncConfig};
 use crate::controller_config::{build_controller, ControllerConfig};
 use crate::controllers::{Controller, ReferenceSample};
 use crate::error::{non_negative, positive, ConfigError};
+use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
 use crate::predictors::{build_predictor, Predictor, PredictorConfig};
 use crate::reference::{HoverReference, ReferenceConfig};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::f64::consts::PI;
 use teleop_protocol::{
-    Command, CommandMode, NominalParams, Ping, Pong, Setpoint, State, Time, VehicleId, VehicleInfo,
+    Command, CommandMode, NominalParams, Ping, Pong, SeqWindow, Setpoint, State, Time, VehicleId,
+    VehicleInfo, VehicleMode, WindowVerdict,
 };
 use teleop_vehicle::frames::GRAVITY_M_S2;
 use teleop_vehicle::{RigidBodyState, Wrench};
@@ -67,6 +79,9 @@ pub struct GroundConfig {
     pub reference: ReferenceConfig,
     /// Clock sync (`[ground.clock_sync]`).
     pub clock_sync: ClockSyncConfig,
+    /// Adaptive playout delay (`[ground.playout]`); it starts at
+    /// `forward_delay_nominal_s`.
+    pub playout: PlayoutConfig,
 }
 
 impl Default for GroundConfig {
@@ -85,6 +100,7 @@ impl Default for GroundConfig {
             controller: ControllerConfig::default(),
             reference: ReferenceConfig::default(),
             clock_sync: ClockSyncConfig::default(),
+            playout: PlayoutConfig::default(),
         }
     }
 }
@@ -103,7 +119,8 @@ impl GroundConfig {
         self.predictor.validate().map_err(|e| e.within("predictor"))?;
         self.controller.validate().map_err(|e| e.within("controller"))?;
         self.reference.validate().map_err(|e| e.within("reference"))?;
-        self.clock_sync.validate().map_err(|e| e.within("clock_sync"))
+        self.clock_sync.validate().map_err(|e| e.within("clock_sync"))?;
+        self.playout.validate().map_err(|e| e.within("playout"))
     }
 
     fn total_delay_s(&self) -> f64 {
@@ -140,8 +157,12 @@ pub struct TickRecord {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct GroundVehicleStats {
     pub states_received: u64,
-    /// Sequence not newer than the last one used.
-    pub states_out_of_order_dropped: u64,
+    /// Older than the newest one received, not seen before (arrived
+    /// reordered): its delays and feedback are measured, the predictor keeps
+    /// the newest.
+    pub states_reordered: u64,
+    /// A sequence already received.
+    pub states_duplicate: u64,
     /// Non-finite contents.
     pub states_rejected: u64,
     pub commands_sent: u64,
@@ -153,6 +174,42 @@ pub struct GroundVehicleStats {
     /// Controller outputs replaced by the hover wrench (non-finite).
     pub controller_fallbacks: u64,
     pub setpoints_applied: u64,
+    /// Forward delays measured (commands whose arrival a state reported).
+    pub forward_delay_samples: u64,
+    /// Times the chapter-5 certificate capped the playout delay below what
+    /// the measured delays ask for (entries into the capped state).
+    pub playout_cap_events: u64,
+}
+
+/// A command sent, kept to match the vehicle's feedback against.
+#[derive(Debug, Clone, Copy)]
+struct SentCommand {
+    seq: u64,
+    issue_time_ground: Time,
+    wrench: Wrench,
+}
+
+/// Most sent commands remembered per vehicle (20 s at 500 Hz): feedback
+/// about older ones is not matched.
+const SENT_MEMORY: usize = 10_000;
+/// Playout changes smaller than this are not passed on to the predictor
+/// and the certificate (they would retune every tick during a rise).
+const DELAY_RETUNE_STEP: Time = Time::from_millis(2);
+/// How fast a step of the clock estimate is slewed into the mapping the
+/// station uses (s per s): apply times on the vehicle clock then never jump
+/// back, and the predictor's time base moves by 1 ms per 100 ms at most.
+const CLOCK_SLEW_RATE: f64 = 0.01;
+/// The cap keeps `k_max tau` this far inside `pi/2`.
+const CERTIFIED_CAP_FRACTION: f64 = 0.95;
+
+/// The playout delay over a run, for metrics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlayoutSummary {
+    pub start: Time,
+    pub current: Time,
+    pub max: Time,
+    /// The chapter-5 certificate holds it below what the delays ask for.
+    pub capped: bool,
 }
 
 struct VehicleSlot {
@@ -162,7 +219,17 @@ struct VehicleSlot {
     controller: Box<dyn Controller>,
     clock: ClockSync,
     certificate: Option<Certificate>,
-    last_state_seq: Option<u64>,
+    states_seen: SeqWindow,
+    /// Commands whose arrival was already measured.
+    arrivals_measured: SeqWindow,
+    sent: VecDeque<SentCommand>,
+    playout: PlayoutDelay,
+    /// The forward delay last passed to the predictor and the certificate.
+    told_forward_delay: Time,
+    last_apply_at_ground: Option<Time>,
+    last_apply_at_vehicle: Option<Time>,
+    forward_delays: DelayHistogram,
+    backward_delays: DelayHistogram,
     last_setpoint_seq: Option<u64>,
     latest: Option<(State, Time)>,
     /// The latest measurement has not reached the predictor yet.
@@ -173,6 +240,10 @@ struct VehicleSlot {
     command_seq: u64,
     record: Option<TickRecord>,
     stats: GroundVehicleStats,
+    playout_was_capped: bool,
+    /// Added to the clock estimate's offset; slewed to zero (see `slew_clock`).
+    clock_correction: Time,
+    last_slew: Option<Time>,
 }
 
 /// The ground station core for many vehicles. Time comes in as arguments.
@@ -181,6 +252,7 @@ pub struct StationCore {
     start_ground: Time,
     period: Time,
     forward_delay: Time,
+    backward_delay: Time,
     ping_interval: Time,
     sync_ping_interval: Time,
     vehicles: BTreeMap<VehicleId, VehicleSlot>,
@@ -214,6 +286,7 @@ impl StationCore {
             start_ground,
             period: Time::from_secs_f64(1.0 / config.control_rate_hz).max(Time::from_nanos(1)),
             forward_delay: Time::from_secs_f64(config.forward_delay_nominal_s),
+            backward_delay: Time::from_secs_f64(config.backward_delay_nominal_s),
             ping_interval: Time::from_secs_f64(config.ping_interval_s).max(Time::from_nanos(1)),
             sync_ping_interval: Time::from_secs_f64(config.sync_ping_interval_s).max(Time::from_nanos(1)),
             vehicles: BTreeMap::new(),
@@ -269,6 +342,8 @@ impl StationCore {
             )),
             _ => None,
         };
+        let mut playout = PlayoutDelay::new(&cfg.playout, self.forward_delay);
+        playout.set_cap(certified_forward_cap(cfg, tau_b));
         let slot = VehicleSlot {
             info: *info,
             reference,
@@ -276,7 +351,15 @@ impl StationCore {
             controller: build_controller(&cfg.controller, &info.nominal),
             clock: ClockSync::new(&cfg.clock_sync),
             certificate,
-            last_state_seq: None,
+            states_seen: SeqWindow::new(),
+            arrivals_measured: SeqWindow::new(),
+            sent: VecDeque::new(),
+            playout,
+            told_forward_delay: self.forward_delay,
+            last_apply_at_ground: None,
+            last_apply_at_vehicle: None,
+            forward_delays: DelayHistogram::default(),
+            backward_delays: DelayHistogram::default(),
             last_setpoint_seq: None,
             latest: None,
             latest_pending: false,
@@ -286,6 +369,9 @@ impl StationCore {
             command_seq: 0,
             record: None,
             stats: GroundVehicleStats::default(),
+            playout_was_capped: false,
+            clock_correction: Time::ZERO,
+            last_slew: None,
         };
         self.vehicles.insert(info.id, slot);
     }
@@ -304,27 +390,39 @@ impl StationCore {
         self.rejected_infos
     }
 
-    /// A state packet from vehicle `id`, received at `now_ground`.
+    /// A state packet from vehicle `id`, received at `now_ground`. The
+    /// newest sequence wins; older ones (reordered) and repeats are counted,
+    /// and every non-duplicate one is measured (its backward delay, and the
+    /// forward delay of the command it reports as last arrived).
     pub fn on_state(&mut self, now_ground: Time, id: VehicleId, state: &State) {
         let wait = self.config.wait_for_clock_estimate;
         let Some(slot) = self.vehicles.get_mut(&id) else { return };
         slot.stats.states_received += 1;
-        if slot.last_state_seq.is_some_and(|s| state.seq <= s) {
-            slot.stats.states_out_of_order_dropped += 1;
-            return;
-        }
         let body = RigidBodyState::from_wire(state);
         if !body.is_finite() {
             slot.stats.states_rejected += 1;
             return;
         }
-        slot.last_state_seq = Some(state.seq);
-        let sample_ground = slot.clock.ground_from_vehicle(state.sample_time_vehicle);
+        let newest = match slot.states_seen.check(state.seq) {
+            WindowVerdict::Newest { .. } => true,
+            WindowVerdict::Reordered | WindowVerdict::TooOld => {
+                slot.stats.states_reordered += 1;
+                false
+            }
+            WindowVerdict::Duplicate => {
+                slot.stats.states_duplicate += 1;
+                return;
+            }
+        };
+        slot.measure_delays(now_ground, state);
+        if !newest {
+            return;
+        }
+        let sample_ground = slot.ground_from_vehicle(state.sample_time_vehicle);
         slot.latest = Some((*state, sample_ground));
         slot.latest_pending = true;
         if !wait || slot.clock.has_estimate() {
-            slot.predictor.on_measurement(now_ground, sample_ground, &body);
-            slot.latest_pending = false;
+            slot.feed_latest(now_ground);
         }
     }
 
@@ -332,16 +430,27 @@ impl StationCore {
     pub fn on_pong(&mut self, now_ground: Time, id: VehicleId, pong: &Pong) {
         let Some(slot) = self.vehicles.get_mut(&id) else { return };
         slot.stats.pongs_received += 1;
+        let first = !slot.clock.has_estimate();
+        let before = slot.clock.offset_at(now_ground);
         if !slot.clock.on_pong(now_ground, pong) {
             slot.stats.pongs_rejected += 1;
             return;
         }
+        let after = slot.clock.offset_at(now_ground);
+        if first {
+            // The first estimate steps the mapping: what was mapped with
+            // the zero guess moves with it.
+            slot.shift_vehicle_instants(before - after);
+        } else {
+            // Later ones are slewed in (see `slew_clock`): the mapping stays
+            // continuous, so apply times on the vehicle clock never jump back.
+            slot.clock_correction += before - after;
+        }
         if slot.latest_pending {
             if let Some((state, _)) = slot.latest {
-                let sample_ground = slot.clock.ground_from_vehicle(state.sample_time_vehicle);
+                let sample_ground = slot.ground_from_vehicle(state.sample_time_vehicle);
                 slot.latest = Some((state, sample_ground));
-                slot.predictor.on_measurement(now_ground, sample_ground, &RigidBodyState::from_wire(&state));
-                slot.latest_pending = false;
+                slot.feed_latest(now_ground);
             }
         }
     }
@@ -393,8 +502,25 @@ impl StationCore {
                 slot.stats.ticks_without_command += 1;
                 continue;
             };
-            let apply_at_ground = now_ground + self.forward_delay;
-            let apply_at_vehicle = slot.clock.vehicle_from_ground(now_ground) + self.forward_delay;
+            slot.slew_clock(now_ground);
+            let forward_delay = slot.playout.advance(now_ground);
+            slot.follow_playout(&self.config, forward_delay, self.backward_delay);
+            // Apply times never go backwards, on either clock (a clock
+            // estimate that moves must not reorder the vehicle's buffer).
+            // On the vehicle's step grid (commands act from the first step
+            // at or after their apply time): the plan is then what acts.
+            let grid = slot.grid();
+            let mut apply_at_vehicle = slot.vehicle_from_ground(now_ground + forward_delay);
+            if let Some((step, phase)) = grid {
+                apply_at_vehicle = align_up(apply_at_vehicle, step, phase);
+            }
+            if let Some(last) = slot.last_apply_at_vehicle.filter(|l| apply_at_vehicle <= *l) {
+                apply_at_vehicle = last + grid.map_or(Time(1), |(step, _)| step);
+            }
+            let mut apply_at_ground = slot.ground_from_vehicle(apply_at_vehicle);
+            if let Some(last) = slot.last_apply_at_ground.filter(|l| apply_at_ground <= *l) {
+                apply_at_ground = last + Time(1);
+            }
             let Some(predicted) = slot.predictor.predict(now_ground, apply_at_ground) else {
                 slot.stats.ticks_without_command += 1;
                 continue;
@@ -409,7 +535,13 @@ impl StationCore {
                 };
             }
             slot.predictor.on_command(now_ground, apply_at_ground, &wrench);
+            slot.last_apply_at_ground = Some(apply_at_ground);
+            slot.last_apply_at_vehicle = Some(apply_at_vehicle);
             slot.command_seq += 1;
+            if slot.sent.len() == SENT_MEMORY {
+                slot.sent.pop_front();
+            }
+            slot.sent.push_back(SentCommand { seq: slot.command_seq, issue_time_ground: now_ground, wrench });
             let command = Command {
                 seq: slot.command_seq,
                 issue_time_ground: now_ground,
@@ -458,8 +590,196 @@ impl StationCore {
         self.vehicles.get(&id).map(|s| &s.clock)
     }
 
+    /// The playout delay of vehicle `id`: where it started, is and peaked.
+    pub fn playout(&self, id: VehicleId) -> Option<PlayoutSummary> {
+        self.vehicles.get(&id).map(|s| PlayoutSummary {
+            start: s.playout.start(),
+            current: s.playout.current(),
+            max: s.playout.max(),
+            capped: s.playout.capped(),
+        })
+    }
+
+    /// Measured one-way delays of vehicle `id`: forward (command issue to
+    /// arrival) and backward (state sample to receipt), ground clock.
+    pub fn delay_histograms(&self, id: VehicleId) -> Option<(&DelayHistogram, &DelayHistogram)> {
+        self.vehicles.get(&id).map(|s| (&s.forward_delays, &s.backward_delays))
+    }
+
     /// The reference vehicle `id` currently follows.
     pub fn reference(&self, id: VehicleId) -> Option<&ReferenceConfig> {
         self.vehicles.get(&id).map(|s| &s.reference)
+    }
+}
+
+/// The largest forward delay the chapter-5 predictor's fixed gains are
+/// certified for with the nominal backward delay (`None`: no such bound,
+/// because another predictor runs, gains are automatic or certification is
+/// off).
+fn certified_forward_cap(config: &GroundConfig, backward_delay_s: f64) -> Option<Time> {
+    let PredictorConfig::Ch5(c) = &config.predictor else { return None };
+    if !config.require_certified_gains
+        || matches!(
+            c.gains,
+            crate::predictors::Ch5GainsSetting::Keyword(crate::predictors::Ch5GainsKeyword::Auto)
+        )
+    {
+        return None;
+    }
+    let gains = c.gains.resolve(config.total_delay_s());
+    let k_max = gains.k.iter().copied().fold(0.0, f64::max);
+    (k_max > 0.0).then(|| {
+        Time::from_secs_f64((CERTIFIED_CAP_FRACTION * PI / (2.0 * k_max) - backward_delay_s).max(0.0))
+    })
+}
+
+/// The first instant at or after `t` on the grid `phase + k step`.
+fn align_up(t: Time, step: Time, phase: Time) -> Time {
+    let step_ns = step.as_nanos().max(1);
+    let since = t.saturating_sub(phase).as_nanos();
+    let k = since.div_euclid(step_ns) + i64::from(since.rem_euclid(step_ns) != 0);
+    phase.saturating_add(Time::from_nanos(k.saturating_mul(step_ns)))
+}
+
+impl VehicleSlot {
+    /// The vehicle's step grid `(step, phase)`: its step from its info, its
+    /// phase from any state sample time (samples are taken on the grid).
+    fn grid(&self) -> Option<(Time, Time)> {
+        let step = self.info.plant_step;
+        let (state, _) = self.latest?;
+        (step > Time::ZERO).then(|| {
+            (step, Time::from_nanos(state.sample_time_vehicle.as_nanos().rem_euclid(step.as_nanos())))
+        })
+    }
+
+    /// The offset the station maps with: the clock estimate plus a
+    /// correction that slews out the estimate's steps.
+    fn offset_at(&self, t_ground: Time) -> Time {
+        self.clock.offset_at(t_ground).saturating_add(self.clock_correction)
+    }
+
+    fn vehicle_from_ground(&self, t_ground: Time) -> Time {
+        t_ground.saturating_add(self.offset_at(t_ground))
+    }
+
+    fn ground_from_vehicle(&self, t_vehicle: Time) -> Time {
+        // One fixed-point pass: exact to drift^2.
+        let guess = t_vehicle.saturating_sub(self.offset_at(t_vehicle));
+        t_vehicle.saturating_sub(self.offset_at(guess))
+    }
+
+    /// Moves the mapping's correction toward zero at `CLOCK_SLEW_RATE`,
+    /// shifting the predictor's vehicle-derived instants with it, so that
+    /// measurements and the commands' apply times stay on one time base.
+    fn slew_clock(&mut self, now_ground: Time) {
+        let dt = self.last_slew.map_or(Time::ZERO, |t| now_ground.saturating_sub(t).max(Time::ZERO));
+        self.last_slew = Some(now_ground);
+        if self.clock_correction == Time::ZERO {
+            return;
+        }
+        let step = Time::from_secs_f64(dt.as_secs_f64() * CLOCK_SLEW_RATE);
+        let c = self.clock_correction;
+        let next = if c > Time::ZERO { (c - step).max(Time::ZERO) } else { (c + step).min(Time::ZERO) };
+        self.clock_correction = next;
+        // A larger offset maps vehicle instants to earlier ground times.
+        self.shift_vehicle_instants(c - next);
+    }
+
+    /// Vehicle-clock instants the predictor and the apply-time clamp hold
+    /// (in ground time) move by `delta` because the mapping moved.
+    fn shift_vehicle_instants(&mut self, delta: Time) {
+        if delta == Time::ZERO {
+            return;
+        }
+        self.predictor.on_clock_shift(delta);
+        if let Some(t) = self.last_apply_at_ground.as_mut() {
+            *t = t.saturating_add(delta);
+        }
+        if let Some((_, t)) = self.latest.as_mut() {
+            *t = t.saturating_add(delta);
+        }
+    }
+
+    /// Hands the latest measurement and its applied-command feedback to the predictor.
+    fn feed_latest(&mut self, now_ground: Time) {
+        let Some((state, sample_ground)) = self.latest else { return };
+        self.predictor.on_measurement(now_ground, sample_ground, &RigidBodyState::from_wire(&state));
+        self.latest_pending = false;
+        let acting = match state.mode {
+            // A command of ours acts; one too old to remember (or a sender
+            // that does not say, seq 0) leaves the plan as it is.
+            VehicleMode::Remote => match self.sent_command(state.acting_cmd_seq) {
+                Some(sent) => Some(sent.wrench),
+                None => return,
+            },
+            // Motors off.
+            VehicleMode::Disarmed => Some(Wrench::default()),
+            // The vehicle's own wrench (idle hover, failsafe descent).
+            VehicleMode::Idle | VehicleMode::Failsafe => None,
+        };
+        self.predictor.on_acting(sample_ground, acting.as_ref());
+    }
+
+    fn sent_command(&self, seq: u64) -> Option<&SentCommand> {
+        let i = self.sent.partition_point(|c| c.seq < seq);
+        self.sent.get(i).filter(|c| c.seq == seq)
+    }
+
+    /// The state's backward delay, and the forward delay of the command it
+    /// reports as last arrived (once per command), both on the ground clock.
+    fn measure_delays(&mut self, now_ground: Time, state: &State) {
+        if !self.clock.has_estimate() {
+            return;
+        }
+        let sample_ground = self.ground_from_vehicle(state.sample_time_vehicle);
+        self.backward_delays.record(now_ground.saturating_sub(sample_ground));
+        let seq = state.arrival_cmd_seq;
+        if seq == 0 || !self.arrivals_measured.check(seq).accepted() {
+            return;
+        }
+        let Some(issued) = self.sent_command(seq).map(|c| c.issue_time_ground) else { return };
+        let arrival_ground = self.ground_from_vehicle(state.arrival_vehicle);
+        let delay = arrival_ground.saturating_sub(issued);
+        self.forward_delays.record(delay);
+        self.playout.on_forward_delay(delay);
+        self.stats.forward_delay_samples += 1;
+    }
+
+    /// Passes a moved playout delay on to the predictor and the certificate;
+    /// counts the entries into the capped state.
+    fn follow_playout(&mut self, config: &GroundConfig, forward_delay: Time, backward_delay: Time) {
+        let capped = self.playout.capped();
+        if capped && !self.playout_was_capped {
+            self.stats.playout_cap_events += 1;
+            tracing::warn!(
+                vehicle = self.info.id,
+                wanted_s = self.playout.uncapped_target().as_secs_f64(),
+                cap_s = forward_delay.as_secs_f64(),
+                "the measured forward delays ask for a playout delay the chapter-5 gains are not certified \
+                 for: capped at the certified bound (commands may arrive late); use gains = \"auto\""
+            );
+        }
+        self.playout_was_capped = capped;
+        if (forward_delay - self.told_forward_delay).abs() < DELAY_RETUNE_STEP {
+            return;
+        }
+        self.told_forward_delay = forward_delay;
+        self.predictor.on_delays(forward_delay, backward_delay);
+        if let (PredictorConfig::Ch5(c), Some(_)) = (&config.predictor, &self.certificate) {
+            let (tau_f, tau_b) = (forward_delay.as_secs_f64(), backward_delay.as_secs_f64());
+            self.certificate = Some(certify(
+                &c.gains.resolve(tau_f + tau_b),
+                tau_f,
+                tau_b,
+                &self.info.nominal,
+                &Prop52Bounds {
+                    rate_bound_rad_s: config.prop52_rate_bound_rad_s,
+                    thrust_bound_n: config.prop52_thrust_bound_ratio
+                        * self.info.nominal.mass_kg
+                        * GRAVITY_M_S2,
+                    q: 1.0,
+                },
+            ));
+        }
     }
 }

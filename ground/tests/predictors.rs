@@ -192,3 +192,28 @@ fn no_predictor_returns_the_newest_measurement() {
     p.on_measurement(ms(11), ms(3), &b); // older sample: ignored
     assert_eq!(p.predict(ms(12), ms(112)).expect("has one").position_m.x, 1.0);
 }
+
+#[test]
+fn replay_follows_what_the_vehicle_reports_acting_not_what_was_planned() {
+    let nominal = thesis_ch5();
+    let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Wrench::default() };
+    let mut p = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal);
+    // Planned: hover from 0 ms, and hover again from 50 ms.
+    p.on_command(ms(0), ms(0), &hover);
+    p.on_command(ms(0), ms(50), &hover);
+    p.on_measurement(ms(10), ms(0), &RigidBodyState::default());
+    let planned = p.predict(ms(10), ms(50)).expect("measured").position_m.z;
+    assert!(planned.abs() < 1e-9, "hovering as planned: z = {planned}");
+    // The vehicle says nothing of the ground's acted at 0 ms (its command
+    // was lost: the motors were off, say): free fall until the next one.
+    p.on_acting(ms(0), Some(&Wrench::default()));
+    let fell = p.predict(ms(10), ms(50)).expect("measured").position_m.z;
+    // -g t^2 / 2 at 50 ms; RK4 on a constant acceleration is exact to rounding.
+    assert!((fell + 0.5 * GRAVITY_M_S2 * 0.05f64.powi(2)).abs() < 1e-9, "z = {fell}");
+    // From 50 ms the planned hover acts again: the speed reached is kept.
+    let later = p.predict(ms(10), ms(100)).expect("measured");
+    assert!((later.velocity_m_s.z + GRAVITY_M_S2 * 0.05).abs() < 1e-9, "{:?}", later.velocity_m_s);
+    // A newer measurement forgets the old report.
+    p.on_measurement(ms(20), ms(10), &RigidBodyState::default());
+    assert!(p.predict(ms(20), ms(50)).expect("measured").position_m.z.abs() < 1e-9);
+}

@@ -150,7 +150,7 @@ fn start_up_waits_for_a_measurement_and_a_clock_estimate() {
 }
 
 #[test]
-fn out_of_order_states_are_dropped_and_counted() {
+fn reordered_and_duplicate_states_are_counted_apart_and_the_newest_wins() {
     let config = GroundConfig { wait_for_clock_estimate: false, ..GroundConfig::default() };
     let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
     station.attach(Time::ZERO, &info(1));
@@ -161,7 +161,8 @@ fn out_of_order_states_are_dropped_and_counted() {
     station.tick(ms(12));
     let stats = station.vehicle_stats(1).expect("attached");
     assert_eq!(stats.states_received, 3);
-    assert_eq!(stats.states_out_of_order_dropped, 2);
+    // Sequence 3 arrived behind 5: reordered (not lost); 5 again: a duplicate.
+    assert_eq!((stats.states_reordered, stats.states_duplicate), (1, 1));
     assert_eq!(station.last_record(1).expect("commanded").measurement.seq, 5);
 }
 
@@ -247,4 +248,118 @@ fn pings_come_in_a_burst_until_the_clock_is_synced_then_once_a_second() {
     let expected: Vec<i64> = (0..=140).step_by(20).chain([1140, 2140]).collect();
     assert_eq!(ping_times, expected);
     assert!(station.clock(1).expect("attached").is_synced());
+}
+
+/// The state a vehicle would send at `sample` (its clock = the ground's),
+/// reporting that command `arrived_seq` arrived at `arrived` and that
+/// `acting_seq` acts.
+fn feedback_state(
+    seq: u64,
+    sample: Time,
+    acting_seq: u64,
+    arrived_seq: u64,
+    arrived: Time,
+) -> teleop_protocol::State {
+    let mut s = wire_state(
+        seq,
+        sample,
+        &RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() },
+    );
+    s.mode = teleop_protocol::VehicleMode::Remote;
+    s.acting_cmd_seq = acting_seq;
+    s.arrival_cmd_seq = arrived_seq;
+    s.arrival_vehicle = arrived;
+    s
+}
+
+/// A clock estimate of zero offset from one symmetric exchange.
+fn sync_clock(station: &mut StationCore, at: Time) {
+    let pong = Pong { seq: 1, sent_ground: at, received_vehicle: at + ms(1), sent_vehicle: at + ms(1) };
+    station.on_pong(at + ms(2), 1, &pong);
+}
+
+#[test]
+fn the_playout_delay_follows_the_measured_forward_delays_and_apply_times_never_go_back() {
+    // Nominal 100 ms each way, replay predictor (no certificate cap); the
+    // link really takes 180-199 ms forward.
+    let config = GroundConfig {
+        wait_for_clock_estimate: false,
+        control_rate_hz: 100.0,
+        predictor: PredictorConfig::Replay(Default::default()),
+        playout: teleop_ground::PlayoutConfig { margin_s: 0.005, spread_margin: 0.0, ..Default::default() },
+        ..GroundConfig::default()
+    };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    station.attach(Time::ZERO, &info(1));
+    sync_clock(&mut station, Time::ZERO);
+    let mut last_apply = None;
+    let mut issued = std::collections::BTreeMap::new();
+    let mut state_seq = 0;
+    for step in 0..400i64 {
+        let now = ms(10 * step);
+        // Each command arrives 180 + (seq % 20) ms after issue (so some
+        // overtake others); the latest arrival so far is reported.
+        let arrived = issued
+            .iter()
+            .map(|(seq, t): (&u64, &Time)| (*seq, *t + ms(180 + (*seq as i64 % 20))))
+            .filter(|(_, at)| *at <= now)
+            .max_by_key(|(_, at)| *at);
+        state_seq += 1;
+        let (arrived_seq, arrived_at) = arrived.unwrap_or((0, Time::ZERO));
+        station.on_state(
+            now,
+            1,
+            &feedback_state(state_seq, now - ms(100), arrived_seq, arrived_seq, arrived_at),
+        );
+        for (_, out) in station.tick(now) {
+            if let Outgoing::Command(cmd) = out {
+                if let Some(last) = last_apply {
+                    assert!(cmd.apply_at_vehicle > last, "apply times went backwards at {now:?}");
+                }
+                last_apply = Some(cmd.apply_at_vehicle);
+                issued.insert(cmd.seq, now);
+            }
+        }
+    }
+    let playout = station.playout(1).expect("attached");
+    assert_eq!(playout.start, ms(100));
+    // p99.5 of 180..=199 ms is 199 ms, plus the 5 ms margin (clock
+    // estimate exact here): the delay ends there, 1 ms tolerance for the
+    // estimate's rounding.
+    assert!((playout.current - ms(204)).abs() <= ms(1), "{:?}", playout.current);
+    assert!(!playout.capped);
+    let (forward, _) = station.delay_histograms(1).expect("attached");
+    assert!(forward.count() > 300, "{} forward delays measured", forward.count());
+    let stats = station.vehicle_stats(1).expect("attached");
+    assert_eq!(stats.forward_delay_samples, forward.count());
+}
+
+#[test]
+fn fixed_ch5_gains_cap_the_playout_delay_at_their_certified_bound_and_say_so() {
+    // Table 5.1 (k = 4): k tau < pi/2 allows tau < 0.393 s; with 0.1 s back,
+    // the cap is 0.95 pi/8 - 0.1 = 0.273 s forward. The link takes 0.4 s.
+    let config =
+        GroundConfig { wait_for_clock_estimate: false, control_rate_hz: 100.0, ..GroundConfig::default() };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    station.attach(Time::ZERO, &info(1));
+    sync_clock(&mut station, Time::ZERO);
+    let mut issued = Vec::new();
+    for step in 0..600i64 {
+        let now = ms(10 * step);
+        let arrived = issued.iter().rev().find(|(_, t): &&(u64, Time)| *t + ms(400) <= now).copied();
+        let (seq, at) = arrived.map_or((0, Time::ZERO), |(s, t)| (s, t + ms(400)));
+        station.on_state(now, 1, &feedback_state(step as u64 + 1, now - ms(100), seq, seq, at));
+        for (_, out) in station.tick(now) {
+            if let Outgoing::Command(cmd) = out {
+                issued.push((cmd.seq, now));
+            }
+        }
+    }
+    let playout = station.playout(1).expect("attached");
+    let cap = 0.95 * std::f64::consts::PI / 8.0 - 0.1;
+    assert!((playout.current.as_secs_f64() - cap).abs() < 1e-6, "{:?}", playout.current);
+    assert!(playout.capped);
+    assert_eq!(station.vehicle_stats(1).expect("attached").playout_cap_events, 1);
+    let certificate = station.certificate(1).expect("ch5 has one");
+    assert!(certificate.ok(), "the capped delay stays certified: {certificate:?}");
 }

@@ -35,7 +35,7 @@ fn bench(c: &mut Criterion) {
             .collect();
         c.bench_function(&format!("{name}/verify+decode"), |b| {
             b.iter_batched_ref(
-                || Verifier::new(common::test_key(), true),
+                || Verifier::new(common::test_key(), true).with_now(Time::from_micros(1 << 40)),
                 |verifier| {
                     for p in &packets {
                         black_box(decode(p, Some(verifier)).unwrap());

@@ -1,15 +1,22 @@
 //! Packet authentication in the manner of MAVLink 2 signing (SPEC section 8):
-//! a 32-byte shared key, a tag over header + payload + link id + a strictly
-//! increasing 48-bit timestamp, replays and stale timestamps refused.
+//! a 32-byte shared key, a tag over header + payload + link id + a 48-bit
+//! timestamp that strictly increases per sender stream, and replay
+//! protection that survives reordering.
 //!
 //! As in MAVLink, the timestamp counts 10-microsecond units of the sender's
 //! wall clock since 2015-01-01 00:00 UTC ([`SIGNING_EPOCH_UNIX_S`]), so a
 //! restarted sender continues above its old timestamps (48 bits last 89
-//! years). Difference from MAVLink, on purpose: the tag is HMAC-SHA256 (not a
-//! bare SHA-256 over key-prefixed data) truncated to 16 bytes (MAVLink keeps 6).
+//! years). Differences from MAVLink, on purpose: the tag is HMAC-SHA256 (not
+//! a bare SHA-256 over key-prefixed data) truncated to 16 bytes (MAVLink
+//! keeps 6); and the receiver does not demand increasing timestamps but keeps
+//! a sliding anti-replay window per stream (IPsec ESP, RFC 4303 section
+//! 3.4.3; DTLS, RFC 6347 section 4.1.2.6), because packets of one stream may
+//! be reordered by the network and a reordered packet is not a replay.
 
+use crate::codec::DecodeError;
 use crate::messages::{MessageKind, VehicleId};
 use crate::time::Time;
+use crate::window::{TimestampWindow, WindowVerdict};
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::collections::HashMap;
@@ -24,6 +31,20 @@ pub const SIGNING_EPOCH_UNIX_S: u64 = 1_420_070_400;
 pub const TIMESTAMP_UNIT_NS: i64 = 10_000;
 /// Largest 48-bit timestamp.
 pub const TIMESTAMP_MAX: u64 = (1 << 48) - 1;
+/// A new stream's first timestamp must be within this of the receiver's
+/// clock, either side (MAVLink's rule): without it, a packet recorded long
+/// ago could open a stream the receiver has forgotten, or never saw.
+pub const FIRST_PACKET_MAX_SKEW: Time = Time::from_millis(60_000);
+/// No timestamp may be further than this ahead of the receiver's clock,
+/// first packet or not: one far-future packet (a sender with a wrong clock)
+/// would move the window past every honest packet that follows.
+pub const MAX_AHEAD_OF_RECEIVER: Time = Time::from_millis(60_000);
+
+/// `t` (a clock since the signing epoch) in timestamp units; before the
+/// epoch reads as zero, past 48 bits saturates.
+fn timestamp_units(t: Time) -> u64 {
+    ((t.as_nanos().max(0) / TIMESTAMP_UNIT_NS) as u64).min(TIMESTAMP_MAX)
+}
 
 type HmacSha256 = Hmac<Sha256>;
 
@@ -131,7 +152,7 @@ impl Signer {
     /// since the signing epoch), bumped past the previous one so it strictly
     /// increases even when two packets share a unit or the clock steps back.
     pub(crate) fn next_timestamp(&mut self, now: Time) -> u64 {
-        let from_clock = (now.as_nanos().max(0) / TIMESTAMP_UNIT_NS) as u64 & TIMESTAMP_MAX;
+        let from_clock = timestamp_units(now);
         let next = match self.last_timestamp {
             Some(last) if from_clock <= last => (last + 1).min(TIMESTAMP_MAX),
             _ => from_clock,
@@ -141,23 +162,73 @@ impl Signer {
     }
 }
 
-/// Checks incoming packets: the tag, and that each (vehicle, link, kind)
-/// stream's timestamps strictly increase. Kinds are streams of their own
-/// because packets of different kinds travel on different keys, which the
-/// transport does not order among themselves (a ping may be overtaken by a
-/// command signed after it); within a kind an older timestamp is a replay.
-/// The kind is in the signed header, so a packet cannot change stream.
+/// Why the replay rules refused a signed packet whose tag was valid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ReplayReason {
+    #[error("already accepted once on this stream (a duplicate or a replay)")]
+    Duplicate,
+    #[error(
+        "older than the anti-replay window below the newest accepted, {highest_timestamp} \
+         (too old to tell from a replay)"
+    )]
+    BelowWindow { highest_timestamp: u64 },
+    #[error(
+        "more than {} s ahead of the receiver's clock ({receiver_timestamp})",
+        MAX_AHEAD_OF_RECEIVER.as_secs_f64()
+    )]
+    FromTheFuture { receiver_timestamp: u64 },
+    #[error(
+        "first packet of a new stream, more than {} s from the receiver's clock ({receiver_timestamp})",
+        FIRST_PACKET_MAX_SKEW.as_secs_f64()
+    )]
+    FirstPacketTooFar { receiver_timestamp: u64 },
+}
+
+/// Checks incoming packets: the tag, then the replay rules of each
+/// (vehicle, link, kind) stream's anti-replay window ([`TimestampWindow`]:
+/// about 1.31 s of reordering, 16 KiB per stream, kept for the verifier's
+/// life). Kinds are streams of their own because packets of different kinds
+/// travel on different keys, which the transport does not order among
+/// themselves; within a kind the window absorbs reordering. The kind is in
+/// the signed header, so a packet cannot change stream.
+///
+/// The time checks need the receiver's clock: wall time since the signing
+/// epoch, the clock a [`Signer`] is given. The protocol crate reads no
+/// clock, so the caller passes it with [`Verifier::set_now`] before
+/// decoding (at each receipt: a stale value shifts both bounds). Until then
+/// every signed packet is refused ([`DecodeError::NoReceiverClock`]), so a
+/// forgotten clock fails closed.
 #[derive(Debug, Clone)]
 pub struct Verifier {
     key: Key,
     require_signed: bool,
-    last_timestamp: HashMap<(VehicleId, u8, MessageKind), u64>,
+    now: Option<Time>,
+    /// Boxed: the windows are large, and a growing map moves its values.
+    streams: HashMap<(VehicleId, u8, MessageKind), Box<TimestampWindow>>,
 }
 
 impl Verifier {
     /// `require_signed = false` still checks the packets that are signed.
+    /// The receiver's clock starts unset: see [`Verifier::set_now`].
     pub fn new(key: Key, require_signed: bool) -> Verifier {
-        Verifier { key, require_signed, last_timestamp: HashMap::new() }
+        Verifier { key, require_signed, now: None, streams: HashMap::new() }
+    }
+
+    /// The receiver's clock (wall time since the signing epoch) for the
+    /// packets decoded from now on, until the next call.
+    pub fn set_now(&mut self, now: Time) {
+        self.now = Some(now);
+    }
+
+    /// [`Verifier::set_now`] in a builder, for a verifier made just to decode.
+    pub fn with_now(mut self, now: Time) -> Verifier {
+        self.set_now(now);
+        self
+    }
+
+    /// The receiver's clock last set, if any.
+    pub fn now(&self) -> Option<Time> {
+        self.now
     }
 
     pub fn require_signed(&self) -> bool {
@@ -168,26 +239,44 @@ impl Verifier {
         &self.key
     }
 
-    /// The newest timestamp accepted on a stream, if any.
-    pub fn last_timestamp(&self, vehicle_id: VehicleId, link_id: u8, kind: MessageKind) -> Option<u64> {
-        self.last_timestamp.get(&(vehicle_id, link_id, kind)).copied()
+    /// The newest timestamp accepted on a stream, if the stream exists.
+    pub fn highest_timestamp(&self, vehicle_id: VehicleId, link_id: u8, kind: MessageKind) -> Option<u64> {
+        self.streams.get(&(vehicle_id, link_id, kind)).and_then(|w| w.highest())
     }
 
-    /// Accepts `timestamp` on the stream if it is newer than the last one;
-    /// otherwise returns the last one (a replay or a stale packet).
+    /// Applies the replay rules to a packet whose tag is valid (never call
+    /// it before the tag check: only an authentic packet may move a window
+    /// or open a stream). Accepted timestamps are recorded; refused ones
+    /// change nothing.
     pub(crate) fn accept_timestamp(
         &mut self,
         vehicle_id: VehicleId,
         link_id: u8,
         kind: MessageKind,
         timestamp: u64,
-    ) -> Result<(), u64> {
-        match self.last_timestamp.get(&(vehicle_id, link_id, kind)) {
-            Some(&last) if timestamp <= last => Err(last),
-            _ => {
-                self.last_timestamp.insert((vehicle_id, link_id, kind), timestamp);
-                Ok(())
+    ) -> Result<WindowVerdict, DecodeError> {
+        let now = self.now.ok_or(DecodeError::NoReceiverClock)?;
+        let receiver_timestamp = timestamp_units(now);
+        let refuse = |reason| DecodeError::Replay { link_id, timestamp, reason };
+        if timestamp > receiver_timestamp.saturating_add(timestamp_units(MAX_AHEAD_OF_RECEIVER)) {
+            return Err(refuse(ReplayReason::FromTheFuture { receiver_timestamp }));
+        }
+        let stream = (vehicle_id, link_id, kind);
+        let Some(window) = self.streams.get_mut(&stream) else {
+            if timestamp.abs_diff(receiver_timestamp) > timestamp_units(FIRST_PACKET_MAX_SKEW) {
+                return Err(refuse(ReplayReason::FirstPacketTooFar { receiver_timestamp }));
             }
+            let mut window = Box::new(TimestampWindow::new());
+            let verdict = window.check(timestamp);
+            self.streams.insert(stream, window);
+            return Ok(verdict);
+        };
+        match window.check(timestamp) {
+            WindowVerdict::Duplicate => Err(refuse(ReplayReason::Duplicate)),
+            WindowVerdict::TooOld => Err(refuse(ReplayReason::BelowWindow {
+                highest_timestamp: window.highest().unwrap_or(timestamp),
+            })),
+            accepted => Ok(accepted),
         }
     }
 }

@@ -11,23 +11,26 @@
 //! 7      2    payload length n (u16, at most MAX_PAYLOAD_LEN)
 //! 9      n    payload: the message body, bincode 2 over serde, fixed-width
 //!             little-endian integers
-//! 9+n    23   if signed: link id (u8), timestamp (u48, microseconds),
-//!             tag (16 bytes of HMAC-SHA256 over bytes 0..9+n+7)
+//! 9+n    23   if signed: link id (u8), timestamp (u48, 10 us units since
+//!             the signing epoch), tag (16 bytes of HMAC-SHA256 over bytes
+//!             0..9+n+7)
 //! ```
 //!
 //! Decoding is strict: the whole slice, known version, kind and flags, the
 //! declared payload length exactly, a payload bincode reads to its last byte,
-//! finite floats, and (with a [`Verifier`]) a valid tag and a fresh timestamp.
+//! finite floats, and (with a [`Verifier`]) a valid tag and a timestamp its
+//! stream's anti-replay window accepts.
 //! Every failure is a typed [`DecodeError`]; nothing here panics on input.
 
-use crate::auth::{Signer, Verifier, SIGNATURE_LEN, TAG_LEN};
+use crate::auth::{ReplayReason, Signer, Verifier, SIGNATURE_LEN, TAG_LEN};
 use crate::messages::{Message, MessageKind, VehicleId};
 use crate::time::Time;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
-/// The format this code writes and the only one it reads.
-pub const FORMAT_VERSION: u8 = 1;
+/// The format this code writes and the only one it reads. Version 2: state
+/// packets carry applied-command feedback (acting since, last arrival).
+pub const FORMAT_VERSION: u8 = 2;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 9;
 /// Largest payload accepted (the largest message is far below it).
@@ -103,8 +106,10 @@ pub enum DecodeError {
     Unsigned,
     #[error("signature tag does not match (wrong key or altered packet)")]
     BadSignature,
-    #[error("timestamp {timestamp} on link {link_id} is not newer than {last}: replayed or stale")]
-    Replay { link_id: u8, timestamp: u64, last: u64 },
+    #[error("signed packet, but the verifier was given no receiver clock (Verifier::set_now)")]
+    NoReceiverClock,
+    #[error("timestamp {timestamp} on link {link_id} refused: {reason}")]
+    Replay { link_id: u8, timestamp: u64, reason: ReplayReason },
 }
 
 /// Encodes `envelope`, signed when `signer` is given (`now` feeds the
@@ -165,9 +170,11 @@ fn write_payload<T: Serialize>(out: &mut Vec<u8>, message: &T) -> Result<(), Enc
 }
 
 /// Decodes one packet, the whole slice. With a `verifier`, a signed packet's
-/// tag and timestamp are checked (and the timestamp recorded only once the
-/// tag is valid), and an unsigned one is refused if the verifier requires
-/// signing. Without one, signatures are parsed but not checked.
+/// tag is checked, then its timestamp against the receiver's clock (set with
+/// [`Verifier::set_now`]) and its stream's anti-replay window (recorded only
+/// once the tag is valid, so a forged packet never moves the window), and an
+/// unsigned one is refused if the verifier requires signing. Without one,
+/// signatures are parsed but not checked.
 pub fn decode(bytes: &[u8], verifier: Option<&mut Verifier>) -> Result<Decoded, DecodeError> {
     if bytes.len() < HEADER_LEN {
         return Err(DecodeError::Truncated { needed: HEADER_LEN, got: bytes.len() });
@@ -220,9 +227,7 @@ pub fn decode(bytes: &[u8], verifier: Option<&mut Verifier>) -> Result<Decoded, 
             if !verifier.key().verify_tag(&bytes[..signed_len], &bytes[signed_len..]) {
                 return Err(DecodeError::BadSignature);
             }
-            verifier
-                .accept_timestamp(vehicle_id, link_id, kind, timestamp)
-                .map_err(|last| DecodeError::Replay { link_id, timestamp, last })?;
+            verifier.accept_timestamp(vehicle_id, link_id, kind, timestamp)?;
         }
         Some(SignatureInfo { link_id, timestamp })
     } else {

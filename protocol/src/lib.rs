@@ -6,8 +6,10 @@ pub mod codec;
 pub mod keys;
 pub mod messages;
 pub mod time;
+pub mod window;
 
-pub use auth::{Key, KeyError, Signer, Verifier};
+pub use auth::{Key, KeyError, ReplayReason, Signer, Verifier};
 pub use codec::{decode, encode, encode_into, DecodeError, Decoded, EncodeError, Envelope, SignatureInfo};
 pub use messages::*;
 pub use time::Time;
+pub use window::{SeqWindow, SlidingWindow, TimestampWindow, WindowVerdict};

@@ -55,6 +55,11 @@ pub struct VehicleInfo {
     pub capabilities: Capabilities,
     /// Rate at which the vehicle publishes state.
     pub state_rate_hz: f64,
+    /// The motor loop's step: a command acts from the first step at or
+    /// after its apply time, and state samples are taken on the same grid,
+    /// so the ground can stamp apply times on it (what it plans then is
+    /// what acts). Zero: unknown.
+    pub plant_step: Time,
 }
 
 /// Flight mode, reported in every state packet.
@@ -88,8 +93,22 @@ pub struct State {
     /// Rotor speeds 1..4 ("+" layout of SPEC section 1); zeros for `ideal`.
     pub motor_speeds_rad_s: [f64; 4],
     pub mode: VehicleMode,
-    /// Sequence of the command acting when the sample was taken (0: none).
+    /// Applied-command feedback (SPEC section 3): sequence of the command
+    /// acting when the sample was taken (0: none; the failsafe or idle
+    /// wrench acts).
     pub acting_cmd_seq: u64,
+    /// Since when that command has acted, vehicle clock (its apply time
+    /// when it came on time, later when it arrived late; zero with none).
+    pub acting_since_vehicle: Time,
+    /// A command's arrival, for the ground's forward-delay measurement (0:
+    /// none yet): the slowest to arrive since the previous sample (largest
+    /// arrival minus issue time; the clocks' offset is the same for all, so
+    /// the order is right), else the one reported before. The slowest, not
+    /// the newest: a burst released at once after a slow packet is reported
+    /// by its slow head, so the ground's delay quantile is not biased low.
+    pub arrival_cmd_seq: u64,
+    /// When that command arrived, vehicle clock.
+    pub arrival_vehicle: Time,
 }
 
 /// What the vehicle is told to do.
@@ -104,7 +123,9 @@ pub enum CommandMode {
 /// A thrust/torque command (SPEC sections 3 and 8).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Command {
-    /// Strictly increasing per vehicle; older or repeated ones are dropped.
+    /// Strictly increasing per vehicle, in issue order. The vehicle orders
+    /// commands by apply time, whatever order they arrive in; a repeated
+    /// sequence is a duplicate and dropped.
     pub seq: u64,
     /// When the ground issued it, ground clock.
     pub issue_time_ground: Time,
@@ -186,8 +207,10 @@ pub struct VehicleCounters {
     pub cmd_received: u64,
     pub cmd_applied: u64,
     pub cmd_late: u64,
+    pub cmd_late_dropped: u64,
     pub cmd_duplicate: u64,
-    pub cmd_out_of_order: u64,
+    pub cmd_reordered: u64,
+    pub cmd_stale: u64,
     pub cmd_invalid: u64,
     pub cmd_missing: u64,
     pub cmd_superseded: u64,
@@ -230,7 +253,8 @@ pub struct Truth {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct GroundCounters {
     pub states_received: u64,
-    pub states_out_of_order_dropped: u64,
+    pub states_reordered: u64,
+    pub states_duplicate: u64,
     pub states_rejected: u64,
     pub commands_sent: u64,
     pub pings_sent: u64,

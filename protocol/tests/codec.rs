@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use proptest::prelude::*;
-use teleop_protocol::codec::{HEADER_LEN, MAX_PAYLOAD_LEN};
+use teleop_protocol::codec::{FORMAT_VERSION, HEADER_LEN, MAX_PAYLOAD_LEN};
 use teleop_protocol::*;
 
 fn hex(bytes: &[u8]) -> String {
@@ -34,44 +34,52 @@ fn every_kind_round_trips_unsigned() {
 /// changed: that is a protocol migration, so bump `FORMAT_VERSION`, keep
 /// the old vectors in a decoder test for the old version if it must still be
 /// read, and regenerate these (print `hex(&bytes)`), never just edit them.
+///
+/// Regenerated for version 2, which added the applied-command feedback
+/// fields (state: `acting_since_vehicle`, `arrival_cmd_seq`,
+/// `arrival_vehicle`; vehicle counters: `cmd_late_dropped`,
+/// `cmd_reordered`, `cmd_stale` for `cmd_out_of_order`; ground counters:
+/// `states_reordered`, `states_duplicate` for `states_out_of_order_dropped`).
+/// Version 1 is no longer read: see `version_1_packets_are_refused`.
 #[test]
 fn golden_vectors_per_kind() {
     let expected = [
         // Info
-        "01010003000000580003000000c1caa145b6f3dd3f091b9e5e29cb703f091b9e5e29cb703f2f6ea301bc \
+        "02010003000000600003000000c1caa145b6f3dd3f091b9e5e29cb703f091b9e5e29cb703f2f6ea301bc \
          05823fcdcccccccccccc3f3b834c5380ffc83e392e8535059a7e3e00000000000000000000000000c092 \
-         40030000000000000000006940",
+         40030000000000000000006940\
+         40420f0000000000",
         // State
-        "01020003000000a400921000000000000040c0d1df02000000000000000000f03f00000000000004c000 \
+        "02020003000000bc00921000000000000040c0d1df02000000000000000000f03f00000000000004c000 \
          00000000000a40000000000000e03f0000000000000000000000000000c0bf000000000000e03f000000 \
          000000e03f000000000000e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf3333333333 \
          33d33f0000000000c08240000000000010834000000000006083400000000000b0834001000000681000 \
-         0000000000",
+         0000000000001b23dd020000006b10000000000000007585df02000000",
         // Command
-        "010300030000003c004d0000000000000000e40b540200000000c5015a020000005c8fc2f5285c12407b \
+        "020300030000003c004d0000000000000000e40b540200000000c5015a020000005c8fc2f5285c12407b \
          14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f00000000",
         // Ping
-        "010400030000001000090000000000000015cd5b0700000000",
+        "020400030000001000090000000000000015cd5b0700000000",
         // Pong
-        "010500030000002000090000000000000015cd5b070000000078ecffffffffffff60f0ffffffffffff",
+        "020500030000002000090000000000000015cd5b070000000078ecffffffffffff60f0ffffffffffff",
         // LinkStats
-        "01060003000000640000000000e803000000000000de030000000000000a000000000000000100000000 \
+        "02060003000000640000000000e803000000000000de030000000000000a000000000000000100000000 \
          000000020000000000000000000000000000000300000000000000040000000000000000e1f505000000 \
          0080778e06000000004059730700000000003b580800000000",
         // Setpoint
-        "01070003000000280005000000000000000000000000000040000000000000004000000000000000401f \
+        "02070003000000280005000000000000000000000000000040000000000000004000000000000000401f \
          85eb51b81ee93f",
         // Truth
-        "010800030000002c0180b23dcf7e681618000000000000f03f00000000000004c00000000000000a4000 \
+        "020800030000003c0180b23dcf7e681618000000000000f03f00000000000004c00000000000000a4000 \
          0000000000e03f0000000000000000000000000000c0bf000000000000e03f000000000000e03f000000 \
          000000e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f5c8fc2f528 \
          5c12407b14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f0000000000c0824000000000001083 \
          4000000000006083400000000000b0834002000000e803000000000000de030000000000000300000000 \
-         000000010000000000000002000000000000000000000000000000040000000000000005000000000000 \
-         0001000000000000000000000000000000d007000000000000000000000000c03f000000000000e03f00 \
-         0000000000d03f0600000000000000",
+         000000080000000000000001000000000000000200000000000000090000000000000000000000000000 \
+         000400000000000000050000000000000001000000000000000000000000000000d00700000000000000 \
+         0000000000c03f000000000000e03f000000000000d03f0600000000000000",
         // GroundRecord
-        "01090003000000d401000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
+        "02090003000000f401000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
          0000000000f03f00000000000000400000000000000840000000000000e0bf000000000000d03f000000 \
          0000000000000000000000f03f0000000000000000000000000000000000000000000000000000000000 \
          000000000000000000c03f000000000000d0bf00000000000000000000000000000000000000000000f8 \
@@ -79,10 +87,11 @@ fn golden_vectors_per_kind() {
          1000000000000040c0d1df02000000000000000000f03f00000000000004c00000000000000a40000000 \
          000000e03f0000000000000000000000000000c0bf000000000000e03f000000000000e03f0000000000 \
          00e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f0000000000c082 \
-         40000000000010834000000000006083400000000000b083400100000068100000000000000003164e02 \
-         0000004d00000000000000d00700000000000001000000000000000000000000000000e8030000000000 \
-         001400000000000000130000000000000001000000000000000300000000000000000000000000000002 \
-         000000000000000700000000000000",
+         40000000000010834000000000006083400000000000b08340010000006810000000000000001b23dd02 \
+         0000006b10000000000000007585df020000000003164e020000004d00000000000000d0070000000000 \
+         00010000000000000008000000000000000000000000000000e803000000000000140000000000000013 \
+         000000000000000100000000000000030000000000000000000000000000000200000000000000070000 \
+         0000000000",
     ];
     assert_eq!(expected.len(), MessageKind::ALL.len(), "one golden vector per kind");
     for (message, want) in every_kind().into_iter().zip(expected) {
@@ -106,7 +115,24 @@ fn golden_vector_signed_command() {
     assert_eq!(tail[0], 2, "link id");
     assert_eq!(&tail[1..7], &[0x06, 0x05, 0x04, 0x03, 0x02, 0x01], "timestamp, little-endian u48");
     assert_eq!(bytes[2], 1, "signed flag");
-    assert_eq!(hex(&tail[7..]), "55dff105ba1d6d2ded2c99885ff1baa1", "tag changed: protocol migration");
+    // Version 2 (its version byte is signed too).
+    assert_eq!(hex(&tail[7..]), "b1cfa91ebfa910cebf4d5b16bd286040", "tag changed: protocol migration");
+}
+
+/// Version 1's command vector (before the feedback fields): this build reads
+/// version 2 only, and says so rather than misreading the payload.
+#[test]
+fn version_1_packets_are_refused() {
+    let v1_command: String =
+        "010300030000003c004d0000000000000000e40b540200000000c5015a020000005c8fc2f5285c12407b \
+         14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f00000000"
+            .split_whitespace()
+            .collect();
+    let bytes: Vec<u8> = (0..v1_command.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&v1_command[i..i + 2], 16).unwrap())
+        .collect();
+    assert_eq!(decode(&bytes, None).unwrap_err(), DecodeError::UnsupportedVersion(1));
 }
 
 #[test]
@@ -150,9 +176,11 @@ fn payload_longer_than_its_message_is_refused() {
 #[test]
 fn bad_version_unknown_kind_and_flags_are_refused() {
     let good = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
-    let mut b = good.clone();
-    b[0] = 2;
-    assert_eq!(decode(&b, None).unwrap_err(), DecodeError::UnsupportedVersion(2));
+    for version in [0, FORMAT_VERSION - 1, FORMAT_VERSION + 1, 0xFF] {
+        let mut b = good.clone();
+        b[0] = version;
+        assert_eq!(decode(&b, None).unwrap_err(), DecodeError::UnsupportedVersion(version));
+    }
     let mut b = good.clone();
     b[1] = 0;
     assert_eq!(decode(&b, None).unwrap_err(), DecodeError::UnknownKind(0));
@@ -170,7 +198,7 @@ fn oversized_lengths_are_refused() {
     b[7..9].copy_from_slice(&u16::MAX.to_le_bytes());
     assert!(matches!(decode(&b, None).unwrap_err(), DecodeError::PayloadTooLong { len: 65535, .. }));
     let mut b = vec![0u8; HEADER_LEN + MAX_PAYLOAD_LEN + 1];
-    b[0] = 1;
+    b[0] = FORMAT_VERSION;
     b[1] = 2;
     b[7..9].copy_from_slice(&((MAX_PAYLOAD_LEN + 1) as u16).to_le_bytes());
     assert!(matches!(decode(&b, None).unwrap_err(), DecodeError::PayloadTooLong { .. }));
@@ -260,9 +288,11 @@ fn any_state() -> impl Strategy<Value = State> {
         [finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
         mode(),
-        any::<u64>(),
+        any::<[u64; 2]>(),
+        time(),
+        time(),
     )
-        .prop_map(|(seq, t, p, v, q, w, m, mode, acting)| State {
+        .prop_map(|(seq, t, p, v, q, w, m, mode, cmd_seqs, acting_since, arrived)| State {
             seq,
             sample_time_vehicle: t,
             position_m: p,
@@ -271,7 +301,10 @@ fn any_state() -> impl Strategy<Value = State> {
             omega_body_rad_s: w,
             motor_speeds_rad_s: m,
             mode,
-            acting_cmd_seq: acting,
+            acting_cmd_seq: cmd_seqs[0],
+            acting_since_vehicle: acting_since,
+            arrival_cmd_seq: cmd_seqs[1],
+            arrival_vehicle: arrived,
         })
 }
 
@@ -303,6 +336,7 @@ fn any_message() -> impl Strategy<Value = Message> {
                 },
                 capabilities: Capabilities(caps),
                 state_rate_hz: rate,
+                plant_step: Time::from_millis(1),
             })
         });
     let ping = (any::<u64>(), time()).prop_map(|(seq, t)| Message::Ping(Ping { seq, sent_ground: t }));
@@ -334,7 +368,7 @@ fn any_message() -> impl Strategy<Value = Message> {
         [finite(), finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
         mode(),
-        any::<[u64; 12]>(),
+        any::<[u64; 14]>(),
         [finite(), finite(), finite()],
     )
         .prop_map(|(t, p, q, m, mode, n, sat)| {
@@ -352,18 +386,20 @@ fn any_message() -> impl Strategy<Value = Message> {
                     cmd_received: n[0],
                     cmd_applied: n[1],
                     cmd_late: n[2],
-                    cmd_duplicate: n[3],
-                    cmd_out_of_order: n[4],
-                    cmd_invalid: n[5],
-                    cmd_missing: n[6],
-                    cmd_superseded: n[7],
-                    failsafe_events: n[8],
-                    touchdowns: n[9],
-                    state_samples: n[10],
+                    cmd_late_dropped: n[3],
+                    cmd_duplicate: n[4],
+                    cmd_reordered: n[5],
+                    cmd_stale: n[6],
+                    cmd_invalid: n[7],
+                    cmd_missing: n[8],
+                    cmd_superseded: n[9],
+                    failsafe_events: n[10],
+                    touchdowns: n[11],
+                    state_samples: n[12],
                     saturation_time_s: sat[0],
                     saturation_max_thrust_shortfall_n: sat[1],
                     saturation_max_torque_shortfall_nm: sat[2],
-                    rejected: n[11],
+                    rejected: n[13],
                 },
             })
         });
@@ -372,7 +408,7 @@ fn any_message() -> impl Strategy<Value = Message> {
         [finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
-        any::<[u64; 12]>(),
+        any::<[u64; 13]>(),
         any_state(),
     )
         .prop_map(|(t, p, q, w, n, measurement)| {
@@ -391,19 +427,20 @@ fn any_message() -> impl Strategy<Value = Message> {
                 torque_body_nm: [w[1], w[2], w[3]],
                 measurement,
                 measurement_sample_time_ground: t[4],
-                command_seq: n[11],
+                command_seq: n[12],
                 counters: GroundCounters {
                     states_received: n[0],
-                    states_out_of_order_dropped: n[1],
-                    states_rejected: n[2],
-                    commands_sent: n[3],
-                    pings_sent: n[4],
-                    pongs_received: n[5],
-                    pongs_rejected: n[6],
-                    ticks_without_command: n[7],
-                    controller_fallbacks: n[8],
-                    setpoints_applied: n[9],
-                    rejected: n[10],
+                    states_reordered: n[1],
+                    states_duplicate: n[2],
+                    states_rejected: n[3],
+                    commands_sent: n[4],
+                    pings_sent: n[5],
+                    pongs_received: n[6],
+                    pongs_rejected: n[7],
+                    ticks_without_command: n[8],
+                    controller_fallbacks: n[9],
+                    setpoints_applied: n[10],
+                    rejected: n[11],
                 },
             })
         });
@@ -416,7 +453,7 @@ proptest! {
         let env = Envelope { vehicle_id: id, message };
         let mut signer = Signer::new(test_key(), link);
         let bytes = encode(&env, if signed { Some(&mut signer) } else { None }, Time::from_secs_f64(5.0)).unwrap();
-        let mut verifier = Verifier::new(test_key(), signed);
+        let mut verifier = Verifier::new(test_key(), signed).with_now(Time::from_secs_f64(5.0));
         let decoded = decode(&bytes, Some(&mut verifier)).unwrap();
         prop_assert_eq!(decoded.envelope, env);
         prop_assert_eq!(decoded.signature.is_some(), signed);

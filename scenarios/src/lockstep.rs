@@ -8,7 +8,7 @@
 //! from it through its `SimClock` (offset and drift).
 
 use crate::metrics::RunMetrics;
-use crate::recorder::VehicleRecorder;
+use crate::recorder::{LinkReport, VehicleRecorder};
 use crate::scenario::{derive_seed, Scenario, STREAM_BACKWARD, STREAM_FORWARD, STREAM_VEHICLE};
 use crate::trace::{Cadence, RunObserver, Trace, TraceRow, VehicleView, LINK_STATS_PERIOD};
 use nalgebra::Vector3;
@@ -103,7 +103,7 @@ pub fn run_lockstep_observed(
             core,
             forward: line(&scenario.netsim.forward, STREAM_FORWARD)?,
             backward: line(&scenario.netsim.backward, STREAM_BACKWARD)?,
-            recorder: VehicleRecorder::new(id, scenario.metrics.band_m),
+            recorder: VehicleRecorder::new(id, scenario.metrics.band_m, scenario.metrics.settle_band_m),
         });
     }
 
@@ -168,6 +168,7 @@ pub fn run_lockstep_observed(
                         v.recorder.packets.cmd_sent += 1;
                         send(&mut v.forward, &mut buffer, now, id, Message::Command(cmd));
                         if let Some(record) = station.last_record(id) {
+                            v.recorder.on_command_issued(record.now_ground, record.apply_at_ground);
                             v.recorder.on_prediction(record.apply_at_ground, record.predicted.position_m);
                             let true_reading = v.clock.vehicle_from_true(record.apply_at_ground);
                             v.recorder.on_apply_time(record.apply_at_vehicle, true_reading);
@@ -247,15 +248,22 @@ pub fn run_lockstep_observed(
         if stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
             stable = false;
         }
-        per_vehicle.push(v.recorder.finish(&stats, v.forward.in_flight() as u64));
+        let link = LinkReport {
+            cmd_in_flight: v.forward.in_flight() as u64,
+            state_in_flight: v.backward.in_flight() as u64,
+            ..LinkReport::from_station(&station, v.recorder.id)
+        };
+        per_vehicle.push(v.recorder.finish(&stats, &link));
     }
-    let metrics = RunMetrics {
+    let mut metrics = RunMetrics {
         scenario: scenario.name.clone(),
         runtime: "lockstep".into(),
         duration_s: (now.min(end) - start).as_secs_f64(),
         stable,
+        settled: false,
         vehicles: per_vehicle,
     };
+    metrics.conclude();
     Ok(RunOutput { metrics, trace })
 }
 
@@ -290,5 +298,8 @@ pub fn initial_state_packet(config: &VehicleConfig, sample_time_vehicle: Time) -
         motor_speeds_rad_s: [0.0; 4],
         mode: VehicleMode::Idle,
         acting_cmd_seq: 0,
+        acting_since_vehicle: Time::ZERO,
+        arrival_cmd_seq: 0,
+        arrival_vehicle: Time::ZERO,
     }
 }

@@ -15,10 +15,14 @@ pub struct RunMetrics {
     pub duration_s: f64,
     /// False on divergence, non-finite values or an unplanned failsafe.
     pub stable: bool,
+    /// Stable, and every vehicle ended within the settle band
+    /// (`metrics.settle_band_m`) of its reference.
+    #[serde(default)]
+    pub settled: bool,
     pub vehicles: Vec<VehicleMetrics>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct VehicleMetrics {
     pub id: u32,
     pub rms_position_m: [f64; 3],
@@ -40,6 +44,97 @@ pub struct VehicleMetrics {
     /// in a spawned run it also holds the processes' start skew.
     #[serde(default)]
     pub clock_error_max_s: Option<f64>,
+    /// The final position error (norm) is within the settle band.
+    #[serde(default)]
+    pub settled: bool,
+    /// Time to enter and stay within the settle band (norm); `None` if never.
+    #[serde(default)]
+    pub settle_time_s: Option<f64>,
+    /// Every packet that did not do its job, by reason, in both directions.
+    #[serde(default)]
+    pub drops: DropCounts,
+    /// Commands that acted at their apply time, over those that reached the
+    /// vehicle valid (`None` before any arrived).
+    #[serde(default)]
+    pub cmd_on_time_fraction: Option<f64>,
+    /// The playout delay (apply time minus issue time) over the run.
+    #[serde(default)]
+    pub playout_delay: Option<PlayoutMetrics>,
+    /// One-way delays the ground measured: command issue to arrival.
+    #[serde(default)]
+    pub forward_delay: Option<DelayPercentiles>,
+    /// State sample to receipt.
+    #[serde(default)]
+    pub backward_delay: Option<DelayPercentiles>,
+}
+
+/// Why packets did not do their job, per direction (SPEC section 3: every
+/// drop has a named counter). `*_reordered` and `cmd_late` are not drops:
+/// reordered packets are used, late commands acted (late).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DropCounts {
+    /// Forward: sent but never received (lost in the network).
+    pub cmd_lost: u64,
+    /// Refused on receipt: bad signature, replayed, malformed (live only).
+    pub cmd_rejected: u64,
+    /// Refused: non-finite or apply time too far ahead.
+    pub cmd_invalid: u64,
+    /// Same sequence as one already received.
+    pub cmd_duplicate: u64,
+    /// Sequence below the duplicate window: too old to tell.
+    pub cmd_stale: u64,
+    /// Arrived after its apply time with a later command already acting.
+    pub cmd_late_dropped: u64,
+    /// Came due in the same step as a later one, or during a failsafe.
+    pub cmd_superseded: u64,
+    /// Arrived behind a higher sequence and still acted in order (not a drop).
+    pub cmd_reordered: u64,
+    /// Arrived after its apply time and acted at once (late, not dropped).
+    pub cmd_late: u64,
+    /// Backward: sampled but never received (lost in the network).
+    pub state_lost: u64,
+    /// Refused on receipt: bad signature, replayed, malformed (live only).
+    pub state_rejected: u64,
+    /// Non-finite contents.
+    pub state_invalid: u64,
+    /// A sequence already received.
+    pub state_duplicate: u64,
+    /// Older than the newest received (measured, not used by the predictor).
+    pub state_reordered: u64,
+}
+
+/// The playout delay over a run [s].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlayoutMetrics {
+    pub start_s: f64,
+    pub final_s: f64,
+    pub max_s: f64,
+}
+
+/// Percentiles of measured one-way delays [s].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DelayPercentiles {
+    pub samples: u64,
+    pub p50_s: f64,
+    pub p90_s: f64,
+    pub p99_s: f64,
+    pub p99_5_s: f64,
+    pub max_s: f64,
+}
+
+impl DelayPercentiles {
+    pub fn of(histogram: &teleop_ground::DelayHistogram) -> Option<DelayPercentiles> {
+        let q = |q: f64| histogram.quantile(q).map_or(f64::NAN, |t| t.as_secs_f64());
+        (histogram.count() > 0).then(|| DelayPercentiles {
+            samples: histogram.count(),
+            p50_s: q(0.5),
+            p90_s: q(0.9),
+            p99_s: q(0.99),
+            p99_5_s: q(0.995),
+            max_s: histogram.max().as_secs_f64(),
+        })
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -56,6 +151,9 @@ pub struct PacketCounts {
 #[derive(Debug, Clone)]
 pub struct VehicleScore {
     band_m: f64,
+    settle_band_m: f64,
+    /// Last time the error norm was outside the settle band.
+    last_outside_settle_s: Option<f64>,
     samples: u64,
     sum_sq: Vector3<f64>,
     max_error_m: f64,
@@ -73,9 +171,13 @@ pub struct VehicleScore {
 }
 
 impl VehicleScore {
-    pub fn new(band_m: f64) -> VehicleScore {
+    /// `band_m`: the thesis's per-axis settling band; `settle_band_m`: the
+    /// band (error norm) of the `settled` verdict.
+    pub fn new(band_m: f64, settle_band_m: f64) -> VehicleScore {
         VehicleScore {
             band_m,
+            settle_band_m,
+            last_outside_settle_s: None,
             samples: 0,
             sum_sq: Vector3::zeros(),
             max_error_m: 0.0,
@@ -105,6 +207,9 @@ impl VehicleScore {
         self.sum_sq += error.component_mul(&error);
         self.max_error_m = self.max_error_m.max(error.norm());
         self.last_error_m = error;
+        if error.norm() > self.settle_band_m {
+            self.last_outside_settle_s = Some(t_s);
+        }
         for axis in 0..3 {
             if error[axis].abs() > self.band_m {
                 self.last_outside_s[axis] = Some(t_s);
@@ -162,8 +267,16 @@ impl VehicleScore {
                 overshoot[axis] = self.overshoot_m[axis].max(0.0) / initial[axis].abs();
             }
         }
+        let settled = self.samples > 0 && !self.non_finite && self.last_error_m.norm() <= self.settle_band_m;
         VehicleMetrics {
             id,
+            settled,
+            settle_time_s: settled.then(|| self.last_outside_settle_s.map_or(0.0, |t| t - start)),
+            drops: DropCounts::default(),
+            cmd_on_time_fraction: None,
+            playout_delay: None,
+            forward_delay: None,
+            backward_delay: None,
             rms_position_m: [rms.x, rms.y, rms.z],
             max_position_error_m: self.max_error_m,
             final_position_error_m: self.last_error_m.norm(),
@@ -179,6 +292,20 @@ impl VehicleScore {
 }
 
 impl RunMetrics {
+    /// The headline verdict: `settled`, `stable, not settled` or `UNSTABLE`.
+    pub fn verdict(&self) -> &'static str {
+        match (self.stable, self.settled) {
+            (false, _) => "UNSTABLE",
+            (true, true) => "settled",
+            (true, false) => "stable, not settled",
+        }
+    }
+
+    /// Sets the run's `settled` verdict from its vehicles' (and `stable`).
+    pub fn conclude(&mut self) {
+        self.settled = self.stable && !self.vehicles.is_empty() && self.vehicles.iter().all(|v| v.settled);
+    }
+
     /// The metrics table printed by `teleop run`.
     pub fn table(&self) -> String {
         use std::fmt::Write;
@@ -189,7 +316,7 @@ impl RunMetrics {
             self.scenario,
             self.runtime,
             self.duration_s,
-            if self.stable { "stable" } else { "UNSTABLE" }
+            self.verdict()
         );
         let fmt_opt = |v: Option<f64>| v.map_or("never".to_string(), |t| format!("{t:.2}"));
         for v in &self.vehicles {
@@ -229,6 +356,50 @@ impl RunMetrics {
                 "  commands sent/applied/late/lost  {}/{}/{}/{}   states sent/received  {}/{}",
                 p.cmd_sent, p.cmd_applied, p.cmd_late, p.cmd_lost, p.state_sent, p.state_received
             );
+            let d = v.drops;
+            let _ = writeln!(
+                out,
+                "  commands dropped: lost {} rejected {} invalid {} duplicate {} stale {} late {} superseded {}   (reordered {} acted in order, late {} acted late)",
+                d.cmd_lost, d.cmd_rejected, d.cmd_invalid, d.cmd_duplicate, d.cmd_stale, d.cmd_late_dropped,
+                d.cmd_superseded, d.cmd_reordered, d.cmd_late
+            );
+            let _ = writeln!(
+                out,
+                "  states dropped:   lost {} rejected {} invalid {} duplicate {}   (reordered {} measured, not used)",
+                d.state_lost, d.state_rejected, d.state_invalid, d.state_duplicate, d.state_reordered
+            );
+            if let Some(f) = v.cmd_on_time_fraction {
+                let _ =
+                    writeln!(out, "  commands on time            {:.2} % of those that arrived", f * 100.0);
+            }
+            if let Some(p) = v.playout_delay {
+                let _ = writeln!(
+                    out,
+                    "  playout delay start/final/max  {:.1} / {:.1} / {:.1} ms",
+                    p.start_s * 1e3,
+                    p.final_s * 1e3,
+                    p.max_s * 1e3
+                );
+            }
+            for (name, d) in [("forward", v.forward_delay), ("backward", v.backward_delay)] {
+                if let Some(d) = d {
+                    let _ = writeln!(
+                        out,
+                        "  {name:<8} delay p50/p90/p99/p99.5/max  {:.1} / {:.1} / {:.1} / {:.1} / {:.1} ms ({} samples)",
+                        d.p50_s * 1e3,
+                        d.p90_s * 1e3,
+                        d.p99_s * 1e3,
+                        d.p99_5_s * 1e3,
+                        d.max_s * 1e3,
+                        d.samples
+                    );
+                }
+            }
+            let settle = match (v.settled, v.settle_time_s) {
+                (true, Some(t)) => format!("settled after {t:.2} s"),
+                _ => "not settled".to_string(),
+            };
+            let _ = writeln!(out, "  settle band                 {settle}");
             let _ = writeln!(out, "  failsafe events             {}", v.failsafe_events);
             if let Some(error_s) = v.clock_error_max_s {
                 let _ = writeln!(out, "  clock estimate error max    {:.3} ms", error_s * 1e3);
@@ -246,7 +417,7 @@ mod tests {
     fn settling_overshoot_and_rms_of_a_known_signal() {
         // x goes 0 -> 1.2 -> 1.0 against a target of 1.0: initial error -1,
         // peak 0.2 past the target (20 % overshoot), settled from t = 3.
-        let mut s = VehicleScore::new(0.02);
+        let mut s = VehicleScore::new(0.02, 0.05);
         let target = Vector3::new(1.0, 0.0, 0.0);
         let path = [(0.0, 0.0), (1.0, 1.2), (2.0, 1.05), (3.0, 1.01), (4.0, 1.0)];
         for (t, x) in path {
@@ -264,7 +435,7 @@ mod tests {
 
     #[test]
     fn never_settling_is_null_and_non_finite_is_flagged() {
-        let mut s = VehicleScore::new(0.02);
+        let mut s = VehicleScore::new(0.02, 0.05);
         s.on_tracking(0.0, &Vector3::new(1.0, 0.0, 0.0), &Vector3::zeros());
         s.on_tracking(1.0, &Vector3::new(0.5, 0.0, 0.0), &Vector3::zeros());
         assert_eq!(s.finish(1, 0.0, PacketCounts::default(), 0).settling_time_s[0], None);

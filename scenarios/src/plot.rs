@@ -1,8 +1,7 @@
 //! PNG line plots for `teleop report` and `teleop sweep` (plotters, bitmap
-//! backend). Text needs a TrueType font: it is read once at run time from a
-//! short list of system paths (Debian's `fonts-dejavu-core` first) and never
-//! shipped. Without one, plotting fails with a message naming the package;
-//! the runs themselves are unaffected.
+//! backend). Text uses DejaVu Sans, embedded in the binary
+//! (`scenarios/fonts/`, Bitstream Vera licence beside it), so no system font
+//! package is needed.
 //!
 //! The same data give the same PNG bytes (no time stamps, fixed size).
 
@@ -12,14 +11,9 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-/// Where a sans-serif TTF is looked for, in order.
-pub const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-];
+/// The plots' font: DejaVu Sans 2.37 (the file Debian's fonts-dejavu-core
+/// ships, so plots drawn before it was embedded keep their bytes).
+const FONT_TTF: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");
 
 /// The font family name the plots use (registered at run time).
 const FAMILY: &str = "sans-serif";
@@ -29,11 +23,8 @@ const SIZE_PX: (u32, u32) = (1000, 600);
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
-    #[error(
-        "no TrueType font for plot text (looked for {paths}); install one, e.g. \
-         `apt-get install fonts-dejavu-core`"
-    )]
-    NoFont { paths: String },
+    #[error("the embedded plot font was refused: {0}")]
+    Font(String),
     #[error("plot {path}: {message}")]
     Draw { path: PathBuf, message: String },
     #[error("plot {title}: no finite data to draw")]
@@ -96,21 +87,13 @@ impl LinePlot {
 
 static FONT: OnceLock<Result<(), String>> = OnceLock::new();
 
-/// Registers the first font of [`FONT_PATHS`] found (once per process).
+/// Registers the embedded font (once per process).
 pub fn ensure_font() -> Result<(), PlotError> {
     let outcome = FONT.get_or_init(|| {
-        for path in FONT_PATHS {
-            let Ok(bytes) = std::fs::read(path) else { continue };
-            // plotters keeps fonts for the life of the process: leak the one
-            // font file read, once.
-            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            if plotters::style::register_font(FAMILY, FontStyle::Normal, bytes).is_ok() {
-                return Ok(());
-            }
-        }
-        Err(FONT_PATHS.join(", "))
+        plotters::style::register_font(FAMILY, FontStyle::Normal, FONT_TTF)
+            .map_err(|_| "not a font plotters reads".to_string())
     });
-    outcome.clone().map_err(|paths| PlotError::NoFont { paths })
+    outcome.clone().map_err(PlotError::Font)
 }
 
 /// Colours of successive series (colour-blind-safe Okabe-Ito order).
@@ -327,7 +310,7 @@ fn short_path(path: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::{PacketCounts, VehicleMetrics};
+    use crate::metrics::VehicleMetrics;
 
     fn metrics(max_error_m: f64, stable: bool) -> RunMetrics {
         RunMetrics {
@@ -335,18 +318,11 @@ mod tests {
             runtime: "lockstep".into(),
             duration_s: 1.0,
             stable,
+            settled: false,
             vehicles: vec![VehicleMetrics {
                 id: 1,
-                rms_position_m: [0.0; 3],
                 max_position_error_m: max_error_m,
-                final_position_error_m: 0.0,
-                settling_time_s: [None; 3],
-                overshoot: [0.0; 3],
-                prediction_error_rms_m: 0.0,
-                saturation_time_s: 0.0,
-                packets: PacketCounts::default(),
-                failsafe_events: 0,
-                clock_error_max_s: None,
+                ..VehicleMetrics::default()
             }],
         }
     }
@@ -381,12 +357,7 @@ mod tests {
 
     #[test]
     fn png_is_written_and_identical_for_identical_data() {
-        if ensure_font().is_err() {
-            // No system font: plotting must fail with the package's name.
-            let e = ensure_font().unwrap_err().to_string();
-            assert!(e.contains("fonts-dejavu-core"), "{e}");
-            return;
-        }
+        ensure_font().expect("the embedded font registers");
         let dir = std::env::temp_dir().join(format!("teleop-plot-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let mut plot = LinePlot::new("t", "x", "y");

@@ -3,9 +3,12 @@
 //! The runtimes only decide when to call it (lockstep: every plant step in
 //! virtual time; live: a sampling loop on the wall clock).
 
-use crate::metrics::{PacketCounts, VehicleMetrics, VehicleScore};
+use crate::metrics::{
+    DelayPercentiles, DropCounts, PacketCounts, PlayoutMetrics, VehicleMetrics, VehicleScore,
+};
 use nalgebra::Vector3;
 use std::collections::VecDeque;
+use teleop_ground::station::{GroundVehicleStats, StationCore};
 use teleop_protocol::Time;
 use teleop_vehicle::motor_loop::VehicleStats;
 
@@ -23,19 +26,67 @@ pub struct VehicleRecorder {
     clock_error_max: Option<Time>,
     /// Counted by the runtime as packets cross its links.
     pub packets: PacketCounts,
+    /// Playout delay (apply time minus issue time) of the first, latest and
+    /// largest command, from [`VehicleRecorder::on_command_issued`].
+    playout: Option<PlayoutMetrics>,
+}
+
+/// What a runtime knows of one vehicle's link at the end of a run, besides
+/// the vehicle's own counters.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LinkReport {
+    /// The ground's counters for the vehicle.
+    pub ground: GroundVehicleStats,
+    /// Commands still on the forward link (not lost).
+    pub cmd_in_flight: u64,
+    /// States still on the backward link (not lost).
+    pub state_in_flight: u64,
+    /// Packets the vehicle refused on receipt (authentication, decoding).
+    pub cmd_rejected: u64,
+    /// Packets the ground refused on receipt.
+    pub state_rejected: u64,
+    /// The ground's measured one-way delays, where the runtime has them.
+    pub forward_delay: Option<DelayPercentiles>,
+    pub backward_delay: Option<DelayPercentiles>,
+}
+
+impl LinkReport {
+    /// The ground-side part, read off an in-process station.
+    pub fn from_station(station: &StationCore, id: u32) -> LinkReport {
+        let (forward_delay, backward_delay) = station
+            .delay_histograms(id)
+            .map_or((None, None), |(f, b)| (DelayPercentiles::of(f), DelayPercentiles::of(b)));
+        LinkReport {
+            ground: station.vehicle_stats(id).unwrap_or_default(),
+            forward_delay,
+            backward_delay,
+            ..LinkReport::default()
+        }
+    }
 }
 
 impl VehicleRecorder {
-    pub fn new(id: u32, band_m: f64) -> VehicleRecorder {
+    pub fn new(id: u32, band_m: f64, settle_band_m: f64) -> VehicleRecorder {
         VehicleRecorder {
             id,
-            score: VehicleScore::new(band_m),
+            score: VehicleScore::new(band_m, settle_band_m),
             pending_predictions: VecDeque::new(),
             previous_truth: None,
             last_prediction_error_m: None,
             clock_error_max: None,
             packets: PacketCounts::default(),
+            playout: None,
         }
+    }
+
+    /// The ground issued a command at `issue_time` to act at `apply_at` (both
+    /// ground clock): its playout delay.
+    pub fn on_command_issued(&mut self, issue_time: Time, apply_at: Time) {
+        let delay_s = apply_at.saturating_sub(issue_time).as_secs_f64();
+        let p =
+            self.playout.get_or_insert(PlayoutMetrics { start_s: delay_s, final_s: delay_s, max_s: delay_s });
+        p.final_s = delay_s;
+        p.max_s = p.max_s.max(delay_s);
     }
 
     /// The ground predicted `predicted_position_m` for `at` (true time).
@@ -83,15 +134,45 @@ impl VehicleRecorder {
         self.last_prediction_error_m
     }
 
-    /// The vehicle's metrics, with the vehicle's own counters;
-    /// `cmd_in_flight` commands still on the link are not counted as lost.
-    pub fn finish(&self, stats: &VehicleStats, cmd_in_flight: u64) -> VehicleMetrics {
+    /// The vehicle's metrics, with the vehicle's own counters and what the
+    /// runtime knows of the link; packets still in flight are not lost.
+    pub fn finish(&self, stats: &VehicleStats, link: &LinkReport) -> VehicleMetrics {
         let mut packets = self.packets;
         packets.cmd_applied = stats.cmd_applied;
         packets.cmd_late = stats.cmd_late;
-        packets.cmd_lost = packets.cmd_sent.saturating_sub(stats.cmd_received + cmd_in_flight);
+        // Every packet that reached the receiver was counted there, refused or not.
+        let cmd_arrived = stats.cmd_received + link.cmd_rejected;
+        packets.cmd_lost = packets.cmd_sent.saturating_sub(cmd_arrived + link.cmd_in_flight);
+        let state_arrived = packets.state_received + link.state_rejected;
+        let g = &link.ground;
+        let drops = DropCounts {
+            cmd_lost: packets.cmd_lost,
+            cmd_rejected: link.cmd_rejected,
+            cmd_invalid: stats.cmd_invalid,
+            cmd_duplicate: stats.cmd_duplicate,
+            cmd_stale: stats.cmd_stale,
+            cmd_late_dropped: stats.cmd_late_dropped,
+            cmd_superseded: stats.cmd_superseded,
+            cmd_reordered: stats.cmd_reordered,
+            cmd_late: stats.cmd_late,
+            state_lost: packets.state_sent.saturating_sub(state_arrived + link.state_in_flight),
+            state_rejected: link.state_rejected,
+            state_invalid: g.states_rejected,
+            state_duplicate: g.states_duplicate,
+            state_reordered: g.states_reordered,
+        };
         let mut metrics = self.score.finish(self.id, stats.saturation_time_s, packets, stats.failsafe_events);
         metrics.clock_error_max_s = self.clock_error_max.map(Time::as_secs_f64);
+        metrics.drops = drops;
+        // Of the commands that reached the vehicle valid and whose fate is
+        // decided (not still waiting in its buffer at the end): acted, or
+        // never acted (superseded, late and dropped).
+        let decided = stats.cmd_applied + stats.cmd_superseded + stats.cmd_late_dropped;
+        metrics.cmd_on_time_fraction =
+            (decided > 0).then(|| stats.cmd_applied.saturating_sub(stats.cmd_late) as f64 / decided as f64);
+        metrics.playout_delay = self.playout;
+        metrics.forward_delay = link.forward_delay;
+        metrics.backward_delay = link.backward_delay;
         metrics
     }
 }
@@ -117,7 +198,7 @@ mod tests {
 
     #[test]
     fn predictions_are_scored_against_the_truth_interpolated_at_their_instant() {
-        let mut r = VehicleRecorder::new(1, 0.02);
+        let mut r = VehicleRecorder::new(1, 0.02, 0.05);
         // Truth moves at 1 m/s along x; a prediction for t = 1.5 ms of
         // x = 1.5 mm is exact, one of 2.5 mm is 1 mm off.
         r.on_prediction(Time::from_micros(1_500), Vector3::new(0.0015, 0.0, 0.0));
@@ -128,16 +209,16 @@ mod tests {
             r.on_truth(Time::from_millis(ms), x, &Vector3::new(x, 0.0, 0.0), &reference, 10.0);
         }
         assert!((r.last_prediction_error_m().unwrap() - 1e-3).abs() < 1e-12);
-        let m = r.finish(&VehicleStats::default(), 0);
+        let m = r.finish(&VehicleStats::default(), &LinkReport::default());
         // RMS of (0, 1 mm) is 1/sqrt(2) mm.
         assert!((m.prediction_error_rms_m - 1e-3 / 2f64.sqrt()).abs() < 1e-12);
     }
 
     #[test]
     fn divergence_is_reported() {
-        let mut r = VehicleRecorder::new(1, 0.02);
+        let mut r = VehicleRecorder::new(1, 0.02, 0.05);
         let far = Vector3::new(100.0, 0.0, 0.0);
         assert!(r.on_truth(Time::ZERO, 0.0, &far, &Vector3::zeros(), 50.0));
-        assert!(!VehicleRecorder::new(1, 0.02).on_truth(Time::ZERO, 0.0, &far, &far, 50.0));
+        assert!(!VehicleRecorder::new(1, 0.02, 0.05).on_truth(Time::ZERO, 0.0, &far, &far, 50.0));
     }
 }

@@ -104,11 +104,26 @@ pub struct MetricsConfig {
     /// Rate of the trace CSV rows, Hz (metrics use every plant step).
     /// Default 100.
     pub trace_rate_hz: f64,
+    /// Radius of the `settled` verdict's band around the reference (norm of
+    /// the position error at the end of the run), metres. Default 0.05.
+    pub settle_band_m: f64,
+    /// Whether the run is expected to end settled: `teleop run` then exits
+    /// non-zero (3) when it does not. Default true; tracking scenarios that
+    /// end off their reference by design, and sweeps probing the edge, set
+    /// it false.
+    pub expect_settled: bool,
 }
 
 impl Default for MetricsConfig {
     fn default() -> Self {
-        MetricsConfig { band_m: 0.02, divergence_m: 50.0, expect_failsafe: false, trace_rate_hz: 100.0 }
+        MetricsConfig {
+            band_m: 0.02,
+            divergence_m: 50.0,
+            expect_failsafe: false,
+            trace_rate_hz: 100.0,
+            settle_band_m: 0.05,
+            expect_settled: true,
+        }
     }
 }
 
@@ -247,6 +262,12 @@ impl Scenario {
             return Err((
                 "metrics.divergence_m".into(),
                 format!("must exceed metrics.band_m, got {}", m.divergence_m),
+            ));
+        }
+        if !(m.settle_band_m.is_finite() && m.settle_band_m > 0.0) {
+            return Err((
+                "metrics.settle_band_m".into(),
+                format!("must be positive, got {}", m.settle_band_m),
             ));
         }
         if !(m.trace_rate_hz.is_finite() && m.trace_rate_hz > 0.0) {

@@ -53,6 +53,8 @@ pub struct TraceRow {
     pub torque_body_nm: Vector3<f64>,
     pub motor_speeds_rad_s: [f64; 4],
     pub mode: String,
+    /// The playout delay of the latest command (apply minus issue time), s.
+    pub playout_delay_s: Option<f64>,
 }
 
 impl TraceRow {
@@ -87,6 +89,7 @@ impl TraceRow {
             torque_body_nm: applied.torque_body_nm,
             motor_speeds_rad_s: vehicle.motor_speeds_rad_s,
             mode: format!("{:?}", vehicle.mode),
+            playout_delay_s: record.map(|r| (r.apply_at_ground.saturating_sub(r.now_ground)).as_secs_f64()),
         }
     }
 }
@@ -102,7 +105,7 @@ true_x_m,true_y_m,true_z_m,true_vx_m_s,true_vy_m_s,true_vz_m_s,true_roll_rad,tru
 meas_x_m,meas_y_m,meas_z_m,meas_roll_rad,meas_pitch_rad,meas_yaw_rad,meas_sample_time_s,\
 pred_x_m,pred_y_m,pred_z_m,pred_roll_rad,pred_pitch_rad,pred_yaw_rad,pred_error_m,\
 ref_x_m,ref_y_m,ref_z_m,ref_yaw_rad,\
-thrust_n,torque_x_nm,torque_y_nm,torque_z_nm,motor1_rad_s,motor2_rad_s,motor3_rad_s,motor4_rad_s,mode";
+thrust_n,torque_x_nm,torque_y_nm,torque_z_nm,motor1_rad_s,motor2_rad_s,motor3_rad_s,motor4_rad_s,mode,playout_delay_s";
 
 impl Trace {
     /// The CSV text: a header line, then one line per row. Missing values
@@ -135,6 +138,7 @@ impl Trace {
             v3(&mut cells, Some(r.torque_body_nm));
             cells.extend(r.motor_speeds_rad_s.iter().map(|x| x.to_string()));
             cells.push(r.mode.clone());
+            opt(&mut cells, r.playout_delay_s);
             out.push_str(&cells.join(","));
             out.push('\n');
         }

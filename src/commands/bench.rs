@@ -189,6 +189,9 @@ fn roundtrip(args: RoundtripArgs) -> Result<ExitCode> {
         motor_speeds_rad_s: [600.0; 4],
         mode: VehicleMode::Remote,
         acting_cmd_seq: seq,
+        acting_since_vehicle: Time::ZERO,
+        arrival_cmd_seq: 0,
+        arrival_vehicle: Time::ZERO,
     };
     // Raw: the same byte counts, echoed as they are.
     let mut sizer = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);

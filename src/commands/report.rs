@@ -50,7 +50,7 @@ pub fn report(args: ReportArgs) -> Result<ExitCode> {
     write_file(&args.out, report.markdown.as_bytes())?;
     let img_dir = args.out.parent().map_or_else(|| PathBuf::from("img"), |d| d.join("img"));
     std::fs::create_dir_all(&img_dir).with_context(|| format!("cannot create {}", img_dir.display()))?;
-    // A plot that cannot be drawn (no font) fails the plots, not the report.
+    // A plot that cannot be drawn (an unwritable path) fails the plots, not the report.
     let mut plot_errors = Vec::new();
     for (name, plot) in &report.plots {
         if let Err(e) = write_png(&img_dir.join(name), plot) {

@@ -57,7 +57,14 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
             eprintln!("Rerun log saved to {} (view it with `rerun {}`)", path.display(), path.display());
         }
     }
-    Ok(if output.metrics.stable { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    // 2: unstable; 3: stable but not settled in a scenario expected to settle.
+    Ok(if !output.metrics.stable {
+        ExitCode::from(2)
+    } else if !output.metrics.settled && scenario.metrics.expect_settled {
+        ExitCode::from(3)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// Opens the Rerun log of a run, with each vehicle's arm length for its shape.

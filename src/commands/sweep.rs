@@ -31,7 +31,7 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
     let points = run_sweep(&args.scenario, &axes, &extra, jobs, &|done, _| bar.set_position(done as u64));
     bar.finish_and_clear();
     write_file(&csv_path, to_csv(&axes, &points).as_bytes())?;
-    // The plot beside the CSV; a plot that cannot be drawn (no font) is
+    // The plot beside the CSV; a plot that cannot be drawn (an unwritable path) is
     // reported but does not lose the runs.
     let plot_path = args.plot.clone().unwrap_or_else(|| csv_path.with_extension("png"));
     let plot_result = write_png(&plot_path, &sweep_plot(&scenario.name, &axes, &points));

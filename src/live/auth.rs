@@ -6,7 +6,8 @@ use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use teleop_protocol::auth::SIGNING_EPOCH_UNIX_S;
 use teleop_protocol::{
-    decode, encode_into, DecodeError, Decoded, EncodeError, Envelope, Key, Message, Signer, Time, Verifier,
+    decode, encode_into, DecodeError, Decoded, EncodeError, Envelope, Key, Message, ReplayReason, Signer,
+    Time, Verifier,
 };
 
 /// Link id the ground signs with (MAVLink's "link id": one per sender).
@@ -55,8 +56,36 @@ pub fn load_key(path: &Path) -> Result<Key> {
 pub struct RejectionCounts {
     pub unsigned: u64,
     pub bad_signature: u64,
+    /// Refused by the replay rules, all reasons together (`replay_reasons`
+    /// splits it; [`RejectionCounts::total`] counts it once).
     pub replayed: u64,
+    pub replay_reasons: ReplayCounts,
     pub malformed: u64,
+}
+
+/// The replay refusals by rule (their sum is [`RejectionCounts::replayed`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReplayCounts {
+    /// Already accepted once: a network duplicate or a replay.
+    pub duplicate: u64,
+    /// Below the anti-replay window (older than about 1.31 s behind the
+    /// newest): a replay, or a packet reordered too deep to tell apart.
+    pub below_window: u64,
+    /// More than a minute ahead of this node's clock.
+    pub from_the_future: u64,
+    /// A new stream's first packet more than a minute from this node's clock.
+    pub first_packet_too_far: u64,
+}
+
+impl ReplayCounts {
+    fn count(&mut self, reason: ReplayReason) {
+        match reason {
+            ReplayReason::Duplicate => self.duplicate += 1,
+            ReplayReason::BelowWindow { .. } => self.below_window += 1,
+            ReplayReason::FromTheFuture { .. } => self.from_the_future += 1,
+            ReplayReason::FirstPacketTooFar { .. } => self.first_packet_too_far += 1,
+        }
+    }
 }
 
 impl RejectionCounts {
@@ -99,15 +128,25 @@ impl LinkAuth {
         Ok(&self.buffer)
     }
 
-    /// The decoded packet, or `None` (counted) when refused.
+    /// The decoded packet, or `None` (counted) when refused. The replay
+    /// rules compare the signature timestamp with this node's signing clock
+    /// (the wall clock, read here at receipt), the clock senders sign with.
     pub fn decode(&mut self, bytes: &[u8]) -> Option<Decoded> {
+        if let Some(verifier) = self.verifier.as_mut() {
+            verifier.set_now(signing_time());
+        }
         match decode(bytes, self.verifier.as_mut()) {
             Ok(decoded) => Some(decoded),
             Err(error) => {
                 match error {
                     DecodeError::Unsigned => self.rejected.unsigned += 1,
                     DecodeError::BadSignature => self.rejected.bad_signature += 1,
-                    DecodeError::Replay { .. } => self.rejected.replayed += 1,
+                    DecodeError::Replay { reason, .. } => {
+                        self.rejected.replayed += 1;
+                        self.rejected.replay_reasons.count(reason);
+                    }
+                    // Also `NoReceiverClock`, which cannot happen here (the
+                    // clock is set just above).
                     _ => self.rejected.malformed += 1,
                 }
                 tracing::debug!(%error, "packet refused");
@@ -135,7 +174,7 @@ pub fn random_key() -> Result<Key> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use teleop_protocol::Ping;
+    use teleop_protocol::{encode, Ping};
 
     #[test]
     fn signed_links_accept_each_other_and_count_what_they_refuse() {
@@ -147,6 +186,7 @@ mod tests {
         assert_eq!(vehicle.decode(&bytes).unwrap().envelope.message, ping);
         assert!(vehicle.decode(&bytes).is_none(), "a replay is refused");
         assert_eq!(vehicle.rejected.replayed, 1);
+        assert_eq!(vehicle.rejected.replay_reasons.duplicate, 1);
 
         let mut intruder = LinkAuth::new(Some(random_key().unwrap()), GROUND_LINK_ID);
         let forged = intruder.encode(7, ping).unwrap().to_vec();
@@ -156,7 +196,42 @@ mod tests {
         assert!(vehicle.decode(&unsigned).is_none());
         assert_eq!(
             vehicle.rejected,
-            RejectionCounts { unsigned: 1, bad_signature: 1, replayed: 1, malformed: 0 }
+            RejectionCounts {
+                unsigned: 1,
+                bad_signature: 1,
+                replayed: 1,
+                replay_reasons: ReplayCounts { duplicate: 1, ..ReplayCounts::default() },
+                malformed: 0,
+            }
         );
+    }
+
+    #[test]
+    fn packets_signed_too_far_from_this_nodes_clock_are_counted_by_reason() {
+        let key = random_key().unwrap();
+        let mut vehicle = LinkAuth::new(Some(key.clone()), VEHICLE_LINK_ID);
+        let ping = Message::Ping(Ping { seq: 1, sent_ground: Time::from_millis(5) });
+        let envelope = Envelope { vehicle_id: 7, message: ping };
+        let minutes = |m: i64| Time::from_millis(m * 60_000);
+        // A sender whose clock is two minutes behind opens no stream.
+        let old =
+            encode(&envelope, Some(&mut Signer::new(key.clone(), 3)), signing_time() - minutes(2)).unwrap();
+        assert!(vehicle.decode(&old).is_none());
+        // One two minutes ahead is refused on any stream.
+        let future =
+            encode(&envelope, Some(&mut Signer::new(key.clone(), 4)), signing_time() + minutes(2)).unwrap();
+        assert!(vehicle.decode(&future).is_none());
+        // A packet reordered behind a newer one on its stream is accepted.
+        let mut ground = Signer::new(key, GROUND_LINK_ID);
+        let earlier = encode(&envelope, Some(&mut ground), signing_time()).unwrap();
+        let later = encode(&envelope, Some(&mut ground), signing_time()).unwrap();
+        assert!(vehicle.decode(&later).is_some());
+        assert!(vehicle.decode(&earlier).is_some(), "reordered, not replayed");
+        assert_eq!(
+            vehicle.rejected.replay_reasons,
+            ReplayCounts { first_packet_too_far: 1, from_the_future: 1, ..ReplayCounts::default() }
+        );
+        assert_eq!(vehicle.rejected.replayed, 2);
+        assert_eq!(vehicle.rejected.total(), 2);
     }
 }

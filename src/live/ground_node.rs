@@ -16,6 +16,7 @@ use teleop_ground::station::{GroundConfig, GroundVehicleStats, Outgoing, Station
 use teleop_netsim::relay::declare_link_publisher;
 use teleop_protocol::keys::{self, Direction, Topic};
 use teleop_protocol::{Key, Message, State, Time, VehicleInfo};
+use teleop_scenarios::recorder::LinkReport;
 use tokio::sync::watch;
 use zenoh::pubsub::Publisher;
 use zenoh::sample::SampleKind;
@@ -50,11 +51,16 @@ pub struct GroundShared {
     /// Processing time of each loop iteration that ran the station, us
     /// (the loop's deadline is its control period).
     pub loop_times_us: Vec<u32>,
+    /// What the station measured of each vehicle's links, filled when the
+    /// node stops: the one-way delay percentiles and the playout delay.
+    pub links: BTreeMap<u32, LinkReport>,
 }
 
 /// What the ground predicted for one command it sent.
 #[derive(Debug, Clone, Copy)]
 pub struct SentPrediction {
+    /// When the command was issued, ground clock.
+    pub issue_time_ground: Time,
     /// When the command acts, ground clock (the prediction's instant).
     pub apply_at_ground: Time,
     /// The same instant as stamped on the command, vehicle clock (through
@@ -246,6 +252,7 @@ impl GroundNode {
                         Outgoing::Command(cmd) => {
                             if let Some(record) = station.last_record(id) {
                                 view.predictions.entry(id).or_default().push(SentPrediction {
+                                    issue_time_ground: record.now_ground,
                                     apply_at_ground: record.apply_at_ground,
                                     apply_at_vehicle: record.apply_at_vehicle,
                                     position_m: record.predicted.position_m,
@@ -314,6 +321,21 @@ impl GroundNode {
                     s.loop_times_us.append(&mut view.loop_times_us);
                 }
             }
+        }
+        for id in station.vehicle_ids() {
+            let link = LinkReport::from_station(&station, id);
+            if let Some(playout) = station.playout(id) {
+                tracing::info!(
+                    vehicle = id,
+                    playout_start_ms = playout.start.as_secs_f64() * 1e3,
+                    playout_final_ms = playout.current.as_secs_f64() * 1e3,
+                    playout_max_ms = playout.max.as_secs_f64() * 1e3,
+                    forward_p99_ms = link.forward_delay.map(|d| d.p99_s * 1e3),
+                    backward_p99_ms = link.backward_delay.map(|d| d.p99_s * 1e3),
+                    "link measured"
+                );
+            }
+            view.links.insert(id, link);
         }
         tracing::info!(rejected = auth.rejected.total(), "ground node down");
         Ok(view)

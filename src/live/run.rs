@@ -19,6 +19,7 @@ use teleop_netsim::relay::{Relay, RelayConfig};
 use teleop_protocol::{keys, StatsSource, Time, VehicleMode};
 use teleop_scenarios::lockstep::initial_state_packet;
 use teleop_scenarios::metrics::RunMetrics;
+use teleop_scenarios::recorder::LinkReport;
 use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY, STREAM_VEHICLE};
 use teleop_scenarios::trace::{RunObserver, VehicleView};
 use teleop_scenarios::{RunOutput, Scenario};
@@ -148,6 +149,7 @@ pub async fn run_live(
             for prediction in predictions {
                 scorer.on_prediction(
                     id,
+                    prediction.issue_time_ground,
                     prediction.apply_at_ground,
                     prediction.apply_at_vehicle,
                     prediction.position_m,
@@ -199,9 +201,11 @@ pub async fn run_live(
     }
     let ground_final = ground_task.await.context("the ground node panicked")??;
     let relay_stats = relay.stop().await;
-    let forward = relay_stats.forward.link;
-    let cmd_in_flight = (forward.packets_in + forward.duplicated)
-        .saturating_sub(forward.packets_out + forward.lost + forward.queue_drops + forward.outage_drops);
+    let in_flight = |l: &teleop_netsim::LinkStatsReport| {
+        (l.packets_in + l.duplicated).saturating_sub(l.packets_out + l.lost + l.queue_drops + l.outage_drops)
+    };
+    let cmd_in_flight = in_flight(&relay_stats.forward.link);
+    let state_in_flight = in_flight(&relay_stats.backward.link);
 
     let (mut recorders, trace) = scorer.finish();
     let mut stable = !diverged;
@@ -214,14 +218,28 @@ pub async fn run_live(
         if vehicle.stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
             stable = false;
         }
-        vehicles.push(recorder.finish(&vehicle.stats, cmd_in_flight / members.len().max(1) as u64));
+        // The relay counts every vehicle's traffic together: its packets
+        // in flight are shared out evenly.
+        let fleet = members.len().max(1) as u64;
+        let link = LinkReport {
+            ground: ground_stats,
+            cmd_in_flight: cmd_in_flight / fleet,
+            state_in_flight: state_in_flight / fleet,
+            cmd_rejected: vehicle.rejected.total(),
+            // The ground's refusals are not kept per vehicle: shared out too.
+            state_rejected: ground_final.rejected.total() / fleet,
+            ..ground_final.links.get(&member.id).copied().unwrap_or_default()
+        };
+        vehicles.push(recorder.finish(&vehicle.stats, &link));
     }
-    let metrics = RunMetrics {
+    let mut metrics = RunMetrics {
         scenario: scenario.name.clone(),
         runtime: "live".into(),
         duration_s: now.min(end).as_secs_f64(),
         stable,
+        settled: false,
         vehicles,
     };
+    metrics.conclude();
     Ok(LiveRun { output: RunOutput { metrics, trace }, ground_loop_us })
 }

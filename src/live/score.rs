@@ -52,7 +52,7 @@ impl<'a> LiveScorer<'a> {
             .map(|m| ScoredVehicle {
                 reference: scenario.reference(m),
                 clock: scenario.vehicle_config(m).clock,
-                recorder: VehicleRecorder::new(m.id, scenario.metrics.band_m),
+                recorder: VehicleRecorder::new(m.id, scenario.metrics.band_m, scenario.metrics.settle_band_m),
             })
             .collect();
         let view_cadence = Cadence::from_rate_hz(observer.as_ref().map_or(0.0, |o| o.rows_per_s()));
@@ -67,10 +67,19 @@ impl<'a> LiveScorer<'a> {
         }
     }
 
-    /// The ground predicted `position_m` for `at` (run clock) for vehicle
-    /// `id`, and stamped the command to act at `at_vehicle` (vehicle clock).
-    pub fn on_prediction(&mut self, id: u32, at: Time, at_vehicle: Time, position_m: Vector3<f64>) {
+    /// The ground, at `issued` (run clock), predicted `position_m` for `at`
+    /// (run clock) for vehicle `id`, and stamped the command to act at
+    /// `at_vehicle` (vehicle clock).
+    pub fn on_prediction(
+        &mut self,
+        id: u32,
+        issued: Time,
+        at: Time,
+        at_vehicle: Time,
+        position_m: Vector3<f64>,
+    ) {
         if let Some(v) = self.vehicles.iter_mut().find(|v| v.recorder.id == id) {
+            v.recorder.on_command_issued(issued, at);
             v.recorder.on_prediction(at, position_m);
             v.recorder.on_apply_time(at_vehicle, v.clock.vehicle_from_true(at));
         }

@@ -31,6 +31,7 @@ use teleop_netsim::relay::netsim_config_to_toml;
 use teleop_protocol::keys::{self, Topic};
 use teleop_protocol::{GroundRecord, LinkStats, Message, StatsSource, Time, Truth};
 use teleop_scenarios::metrics::RunMetrics;
+use teleop_scenarios::recorder::LinkReport;
 use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY};
 use teleop_scenarios::trace::{RunObserver, VehicleView};
 use teleop_scenarios::{RunOutput, Scenario};
@@ -257,6 +258,7 @@ pub async fn run_spawned(
             // The ground clock is the run clock: its times need no mapping.
             scorer.on_prediction(
                 id,
+                record.now_ground,
                 record.apply_at_ground,
                 record.apply_at_vehicle,
                 record.predicted_position_m.into(),
@@ -329,15 +331,26 @@ pub async fn run_spawned(
         // last sample may still be on the link: not lost.
         let cmd_in_flight =
             vehicle.sent_ground.iter().filter(|&&sent| sent + forward_delay > truth_at).count() as u64;
-        vehicles.push(recorder.finish(&stats, cmd_in_flight));
+        // States and refusals in flight are not known across processes;
+        // nor are the ground's delay percentiles (they stay in its log).
+        let link = LinkReport {
+            ground,
+            cmd_in_flight,
+            cmd_rejected: truth.counters.rejected,
+            state_rejected: vehicle.record.map_or(0, |r| r.counters.rejected),
+            ..LinkReport::default()
+        };
+        vehicles.push(recorder.finish(&stats, &link));
     }
-    let metrics = RunMetrics {
+    let mut metrics = RunMetrics {
         scenario: scenario.name.clone(),
         runtime: "live-spawn".into(),
         duration_s: now.min(end).as_secs_f64(),
         stable,
+        settled: false,
         vehicles,
     };
+    metrics.conclude();
     drop(children);
     dir.remove();
     Ok(RunOutput { metrics, trace })

@@ -77,8 +77,10 @@ pub fn truth_message(sample: &VehicleSample<'_>) -> Truth {
             cmd_received: s.cmd_received,
             cmd_applied: s.cmd_applied,
             cmd_late: s.cmd_late,
+            cmd_late_dropped: s.cmd_late_dropped,
             cmd_duplicate: s.cmd_duplicate,
-            cmd_out_of_order: s.cmd_out_of_order,
+            cmd_reordered: s.cmd_reordered,
+            cmd_stale: s.cmd_stale,
             cmd_invalid: s.cmd_invalid,
             cmd_missing: s.cmd_missing,
             cmd_superseded: s.cmd_superseded,
@@ -105,6 +107,9 @@ pub fn truth_state(truth: &Truth) -> RigidBodyState {
         motor_speeds_rad_s: truth.motor_speeds_rad_s,
         mode: truth.mode,
         acting_cmd_seq: 0,
+        acting_since_vehicle: Time::ZERO,
+        arrival_cmd_seq: 0,
+        arrival_vehicle: Time::ZERO,
     })
 }
 
@@ -119,8 +124,10 @@ pub fn vehicle_stats(counters: &VehicleCounters) -> VehicleStats {
         cmd_received: counters.cmd_received,
         cmd_applied: counters.cmd_applied,
         cmd_late: counters.cmd_late,
+        cmd_late_dropped: counters.cmd_late_dropped,
         cmd_duplicate: counters.cmd_duplicate,
-        cmd_out_of_order: counters.cmd_out_of_order,
+        cmd_reordered: counters.cmd_reordered,
+        cmd_stale: counters.cmd_stale,
         cmd_invalid: counters.cmd_invalid,
         cmd_missing: counters.cmd_missing,
         cmd_superseded: counters.cmd_superseded,
@@ -159,7 +166,8 @@ pub fn ground_record_message(
         command_seq: record.command_seq,
         counters: GroundCounters {
             states_received: stats.states_received,
-            states_out_of_order_dropped: stats.states_out_of_order_dropped,
+            states_reordered: stats.states_reordered,
+            states_duplicate: stats.states_duplicate,
             states_rejected: stats.states_rejected,
             commands_sent: stats.commands_sent,
             pings_sent: stats.pings_sent,
@@ -186,6 +194,9 @@ pub fn tick_record(record: &GroundRecord) -> TickRecord {
         motor_speeds_rad_s: [0.0; 4],
         mode: VehicleMode::Remote,
         acting_cmd_seq: 0,
+        acting_since_vehicle: Time::ZERO,
+        arrival_cmd_seq: 0,
+        arrival_vehicle: Time::ZERO,
     });
     TickRecord {
         now_ground: record.now_ground,
@@ -209,7 +220,8 @@ pub fn reference_sample(record: &GroundRecord) -> ReferenceSample {
 pub fn ground_stats(counters: &GroundCounters) -> GroundVehicleStats {
     GroundVehicleStats {
         states_received: counters.states_received,
-        states_out_of_order_dropped: counters.states_out_of_order_dropped,
+        states_reordered: counters.states_reordered,
+        states_duplicate: counters.states_duplicate,
         states_rejected: counters.states_rejected,
         commands_sent: counters.commands_sent,
         pings_sent: counters.pings_sent,
@@ -218,6 +230,9 @@ pub fn ground_stats(counters: &GroundCounters) -> GroundVehicleStats {
         ticks_without_command: counters.ticks_without_command,
         controller_fallbacks: counters.controller_fallbacks,
         setpoints_applied: counters.setpoints_applied,
+        // Not carried by the record (ground-side only).
+        forward_delay_samples: 0,
+        playout_cap_events: 0,
     }
 }
 
@@ -278,6 +293,9 @@ mod tests {
             motor_speeds_rad_s: [500.0; 4],
             mode: VehicleMode::Remote,
             acting_cmd_seq: 4,
+            acting_since_vehicle: Time::ZERO,
+            arrival_cmd_seq: 0,
+            arrival_vehicle: Time::ZERO,
         };
         let record = tick_record_fixture(measurement);
         let stats = GroundVehicleStats { commands_sent: 11, states_received: 20, ..Default::default() };

@@ -177,8 +177,8 @@ pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 // Reading .rrd files back with Rerun's own reader: the `rerun` CLI of the
-// rerun-sdk Python package (0.36.3, the SDK's version; `.ci/run` installs
-// it), run as `python3 -m rerun`.
+// rerun-sdk Python package (0.36.3, the SDK's version), run as
+// `python -m rerun` from the tests' own environment (teleop-testkit).
 
 /// Entity path -> (data columns, rows), from `rerun rrd print`.
 pub type Entities = BTreeMap<String, (Vec<String>, u64)>;
@@ -193,12 +193,10 @@ pub fn read_back(rrd: &Path) -> Entities {
 /// still being written by a server has no footer yet, so no verify there).
 pub fn read(rrd: &Path, verify: bool) -> Entities {
     let rerun = |args: &[&str]| {
-        Command::new("python3")
-            .args(["-m", "rerun"])
+        teleop_testkit::python_module("rerun")
             .args(args)
-            .env("RERUN_ANALYTICS", "0")
             .output()
-            .expect("the `rerun` CLI runs (pip install rerun-sdk==0.36.3; .ci/run installs it)")
+            .expect("the `rerun` CLI of the test environment runs")
     };
     let verified =
         if verify { rerun(&["rrd", "verify", rrd.to_str().unwrap()]) } else { rerun(&["--version"]) };

@@ -6,6 +6,7 @@ pub mod clock;
 pub mod config;
 pub mod error;
 pub mod frames;
+pub mod jitter_buffer;
 pub mod motor_loop;
 pub mod params;
 pub mod pixhawk;
@@ -18,6 +19,7 @@ pub use config::{
     ActuationConfig, ActuationKind, DisturbanceConfig, FailsafeConfig, InitialStateConfig, VehicleConfig,
 };
 pub use error::ConfigError;
+pub use jitter_buffer::{JitterBuffer, JitterCounters};
 pub use motor_loop::{VehicleCore, VehicleStats};
 pub use params::{ParamOverrides, Preset, VehicleParams};
 pub use plant::disturbance::DisturbanceProfile;

@@ -1,46 +1,59 @@
-//! The motor-level loop (sans-I/O, SPEC sections 2-4): jitter buffer for
-//! timed commands, mode logic with the lost-link failsafe, fixed-step plant
-//! driving and state sampling. Time is always an argument, on the vehicle clock.
+//! The motor-level loop (sans-I/O, SPEC sections 2-4): validation of timed
+//! commands and their streams around the [`JitterBuffer`], mode logic with
+//! the lost-link failsafe, fixed-step plant driving and state sampling with
+//! applied-command feedback. Time is always an argument, on the vehicle clock.
 
 use crate::backend::{PlantBackend, PlantInput};
 use crate::config::{FailsafeConfig, VehicleConfig};
 use crate::error::ConfigError;
 use crate::frames::{euler_zyx_from_world_from_body, rotation_about, vee, GRAVITY_M_S2};
+use crate::jitter_buffer::{JitterBuffer, Pending, Verdict};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::Vector3;
-use std::collections::VecDeque;
-use teleop_protocol::{Command, CommandMode, Ping, Pong, State, Time, VehicleId, VehicleInfo, VehicleMode};
+use teleop_protocol::{Command, Ping, Pong, State, Time, VehicleId, VehicleInfo, VehicleMode};
 
-/// Most commands held in the jitter buffer; beyond it the oldest is dropped.
-const MAX_PENDING: usize = 4096;
-/// How many accepted sequence numbers are remembered to tell duplicates
-/// from reordered packets.
-const SEQ_MEMORY: usize = 1024;
-
-/// Counters of the command stream, the failsafe and the actuation.
+/// Counters of the command stream, the failsafe and the actuation (the
+/// command fields are protocol `VehicleCounters`' own).
+///
+/// Accounting invariant: every received command ends in exactly one of
+/// `cmd_applied`, `cmd_superseded`, `cmd_late_dropped`, `cmd_duplicate`,
+/// `cmd_stale`, `cmd_invalid`, or is still in the buffer (waiting for its
+/// apply time, or the one due command held during failsafe):
+/// `cmd_received == cmd_settled() + VehicleCore::commands_in_buffer()`.
+/// `cmd_late` and `cmd_reordered` are informative overlays, `cmd_missing`
+/// counts sequence numbers, not packets.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct VehicleStats {
     /// Every command handed to [`VehicleCore::on_command`].
     pub cmd_received: u64,
     /// Commands that acted on the plant (became the acting command).
     pub cmd_applied: u64,
-    /// Accepted commands that arrived after their apply time (they act at once).
+    /// Applied commands that had arrived after their apply time (they acted
+    /// from the next step): a part of `cmd_applied`.
     pub cmd_late: u64,
-    /// Dropped: same sequence as an accepted command.
+    /// Dropped: arrived after its apply time while a command with a later
+    /// apply time was already acting or due.
+    pub cmd_late_dropped: u64,
+    /// Dropped: same sequence as a command already received in this stream.
     pub cmd_duplicate: u64,
-    /// Dropped: sequence below the newest accepted and not seen before (reordered).
-    pub cmd_out_of_order: u64,
+    /// First arrivals below the highest sequence already received: kept
+    /// (they wait for their apply time like any other), counted to show the
+    /// link reorders.
+    pub cmd_reordered: u64,
+    /// Dropped: sequence more than the 1024-value window below the highest
+    /// received, too old to tell from a duplicate.
+    pub cmd_stale: u64,
     /// Refused: non-finite values or an apply time beyond `failsafe.max_apply_lead_s`.
     pub cmd_invalid: u64,
-    /// Sequence numbers skipped between accepted commands (lost, or
-    /// reordered behind a newer one and then dropped).
+    /// Sequence numbers never received in the stream (gaps; a reordered
+    /// arrival that fills one takes it back; stale arrivals do not).
     pub cmd_missing: u64,
-    /// Accepted but never acted: superseded by a newer command due at the same
-    /// step or during failsafe, cleared by a disarm, or dropped from a full
-    /// jitter buffer. Every received command ends up in exactly one of
-    /// applied, superseded, duplicate, out-of-order, invalid, or is still
-    /// pending (or is the one due command held during failsafe).
+    /// Passed the sequence window but never acted: another came due in the
+    /// same step with a later apply time, or it came due ordered before the
+    /// acting one, or it was replaced while held during failsafe, cleared by
+    /// a disarm or a new stream, numbered before a disarm, or dropped from a
+    /// full jitter buffer.
     pub cmd_superseded: u64,
     /// Entries into failsafe.
     pub failsafe_events: u64,
@@ -56,10 +69,17 @@ pub struct VehicleStats {
     pub state_samples: u64,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Pending {
-    cmd: Command,
-    arrived: Time,
+impl VehicleStats {
+    /// Received commands whose fate is settled (all but those still in the
+    /// jitter buffer): see the accounting invariant above.
+    pub fn cmd_settled(&self) -> u64 {
+        self.cmd_applied
+            + self.cmd_superseded
+            + self.cmd_late_dropped
+            + self.cmd_duplicate
+            + self.cmd_stale
+            + self.cmd_invalid
+    }
 }
 
 /// Why the motors are off.
@@ -90,13 +110,17 @@ pub struct VehicleCore {
     state_seq: u64,
     mode: VehicleMode,
     disarm_cause: Option<DisarmCause>,
-    pending: Vec<Pending>,
-    newest_seq: Option<u64>,
-    recent_seqs: VecDeque<u64>,
-    /// The newest command that has come due, and when it arrived.
-    latest_due: Option<Pending>,
+    buffer: JitterBuffer,
     /// The command the plant follows (Remote) or the disarm command (Disarmed).
     acting: Option<Command>,
+    /// Grid time from which `acting` acts (applied-command feedback).
+    acting_since: Time,
+    /// Sequence and arrival time of the arrival reported in state packets
+    /// (feedback for the ground's forward-delay estimate).
+    last_arrived: Option<(u64, Time)>,
+    /// The slowest first arrival since the last sample: sequence, arrival
+    /// time and arrival minus issue time (mixed clocks, for ordering only).
+    slowest_since_sample: Option<(u64, Time, Time)>,
     last_valid_arrival: Option<Time>,
     streak_start: Option<Time>,
     heading_hold_rad: f64,
@@ -146,11 +170,11 @@ impl VehicleCore {
             state_seq: 0,
             mode: VehicleMode::Idle,
             disarm_cause: None,
-            pending: Vec::new(),
-            newest_seq: None,
-            recent_seqs: VecDeque::new(),
-            latest_due: None,
+            buffer: JitterBuffer::new(),
             acting: None,
+            acting_since: Time::ZERO,
+            last_arrived: None,
+            slowest_since_sample: None,
             last_valid_arrival: None,
             streak_start: None,
             heading_hold_rad: 0.0,
@@ -167,13 +191,14 @@ impl VehicleCore {
             nominal: b.nominal,
             capabilities: b.capabilities,
             state_rate_hz: self.state_rate_hz,
+            plant_step: self.step,
         }
     }
 
     /// Takes a command off the link. Non-finite or far-future commands are
-    /// refused; repeated and reordered ones (sequence not above the newest
-    /// accepted) are dropped; `Disarm` acts at once; others wait in the
-    /// jitter buffer until their apply time (late ones act at the next step).
+    /// refused; the jitter buffer drops repeats and late ones behind a later
+    /// command and keeps every other one until its apply time, whatever
+    /// order they arrive in; `Disarm` acts at once.
     pub fn on_command(&mut self, now_vehicle: Time, cmd: &Command) {
         self.stats.cmd_received += 1;
         let finite = cmd.thrust_n.is_finite() && cmd.torque_body_nm.iter().all(|v| v.is_finite());
@@ -184,48 +209,29 @@ impl VehicleCore {
         if self.last_valid_arrival.is_some_and(|a| now_vehicle - a > self.timeout) {
             self.start_new_stream(now_vehicle);
         }
-        if let Some(newest) = self.newest_seq {
-            if cmd.seq <= newest {
-                if cmd.seq == newest || self.recent_seqs.contains(&cmd.seq) {
-                    self.stats.cmd_duplicate += 1;
-                } else {
-                    self.stats.cmd_out_of_order += 1;
-                }
-                return;
-            }
-            self.stats.cmd_missing += cmd.seq - newest - 1;
+        let verdict = self.buffer.insert(now_vehicle, cmd);
+        if !verdict.first_arrival() {
+            return;
         }
-        self.newest_seq = Some(cmd.seq);
-        self.recent_seqs.push_back(cmd.seq);
-        if self.recent_seqs.len() > SEQ_MEMORY {
-            self.recent_seqs.pop_front();
-        }
+        // Any first arrival shows the link alive, even one dropped as late.
         match self.last_valid_arrival {
             Some(prev) if now_vehicle - prev <= self.max_gap => {}
             _ => self.streak_start = Some(now_vehicle),
         }
         self.last_valid_arrival = Some(now_vehicle);
-        if cmd.mode == CommandMode::Disarm {
-            self.stats.cmd_superseded += self.pending.len() as u64;
-            self.pending.clear();
-            self.latest_due = None;
+        let lateness = now_vehicle.saturating_sub(cmd.issue_time_ground);
+        if self.slowest_since_sample.is_none_or(|(_, _, l)| lateness > l) {
+            self.slowest_since_sample = Some((cmd.seq, now_vehicle, lateness));
+        }
+        if verdict == Verdict::Disarm {
             self.acting = Some(*cmd);
+            // The motors stop from the step not yet taken.
+            self.acting_since = self.plant_time.unwrap_or(now_vehicle);
             self.stats.cmd_applied += 1;
             self.mode = VehicleMode::Disarmed;
             self.disarm_cause = Some(DisarmCause::Commanded);
             self.input = PlantInput::MotorsOff;
-            return;
         }
-        if cmd.apply_at_vehicle < now_vehicle {
-            self.stats.cmd_late += 1;
-        }
-        if self.pending.len() >= MAX_PENDING {
-            if let Some(i) = (0..self.pending.len()).min_by_key(|&i| self.pending[i].cmd.seq) {
-                self.pending.swap_remove(i);
-                self.stats.cmd_superseded += 1;
-            }
-        }
-        self.pending.push(Pending { cmd: *cmd, arrived: now_vehicle });
     }
 
     /// Commands resuming after a silence longer than the failsafe timeout
@@ -236,11 +242,7 @@ impl VehicleCore {
     /// the hand-back hold-off applies to the new stream as to any other).
     fn start_new_stream(&mut self, now_vehicle: Time) {
         self.update_mode(now_vehicle);
-        self.newest_seq = None;
-        self.recent_seqs.clear();
-        self.stats.cmd_superseded += self.pending.len() as u64;
-        self.pending.clear();
-        self.latest_due = None;
+        self.buffer.restart();
         if self.mode != VehicleMode::Remote {
             self.acting = None;
         }
@@ -311,7 +313,16 @@ impl VehicleCore {
     }
 
     pub fn stats(&self) -> VehicleStats {
-        self.stats
+        let b = self.buffer.counters();
+        VehicleStats {
+            cmd_late_dropped: b.late_dropped,
+            cmd_duplicate: b.duplicate,
+            cmd_reordered: b.reordered,
+            cmd_stale: b.stale,
+            cmd_missing: b.missing,
+            cmd_superseded: b.superseded,
+            ..self.stats
+        }
     }
 
     /// The true plant state (simulated backends only).
@@ -345,47 +356,57 @@ impl VehicleCore {
         }
     }
 
-    /// Commands waiting in the jitter buffer.
+    /// Since when the acting command acts, vehicle clock: the grid time of
+    /// the first step it drove (zero when none acts).
+    pub fn acting_since_vehicle(&self) -> Time {
+        if self.acting_cmd_seq() == 0 {
+            Time::ZERO
+        } else {
+            self.acting_since
+        }
+    }
+
+    /// Sequence and arrival time (vehicle clock) of the arrival the next
+    /// state packet reports: the slowest command to arrive since the last
+    /// sample (not a duplicate, stale or invalid), else the one reported last.
+    pub fn last_arrived_cmd(&self) -> Option<(u64, Time)> {
+        self.slowest_since_sample.map(|(seq, at, _)| (seq, at)).or(self.last_arrived)
+    }
+
+    /// Commands waiting in the jitter buffer for their apply time.
     pub fn pending_commands(&self) -> usize {
-        self.pending.len()
+        self.buffer.pending_len()
+    }
+
+    /// Sequence of the due command held for the hand-back (failsafe, or
+    /// disarmed after a touchdown).
+    pub fn held_command_seq(&self) -> Option<u64> {
+        self.buffer.held().map(|p| p.cmd.seq)
+    }
+
+    /// Received commands not settled yet: waiting plus the held one.
+    pub fn commands_in_buffer(&self) -> u64 {
+        self.buffer.pending_len() as u64 + u64::from(self.buffer.held().is_some())
+    }
+
+    /// The jitter buffer itself (read only).
+    pub fn jitter_buffer(&self) -> &JitterBuffer {
+        &self.buffer
     }
 
     fn update_commands_and_mode(&mut self, t: Time) {
-        // Jitter buffer: everything due by t leaves it; the newest of those wins.
-        let mut due: Option<Pending> = None;
-        let mut n_due = 0u64;
-        self.pending.retain(|p| {
-            if p.cmd.apply_at_vehicle <= t {
-                n_due += 1;
-                if due.is_none_or(|d| p.cmd.seq > d.cmd.seq) {
-                    due = Some(*p);
-                }
-                false
-            } else {
-                true
-            }
-        });
-        if let Some(d) = due {
-            self.stats.cmd_superseded += n_due - 1;
-            if self.latest_due.is_some_and(|l| l.cmd.seq >= d.cmd.seq) {
-                // Older than one already due (it had a later apply time): never acts.
-                self.stats.cmd_superseded += 1;
-                return self.update_mode(t);
-            }
-            if let Some(prev) = self.latest_due {
-                if self.acting.is_none_or(|a| a.seq != prev.cmd.seq) {
-                    // Came due during failsafe and was replaced before hand-back.
-                    self.stats.cmd_superseded += 1;
-                }
-            }
-            self.latest_due = Some(d);
-            match (self.mode, self.disarm_cause) {
-                (VehicleMode::Idle | VehicleMode::Remote, _)
-                | (VehicleMode::Disarmed, Some(DisarmCause::Commanded)) => {
-                    self.make_acting(d.cmd);
-                }
-                // Failsafe and touchdown wait for the hold-off below.
-                _ => {}
+        // Everything due by t leaves the buffer; the latest is held and
+        // acts at once unless the failsafe (or a touchdown) waits for the
+        // hand-back in `update_mode`.
+        self.buffer.pop_due(t);
+        let follows_commands = match (self.mode, self.disarm_cause) {
+            (VehicleMode::Idle | VehicleMode::Remote, _) => true,
+            (VehicleMode::Disarmed, cause) => cause == Some(DisarmCause::Commanded),
+            (VehicleMode::Failsafe, _) => false,
+        };
+        if follows_commands {
+            if let Some(p) = self.buffer.take_held() {
+                self.make_acting(p, t);
             }
         }
         self.update_mode(t);
@@ -406,20 +427,24 @@ impl VehicleCore {
         if recovering {
             let link_up = since(self.last_valid_arrival).is_some_and(|d| d <= self.max_gap)
                 && since(self.streak_start).is_some_and(|d| d >= self.holdoff);
-            if let (true, Some(d), Some(start)) = (link_up, self.latest_due, self.streak_start) {
-                if d.arrived >= start && self.acting.is_none_or(|a| d.cmd.seq > a.seq) {
-                    self.make_acting(d.cmd);
+            if let (true, Some(start)) = (link_up, self.streak_start) {
+                // Only a command of the new streak: older ones may predate the outage.
+                if self.buffer.held().is_some_and(|d| d.arrived_vehicle >= start) {
+                    if let Some(p) = self.buffer.take_held() {
+                        self.make_acting(p, t);
+                    }
                 }
             }
         }
     }
 
-    fn make_acting(&mut self, cmd: Command) {
-        if self.acting.is_some_and(|a| a.seq == cmd.seq) {
-            return;
-        }
-        self.acting = Some(cmd);
+    fn make_acting(&mut self, p: Pending, t: Time) {
+        self.acting = Some(p.cmd);
+        self.acting_since = t;
         self.stats.cmd_applied += 1;
+        if p.arrived_late() {
+            self.stats.cmd_late += 1;
+        }
         self.mode = VehicleMode::Remote;
         self.disarm_cause = None;
     }
@@ -429,6 +454,9 @@ impl VehicleCore {
         self.last_sensed = sensed;
         self.state_seq += 1;
         self.stats.state_samples += 1;
+        if let Some((seq, at, _)) = self.slowest_since_sample.take() {
+            self.last_arrived = Some((seq, at));
+        }
         let (position_m, velocity_m_s, world_from_body_wxyz, omega_body_rad_s) = sensed.to_wire_arrays();
         State {
             seq: self.state_seq,
@@ -440,6 +468,9 @@ impl VehicleCore {
             motor_speeds_rad_s: self.backend.motor_speeds_rad_s(),
             mode: self.mode,
             acting_cmd_seq: self.acting_cmd_seq(),
+            acting_since_vehicle: self.acting_since_vehicle(),
+            arrival_cmd_seq: self.last_arrived.map_or(0, |(seq, _)| seq),
+            arrival_vehicle: self.last_arrived.map_or(Time::ZERO, |(_, at)| at),
         }
     }
 

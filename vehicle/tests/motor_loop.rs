@@ -1,7 +1,11 @@
-//! The motor loop through its public API: jitter buffer, modes, failsafe,
-//! hand-back, actuation reporting and the backend trait.
+//! The motor loop through its public API: jitter buffer, applied-command
+//! feedback, modes, failsafe, hand-back, actuation reporting and the backend
+//! trait.
 
 use nalgebra::Vector3;
+use proptest::prelude::*;
+use rand::{Rng, SeedableRng};
+use std::collections::HashMap;
 use teleop_protocol::{Command, CommandMode, Ping, State, Time, VehicleMode};
 use teleop_vehicle::frames::{euler_zyx_from_world_from_body, GRAVITY_M_S2};
 use teleop_vehicle::{
@@ -35,6 +39,18 @@ fn airborne(z: f64) -> VehicleConfig {
 
 fn hover() -> f64 {
     MASS * GRAVITY_M_S2
+}
+
+/// The accounting invariant of `VehicleStats`: every received command is
+/// settled exactly once or still in the buffer.
+fn assert_accounted(core: &VehicleCore) {
+    let s = core.stats();
+    let settled =
+        s.cmd_applied + s.cmd_superseded + s.cmd_late_dropped + s.cmd_duplicate + s.cmd_stale + s.cmd_invalid;
+    assert_eq!(settled, s.cmd_settled());
+    let in_buffer = core.pending_commands() as u64 + u64::from(core.held_command_seq().is_some());
+    assert_eq!(in_buffer, core.commands_in_buffer());
+    assert_eq!(settled + in_buffer, s.cmd_received, "{s:?}");
 }
 
 /// Ticks every millisecond from `from` to `to` (inclusive), collecting states.
@@ -90,6 +106,8 @@ fn late_commands_act_at_the_next_step_and_are_counted() {
     assert_eq!(core.applied_wrench().thrust_n, 5.0);
     assert_eq!(core.mode(), VehicleMode::Remote);
     assert_eq!(core.stats().cmd_late, 1);
+    // It acts since the grid step after its arrival, not since its apply time.
+    assert_eq!(core.acting_since_vehicle(), ms(50));
 }
 
 #[test]
@@ -99,48 +117,206 @@ fn duplicates_reordered_and_missing_commands_are_told_apart() {
     core.on_command(ms(0), &cmd(1, ms(10), 5.0));
     core.on_command(ms(1), &cmd(1, ms(10), 5.0)); // duplicate of the newest
     core.on_command(ms(2), &cmd(3, ms(30), 5.5)); // 2 is missing so far
-    core.on_command(ms(3), &cmd(2, ms(20), 9.0)); // reordered: dropped
+    core.on_command(ms(3), &cmd(2, ms(20), 9.0)); // reordered: kept, fills the gap
     core.on_command(ms(4), &cmd(1, ms(10), 5.0)); // duplicate of an older one
     core.on_command(ms(5), &cmd(7, ms(40), 6.0)); // 4..6 missing
     let s = core.stats();
-    assert_eq!((s.cmd_received, s.cmd_duplicate, s.cmd_out_of_order, s.cmd_missing), (6, 2, 1, 4));
-    // The reordered command never acts: thrust goes 5 -> 5.5 -> 6.
+    assert_eq!((s.cmd_received, s.cmd_duplicate, s.cmd_reordered, s.cmd_missing), (6, 2, 1, 3));
+    assert_eq!(core.pending_commands(), 4);
+    // The reordered command acts at its apply time: thrust goes 5 -> 9 -> 5.5 -> 6.
     let mut thrusts = Vec::new();
     for t in 1..=45 {
         core.tick(ms(t));
         thrusts.push(core.applied_wrench().thrust_n);
     }
-    assert!(!thrusts.contains(&9.0));
-    assert_eq!((thrusts[10], thrusts[30], thrusts[40]), (5.0, 5.5, 6.0));
-    // A missing command leaves the previous one acting (zero-order hold).
-    assert_eq!(thrusts[25], 5.0);
-    assert_eq!(core.stats().cmd_applied, 3);
+    assert_eq!((thrusts[10], thrusts[20], thrusts[30], thrusts[40]), (5.0, 9.0, 5.5, 6.0));
+    // Between apply times the previous command keeps acting (zero-order hold).
+    assert_eq!((thrusts[15], thrusts[25]), (5.0, 9.0));
+    assert_eq!(core.stats().cmd_applied, 4);
     // Non-finite and far-future commands are refused.
     core.on_command(ms(45), &cmd(8, ms(50), f64::NAN));
     core.on_command(ms(45), &cmd(9, ms(45) + Time::from_secs_f64(10.0), 1.0));
     let s = core.stats();
     assert_eq!(s.cmd_invalid, 2);
-    // Every received command is accounted for exactly once.
-    let accounted = s.cmd_applied + s.cmd_superseded + s.cmd_duplicate + s.cmd_out_of_order + s.cmd_invalid;
-    assert_eq!(accounted + core.pending_commands() as u64, s.cmd_received);
+    assert_eq!((s.cmd_superseded, s.cmd_late, s.cmd_late_dropped, s.cmd_stale), (0, 0, 0, 0));
+    assert_accounted(&core);
 }
 
 #[test]
-fn several_commands_due_in_one_step_use_the_newest() {
+fn several_commands_due_in_one_step_use_the_latest_apply_time() {
     let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
     core.tick(ms(0));
     core.on_command(ms(0), &cmd(1, ms(10), 5.0));
     core.on_command(ms(0), &cmd(2, ms(10), 5.5));
     core.tick(ms(12));
+    // Same apply time: the higher sequence wins.
     assert_eq!(core.applied_wrench().thrust_n, 5.5);
     assert_eq!(core.stats().cmd_superseded, 1);
-    // A newer command due before an older one: the older never acts.
-    core.on_command(ms(12), &cmd(3, ms(30), 7.0));
-    core.on_command(ms(12), &cmd(4, ms(20), 6.0));
-    core.tick(ms(40));
+    core.on_command(ms(12), &cmd(3, ms(15) + Time::from_micros(200), 6.5));
+    core.on_command(ms(12), &cmd(4, ms(15) + Time::from_micros(700), 6.0));
+    core.tick(ms(20));
+    // Due in the same 1 ms step (from 16 ms): the later apply time wins.
     assert_eq!(core.applied_wrench().thrust_n, 6.0);
+    assert_eq!(core.acting_cmd_seq(), 4);
+    // Apply time orders, not sequence: a newer command due before an older
+    // one acts first, then the older one at its own apply time.
+    core.on_command(ms(20), &cmd(6, ms(30), 7.0));
+    core.on_command(ms(20), &cmd(5, ms(40), 8.0));
+    core.tick(ms(35));
+    assert_eq!(core.applied_wrench().thrust_n, 7.0);
+    core.tick(ms(45));
+    assert_eq!(core.applied_wrench().thrust_n, 8.0);
     let s = core.stats();
-    assert_eq!((s.cmd_superseded, s.cmd_applied), (2, 2));
+    assert_eq!((s.cmd_superseded, s.cmd_applied), (2, 4));
+    assert_accounted(&core);
+}
+
+#[test]
+fn reordered_arrivals_before_their_apply_times_all_act_in_apply_time_order() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    core.tick(ms(0));
+    // Five commands 10 ms apart, arriving shuffled within 5 ms.
+    for (t, seq) in [(0, 3), (1, 1), (2, 5), (3, 2), (4, 4)] {
+        core.on_command(ms(t), &cmd(seq, ms(10 * seq as i64), seq as f64));
+        core.tick(ms(t));
+    }
+    let s = core.stats();
+    // 1, 2 and 4 arrived behind a higher sequence; no gap is left.
+    assert_eq!((s.cmd_reordered, s.cmd_missing, core.pending_commands()), (3, 0, 5));
+    let mut acted = Vec::new();
+    for t in 5..=60 {
+        core.tick(ms(t));
+        let seq = core.acting_cmd_seq();
+        if seq != 0 && acted.last() != Some(&seq) {
+            acted.push(seq);
+            assert_eq!(core.acting_since_vehicle(), ms(10 * seq as i64));
+        }
+    }
+    assert_eq!(acted, [1, 2, 3, 4, 5]);
+    let s = core.stats();
+    assert_eq!((s.cmd_applied, s.cmd_superseded, s.cmd_late, s.cmd_late_dropped), (5, 0, 0, 0));
+    assert_accounted(&core);
+}
+
+#[test]
+fn duplicates_are_dropped_whether_the_original_waits_acts_or_acted() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(10), 5.0));
+    core.on_command(ms(0), &cmd(2, ms(20), 6.0));
+    core.on_command(ms(1), &cmd(2, ms(20), 6.0)); // original waiting
+    run(&mut core, 1, 12);
+    core.on_command(ms(12), &cmd(1, ms(10), 5.0)); // original acting
+    run(&mut core, 13, 25);
+    core.on_command(ms(25), &cmd(1, ms(10), 5.0)); // original acted
+    core.on_command(ms(25), &cmd(2, ms(20), 6.0)); // original acting
+    run(&mut core, 26, 30);
+    let s = core.stats();
+    assert_eq!((s.cmd_received, s.cmd_duplicate, s.cmd_applied), (6, 4, 2));
+    assert_eq!((s.cmd_reordered, s.cmd_late, s.cmd_late_dropped), (0, 0, 0));
+    // A duplicate is not an arrival: the feedback still names an original
+    // (the slowest since the last sample, here the first: same arrival,
+    // earlier apply... both issued at 0, arrived at 0: the first wins ties).
+    assert_eq!(core.last_arrived_cmd(), Some((1, ms(0))));
+    assert_eq!(core.acting_cmd_seq(), 2);
+    assert_accounted(&core);
+}
+
+#[test]
+fn a_late_command_acts_when_nothing_later_acts_and_is_dropped_otherwise() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    run(&mut core, 0, 10);
+    core.on_command(ms(10), &cmd(1, ms(30), 5.0));
+    run(&mut core, 11, 40);
+    core.on_command(ms(40), &cmd(3, ms(60), 7.0));
+    run(&mut core, 41, 50);
+    // Late (apply 45 < 50), but only command 1 (apply 30) acts and command 3
+    // is not due yet: it acts from the next step.
+    core.on_command(ms(50), &cmd(2, ms(45), 6.0));
+    core.tick(ms(51));
+    assert_eq!((core.applied_wrench().thrust_n, core.acting_cmd_seq()), (6.0, 2));
+    assert_eq!(core.acting_since_vehicle(), ms(50));
+    run(&mut core, 52, 61);
+    assert_eq!(core.applied_wrench().thrust_n, 7.0);
+    // Late behind command 3 (apply 60), which acts: dropped.
+    core.on_command(ms(61), &cmd(4, ms(55), 8.0));
+    run(&mut core, 62, 100);
+    assert_eq!((core.applied_wrench().thrust_n, core.acting_cmd_seq()), (7.0, 3));
+    // Two late ones in one burst: the second is ordered before the first,
+    // already due, so it is dropped at once.
+    core.on_command(ms(100), &cmd(6, ms(98), 9.5));
+    core.on_command(ms(100), &cmd(5, ms(97), 9.0));
+    core.tick(ms(101));
+    assert_eq!(core.applied_wrench().thrust_n, 9.5);
+    let s = core.stats();
+    assert_eq!((s.cmd_applied, s.cmd_late, s.cmd_late_dropped, s.cmd_superseded), (4, 2, 2, 0));
+    // Arrival order 1, 3, 2, 4, 6, 5: two behind a higher sequence, no gap left.
+    assert_eq!((s.cmd_reordered, s.cmd_missing), (2, 0));
+    assert_accounted(&core);
+}
+
+#[test]
+fn state_packets_report_the_acting_command_and_the_last_arrival() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    let feedback =
+        |s: &State| (s.acting_cmd_seq, s.acting_since_vehicle, s.arrival_cmd_seq, s.arrival_vehicle);
+    let mut states = core.tick(ms(0));
+    core.on_command(ms(2), &cmd(1, ms(10), hover()));
+    states.extend(run(&mut core, 1, 20));
+    let got: Vec<_> = states.iter().map(feedback).collect();
+    assert_eq!(
+        got,
+        [
+            (0, Time::ZERO, 0, Time::ZERO),
+            (0, Time::ZERO, 1, ms(2)),
+            (1, ms(10), 1, ms(2)),
+            (1, ms(10), 1, ms(2)),
+            (1, ms(10), 1, ms(2)),
+        ]
+    );
+    // The newest arrival by arrival time, whatever its sequence; duplicates
+    // and invalid commands are not arrivals.
+    core.on_command(ms(21), &cmd(3, ms(40), hover()));
+    core.on_command(ms(22), &cmd(2, ms(30), hover()));
+    core.on_command(ms(23), &cmd(3, ms(40), hover()));
+    core.on_command(ms(24), &cmd(9, ms(40), f64::NAN));
+    let s = run(&mut core, 21, 25);
+    assert_eq!(feedback(&s[0]), (1, ms(10), 2, ms(22)));
+    let s = run(&mut core, 26, 47);
+    assert_eq!(feedback(&s[0]), (2, ms(30), 2, ms(22)));
+    assert_eq!(feedback(&s[2]), (3, ms(40), 2, ms(22)));
+    // A late command acts from the step after it arrived.
+    core.on_command(ms(47), &cmd(4, ms(45), hover()));
+    let s = run(&mut core, 48, 50);
+    assert_eq!(feedback(&s[0]), (4, ms(47), 4, ms(47)));
+    // The failsafe acts on its own: no acting command, no "since".
+    let s = run(&mut core, 51, 600);
+    let last = s.last().unwrap();
+    assert_eq!((last.mode, feedback(last)), (VehicleMode::Failsafe, (0, Time::ZERO, 4, ms(47))));
+}
+
+#[test]
+fn a_command_numbered_before_a_disarm_never_rearms_the_motors() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(10.0), 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(0), hover()));
+    core.on_command(ms(0), &cmd(3, ms(200), hover()));
+    run(&mut core, 1, 100);
+    let mut disarm = cmd(4, ms(100), 0.0);
+    disarm.mode = CommandMode::Disarm;
+    core.on_command(ms(100), &disarm);
+    // Command 2 was issued before the disarm and overtaken by it: although
+    // its apply time is still ahead, it must not fly the vehicle again.
+    core.on_command(ms(120), &cmd(2, ms(150), hover()));
+    run(&mut core, 101, 300);
+    assert_eq!((core.mode(), core.acting_cmd_seq()), (VehicleMode::Disarmed, 4));
+    assert_eq!(core.acting_since_vehicle(), ms(100));
+    let s = core.stats();
+    assert_eq!((s.cmd_applied, s.cmd_superseded), (2, 2));
+    assert_accounted(&core);
+    core.on_command(ms(300), &cmd(5, ms(310), hover()));
+    run(&mut core, 301, 311);
+    assert_eq!((core.mode(), core.acting_cmd_seq()), (VehicleMode::Remote, 5));
 }
 
 /// Flies hover commands at 100 Hz with a 50 ms lead from `from` to `to` ms.
@@ -240,9 +416,7 @@ fn control_returns_only_after_the_handback_holdoff() {
     // command that arrived within the streak exists from 1350 ms on).
     assert_eq!(back, Some(1800));
     assert_eq!(core.stats().failsafe_events, 1);
-    let s = core.stats();
-    let accounted = s.cmd_applied + s.cmd_superseded + s.cmd_duplicate + s.cmd_out_of_order + s.cmd_invalid;
-    assert_eq!(accounted + core.pending_commands() as u64, s.cmd_received);
+    assert_accounted(&core);
     assert_eq!(core.applied_wrench().thrust_n, hover());
 }
 
@@ -438,9 +612,201 @@ fn a_restarted_ground_numbering_from_one_takes_the_vehicle_back() {
     let mut new_seq = 0;
     let back = stream_until_remote(&mut core, &mut new_seq, 5600, 6500);
     assert_eq!(back, Some(6100), "hand-back 0.5 s after the new stream began");
-    assert_eq!(core.stats().cmd_out_of_order, 0, "the new stream's commands were not refused as old");
+    let s = core.stats();
+    assert_eq!((s.cmd_duplicate, s.cmd_stale), (0, 0), "the new stream's commands were not refused as old");
+    assert_accounted(&core);
     // Within a live stream, an old number is still refused (a repeat).
     let duplicates = core.stats().cmd_duplicate;
     core.on_command(ms(6500), &cmd(3, ms(6550), hover()));
     assert_eq!(core.stats().cmd_duplicate, duplicates + 1);
+}
+
+/// A backend that does nothing, for the long command-stream tests: the
+/// motor loop's own cost only.
+struct StillBackend;
+
+impl PlantBackend for StillBackend {
+    fn step(&mut self, _dt_s: f64, _input: &PlantInput) -> ActuationReport {
+        ActuationReport::default()
+    }
+    fn sample(&mut self) -> RigidBodyState {
+        RigidBodyState { position_m: Vector3::new(0.0, 0.0, 4.0), ..Default::default() }
+    }
+    fn truth(&self) -> Option<RigidBodyState> {
+        None
+    }
+    fn info(&self) -> BackendInfo {
+        BackendInfo {
+            nominal: VehicleConfig::default().nominal(),
+            capabilities: teleop_protocol::Capabilities(teleop_protocol::Capabilities::MAVLINK),
+        }
+    }
+    fn motor_speeds_rad_s(&self) -> [f64; 4] {
+        [0.0; 4]
+    }
+    fn applied_wrench(&self) -> Wrench {
+        Wrench::default()
+    }
+}
+
+fn still_core() -> VehicleCore {
+    VehicleCore::new(1, &VehicleConfig::default(), Box::new(StillBackend)).unwrap()
+}
+
+/// A ground streaming at 250 Hz through a bad link: jittered delays (many
+/// late, much reordering), loss, duplicates, invalid and stale packets, a
+/// disarm now and then, outages long enough for the failsafe and a new
+/// stream, and a restarted numbering. After every tick each received
+/// command is settled once or still buffered, and within a stream the
+/// acting command's apply time never goes backwards.
+#[test]
+fn every_received_command_is_accounted_for_under_random_arrivals() {
+    const END_MS: i64 = 9_000;
+    let mut totals = teleop_vehicle::VehicleStats::default();
+    for seed in 0..4u64 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut core = still_core();
+        let mut in_flight: Vec<(Time, Command)> = Vec::new();
+        // (stream, seq) -> apply time, to check the acting order.
+        let mut applies: HashMap<(u32, u64), Time> = HashMap::new();
+        let (mut stream, mut seq) = (0u32, 0u64);
+        let mut last_acting: Option<(u32, Time)> = None;
+        let mut last_seen = 0u64;
+        for t in 0..=END_MS {
+            let outage = (2_000..2_700).contains(&t) || (6_000..6_800).contains(&t);
+            if t == 6_400 {
+                // The ground restarts during the second outage.
+                (stream, seq) = (stream + 1, 0);
+            }
+            if t % 4 == 0 && !outage {
+                seq += 1;
+                let mut c = cmd(seq, ms(t + 40), hover());
+                if rng.random_bool(0.003) {
+                    c.mode = CommandMode::Disarm;
+                }
+                if rng.random_bool(0.01) {
+                    c.thrust_n = f64::NAN;
+                }
+                applies.insert((stream, seq), c.apply_at_vehicle);
+                if !rng.random_bool(0.05) {
+                    let delay_us = 20_000 + (rng.random::<f64>().powi(3) * 60_000.0) as i64;
+                    in_flight.push((ms(t) + Time::from_micros(delay_us), c));
+                    if rng.random_bool(0.05) {
+                        let again = rng.random_range(0..30_000);
+                        in_flight.push((ms(t) + Time::from_micros(delay_us + again), c));
+                    }
+                }
+                if rng.random_bool(0.01) && seq > 1100 {
+                    in_flight.push((ms(t) + Time::from_micros(25_000), cmd(seq - 1100, ms(t), hover())));
+                }
+            }
+            // Deliver what has arrived by t, in arrival order.
+            in_flight.sort_by_key(|(at, _)| std::cmp::Reverse(*at));
+            while in_flight.last().is_some_and(|(at, _)| *at <= ms(t)) {
+                let (at, c) = in_flight.pop().unwrap();
+                core.on_command(at, &c);
+            }
+            core.tick(ms(t));
+            assert_accounted(&core);
+            let acting = core.acting_cmd_seq();
+            if acting != 0 && acting != last_seen && core.mode() == VehicleMode::Remote {
+                let apply = applies[&(stream, acting)];
+                if let Some((s, prev)) = last_acting {
+                    if s == stream {
+                        assert!(apply >= prev, "seed {seed} t {t}: {acting} applies {apply:?} < {prev:?}");
+                    }
+                }
+                last_acting = Some((stream, apply));
+            }
+            last_seen = acting;
+        }
+        let s = core.stats();
+        totals.cmd_received += s.cmd_received;
+        totals.cmd_late += s.cmd_late;
+        totals.cmd_late_dropped += s.cmd_late_dropped;
+        totals.cmd_duplicate += s.cmd_duplicate;
+        totals.cmd_reordered += s.cmd_reordered;
+        totals.cmd_stale += s.cmd_stale;
+        totals.cmd_invalid += s.cmd_invalid;
+        totals.cmd_missing += s.cmd_missing;
+        totals.cmd_superseded += s.cmd_superseded;
+        totals.failsafe_events += s.failsafe_events;
+    }
+    // Every path was taken.
+    let t = totals;
+    for (name, n) in [
+        ("late", t.cmd_late),
+        ("late_dropped", t.cmd_late_dropped),
+        ("duplicate", t.cmd_duplicate),
+        ("reordered", t.cmd_reordered),
+        ("stale", t.cmd_stale),
+        ("invalid", t.cmd_invalid),
+        ("missing", t.cmd_missing),
+        ("superseded", t.cmd_superseded),
+        ("failsafe", t.failsafe_events),
+    ] {
+        assert!(n > 0, "no {name} in {t:?}");
+    }
+}
+
+/// Arrival schedules for the playout property: `n` commands with apply
+/// times `STEP..4 STEP` apart (off the grid), arriving in any order, each
+/// before its apply time (up to 30 ms before the earliest still to come).
+fn shuffled_arrivals() -> impl Strategy<Value = (Vec<i64>, Vec<usize>, Vec<i64>)> {
+    (1usize..40).prop_flat_map(|n| {
+        (
+            prop::collection::vec(1_000_000i64..=4_000_000, n),
+            Just((0..n).collect::<Vec<_>>()).prop_shuffle(),
+            prop::collection::vec(0i64..=30_000_000, n),
+        )
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(128))]
+
+    /// Whatever order they arrive in, commands that all arrive before their
+    /// apply times act exactly in order, each for at least one step.
+    #[test]
+    fn any_arrival_order_before_the_apply_times_plays_the_commands_in_order(
+        (gaps_ns, order, slack_ns) in shuffled_arrivals()
+    ) {
+        let n = gaps_ns.len();
+        let mut apply = Vec::with_capacity(n);
+        let mut at = Time::from_millis(50);
+        for g in &gaps_ns {
+            at += Time(*g);
+            apply.push(at);
+        }
+        // The k-th arrival comes up to its slack before the earliest apply
+        // time still to arrive, never before the previous arrival.
+        let mut arrivals: Vec<(Time, usize)> = Vec::with_capacity(n);
+        let mut prev = Time::ZERO;
+        for k in 0..n {
+            let earliest = order[k..].iter().map(|&i| apply[i]).min().unwrap();
+            let arrival = (earliest - Time(slack_ns[k])).max(prev);
+            prev = arrival;
+            arrivals.push((arrival, order[k]));
+        }
+        let mut core = still_core();
+        let mut acted = Vec::new();
+        let mut next = 0;
+        let end_ms = apply[n - 1].as_nanos() / 1_000_000 + 2;
+        for t in 0..=end_ms {
+            while next < n && arrivals[next].0 <= ms(t) {
+                let (arrival, i) = arrivals[next];
+                core.on_command(arrival, &cmd(i as u64 + 1, apply[i], 1.0 + i as f64));
+                next += 1;
+            }
+            core.tick(ms(t));
+            let seq = core.acting_cmd_seq();
+            if seq != 0 && acted.last() != Some(&seq) {
+                acted.push(seq);
+            }
+        }
+        prop_assert_eq!(acted, (1..=n as u64).collect::<Vec<_>>());
+        let s = core.stats();
+        prop_assert_eq!((s.cmd_applied, s.cmd_superseded, s.cmd_late, s.cmd_late_dropped), (n as u64, 0, 0, 0));
+        prop_assert_eq!((s.cmd_missing, core.commands_in_buffer()), (0, 0));
+    }
 }

@@ -1,11 +1,11 @@
 //! What the backend sends, decoded by an independent MAVLink
-//! implementation: pymavlink (`pip install pymavlink==2.4.50`) through
+//! implementation: pymavlink (pinned in `tests/python-requirements.txt`,
+//! from the tests' own environment, teleop-testkit) through
 //! `vehicle/tests/interop/decode.py`, compared field for field.
 
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
-use std::process::Command;
 use teleop_protocol::Time;
 use teleop_vehicle::pixhawk::codec::{encode_into, Framer};
 use teleop_vehicle::pixhawk::offboard::setpoint_message;
@@ -18,12 +18,13 @@ fn pymavlink_decode(bytes: &[u8]) -> Vec<serde_json::Value> {
     let file = dir.join("frames.bin");
     std::fs::write(&file, bytes).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/interop/decode.py");
-    let out = Command::new("python3").arg(script).arg(&file).output().unwrap_or_else(|e| {
-        panic!("cannot run python3 ({e}): install Python 3 and `pip install pymavlink==2.4.50`")
-    });
+    let out = teleop_testkit::python_script(script)
+        .arg(&file)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run the test environment's python ({e})"));
     assert!(
         out.status.success(),
-        "decode.py failed ({}): {}\ninstall pymavlink with `pip install pymavlink==2.4.50`",
+        "decode.py failed ({}): {}",
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );

@@ -7,6 +7,12 @@
 //! compared with the predictor's own past value `zeta_hat(t_m - tau_f)`,
 //! interpolated from a history, and the difference (yaw wrapped) drives the
 //! correction `-k_i e_i` until the next measurement arrives.
+//!
+//! With an adaptive playout delay `tau_f` varies: each history entry keeps
+//! the instant it estimates (`t + tau_f(t)`, the apply time of the command
+//! issued at `t`), and a measurement is compared with the entry that
+//! estimated its own sample time. With `gains = "auto"` the gains follow the
+//! delay (`k tau = 1/e`).
 
 use super::Predictor;
 use crate::error::{positive, ConfigError};
@@ -169,6 +175,9 @@ const MAX_GAP: Time = Time::from_millis(10_000);
 #[derive(Debug, Clone)]
 pub struct Ch5Predictor {
     gains: Ch5Gains,
+    /// Retune the gains when the delays move (`gains = "auto"`).
+    auto_gains: bool,
+    history_margin: Time,
     substep: Time,
     forward_delay: Time,
     history_span: Time,
@@ -177,7 +186,8 @@ pub struct Ch5Predictor {
     /// Ground time of `zeta`.
     t: Time,
     zeta: Option<Ch5State>,
-    history: VecDeque<(Time, [f64; 12])>,
+    /// `(t, t + tau_f(t), zeta_hat(t))`: ground time, the instant it estimates, the estimate.
+    history: VecDeque<(Time, Time, [f64; 12])>,
     /// `zeta_hat(t_m - tau_f) - zeta_meas` of the latest measurement.
     error: [f64; 12],
     latest_sample: Option<Time>,
@@ -198,6 +208,8 @@ impl Ch5Predictor {
         let tau_s = forward_delay_s + backward_delay_s;
         Ch5Predictor {
             gains: config.gains.resolve(tau_s),
+            auto_gains: config.gains == Ch5GainsSetting::Keyword(Ch5GainsKeyword::Auto),
+            history_margin: Time::from_secs_f64(config.history_margin_s.max(0.01)),
             substep: Time::from_secs_f64(config.substep_s.clamp(1e-6, 1e-3)),
             forward_delay: Time::from_secs_f64(forward_delay_s.max(0.0)),
             history_span: Time::from_secs_f64(tau_s.max(0.0) + config.history_margin_s.max(0.01)),
@@ -226,17 +238,29 @@ impl Ch5Predictor {
     /// `zeta_hat(t)` from the history, linearly interpolated between substeps
     /// and clamped to the history's ends; `None` before the first measurement.
     pub fn estimate_at(&self, t: Time) -> Option<Ch5State> {
+        self.interpolate(t, |entry| entry.0)
+    }
+
+    /// The estimate of the state at instant `target` (ground clock): the
+    /// history entry whose estimated instant `t + tau_f(t)` is `target`,
+    /// interpolated; clamped to the history's ends.
+    pub fn estimate_for(&self, target: Time) -> Option<Ch5State> {
+        self.interpolate(target, |entry| entry.1)
+    }
+
+    fn interpolate(&self, t: Time, key: impl Fn(&(Time, Time, [f64; 12])) -> Time) -> Option<Ch5State> {
         let (first, last) = (self.history.front()?, self.history.back()?);
-        if t <= first.0 {
-            return Some(Ch5State(first.1));
+        if t <= key(first) {
+            return Some(Ch5State(first.2));
         }
-        if t >= last.0 {
-            return Some(Ch5State(last.1));
+        if t >= key(last) {
+            return Some(Ch5State(last.2));
         }
-        let i = self.history.partition_point(|(ti, _)| *ti <= t);
-        let (t0, z0) = &self.history[i - 1];
-        let (t1, z1) = &self.history[i];
-        let w = (t - *t0).as_secs_f64() / (*t1 - *t0).as_secs_f64();
+        let i = self.history.partition_point(|e| key(e) <= t);
+        let (t0, z0) = (key(&self.history[i - 1]), &self.history[i - 1].2);
+        let (t1, z1) = (key(&self.history[i]), &self.history[i].2);
+        let span = (t1 - t0).as_secs_f64();
+        let w = if span > 0.0 { (t - t0).as_secs_f64() / span } else { 1.0 };
         let mut out = [0.0; 12];
         for j in 0..12 {
             out[j] = z0[j] + w * (z1[j] - z0[j]);
@@ -309,7 +333,8 @@ impl Ch5Predictor {
                 zeta = next;
             }
             self.t += step;
-            self.history.push_back((self.t, zeta.0));
+            let last_target = self.history.back().map_or(Time::ZERO, |e| e.1);
+            self.history.push_back((self.t, (self.t + self.forward_delay).max(last_target), zeta.0));
         }
         while self.history.len() > 2 && self.history[1].0 < self.t - self.history_span {
             self.history.pop_front();
@@ -330,11 +355,11 @@ impl Predictor for Ch5Predictor {
             self.t = now_ground;
             self.zeta = Some(meas);
             self.history.clear();
-            self.history.push_back((now_ground, meas.0));
+            self.history.push_back((now_ground, now_ground + self.forward_delay, meas.0));
             return;
         }
         self.advance_to(now_ground);
-        let Some(past) = self.estimate_at(sample_time_ground - self.forward_delay) else { return };
+        let Some(past) = self.estimate_for(sample_time_ground) else { return };
         for i in 0..12 {
             self.error[i] = past.0[i] - meas.0[i];
         }
@@ -354,6 +379,46 @@ impl Predictor for Ch5Predictor {
         if wrench.is_finite() {
             self.thrust_n = wrench.thrust_n;
             self.torque_nm = wrench.torque_body_nm.into();
+        }
+    }
+
+    /// A new playout delay: later history entries estimate `t + forward_delay`;
+    /// automatic gains retune for the new total delay.
+    /// A longer delay moves the estimate ahead by the difference (the model
+    /// integrated open-loop over it, with the command in force and the held
+    /// correction), so `zeta_hat(t)` estimates `t + tau_f` at once; a shorter
+    /// one (the delay falls slowly, a few ms at a time) is left to the
+    /// correction. Estimated instants in the history never go backwards.
+    fn on_delays(&mut self, forward_delay: Time, backward_delay: Time) {
+        let forward_delay = forward_delay.max(Time::ZERO);
+        if let (Some(mut zeta), true) = (self.zeta, forward_delay > self.forward_delay) {
+            let mut left = (forward_delay - self.forward_delay).min(MAX_GAP);
+            while left > Time::ZERO {
+                let step = self.substep.min(left);
+                let next = Ch5State(self.rk4(&zeta.0, step.as_secs_f64()));
+                if next.is_finite() {
+                    zeta = next;
+                }
+                left -= step;
+            }
+            self.zeta = Some(zeta);
+            self.history.push_back((self.t, self.t + forward_delay, zeta.0));
+        }
+        self.forward_delay = forward_delay;
+        let tau = self.forward_delay.saturating_add(backward_delay.max(Time::ZERO));
+        self.history_span = tau.saturating_add(self.history_margin);
+        if self.auto_gains {
+            self.gains = Ch5Gains::auto(tau.as_secs_f64());
+        }
+    }
+
+    /// The instants the history estimates move; its ground times do not.
+    fn on_clock_shift(&mut self, delta: Time) {
+        for entry in self.history.iter_mut() {
+            entry.1 = entry.1.saturating_add(delta);
+        }
+        if let Some(t) = self.latest_sample.as_mut() {
+            *t = t.saturating_add(delta);
         }
     }
 

@@ -35,6 +35,24 @@ pub trait Predictor: Send {
     /// `apply_at_ground` until the next one acts.
     fn on_command(&mut self, now_ground: Time, apply_at_ground: Time, wrench: &Wrench);
 
+    /// Applied-command feedback (SPEC section 3) of the measurement just
+    /// given to `on_measurement`: the wrench that was really acting at its
+    /// sample time (`None`: no ground command acted, the vehicle was idle
+    /// or in its failsafe). A late or lost command then costs one
+    /// prediction, not the loop. Default: ignored (no model input to fix).
+    fn on_acting(&mut self, _sample_time_ground: Time, _acting: Option<&Wrench>) {}
+
+    /// The playout delay moved (SPEC section 3): commands are now stamped to
+    /// act `forward_delay` after issue; `backward_delay` is the nominal
+    /// return delay. Default: ignored (the apply time is an argument anyway).
+    fn on_delays(&mut self, _forward_delay: Time, _backward_delay: Time) {}
+
+    /// The station's mapping of the vehicle clock moved: every instant the
+    /// predictor holds that came from the vehicle clock (sample times, apply
+    /// times, the instants its estimates are for) moves by `delta` on the
+    /// ground clock, so measurements and commands stay on one time base.
+    fn on_clock_shift(&mut self, delta: Time);
+
     /// Short stable name, as in scenario files.
     fn name(&self) -> &'static str;
 }

@@ -30,6 +30,12 @@ impl Predictor for NoPredictor {
 
     fn on_command(&mut self, _now_ground: Time, _apply_at_ground: Time, _wrench: &Wrench) {}
 
+    fn on_clock_shift(&mut self, delta: Time) {
+        if let Some((t, _)) = self.latest.as_mut() {
+            *t = t.saturating_add(delta);
+        }
+    }
+
     fn name(&self) -> &'static str {
         "none"
     }

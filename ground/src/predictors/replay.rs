@@ -56,6 +56,9 @@ pub struct ReplayPredictor {
     step: Time,
     max_steps: u32,
     latest: Option<(Time, RigidBodyState)>,
+    /// Applied-command feedback of the latest measurement: the wrench really
+    /// acting at its sample time (`None`: as planned, the command list's).
+    acting_at_latest: Option<Wrench>,
     /// Commands by apply time (ground clock), oldest first; the first one is
     /// the one acting at the latest measurement's sample time.
     commands: VecDeque<(Time, Wrench)>,
@@ -73,6 +76,7 @@ impl ReplayPredictor {
             step: Time::from_secs_f64(config.step_s.max(1e-6)),
             max_steps: config.max_steps.max(1),
             latest: None,
+            acting_at_latest: None,
             commands: VecDeque::new(),
             hover: Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Wrench::default() },
             last_steps: 0,
@@ -119,9 +123,12 @@ impl ReplayPredictor {
             self.step
         };
         while t < target {
-            // The command acting at t and when the next one starts.
+            // The command acting at t and when the next one starts; until the
+            // first apply time after the sample, what the vehicle reported.
             let idx = self.commands.partition_point(|(a, _)| *a <= t);
-            let wrench = if idx == 0 { self.hover } else { self.commands[idx - 1].1 };
+            let planned = if idx == 0 { self.hover } else { self.commands[idx - 1].1 };
+            let before_next_apply = idx == 0 || self.commands[idx - 1].0 <= t_m;
+            let wrench = self.acting_at_latest.filter(|_| before_next_apply).unwrap_or(planned);
             let seg_end = self.commands.get(idx).map_or(target, |(a, _)| (*a).min(target));
             let seg = seg_end - t;
             let n = ceil_div(seg.as_nanos(), step.as_nanos().max(1)).max(1);
@@ -143,8 +150,19 @@ impl Predictor for ReplayPredictor {
             return;
         }
         self.latest = Some((sample_time_ground, *state));
+        self.acting_at_latest = None;
         self.cache = None;
         self.prune();
+    }
+
+    /// The vehicle's own report of what acted at the sample: it replaces the
+    /// planned command from the sample time to the next apply time.
+    fn on_acting(&mut self, sample_time_ground: Time, acting: Option<&Wrench>) {
+        if self.latest.is_none_or(|(t, _)| t != sample_time_ground) {
+            return;
+        }
+        self.acting_at_latest = Some(acting.filter(|w| w.is_finite()).copied().unwrap_or(self.hover));
+        self.cache = None;
     }
 
     fn predict(&mut self, _now_ground: Time, apply_at_ground: Time) -> Option<RigidBodyState> {
@@ -170,6 +188,18 @@ impl Predictor for ReplayPredictor {
             self.commands.pop_front();
         }
         self.prune();
+    }
+
+    fn on_clock_shift(&mut self, delta: Time) {
+        if let Some((t, _)) = self.latest.as_mut() {
+            *t = t.saturating_add(delta);
+        }
+        for (t, _) in self.commands.iter_mut() {
+            *t = t.saturating_add(delta);
+        }
+        if let Some((t, _)) = self.cache.as_mut() {
+            *t = t.saturating_add(delta);
+        }
     }
 
     fn name(&self) -> &'static str {

@@ -32,6 +32,7 @@ pub fn info(id: u32) -> VehicleInfo {
         nominal: thesis_ch5(),
         capabilities: Capabilities(Capabilities::SIMULATED),
         state_rate_hz: 200.0,
+        plant_step: Time::from_millis(1),
     }
 }
 
@@ -61,6 +62,9 @@ pub fn wire_state(seq: u64, t: Time, s: &RigidBodyState) -> State {
         motor_speeds_rad_s: [0.0; 4],
         mode: VehicleMode::Remote,
         acting_cmd_seq: 0,
+        acting_since_vehicle: Time::ZERO,
+        arrival_cmd_seq: 0,
+        arrival_vehicle: Time::ZERO,
     }
 }
 

@@ -26,6 +26,9 @@ pub fn state() -> State {
         motor_speeds_rad_s: [600.0, 610.0, 620.0, 630.0],
         mode: VehicleMode::Remote,
         acting_cmd_seq: 4200,
+        acting_since_vehicle: Time::from_millis(12_300),
+        arrival_cmd_seq: 4203,
+        arrival_vehicle: Time::from_millis(12_340),
     }
 }
 
@@ -48,6 +51,7 @@ pub fn every_kind() -> Vec<Message> {
             nominal: nominal(),
             capabilities: Capabilities(Capabilities::MOTORS | Capabilities::SIMULATED),
             state_rate_hz: 200.0,
+            plant_step: Time::from_millis(1),
         }),
         Message::State(state()),
         Message::Command(command()),
@@ -95,8 +99,10 @@ pub fn truth() -> Truth {
             cmd_received: 1000,
             cmd_applied: 990,
             cmd_late: 3,
+            cmd_late_dropped: 8,
             cmd_duplicate: 1,
-            cmd_out_of_order: 2,
+            cmd_reordered: 2,
+            cmd_stale: 9,
             cmd_invalid: 0,
             cmd_missing: 4,
             cmd_superseded: 5,
@@ -130,7 +136,8 @@ pub fn ground_record() -> GroundRecord {
         command_seq: 77,
         counters: GroundCounters {
             states_received: 2000,
-            states_out_of_order_dropped: 1,
+            states_reordered: 1,
+            states_duplicate: 8,
             states_rejected: 0,
             commands_sent: 1000,
             pings_sent: 20,
