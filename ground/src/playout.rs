@@ -35,7 +35,7 @@ pub struct PlayoutConfig {
     pub spread_margin: f64,
     /// Forward-delay samples the quantile is taken over (the newest). Default 2000.
     pub window_samples: usize,
-    /// Samples needed before the delay moves from its nominal start. Default 50.
+    /// Samples needed before the delay moves from its nominal start. Default 20.
     pub min_samples: usize,
     /// Fastest rise [s per s]. Default 1.0: a delay step is followed within
     /// its own size in time.
@@ -55,7 +55,7 @@ impl Default for PlayoutConfig {
             margin_s: 0.0,
             spread_margin: 0.5,
             window_samples: 2000,
-            min_samples: 50,
+            min_samples: 20,
             rise_rate: 1.0,
             fall_rate: 0.02,
             max_s: 5.0,
@@ -87,7 +87,7 @@ impl PlayoutConfig {
 }
 
 /// Recompute the quantile after this many new samples (it is an O(n) select).
-const RECOMPUTE_EVERY: usize = 16;
+const RECOMPUTE_EVERY: usize = 4;
 
 /// One vehicle's playout delay.
 #[derive(Debug, Clone)]

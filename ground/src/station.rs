@@ -33,8 +33,8 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::f64::consts::PI;
 use teleop_protocol::{
-    Command, CommandMode, NominalParams, Ping, Pong, SeqWindow, Setpoint, State, Time, VehicleId,
-    VehicleInfo, VehicleMode, WindowVerdict,
+    Command, CommandMode, EarlierCommand, NominalParams, Ping, Pong, SeqWindow, Setpoint, State, Time,
+    VehicleId, VehicleInfo, VehicleMode, WindowVerdict, EARLIER_COMMANDS,
 };
 use teleop_vehicle::frames::GRAVITY_M_S2;
 use teleop_vehicle::{RigidBodyState, Wrench};
@@ -186,6 +186,7 @@ pub struct GroundVehicleStats {
 struct SentCommand {
     seq: u64,
     issue_time_ground: Time,
+    apply_at_vehicle: Time,
     wrench: Wrench,
 }
 
@@ -541,8 +542,23 @@ impl StationCore {
             if slot.sent.len() == SENT_MEMORY {
                 slot.sent.pop_front();
             }
-            slot.sent.push_back(SentCommand { seq: slot.command_seq, issue_time_ground: now_ground, wrench });
+            slot.sent.push_back(SentCommand {
+                seq: slot.command_seq,
+                issue_time_ground: now_ground,
+                apply_at_vehicle,
+                wrench,
+            });
+            let mut earlier = [EarlierCommand::default(); EARLIER_COMMANDS];
+            for (slot_earlier, sent) in earlier.iter_mut().zip(slot.sent.iter().rev().skip(1)) {
+                *slot_earlier = EarlierCommand {
+                    seq: sent.seq,
+                    apply_at_vehicle: sent.apply_at_vehicle,
+                    thrust_n: sent.wrench.thrust_n,
+                    torque_body_nm: sent.wrench.torque_body_nm.into(),
+                };
+            }
             let command = Command {
+                earlier,
                 seq: slot.command_seq,
                 issue_time_ground: now_ground,
                 apply_at_vehicle,

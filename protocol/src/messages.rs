@@ -136,6 +136,25 @@ pub struct Command {
     /// Body torque about the geometric centre.
     pub torque_body_nm: [f64; 3],
     pub mode: CommandMode,
+    /// Forward error correction: the Fly commands issued just before this
+    /// one (newest first; sequence 0: none). A burst of up to
+    /// [`EARLIER_COMMANDS`] lost packets then costs nothing when the next
+    /// packet arrives before their apply times, as it does whenever the
+    /// playout delay covers the jitter.
+    pub earlier: [EarlierCommand; EARLIER_COMMANDS],
+}
+
+/// How many earlier commands each command repeats.
+pub const EARLIER_COMMANDS: usize = 4;
+
+/// An earlier command, repeated in a later one ([`Command::earlier`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct EarlierCommand {
+    /// Its sequence; 0: no command in this slot.
+    pub seq: u64,
+    pub apply_at_vehicle: Time,
+    pub thrust_n: f64,
+    pub torque_body_nm: [f64; 3],
 }
 
 /// Clock-offset probe, ground to vehicle (NTP-style, SPEC section 3).
@@ -214,6 +233,7 @@ pub struct VehicleCounters {
     pub cmd_invalid: u64,
     pub cmd_missing: u64,
     pub cmd_superseded: u64,
+    pub cmd_recovered: u64,
     pub failsafe_events: u64,
     pub touchdowns: u64,
     pub state_samples: u64,
@@ -388,9 +408,11 @@ impl Message {
                 ("omega_body_rad_s", all(&s.omega_body_rad_s)),
                 ("motor_speeds_rad_s", all(&s.motor_speeds_rad_s)),
             ],
-            Message::Command(c) => {
-                &[("thrust_n", all(&[c.thrust_n])), ("torque_body_nm", all(&c.torque_body_nm))]
-            }
+            Message::Command(c) => &[
+                ("thrust_n", all(&[c.thrust_n])),
+                ("torque_body_nm", all(&c.torque_body_nm)),
+                ("earlier", c.earlier.iter().all(|e| e.thrust_n.is_finite() && all(&e.torque_body_nm))),
+            ],
             Message::Setpoint(p) => &[("position_m", all(&p.position_m)), ("yaw_rad", all(&[p.yaw_rad]))],
             Message::Truth(t) => &[
                 ("position_m", all(&t.position_m)),

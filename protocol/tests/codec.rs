@@ -56,8 +56,14 @@ fn golden_vectors_per_kind() {
          33d33f0000000000c08240000000000010834000000000006083400000000000b0834001000000681000 \
          0000000000001b23dd020000006b10000000000000007585df02000000",
         // Command
-        "020300030000003c004d0000000000000000e40b540200000000c5015a020000005c8fc2f5285c12407b \
-         14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f00000000",
+        // (version 2: four empty `earlier` slots, 48 zero bytes each, follow the mode)
+        "02030003000000fc004d0000000000000000e40b540200000000c5015a020000005c8fc2f5285c12407b \
+         14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f00000000 \
+         000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
+         000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
+         000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
+         000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
+         000000000000000000000000000000000000000000000000",
         // Ping
         "020400030000001000090000000000000015cd5b0700000000",
         // Pong
@@ -70,14 +76,14 @@ fn golden_vectors_per_kind() {
         "02070003000000280005000000000000000000000000000040000000000000004000000000000000401f \
          85eb51b81ee93f",
         // Truth
-        "020800030000003c0180b23dcf7e681618000000000000f03f00000000000004c00000000000000a4000 \
+        "02080003000000440180b23dcf7e681618000000000000f03f00000000000004c00000000000000a4000 \
          0000000000e03f0000000000000000000000000000c0bf000000000000e03f000000000000e03f000000 \
          000000e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f5c8fc2f528 \
          5c12407b14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f0000000000c0824000000000001083 \
          4000000000006083400000000000b0834002000000e803000000000000de030000000000000300000000 \
          000000080000000000000001000000000000000200000000000000090000000000000000000000000000 \
-         000400000000000000050000000000000001000000000000000000000000000000d00700000000000000 \
-         0000000000c03f000000000000e03f000000000000d03f0600000000000000",
+         0004000000000000000500000000000000030000000000000001000000000000000000000000000000d0 \
+         07000000000000000000000000c03f000000000000e03f000000000000d03f0600000000000000",
         // GroundRecord
         "02090003000000f401000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
          0000000000f03f00000000000000400000000000000840000000000000e0bf000000000000d03f000000 \
@@ -116,7 +122,7 @@ fn golden_vector_signed_command() {
     assert_eq!(&tail[1..7], &[0x06, 0x05, 0x04, 0x03, 0x02, 0x01], "timestamp, little-endian u48");
     assert_eq!(bytes[2], 1, "signed flag");
     // Version 2 (its version byte is signed too).
-    assert_eq!(hex(&tail[7..]), "b1cfa91ebfa910cebf4d5b16bd286040", "tag changed: protocol migration");
+    assert_eq!(hex(&tail[7..]), "4d02ede071750601ecbf7880afd59f11", "tag changed: protocol migration");
 }
 
 /// Version 1's command vector (before the feedback fields): this build reads
@@ -207,9 +213,9 @@ fn oversized_lengths_are_refused() {
 #[test]
 fn an_unknown_enum_variant_in_the_payload_is_refused() {
     let mut b = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
-    // The command's mode is its last field, a u32 variant index.
-    let n = b.len();
-    b[n - 4] = 9;
+    // The command's mode follows seq, issue and apply times, thrust and
+    // torque: a u32 variant index at payload offset 56.
+    b[HEADER_LEN + 56] = 9;
     assert!(matches!(decode(&b, None).unwrap_err(), DecodeError::Payload { kind: MessageKind::Command, .. }));
 }
 
@@ -319,6 +325,12 @@ fn any_message() -> impl Strategy<Value = Message> {
                 thrust_n: f,
                 torque_body_nm: tau,
                 mode: if disarm { CommandMode::Disarm } else { CommandMode::Fly },
+                earlier: [EarlierCommand {
+                    seq: seq / 2,
+                    apply_at_vehicle: apply,
+                    thrust_n: f,
+                    torque_body_nm: tau,
+                }; EARLIER_COMMANDS],
             })
         });
     let info = (any::<u32>(), finite(), [finite(), finite(), finite()], finite(), any::<u32>(), finite())
@@ -393,6 +405,7 @@ fn any_message() -> impl Strategy<Value = Message> {
                     cmd_invalid: n[7],
                     cmd_missing: n[8],
                     cmd_superseded: n[9],
+                    cmd_recovered: n[10],
                     failsafe_events: n[10],
                     touchdowns: n[11],
                     state_samples: n[12],

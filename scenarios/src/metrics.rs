@@ -92,6 +92,9 @@ pub struct DropCounts {
     pub cmd_reordered: u64,
     /// Arrived after its apply time and acted at once (late, not dropped).
     pub cmd_late: u64,
+    /// Recovered from a later command's repeats (its own packet lost or
+    /// slower): part of the received commands, not a drop.
+    pub cmd_recovered: u64,
     /// Backward: sampled but never received (lost in the network).
     pub state_lost: u64,
     /// Refused on receipt: bad signature, replayed, malformed (live only).
@@ -359,9 +362,9 @@ impl RunMetrics {
             let d = v.drops;
             let _ = writeln!(
                 out,
-                "  commands dropped: lost {} rejected {} invalid {} duplicate {} stale {} late {} superseded {}   (reordered {} acted in order, late {} acted late)",
+                "  commands dropped: lost {} rejected {} invalid {} duplicate {} stale {} late {} superseded {}   (reordered {} acted in order, late {} acted late, recovered {} from repeats)",
                 d.cmd_lost, d.cmd_rejected, d.cmd_invalid, d.cmd_duplicate, d.cmd_stale, d.cmd_late_dropped,
-                d.cmd_superseded, d.cmd_reordered, d.cmd_late
+                d.cmd_superseded, d.cmd_reordered, d.cmd_late, d.cmd_recovered
             );
             let _ = writeln!(
                 out,

@@ -141,7 +141,9 @@ impl VehicleRecorder {
         packets.cmd_applied = stats.cmd_applied;
         packets.cmd_late = stats.cmd_late;
         // Every packet that reached the receiver was counted there, refused or not.
-        let cmd_arrived = stats.cmd_received + link.cmd_rejected;
+        // Recovered commands were counted received though their packets
+        // were not: a packet lost and recovered is still lost in the network.
+        let cmd_arrived = stats.cmd_received.saturating_sub(stats.cmd_recovered) + link.cmd_rejected;
         packets.cmd_lost = packets.cmd_sent.saturating_sub(cmd_arrived + link.cmd_in_flight);
         let state_arrived = packets.state_received + link.state_rejected;
         let g = &link.ground;
@@ -155,6 +157,7 @@ impl VehicleRecorder {
             cmd_superseded: stats.cmd_superseded,
             cmd_reordered: stats.cmd_reordered,
             cmd_late: stats.cmd_late,
+            cmd_recovered: stats.cmd_recovered,
             state_lost: packets.state_sent.saturating_sub(state_arrived + link.state_in_flight),
             state_rejected: link.state_rejected,
             state_invalid: g.states_rejected,

@@ -178,6 +178,7 @@ fn roundtrip(args: RoundtripArgs) -> Result<ExitCode> {
         thrust_n: 4.6,
         torque_body_nm: [0.01, -0.02, 0.003],
         mode: CommandMode::Fly,
+        earlier: Default::default(),
     };
     let state = |seq: u64| State {
         seq,

@@ -32,6 +32,7 @@ fn arrivals(jitter_sd_s: f64) -> Vec<(Time, Command)> {
                 thrust_n: 4.6,
                 torque_body_nm: [0.0; 3],
                 mode: CommandMode::Fly,
+                earlier: Default::default(),
             };
             (issue + Time::from_secs_f64(delay_s), cmd)
         })

@@ -57,6 +57,7 @@ fn benches(c: &mut Criterion) {
                     thrust_n: 0.468 * GRAVITY_M_S2,
                     torque_body_nm: [0.0; 3],
                     mode: CommandMode::Fly,
+                    earlier: Default::default(),
                 };
                 core.on_command(now, &cmd);
                 for _ in 0..10 {

@@ -226,6 +226,11 @@ impl JitterBuffer {
         self.disarm_seq = None;
     }
 
+    /// Whether `seq` would be a first arrival (not a duplicate, not stale).
+    pub fn is_new(&self, seq: u64) -> bool {
+        self.window.peek(seq).accepted()
+    }
+
     /// Commands waiting for their apply time (the held one excluded).
     pub fn pending_len(&self) -> usize {
         self.pending.len()
@@ -263,6 +268,7 @@ mod tests {
             thrust_n: seq as f64,
             torque_body_nm: [0.0; 3],
             mode: CommandMode::Fly,
+            earlier: Default::default(),
         }
     }
 

@@ -11,7 +11,7 @@ use crate::jitter_buffer::{JitterBuffer, Pending, Verdict};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::Vector3;
-use teleop_protocol::{Command, Ping, Pong, State, Time, VehicleId, VehicleInfo, VehicleMode};
+use teleop_protocol::{Command, CommandMode, Ping, Pong, State, Time, VehicleId, VehicleInfo, VehicleMode};
 
 /// Counters of the command stream, the failsafe and the actuation (the
 /// command fields are protocol `VehicleCounters`' own).
@@ -55,6 +55,10 @@ pub struct VehicleStats {
     /// a disarm or a new stream, numbered before a disarm, or dropped from a
     /// full jitter buffer.
     pub cmd_superseded: u64,
+    /// Received (and counted in `cmd_received`) from a later command's
+    /// repeats of the earlier ones ([`Command::earlier`]), their own packet
+    /// lost or not yet arrived.
+    pub cmd_recovered: u64,
     /// Entries into failsafe.
     pub failsafe_events: u64,
     /// Failsafe landings that disarmed the motors.
@@ -200,9 +204,40 @@ impl VehicleCore {
     /// command and keeps every other one until its apply time, whatever
     /// order they arrive in; `Disarm` acts at once.
     pub fn on_command(&mut self, now_vehicle: Time, cmd: &Command) {
-        self.stats.cmd_received += 1;
+        self.take_command(now_vehicle, cmd);
+        // Forward error correction: the earlier commands it repeats, for
+        // those lost on the way (a Fly command only; a disarm repeats none).
+        if cmd.mode != CommandMode::Fly || !self.command_is_valid(now_vehicle, cmd) {
+            return;
+        }
+        for earlier in cmd.earlier.iter().filter(|e| e.seq != 0 && e.seq < cmd.seq) {
+            if !self.buffer.is_new(earlier.seq) {
+                continue;
+            }
+            let recovered = Command {
+                seq: earlier.seq,
+                issue_time_ground: cmd.issue_time_ground,
+                apply_at_vehicle: earlier.apply_at_vehicle,
+                thrust_n: earlier.thrust_n,
+                torque_body_nm: earlier.torque_body_nm,
+                mode: CommandMode::Fly,
+                earlier: Default::default(),
+            };
+            self.stats.cmd_recovered += 1;
+            self.take_command(now_vehicle, &recovered);
+        }
+    }
+
+    /// Finite, and not stamped to act too far ahead.
+    fn command_is_valid(&self, now_vehicle: Time, cmd: &Command) -> bool {
         let finite = cmd.thrust_n.is_finite() && cmd.torque_body_nm.iter().all(|v| v.is_finite());
-        if !finite || cmd.apply_at_vehicle.saturating_sub(now_vehicle) > self.max_lead {
+        finite && cmd.apply_at_vehicle.saturating_sub(now_vehicle) <= self.max_lead
+    }
+
+    /// One command, off the link or recovered from a later one's repeats.
+    fn take_command(&mut self, now_vehicle: Time, cmd: &Command) {
+        self.stats.cmd_received += 1;
+        if !self.command_is_valid(now_vehicle, cmd) {
             self.stats.cmd_invalid += 1;
             return;
         }

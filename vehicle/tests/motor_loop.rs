@@ -27,6 +27,7 @@ fn cmd(seq: u64, apply_at: Time, thrust_n: f64) -> Command {
         thrust_n,
         torque_body_nm: [0.0; 3],
         mode: CommandMode::Fly,
+        earlier: Default::default(),
     }
 }
 

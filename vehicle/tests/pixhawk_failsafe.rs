@@ -84,6 +84,7 @@ fn silent_ground_link_stops_setpoints_and_px4_offboard_loss_acts() {
                 thrust_n: 1.1 * 9.81,
                 torque_body_nm: [0.0; 3],
                 mode: CommandMode::Fly,
+                earlier: Default::default(),
             };
             core.on_command(t, &cmd);
         }

@@ -176,6 +176,7 @@ fn thrust_cmd(seq: u64, now: Time, thrust_n: f64) -> Command {
         thrust_n,
         torque_body_nm: [0.0; 3],
         mode: CommandMode::Fly,
+        earlier: Default::default(),
     }
 }
 

@@ -40,6 +40,7 @@ pub fn command() -> Command {
         thrust_n: 4.59,
         torque_body_nm: [0.01, -0.02, 0.003],
         mode: CommandMode::Fly,
+        earlier: Default::default(),
     }
 }
 
@@ -106,6 +107,7 @@ pub fn truth() -> Truth {
             cmd_invalid: 0,
             cmd_missing: 4,
             cmd_superseded: 5,
+            cmd_recovered: 3,
             failsafe_events: 1,
             touchdowns: 0,
             state_samples: 2000,
