@@ -217,3 +217,26 @@ fn replay_follows_what_the_vehicle_reports_acting_not_what_was_planned() {
     p.on_measurement(ms(20), ms(10), &RigidBodyState::default());
     assert!(p.predict(ms(20), ms(50)).expect("measured").position_m.z.abs() < 1e-9);
 }
+
+#[test]
+fn ch5_follows_a_longer_playout_delay_at_once_and_a_clock_shift_exactly() {
+    let nominal = thesis_ch5();
+    let mut p = Ch5Predictor::new(&Ch5PredictorConfig::default(), &nominal, 0.1, 0.1);
+    let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Wrench::default() };
+    // Level, hovering, moving at 1 m/s along x: x is linear in time.
+    let start = RigidBodyState { velocity_m_s: Vector3::new(1.0, 0.0, 0.0), ..Default::default() };
+    p.on_measurement(ms(0), ms(0), &start);
+    p.on_command(ms(0), ms(100), &hover);
+    let before = p.predict(ms(50), ms(150)).expect("initialised").position_m.x;
+    // 40 ms more playout: the estimate now stands for 40 ms later.
+    p.on_delays(ms(140), ms(100));
+    let after = p.predict(ms(50), ms(190)).expect("initialised").position_m.x;
+    // 1 m/s over 40 ms; RK4 on a linear motion is exact to rounding.
+    assert!((after - before - 0.040).abs() < 1e-9, "moved {} m", after - before);
+    // A clock shift moves the instants the history stands for, not its values.
+    let target = ms(150);
+    let at_target = p.estimate_for(target).expect("history").0;
+    p.on_clock_shift(ms(7));
+    let shifted = p.estimate_for(target + ms(7)).expect("history").0;
+    assert_eq!(at_target, shifted);
+}

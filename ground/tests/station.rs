@@ -363,3 +363,51 @@ fn fixed_ch5_gains_cap_the_playout_delay_at_their_certified_bound_and_say_so() {
     let certificate = station.certificate(1).expect("ch5 has one");
     assert!(certificate.ok(), "the capped delay stays certified: {certificate:?}");
 }
+
+#[test]
+fn apply_times_land_on_the_vehicles_step_grid_and_commands_repeat_the_earlier_ones() {
+    // The vehicle steps every 1 ms from 0.3 ms (its samples say so): every
+    // apply time is 0.3 ms past a whole millisecond, so the command acts
+    // exactly when the ground plans it to.
+    let config =
+        GroundConfig { wait_for_clock_estimate: false, control_rate_hz: 300.0, ..GroundConfig::default() };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    station.attach(Time::ZERO, &info(1));
+    let phase = Time::from_micros(300);
+    let at = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+    let mut sent = Vec::new();
+    for step in 0..40i64 {
+        let now = Time::from_micros(3_333 * step);
+        station.on_state(now, 1, &wire_state(step as u64 + 1, phase + ms(step), &at));
+        for (_, out) in station.tick(now) {
+            if let Outgoing::Command(cmd) = out {
+                sent.push(cmd);
+            }
+        }
+    }
+    assert!(sent.len() > 30);
+    for cmd in &sent {
+        assert_eq!(
+            cmd.apply_at_vehicle.as_nanos().rem_euclid(1_000_000),
+            300_000,
+            "{:?}",
+            cmd.apply_at_vehicle
+        );
+    }
+    // Each command repeats up to four before it, newest first, exactly.
+    for (i, cmd) in sent.iter().enumerate() {
+        for (k, earlier) in cmd.earlier.iter().enumerate() {
+            match i.checked_sub(k + 1).map(|j| &sent[j]) {
+                Some(prev) => {
+                    assert_eq!(earlier.seq, prev.seq);
+                    assert_eq!(earlier.apply_at_vehicle, prev.apply_at_vehicle);
+                    assert_eq!(
+                        (earlier.thrust_n, earlier.torque_body_nm),
+                        (prev.thrust_n, prev.torque_body_nm)
+                    );
+                }
+                None => assert_eq!(earlier.seq, 0, "no command that early"),
+            }
+        }
+    }
+}

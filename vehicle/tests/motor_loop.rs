@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
-use teleop_protocol::{Command, CommandMode, Ping, State, Time, VehicleMode};
+use teleop_protocol::{Command, CommandMode, EarlierCommand, Ping, State, Time, VehicleMode};
 use teleop_vehicle::frames::{euler_zyx_from_world_from_body, GRAVITY_M_S2};
 use teleop_vehicle::{
     ActuationConfig, ActuationKind, ActuationReport, BackendInfo, InitialStateConfig, PlantBackend,
@@ -810,4 +810,52 @@ proptest! {
         prop_assert_eq!((s.cmd_applied, s.cmd_superseded, s.cmd_late, s.cmd_late_dropped), (n as u64, 0, 0, 0));
         prop_assert_eq!((s.cmd_missing, core.commands_in_buffer()), (0, 0));
     }
+}
+
+#[test]
+fn a_lost_command_is_recovered_from_the_next_ones_repeats_and_acts_on_time() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(10), 5.0));
+    // Command 2 (apply 20 ms) is lost; command 3 repeats it and command 1.
+    let mut third = cmd(3, ms(30), 7.0);
+    third.earlier[0] =
+        EarlierCommand { seq: 2, apply_at_vehicle: ms(20), thrust_n: 6.0, torque_body_nm: [0.0; 3] };
+    third.earlier[1] =
+        EarlierCommand { seq: 1, apply_at_vehicle: ms(10), thrust_n: 5.0, torque_body_nm: [0.0; 3] };
+    core.on_command(ms(2), &third);
+    let mut acting = Vec::new();
+    for t in 1..=35 {
+        core.tick(ms(t));
+        if acting.last() != Some(&core.acting_cmd_seq()) {
+            acting.push(core.acting_cmd_seq());
+        }
+        if t == 25 {
+            assert_eq!(core.acting_since_vehicle(), ms(20), "the recovered command acted at its apply time");
+        }
+    }
+    assert_eq!(acting, [0, 1, 2, 3]);
+    // The lost packet turns up after all: a duplicate.
+    core.on_command(ms(36), &cmd(2, ms(20), 6.0));
+    let s = core.stats();
+    assert_eq!((s.cmd_received, s.cmd_recovered, s.cmd_duplicate, s.cmd_applied), (4, 1, 1, 3));
+    assert_eq!(s.cmd_missing, 0, "the gap was filled");
+    assert_accounted(&core);
+}
+
+#[test]
+fn repeats_of_commands_already_received_or_not_earlier_change_nothing() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+    core.tick(ms(0));
+    core.on_command(ms(0), &cmd(1, ms(10), 5.0));
+    let mut second = cmd(2, ms(20), 6.0);
+    second.earlier[0] =
+        EarlierCommand { seq: 1, apply_at_vehicle: ms(10), thrust_n: 5.0, torque_body_nm: [0.0; 3] };
+    // A "repeat" numbered after its carrier is not one: ignored.
+    second.earlier[1] =
+        EarlierCommand { seq: 9, apply_at_vehicle: ms(90), thrust_n: 1.0, torque_body_nm: [0.0; 3] };
+    core.on_command(ms(1), &second);
+    let s = core.stats();
+    assert_eq!((s.cmd_received, s.cmd_recovered, s.cmd_duplicate), (2, 0, 0));
+    assert_accounted(&core);
 }

@@ -1,0 +1,135 @@
+//! Flying through a real network (issue 12) in the lockstep runtime: jitter
+//! (normal and pareto-normal), reordering, bursty loss; every packet
+//! accounted for. The figures asserted are the issue's "done when" bounds.
+
+use std::path::{Path, PathBuf};
+use teleop_scenarios::metrics::VehicleMetrics;
+use teleop_scenarios::{run_lockstep, Override, RunOptions, RunOutput, Scenario};
+
+fn file(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
+}
+
+fn run(name: &str, sets: &[&str]) -> RunOutput {
+    let overrides: Vec<Override> = sets.iter().map(|s| s.parse().unwrap()).collect();
+    let scenario = Scenario::load(&file(name), &overrides).unwrap();
+    run_lockstep(&scenario, RunOptions::default(), &mut |_| {}).unwrap()
+}
+
+/// Both links' delay and ordering.
+fn link(delay_s: f64, ordering: &str) -> Vec<String> {
+    vec![
+        format!("netsim.forward.delay_s={delay_s}"),
+        format!("netsim.backward.delay_s={delay_s}"),
+        format!("netsim.forward.ordering={ordering}"),
+        format!("netsim.backward.ordering={ordering}"),
+    ]
+}
+
+fn sets(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// Every command sent is lost in the network, still in flight, or received;
+/// every command received is settled (acted or dropped for a named reason)
+/// or still waiting. `in_flight` is what the runtime left on the link.
+fn assert_every_command_accounted(v: &VehicleMetrics) {
+    let d = &v.drops;
+    let p = &v.packets;
+    let decided =
+        p.cmd_applied + d.cmd_superseded + d.cmd_late_dropped + d.cmd_duplicate + d.cmd_stale + d.cmd_invalid;
+    // Received = arrived packets + recovered; waiting = received - decided:
+    // at most the commands of one playout delay (a few hundred here).
+    let arrived = p.cmd_sent - d.cmd_lost;
+    let received = arrived + d.cmd_recovered;
+    assert!(decided <= received, "{decided} decided of {received} received");
+    assert!(received - decided < 600, "{} still waiting at the end", received - decided);
+}
+
+#[test]
+fn timed_waypoints_through_jitter_and_bursty_loss_settle_with_commands_on_time() {
+    // 30 ms normal jitter and 1 % Gilbert-Elliott loss each way (the file's
+    // own link), 0.25 s and 1.0 s each way, packets overtaking. Bounds: the
+    // issue's (RMS per axis 0.05 m at 0.25 s, 0.1 m at 1.0 s; 99 % of the
+    // commands that reach the vehicle on time).
+    for (delay_s, rms_bound_m) in [(0.25, 0.05), (1.0, 0.1)] {
+        let out = run("waypoints-jitter.toml", &sets(&link(delay_s, "overtake")));
+        let m = &out.metrics;
+        let v = &m.vehicles[0];
+        assert!(m.settled, "{delay_s} s: {}", m.table());
+        assert!(v.rms_position_m.iter().all(|r| *r <= rms_bound_m), "{delay_s} s: {}", m.table());
+        let on_time = v.cmd_on_time_fraction.expect("commands arrived");
+        assert!(on_time >= 0.99, "{delay_s} s: {on_time} on time\n{}", m.table());
+        // The loss really happened, and the repeats recovered most of it.
+        assert!(v.drops.cmd_lost > 100, "{delay_s} s: {}", m.table());
+        assert!(v.drops.cmd_recovered > v.drops.cmd_lost / 2, "{delay_s} s: {}", m.table());
+        assert!(v.drops.cmd_reordered > 1000, "jitter reorders packets: {}", m.table());
+        // The playout delay rose above the nominal to cover the jitter.
+        let playout = v.playout_delay.expect("commands were issued");
+        let forward = v.forward_delay.expect("forward delays measured");
+        assert!(playout.final_s >= forward.p99_s, "playout {playout:?} below the measured p99 {forward:?}");
+        assert_every_command_accounted(v);
+    }
+}
+
+#[test]
+fn fifo_links_fly_the_waypoints_too() {
+    // Without overtaking, a slow packet holds back those behind it: delays
+    // come in correlated runs. Settled at 0.25 and 0.5 s each way; the
+    // on-time share is lower than with overtaking (the early commands, before
+    // the playout delay has measured the runs), bound 0.9.
+    for delay_s in [0.25, 0.5] {
+        let out = run("waypoints-jitter.toml", &sets(&link(delay_s, "fifo")));
+        let m = &out.metrics;
+        let v = &m.vehicles[0];
+        assert!(m.settled, "{delay_s} s fifo: {}", m.table());
+        assert!(v.rms_position_m.iter().all(|r| *r <= 0.05), "{delay_s} s fifo: {}", m.table());
+        assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.9, "{}", m.table());
+        assert_eq!(
+            v.drops.cmd_reordered, v.drops.cmd_recovered,
+            "fifo: only recovered commands arrive early"
+        );
+        assert_every_command_accounted(v);
+    }
+}
+
+#[test]
+fn ch5_regulation_through_normal_and_pareto_normal_jitter() {
+    // 20 ms jitter each way. Normal, table 5.1 gains: at least 99 % of the
+    // commands act and every axis settles within 10 s. Pareto-normal: its
+    // tail takes the backward delay to about 0.18 s, where table 5.1's
+    // gains diverge (issue 18); with automatic gains it settles.
+    let jitter = |dist: &str| {
+        vec![
+            "netsim.forward.jitter_s=0.02".to_string(),
+            "netsim.backward.jitter_s=0.02".to_string(),
+            format!("netsim.forward.distribution={dist}"),
+            format!("netsim.backward.distribution={dist}"),
+        ]
+    };
+    for (dist, extra) in [("normal", None), ("pareto-normal", Some("ground.predictor.gains=auto"))] {
+        let mut s = jitter(dist);
+        s.extend(extra.map(str::to_string));
+        let out = run("ch5-regulation.toml", &sets(&s));
+        let m = &out.metrics;
+        let v = &m.vehicles[0];
+        assert!(m.settled, "{dist}: {}", m.table());
+        let worst = v.settling_time_s.iter().map(|t| t.expect("settles")).fold(0.0, f64::max);
+        assert!(worst < 10.0, "{dist}: settles at {worst} s\n{}", m.table());
+        let acted = v.packets.cmd_applied as f64 / (v.packets.cmd_sent - v.drops.cmd_lost) as f64;
+        assert!(acted >= 0.99, "{dist}: {acted} of the commands acted\n{}", m.table());
+        assert!(v.drops.state_reordered > 1000, "states overtake each other: {}", m.table());
+        assert_every_command_accounted(v);
+    }
+}
+
+#[test]
+fn a_run_that_ends_off_its_reference_is_stable_but_not_settled() {
+    // Cut ch5-regulation at 1 s: bounded, nowhere near the target.
+    let out = run("ch5-regulation.toml", &["duration_s=1"]);
+    let m = &out.metrics;
+    assert!(m.stable && !m.settled, "{}", m.table());
+    assert_eq!(m.verdict(), "stable, not settled");
+    assert!(m.table().contains("stable, not settled"));
+    assert!(!m.vehicles[0].settled && m.vehicles[0].settle_time_s.is_none());
+}
