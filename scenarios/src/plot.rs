@@ -96,8 +96,9 @@ pub fn ensure_font() -> Result<(), PlotError> {
     outcome.clone().map_err(PlotError::Font)
 }
 
-/// Colours of successive series (colour-blind-safe Okabe-Ito order).
-const COLOURS: [RGBColor; 7] = [
+/// Colours of successive series: the colour-blind-safe Okabe-Ito order,
+/// then darker tones, so sweeps of up to 12 lines repeat no colour.
+const COLOURS: [RGBColor; 12] = [
     RGBColor(0, 114, 178),
     RGBColor(213, 94, 0),
     RGBColor(0, 158, 115),
@@ -105,6 +106,11 @@ const COLOURS: [RGBColor; 7] = [
     RGBColor(86, 180, 233),
     RGBColor(230, 159, 0),
     RGBColor(0, 0, 0),
+    RGBColor(128, 0, 0),
+    RGBColor(0, 0, 128),
+    RGBColor(128, 128, 0),
+    RGBColor(0, 128, 128),
+    RGBColor(128, 0, 128),
 ];
 
 /// Writes `plot` as a PNG at `path`, creating its directory.
