@@ -130,6 +130,9 @@ impl GroundConfig {
 
 /// What the station sends to a vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]
+// Commands are nearly every item (one per control period, pings once a
+// second): boxing them would allocate per command to save bytes on pings.
+#[allow(clippy::large_enum_variant)]
 pub enum Outgoing {
     Command(Command),
     Ping(Ping),
