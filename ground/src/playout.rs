@@ -121,7 +121,7 @@ impl PlayoutDelay {
         }
     }
 
-    /// One measured forward delay (command issue to arrival, ground clock).
+    /// One measured forward delay (command or ping, issue to arrival, ground clock).
     /// Non-positive delays (a clock estimate still settling) are kept: they
     /// are part of what the quantile must cover, and only lower it.
     pub fn on_forward_delay(&mut self, delay: Time) {
@@ -133,6 +133,13 @@ impl PlayoutDelay {
         }
         self.samples.push_back(delay);
         self.since_recompute += 1;
+        if self.samples.len() < self.config.min_samples {
+            // Too few for a quantile: cover the largest delay seen so far
+            // (never below the nominal start), so the first commands are
+            // not late on a link slower than configured.
+            let wanted = delay.saturating_add(Time::from_secs_f64(self.config.margin_s));
+            self.target = self.target.max(wanted.min(Time::from_secs_f64(self.config.max_s)));
+        }
         if self.samples.len() >= self.config.min_samples && self.since_recompute >= RECOMPUTE_EVERY {
             self.since_recompute = 0;
             self.scratch.clear();
@@ -339,6 +346,22 @@ mod tests {
         p.advance(Time::from_secs_f64(1.0));
         let want = 0.199 + 0.005 + 0.5 * (0.199 - 0.149);
         assert!((p.current().as_secs_f64() - want).abs() < 1.5e-3, "{:?} vs {want}", p.current());
+    }
+
+    #[test]
+    fn before_enough_samples_the_largest_delay_seen_is_covered() {
+        let config = PlayoutConfig { margin_s: 0.0, min_samples: 20, ..PlayoutConfig::default() };
+        let mut p = PlayoutDelay::new(&config, ms(100.0));
+        for d in [90.0, 140.0, 120.0] {
+            p.on_forward_delay(ms(d));
+        }
+        p.advance(Time::ZERO);
+        assert_eq!(p.advance(Time::from_secs_f64(1.0)), ms(140.0), "the largest of three");
+        // Lower samples alone never take it below the nominal start.
+        let mut q = PlayoutDelay::new(&config, ms(100.0));
+        q.on_forward_delay(ms(50.0));
+        q.advance(Time::ZERO);
+        assert_eq!(q.advance(Time::from_secs_f64(1.0)), ms(100.0));
     }
 
     #[test]

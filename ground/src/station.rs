@@ -441,6 +441,10 @@ impl StationCore {
             return;
         }
         let after = slot.clock.offset_at(now_ground);
+        // A ping crossed the forward link like a command: its one-way delay
+        // is a forward-delay sample, available before any command flies.
+        let ping_forward = slot.ground_from_vehicle(pong.received_vehicle).saturating_sub(pong.sent_ground);
+        slot.playout.on_forward_delay(ping_forward);
         if first {
             // The first estimate steps the mapping: what was mapped with
             // the zero guess moves with it.
