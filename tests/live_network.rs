@@ -52,11 +52,12 @@ fn the_jittery_waypoint_flight_settles_live_as_in_lockstep() {
         assert!(drops["cmd_reordered"].as_u64().unwrap() > 1000, "{name}: {summary}");
         assert!(drops["state_reordered"].as_u64().unwrap() > 1000, "{name}: {summary}");
         assert!(drops["cmd_recovered"].as_u64().unwrap() > 100, "{name}: {summary}");
-        let playout = &v["playout_delay"];
-        assert!(
-            playout["final_s"].as_f64().unwrap() > playout["start_s"].as_f64().unwrap(),
-            "{name}: the playout delay adapted up from the nominal\n{summary}"
-        );
+        // The playout delay covers what was measured (the nominal, 0.28 s,
+        // does not: the jitter is normal with a 30 ms deviation).
+        let playout_max_s = v["playout_delay"]["max_s"].as_f64().unwrap();
+        let forward_p99_s = v["forward_delay"]["p99_s"].as_f64().unwrap();
+        assert!(playout_max_s >= forward_p99_s, "{name}: {summary}");
+        assert!(v["playout_delay"]["start_s"].as_f64().unwrap() > 0.28, "{name}: {summary}");
         assert!(v["forward_delay"]["samples"].as_u64().unwrap() > 500, "{name}: {summary}");
     }
     let _ = std::fs::remove_dir_all(&dir);

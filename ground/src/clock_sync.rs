@@ -22,7 +22,9 @@ pub struct ClockSyncConfig {
     pub fit_windows: u32,
     /// Accepted pongs before [`ClockSync::is_synced`]. Default 3.
     pub min_samples: u32,
-    /// Pongs with a longer round trip are refused [s]. Default 2.
+    /// Pongs with a longer round trip are refused [s]. Default 10: the
+    /// minimum-RTT filter already prefers the fast exchanges, and a link of
+    /// 1 s each way with jitter has round trips above 2 s.
     pub max_rtt_s: f64,
     /// Largest drift believed, as a rate (1e-3 = 1000 ppm). Default 1e-3.
     pub max_drift: f64,
@@ -30,7 +32,7 @@ pub struct ClockSyncConfig {
 
 impl Default for ClockSyncConfig {
     fn default() -> Self {
-        ClockSyncConfig { window_s: 10.0, fit_windows: 12, min_samples: 3, max_rtt_s: 2.0, max_drift: 1e-3 }
+        ClockSyncConfig { window_s: 10.0, fit_windows: 12, min_samples: 3, max_rtt_s: 10.0, max_drift: 1e-3 }
     }
 }
 

@@ -157,6 +157,11 @@ impl PlayoutDelay {
         }
     }
 
+    /// Enough samples for the quantile (always true when not adaptive).
+    pub fn has_estimate(&self) -> bool {
+        !self.config.adaptive || self.samples.len() >= self.config.min_samples
+    }
+
     /// Caps the delay (e.g. at the chapter-5 certified bound); `None` lifts it.
     pub fn set_cap(&mut self, cap: Option<Time>) {
         self.cap = cap;
@@ -173,13 +178,19 @@ impl PlayoutDelay {
     }
 
     /// Moves the delay toward its target, rate-limited, and returns it.
+    /// The first call (the first command) starts at the goal itself: no
+    /// command was stamped before, so there is nothing to move smoothly from.
     pub fn advance(&mut self, now: Time) -> Time {
-        let dt_s = self.last_update.map_or(0.0, |t| (now - t).as_secs_f64().max(0.0));
-        self.last_update = Some(now);
         let goal = match self.cap {
             Some(cap) => self.target.min(cap),
             None => self.target,
         };
+        let Some(last) = self.last_update.replace(now) else {
+            self.current = goal;
+            self.max = self.max.max(goal);
+            return goal;
+        };
+        let dt_s = (now - last).as_secs_f64().max(0.0);
         let current_s = self.current.as_secs_f64();
         let goal_s = goal.as_secs_f64();
         let next_s = if goal_s > current_s {

@@ -60,8 +60,12 @@ pub struct GroundConfig {
     /// not a whole `ping_interval_s`; the burst also gives the minimum-RTT
     /// filter several exchanges to choose from at once.
     pub sync_ping_interval_s: f64,
-    /// Send no command before the first pong gives a clock estimate.
-    /// Default true (set false only when both clocks are known to agree).
+    /// Send no command before the first pong gives a clock estimate and,
+    /// with an adaptive playout delay, before the pings' one-way delays have
+    /// given it `playout.min_samples` samples (a command stamped on a delay
+    /// nobody measured is late on a link slower than configured). Pings go
+    /// at `sync_ping_interval_s` until both hold. Default true (set false
+    /// only when both clocks are known to agree).
     pub wait_for_clock_estimate: bool,
     /// Refuse (in [`StationCore::new`]) chapter-5 gains that break the exact
     /// delay bound `k tau < pi/2`. Default true.
@@ -491,8 +495,11 @@ impl StationCore {
                 slot.ping_seq += 1;
                 out.push((id, Outgoing::Ping(Ping { seq: slot.ping_seq, sent_ground: now_ground })));
                 slot.stats.pings_sent += 1;
-                let interval =
-                    if slot.clock.is_synced() { self.ping_interval } else { self.sync_ping_interval };
+                let interval = if slot.clock.is_synced() && slot.playout.has_estimate() {
+                    self.ping_interval
+                } else {
+                    self.sync_ping_interval
+                };
                 slot.next_ping += interval;
                 if slot.next_ping <= now_ground {
                     slot.next_ping = now_ground + interval;
@@ -505,7 +512,9 @@ impl StationCore {
             if slot.next_tick <= now_ground {
                 slot.next_tick = now_ground + self.period;
             }
-            let ready = slot.latest.is_some() && !slot.latest_pending && (!wait || slot.clock.has_estimate());
+            let ready = slot.latest.is_some()
+                && !slot.latest_pending
+                && (!wait || (slot.clock.has_estimate() && slot.playout.has_estimate()));
             let Some((measurement, sample_ground)) = slot.latest.filter(|_| ready) else {
                 slot.stats.ticks_without_command += 1;
                 continue;

@@ -105,7 +105,13 @@ fn uncertified_gains_are_refused_and_auto_gains_accepted() {
 #[test]
 fn start_up_waits_for_a_measurement_and_a_clock_estimate() {
     let offset = Time::from_secs_f64(3.2);
-    let mut station = StationCore::new(&GroundConfig::default(), Time::ZERO).expect("default config");
+    // The clock half of the start-up policy; the playout half (which would
+    // wait for 20 samples) is the next test's.
+    let config = GroundConfig {
+        playout: teleop_ground::PlayoutConfig { adaptive: false, ..Default::default() },
+        ..GroundConfig::default()
+    };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid config");
     station.attach(Time::ZERO, &info(1));
     // t = 0: a ping, no command (nothing measured yet).
     let out = station.tick(ms(0));
@@ -209,6 +215,47 @@ fn unusable_vehicle_info_is_refused() {
 }
 
 #[test]
+fn no_command_flies_before_the_playout_delay_has_its_samples() {
+    // Default policy: a measurement and pongs every 20 ms (50 ms each way,
+    // the vehicle's clock equal to the ground's). Commands start once 20
+    // pings have come back, stamped with the delay they measured (50 ms),
+    // not the nominal 100 ms.
+    let mut station = StationCore::new(&GroundConfig::default(), Time::ZERO).expect("default config");
+    station.attach(Time::ZERO, &info(1));
+    station.on_state(ms(1), 1, &wire_state(1, ms(0), &RigidBodyState::default()));
+    let mut in_flight: Vec<(Time, Pong)> = Vec::new();
+    let mut first_command = None;
+    for now_ms in 0..1000 {
+        let now = ms(now_ms);
+        for (_, pong) in in_flight.iter().filter(|(at, _)| *at == now) {
+            station.on_pong(now, 1, pong);
+        }
+        for (_, out) in station.tick(now) {
+            match out {
+                Outgoing::Ping(ping) => in_flight.push((
+                    now + ms(100),
+                    Pong {
+                        seq: ping.seq,
+                        sent_ground: now,
+                        received_vehicle: now + ms(50),
+                        sent_vehicle: now + ms(50),
+                    },
+                )),
+                Outgoing::Command(cmd) if first_command.is_none() => first_command = Some((now_ms, cmd)),
+                Outgoing::Command(_) => {}
+            }
+        }
+    }
+    let (at_ms, cmd) = first_command.expect("commands once the playout delay is measured");
+    // The 20th pong (ping sent at 380 ms) is back at 480 ms.
+    assert_eq!(at_ms, 480, "first command at {at_ms} ms");
+    // 50 ms each way, measured exactly: the playout delay is 50 ms (margin
+    // 0, no spread), on the vehicle's 1 ms grid (samples at whole ms).
+    assert_eq!(cmd.apply_at_vehicle, ms(530));
+    assert!(station.vehicle_stats(1).expect("attached").ticks_without_command > 200);
+}
+
+#[test]
 fn pings_come_in_a_burst_until_the_clock_is_synced_then_once_a_second() {
     let config = GroundConfig::default();
     let (burst, slow) = (ms(20), ms(1000));
@@ -243,9 +290,10 @@ fn pings_come_in_a_burst_until_the_clock_is_synced_then_once_a_second() {
             }
         }
     }
-    // Every 20 ms until the third pong (sent at 40 ms, back at 140 ms), so
-    // the last burst ping leaves at 140 ms; then one per second from there.
-    let expected: Vec<i64> = (0..=140).step_by(20).chain([1140, 2140]).collect();
+    // Every 20 ms until the clock is synced (3 pongs) and the playout delay
+    // has its 20 samples (the 20th pong: sent at 380 ms, back at 480 ms),
+    // so the last burst ping leaves at 480 ms; then one per second.
+    let expected: Vec<i64> = (0..=480).step_by(20).chain([1480, 2480]).collect();
     assert_eq!(ping_times, expected);
     assert!(station.clock(1).expect("attached").is_synced());
 }
