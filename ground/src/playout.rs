@@ -33,6 +33,11 @@ pub struct PlayoutConfig {
     /// a queue building up) are late together; the spread says how wide
     /// such runs swing. Default 0.5.
     pub spread_margin: f64,
+    /// Also added: this many control periods, so that a command whose
+    /// packet is lost still arrives on time inside the next ones' repeats
+    /// (each command repeats the four before it; the next arrives one
+    /// period later). Default 2 (a burst of two lost packets).
+    pub repeat_margin_periods: f64,
     /// Forward-delay samples the quantile is taken over (the newest). Default 2000.
     pub window_samples: usize,
     /// Samples needed before the delay moves from its nominal start. Default 20.
@@ -54,6 +59,7 @@ impl Default for PlayoutConfig {
             quantile: 0.995,
             margin_s: 0.0,
             spread_margin: 0.5,
+            repeat_margin_periods: 2.0,
             window_samples: 2000,
             min_samples: 20,
             rise_rate: 1.0,
@@ -68,6 +74,7 @@ impl PlayoutConfig {
         within("quantile", self.quantile, 1e-6, 1.0 - 1e-9)?;
         within("margin_s", self.margin_s, 0.0, 10.0)?;
         within("spread_margin", self.spread_margin, 0.0, 10.0)?;
+        within("repeat_margin_periods", self.repeat_margin_periods, 0.0, 100.0)?;
         if self.window_samples == 0 || self.window_samples > 1_000_000 {
             return Err(ConfigError::invalid(
                 "window_samples",
@@ -98,6 +105,8 @@ pub struct PlayoutDelay {
     /// Upper bound imposed from outside (the chapter-5 certificate), if any.
     cap: Option<Time>,
     samples: VecDeque<Time>,
+    /// `margin_s` plus `repeat_margin_periods` control periods.
+    margin: Time,
     since_recompute: usize,
     last_update: Option<Time>,
     start: Time,
@@ -113,12 +122,20 @@ impl PlayoutDelay {
             target: nominal,
             cap: None,
             samples: VecDeque::with_capacity(config.window_samples.min(1 << 16)),
+            margin: Time::from_secs_f64(config.margin_s),
             since_recompute: 0,
             last_update: None,
             start: nominal,
             max: nominal,
             scratch: Vec::new(),
         }
+    }
+
+    /// The control period of the commands it stamps (for `repeat_margin_periods`).
+    pub fn with_control_period(mut self, period: Time) -> PlayoutDelay {
+        let repeats = Time::from_secs_f64(period.as_secs_f64() * self.config.repeat_margin_periods);
+        self.margin = Time::from_secs_f64(self.config.margin_s).saturating_add(repeats);
+        self
     }
 
     /// One measured forward delay (command or ping, issue to arrival, ground clock).
@@ -137,7 +154,7 @@ impl PlayoutDelay {
             // Too few for a quantile: cover the largest delay seen so far
             // (never below the nominal start), so the first commands are
             // not late on a link slower than configured.
-            let wanted = delay.saturating_add(Time::from_secs_f64(self.config.margin_s));
+            let wanted = delay.saturating_add(self.margin);
             self.target = self.target.max(wanted.min(Time::from_secs_f64(self.config.max_s)));
         }
         if self.samples.len() >= self.config.min_samples && self.since_recompute >= RECOMPUTE_EVERY {
@@ -151,7 +168,7 @@ impl PlayoutDelay {
             let median = *self.scratch[..rank.max(1)].select_nth_unstable(last / 2).1;
             let spread = q.saturating_sub(median).max(Time::ZERO);
             let wanted = q
-                .saturating_add(Time::from_secs_f64(self.config.margin_s))
+                .saturating_add(self.margin)
                 .saturating_add(Time::from_secs_f64(spread.as_secs_f64() * self.config.spread_margin));
             self.target = wanted.clamp(Time::ZERO, Time::from_secs_f64(self.config.max_s));
         }

@@ -350,7 +350,8 @@ impl StationCore {
             )),
             _ => None,
         };
-        let mut playout = PlayoutDelay::new(&cfg.playout, self.forward_delay);
+        let mut playout =
+            PlayoutDelay::new(&cfg.playout, self.forward_delay).with_control_period(self.period);
         playout.set_cap(certified_forward_cap(cfg, tau_b));
         let slot = VehicleSlot {
             info: *info,

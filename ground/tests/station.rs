@@ -249,9 +249,10 @@ fn no_command_flies_before_the_playout_delay_has_its_samples() {
     let (at_ms, cmd) = first_command.expect("commands once the playout delay is measured");
     // The 20th pong (ping sent at 380 ms) is back at 480 ms.
     assert_eq!(at_ms, 480, "first command at {at_ms} ms");
-    // 50 ms each way, measured exactly: the playout delay is 50 ms (margin
-    // 0, no spread), on the vehicle's 1 ms grid (samples at whole ms).
-    assert_eq!(cmd.apply_at_vehicle, ms(530));
+    // 50 ms each way, measured exactly: the playout delay is 50 ms plus two
+    // 2 ms control periods for the repeats (no spread), on the vehicle's
+    // 1 ms grid (samples at whole ms).
+    assert_eq!(cmd.apply_at_vehicle, ms(534));
     assert!(station.vehicle_stats(1).expect("attached").ticks_without_command > 200);
 }
 
@@ -334,7 +335,12 @@ fn the_playout_delay_follows_the_measured_forward_delays_and_apply_times_never_g
         wait_for_clock_estimate: false,
         control_rate_hz: 100.0,
         predictor: PredictorConfig::Replay(Default::default()),
-        playout: teleop_ground::PlayoutConfig { margin_s: 0.005, spread_margin: 0.0, ..Default::default() },
+        playout: teleop_ground::PlayoutConfig {
+            margin_s: 0.005,
+            spread_margin: 0.0,
+            repeat_margin_periods: 0.0,
+            ..Default::default()
+        },
         ..GroundConfig::default()
     };
     let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
