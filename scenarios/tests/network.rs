@@ -75,15 +75,15 @@ fn timed_waypoints_through_jitter_and_bursty_loss_settle_with_commands_on_time()
 #[test]
 fn fifo_links_fly_the_waypoints_too() {
     // Without overtaking, a slow packet holds back those behind it: delays
-    // come in correlated runs. Settled at 0.25 and 0.5 s each way with the
-    // issue's bounds (the ping/pong exchanges give the playout delay its
+    // come in correlated runs. Settled at 0.25, 0.5 and 1.0 s each way with
+    // the bounds (the ping/pong exchanges give the playout delay its
     // first samples before any command flies).
-    for delay_s in [0.25, 0.5] {
+    for (delay_s, rms_bound_m) in [(0.25, 0.05), (0.5, 0.05), (1.0, 0.1)] {
         let out = run("waypoints-jitter.toml", &sets(&link(delay_s, "fifo")));
         let m = &out.metrics;
         let v = &m.vehicles[0];
         assert!(m.settled, "{delay_s} s fifo: {}", m.table());
-        assert!(v.rms_position_m.iter().all(|r| *r <= 0.05), "{delay_s} s fifo: {}", m.table());
+        assert!(v.rms_position_m.iter().all(|r| *r <= rms_bound_m), "{delay_s} s fifo: {}", m.table());
         assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.99, "{}", m.table());
         assert_eq!(
             v.drops.cmd_reordered, v.drops.cmd_recovered,
