@@ -13,6 +13,10 @@ use support::{endpoint, free_port, has, read, read_back, rows, workdir, Entities
 /// Rows per second asked of the log in these tests.
 const RATE_HZ: f64 = 20.0;
 
+/// A one-second lockstep run: cut long before it could settle, so it is
+/// not expected to (exit 0, not 3).
+const CUT_RUN: [&str; 4] = ["--set", "duration_s=1", "--set", "metrics.expect_settled=false"];
+
 fn run_scenario(dir: &Path, rrd: &Path, extra: &[&str]) {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
@@ -88,15 +92,8 @@ fn default_run_saves_out_scenario_rrd() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .current_dir(&dir)
-        .args([
-            "run",
-            scenario,
-            "--lockstep",
-            "--set",
-            "duration_s=1",
-            "--set",
-            "metrics.expect_settled=false",
-        ])
+        .args(["run", scenario, "--lockstep"])
+        .args(CUT_RUN)
         .output()
         .unwrap();
     assert!(out.status.success(), "teleop run failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -220,16 +217,8 @@ fn connect_streams_to_a_running_viewer() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .current_dir(&dir)
-        .args([
-            "run",
-            scenario,
-            "--lockstep",
-            "--quiet",
-            "--set",
-            "duration_s=1",
-            "--set",
-            "metrics.expect_settled=false",
-        ])
+        .args(["run", scenario, "--quiet", "--lockstep"])
+        .args(CUT_RUN)
         .args(["--rerun", &format!("connect=rerun+http://127.0.0.1:{port}/proxy")])
         .output()
         .unwrap();
@@ -262,16 +251,8 @@ fn a_viewer_that_never_answers_loses_the_log_not_the_run() {
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch5-regulation.toml");
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .current_dir(&dir)
-        .args([
-            "run",
-            scenario,
-            "--lockstep",
-            "--quiet",
-            "--set",
-            "duration_s=1",
-            "--set",
-            "metrics.expect_settled=false",
-        ])
+        .args(["run", scenario, "--quiet", "--lockstep"])
+        .args(CUT_RUN)
         .args(["--json", json.to_str().unwrap()])
         .args(["--rerun", &format!("connect=rerun+http://127.0.0.1:{port}/proxy")])
         .output()
