@@ -1,7 +1,7 @@
 //! The Rerun log (issue 7): `teleop run --rerun save=PATH` in both runtimes,
 //! and `teleop ground --rerun`, read back with Rerun's own reader, the
 //! `rerun` CLI of the `rerun-sdk` Python package pinned to the SDK's version
-//! (0.36.3; `.ci/run` installs it). Without it these tests fail, they do not
+//! (0.36.3, from the tests' own environment: teleop-testkit). Without it these tests fail, they do not
 //! skip.
 
 mod support;
