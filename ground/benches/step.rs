@@ -27,6 +27,7 @@ fn info() -> VehicleInfo {
         capabilities: Capabilities(Capabilities::SIMULATED),
         state_rate_hz: 200.0,
         plant_step: Time::from_millis(1),
+        geofence: teleop_protocol::Geofence::default(),
     }
 }
 
@@ -51,6 +52,7 @@ fn state(seq: u64, t: Time) -> State {
         acting_since_vehicle: Time::ZERO,
         arrival_cmd_seq: 0,
         arrival_vehicle: Time::ZERO,
+        lease_ground_id: 0,
     }
 }
 

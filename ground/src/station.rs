@@ -20,6 +20,13 @@
 //! chapter-5 predictor and fixed gains, the playout delay is capped at the
 //! certified bound `k_max (tau_f + tau_b) < pi/2` (policy: cap and report,
 //! never fly uncertified); `gains = "auto"` retunes instead.
+//!
+//! Safety (issue 13): every command carries this station's identity
+//! (`identity`), by which a vehicle grants one ground control at a time.
+//! The station arms a vehicle only when asked (`arm`, or a pilot's Arm
+//! request), and takes control from another ground only when asked
+//! (`takeover`); each request is repeated until the vehicle's state shows
+//! it done. A pilot's setpoint outside the vehicle's geofence is refused.
 
 use crate::certify::{certify, Certificate, Prop52Bounds};
 use crate::clock_sync::{ClockSync, ClockSyncConfig};
@@ -33,8 +40,8 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::f64::consts::PI;
 use teleop_protocol::{
-    Command, CommandMode, EarlierCommand, NominalParams, Ping, Pong, SeqWindow, Setpoint, State, Time,
-    VehicleId, VehicleInfo, VehicleMode, WindowVerdict, EARLIER_COMMANDS,
+    Command, CommandMode, EarlierCommand, GroundId, NominalParams, PilotRequest, Ping, Pong, SeqWindow,
+    Setpoint, State, Time, VehicleId, VehicleInfo, VehicleMode, WindowVerdict, EARLIER_COMMANDS,
 };
 use teleop_vehicle::frames::GRAVITY_M_S2;
 use teleop_vehicle::{RigidBodyState, Wrench};
@@ -86,6 +93,17 @@ pub struct GroundConfig {
     /// Adaptive playout delay (`[ground.playout]`); it starts at
     /// `forward_delay_nominal_s`.
     pub playout: PlayoutConfig,
+    /// This station's identity in its commands (the vehicles' control
+    /// lease). Default 0: a random one per start in the live runtime
+    /// (`teleop ground`), 1 in lockstep.
+    pub identity: GroundId,
+    /// Arm every vehicle when it is ready to fly (clock and delays
+    /// measured), once per attach. Default false: a vehicle that starts
+    /// disarmed stays so until asked (`teleop ground --arm`, or the pilot).
+    pub arm: bool,
+    /// Take control of every vehicle from whichever ground holds it, once
+    /// per attach. Default false.
+    pub takeover: bool,
 }
 
 impl Default for GroundConfig {
@@ -105,6 +123,9 @@ impl Default for GroundConfig {
             reference: ReferenceConfig::default(),
             clock_sync: ClockSyncConfig::default(),
             playout: PlayoutConfig::default(),
+            identity: 0,
+            arm: false,
+            takeover: false,
         }
     }
 }
@@ -181,6 +202,12 @@ pub struct GroundVehicleStats {
     /// Controller outputs replaced by the hover wrench (non-finite).
     pub controller_fallbacks: u64,
     pub setpoints_applied: u64,
+    /// Setpoints refused: outside the vehicle's geofence, or not finite.
+    pub setpoints_refused: u64,
+    /// Arm, takeover and disarm requests sent (each repeated until done).
+    pub requests_sent: u64,
+    /// State packets naming another ground as holding the control lease.
+    pub states_not_in_control: u64,
     /// Forward delays measured (commands whose arrival a state reported).
     pub forward_delay_samples: u64,
     /// Times the chapter-5 certificate capped the playout delay below what
@@ -207,6 +234,11 @@ const DELAY_RETUNE_STEP: Time = Time::from_millis(2);
 /// station uses (s per s): apply times on the vehicle clock then never jump
 /// back, and the predictor's time base moves by 1 ms per 100 ms at most.
 const CLOCK_SLEW_RATE: f64 = 0.01;
+/// Arm, takeover and disarm requests are repeated this often until the
+/// vehicle's state shows them done (one may be lost).
+const REQUEST_RETRY: Time = Time::from_millis(100);
+/// The station's identity in lockstep when none is configured.
+pub const LOCKSTEP_GROUND_ID: GroundId = 1;
 /// The cap keeps `k_max tau` this far inside `pi/2`.
 const CERTIFIED_CAP_FRACTION: f64 = 0.95;
 
@@ -252,6 +284,28 @@ struct VehicleSlot {
     /// Added to the clock estimate's offset; slewed to zero (see `slew_clock`).
     clock_correction: Time,
     last_slew: Option<Time>,
+    /// Requests to repeat until done, and when one was last sent.
+    wants: Wants,
+    last_request: Option<Time>,
+}
+
+/// What the station still asks of one vehicle.
+#[derive(Debug, Clone, Copy, Default)]
+struct Wants {
+    takeover: bool,
+    arm: bool,
+    disarm: bool,
+}
+
+/// Why a setpoint was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetpointRefused {
+    #[error("no vehicle {0} is attached")]
+    UnknownVehicle(VehicleId),
+    #[error("setpoint {0:?} is not finite")]
+    NotFinite([f64; 3]),
+    #[error("setpoint {position_m:?} m is outside vehicle {id}'s geofence")]
+    OutsideGeofence { id: VehicleId, position_m: [f64; 3] },
 }
 
 /// The ground station core for many vehicles. Time comes in as arguments.
@@ -265,6 +319,7 @@ pub struct StationCore {
     sync_ping_interval: Time,
     vehicles: BTreeMap<VehicleId, VehicleSlot>,
     rejected_infos: u64,
+    ground_id: GroundId,
 }
 
 fn nominal_is_usable(n: &NominalParams) -> bool {
@@ -299,11 +354,41 @@ impl StationCore {
             sync_ping_interval: Time::from_secs_f64(config.sync_ping_interval_s).max(Time::from_nanos(1)),
             vehicles: BTreeMap::new(),
             rejected_infos: 0,
+            ground_id: if config.identity == 0 { LOCKSTEP_GROUND_ID } else { config.identity },
         })
     }
 
     pub fn config(&self) -> &GroundConfig {
         &self.config
+    }
+
+    /// This station's identity in its commands.
+    pub fn ground_id(&self) -> GroundId {
+        self.ground_id
+    }
+
+    /// Asks for vehicle `id` to be armed (repeated until its state shows it
+    /// armed; refused by the vehicle while another ground holds control).
+    pub fn request_arm(&mut self, id: VehicleId) {
+        if let Some(slot) = self.vehicles.get_mut(&id) {
+            slot.wants.arm = true;
+            slot.wants.disarm = false;
+        }
+    }
+
+    /// Asks for vehicle `id` to be disarmed now (repeated until done).
+    pub fn request_disarm(&mut self, id: VehicleId) {
+        if let Some(slot) = self.vehicles.get_mut(&id) {
+            slot.wants.disarm = true;
+            slot.wants.arm = false;
+        }
+    }
+
+    /// Asks to take control of vehicle `id` from whichever ground holds it.
+    pub fn request_takeover(&mut self, id: VehicleId) {
+        if let Some(slot) = self.vehicles.get_mut(&id) {
+            slot.wants.takeover = true;
+        }
     }
 
     /// Attach a vehicle following `config.reference`.
@@ -381,6 +466,8 @@ impl StationCore {
             playout_was_capped: false,
             clock_correction: Time::ZERO,
             last_slew: None,
+            wants: Wants { takeover: cfg.takeover, arm: cfg.arm, disarm: false },
+            last_request: None,
         };
         self.vehicles.insert(info.id, slot);
     }
@@ -430,6 +517,23 @@ impl StationCore {
         let sample_ground = slot.ground_from_vehicle(state.sample_time_vehicle);
         slot.latest = Some((*state, sample_ground));
         slot.latest_pending = true;
+        let ground_id = self.ground_id;
+        if state.lease_ground_id != 0 && state.lease_ground_id != ground_id {
+            if slot.stats.states_not_in_control == 0 {
+                tracing::warn!(
+                    vehicle = id,
+                    holder = state.lease_ground_id,
+                    this_ground = ground_id,
+                    "another ground controls this vehicle: its commands are refused (takeover to take control)"
+                );
+            }
+            slot.stats.states_not_in_control += 1;
+        }
+        // Requests are done when the vehicle's state shows them.
+        let w = &mut slot.wants;
+        w.takeover &= state.lease_ground_id != ground_id;
+        w.arm &= state.mode == VehicleMode::Disarmed;
+        w.disarm &= state.mode != VehicleMode::Disarmed;
         if !wait || slot.clock.has_estimate() {
             slot.feed_latest(now_ground);
         }
@@ -468,22 +572,41 @@ impl StationCore {
         }
     }
 
-    /// Pilot override: vehicle `id` switches to hover at the setpoint (older
-    /// or non-finite setpoints are ignored).
-    pub fn set_setpoint(&mut self, id: VehicleId, setpoint: &Setpoint) {
-        let Some(slot) = self.vehicles.get_mut(&id) else { return };
-        if slot.last_setpoint_seq.is_some_and(|s| setpoint.seq <= s)
-            || !setpoint.position_m.iter().all(|v| v.is_finite())
-            || !setpoint.yaw_rad.is_finite()
-        {
-            return;
+    /// Pilot override: vehicle `id` switches to hover at the setpoint, and
+    /// the pilot's request (arm, disarm) is passed on. Older setpoints are
+    /// ignored; non-finite ones and those outside the vehicle's geofence are
+    /// refused (counted, and the error says why).
+    pub fn set_setpoint(&mut self, id: VehicleId, setpoint: &Setpoint) -> Result<(), SetpointRefused> {
+        let Some(slot) = self.vehicles.get_mut(&id) else { return Err(SetpointRefused::UnknownVehicle(id)) };
+        if slot.last_setpoint_seq.is_some_and(|s| setpoint.seq <= s) {
+            return Ok(());
+        }
+        if !setpoint.position_m.iter().all(|v| v.is_finite()) || !setpoint.yaw_rad.is_finite() {
+            slot.stats.setpoints_refused += 1;
+            return Err(SetpointRefused::NotFinite(setpoint.position_m));
+        }
+        if !slot.info.geofence.contains(setpoint.position_m) {
+            slot.stats.setpoints_refused += 1;
+            return Err(SetpointRefused::OutsideGeofence { id, position_m: setpoint.position_m });
         }
         slot.last_setpoint_seq = Some(setpoint.seq);
+        match setpoint.request {
+            PilotRequest::None => {}
+            PilotRequest::Arm => {
+                slot.wants.arm = true;
+                slot.wants.disarm = false;
+            }
+            PilotRequest::Disarm => {
+                slot.wants.disarm = true;
+                slot.wants.arm = false;
+            }
+        }
         slot.reference = ReferenceConfig::Hover(HoverReference {
             position_m: setpoint.position_m,
             yaw_rad: setpoint.yaw_rad,
         });
         slot.stats.setpoints_applied += 1;
+        Ok(())
     }
 
     /// Run every vehicle whose control period (or ping) is due; returns what
@@ -520,6 +643,26 @@ impl StationCore {
                 slot.stats.ticks_without_command += 1;
                 continue;
             };
+            if let Some(request) = slot.due_request(now_ground) {
+                slot.command_seq += 1;
+                slot.stats.requests_sent += 1;
+                out.push((
+                    id,
+                    Outgoing::Command(Command {
+                        seq: slot.command_seq,
+                        issue_time_ground: now_ground,
+                        ground_id: self.ground_id,
+                        apply_at_vehicle: slot.last_apply_at_vehicle.unwrap_or_default(),
+                        thrust_n: 0.0,
+                        torque_body_nm: [0.0; 3],
+                        mode: request,
+                        earlier: Default::default(),
+                    }),
+                ));
+                if request == CommandMode::Disarm {
+                    continue;
+                }
+            }
             slot.slew_clock(now_ground);
             let forward_delay = slot.playout.advance(now_ground);
             slot.follow_playout(&self.config, forward_delay, self.backward_delay);
@@ -582,6 +725,7 @@ impl StationCore {
                 thrust_n: wrench.thrust_n,
                 torque_body_nm: wrench.torque_body_nm.into(),
                 mode: CommandMode::Fly,
+                ground_id: self.ground_id,
             };
             slot.stats.commands_sent += 1;
             slot.record = Some(TickRecord {
@@ -731,6 +875,26 @@ impl VehicleSlot {
         if let Some((_, t)) = self.latest.as_mut() {
             *t = t.saturating_add(delta);
         }
+    }
+
+    /// The request to send now, if one is wanted and its retry is due:
+    /// takeover before arm (a vehicle refuses another ground's Arm).
+    fn due_request(&mut self, now_ground: Time) -> Option<CommandMode> {
+        let w = self.wants;
+        let request = if w.disarm {
+            CommandMode::Disarm
+        } else if w.takeover {
+            CommandMode::Takeover
+        } else if w.arm {
+            CommandMode::Arm
+        } else {
+            return None;
+        };
+        if self.last_request.is_some_and(|t| now_ground.saturating_sub(t) < REQUEST_RETRY) {
+            return None;
+        }
+        self.last_request = Some(now_ground);
+        Some(request)
     }
 
     /// Hands the latest measurement and its applied-command feedback to the predictor.

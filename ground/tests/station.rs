@@ -10,7 +10,7 @@ use teleop_ground::predictors::{Ch5GainsKeyword, Ch5GainsSetting, PredictorConfi
 use teleop_ground::reference::ReferenceConfig;
 use teleop_ground::station::{GroundConfig, Outgoing, StationCore};
 use teleop_ground::ConfigError;
-use teleop_protocol::{CommandMode, Pong, Setpoint, Time};
+use teleop_protocol::{CommandMode, PilotRequest, Pong, Setpoint, Time, VehicleMode};
 use teleop_vehicle::RigidBodyState;
 
 fn ms(v: i64) -> Time {
@@ -190,8 +190,14 @@ fn setpoint_overrides_the_reference_and_vehicles_run_independently() {
     // Helix at apply time 0.102 s: x = 2 cos(pi 0.102 / 10).
     let x = station.last_record(1).expect("commanded").reference.position_m.x;
     assert!((x - 2.0 * (std::f64::consts::PI * 0.102 / 10.0).cos()).abs() < 1e-12);
-    station.set_setpoint(1, &Setpoint { seq: 1, position_m: [4.0, 5.0, 6.0], yaw_rad: 0.3 });
-    station.set_setpoint(1, &Setpoint { seq: 1, position_m: [9.0, 9.0, 9.0], yaw_rad: 0.0 }); // not newer
+    let setpoint = |seq, position_m, yaw_rad| Setpoint { seq, position_m, yaw_rad, request: PilotRequest::None };
+    station.set_setpoint(1, &setpoint(1, [4.0, 5.0, 6.0], 0.3)).unwrap();
+    station.set_setpoint(1, &setpoint(1, [9.0, 9.0, 9.0], 0.0)).unwrap(); // not newer: ignored
+    // Outside the vehicle's geofence (default: 1000 m radius, 500 m ceiling): refused, counted.
+    let far = station.set_setpoint(1, &setpoint(2, [1e6, 0.0, 1.0], 0.0)).unwrap_err();
+    assert!(far.to_string().contains("outside vehicle 1's geofence"), "{far}");
+    assert!(station.set_setpoint(1, &setpoint(3, [0.0, 0.0, 600.0], 0.0)).is_err(), "above the ceiling");
+    assert_eq!(station.vehicle_stats(1).unwrap().setpoints_refused, 2);
     station.tick(ms(4));
     let r = station.last_record(1).expect("commanded").reference;
     assert_eq!(r.position_m, Vector3::new(4.0, 5.0, 6.0));
@@ -464,4 +470,41 @@ fn apply_times_land_on_the_vehicles_step_grid_and_commands_repeat_the_earlier_on
             }
         }
     }
+}
+
+/// The station arms only when asked, repeats the Arm until the vehicle's
+/// state shows it armed, and stamps its identity on every command.
+#[test]
+fn arm_requests_repeat_until_the_vehicle_reports_armed_and_carry_the_identity() {
+    let config = GroundConfig { wait_for_clock_estimate: false, identity: 77, ..Default::default() };
+    let mut station = StationCore::new(&config, Time::ZERO).unwrap();
+    station.attach(Time::ZERO, &info(1));
+    let mut disarmed = wire_state(1, ms(0), &RigidBodyState::default());
+    disarmed.mode = VehicleMode::Disarmed;
+    station.on_state(ms(1), 1, &disarmed);
+    let modes = |out: Vec<(u32, Outgoing)>| -> Vec<(CommandMode, u64)> {
+        out.into_iter()
+            .filter_map(|(_, o)| match o {
+                Outgoing::Command(c) => Some((c.mode, c.ground_id)),
+                Outgoing::Ping(_) => None,
+            })
+            .collect()
+    };
+    // Not asked: no Arm, only Fly commands (refused by a disarmed vehicle).
+    assert_eq!(modes(station.tick(ms(2))), vec![(CommandMode::Fly, 77)]);
+    station.request_arm(1);
+    assert_eq!(modes(station.tick(ms(4))), vec![(CommandMode::Arm, 77), (CommandMode::Fly, 77)]);
+    // Not yet repeated within 100 ms; repeated after, while still disarmed.
+    assert_eq!(modes(station.tick(ms(50))), vec![(CommandMode::Fly, 77)]);
+    assert_eq!(modes(station.tick(ms(110))), vec![(CommandMode::Arm, 77), (CommandMode::Fly, 77)]);
+    // The state shows it armed: no more Arms.
+    let mut idle = wire_state(2, ms(100), &RigidBodyState::default());
+    idle.mode = VehicleMode::Idle;
+    station.on_state(ms(120), 1, &idle);
+    assert_eq!(modes(station.tick(ms(300))), vec![(CommandMode::Fly, 77)]);
+    assert_eq!(station.vehicle_stats(1).unwrap().requests_sent, 2);
+    // A pilot's disarm request: a Disarm and no Fly until the state shows it.
+    let request = Setpoint { seq: 1, position_m: [0.0, 0.0, 1.0], yaw_rad: 0.0, request: PilotRequest::Disarm };
+    station.set_setpoint(1, &request).unwrap();
+    assert_eq!(modes(station.tick(ms(500))), vec![(CommandMode::Disarm, 77)]);
 }

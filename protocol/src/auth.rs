@@ -3,6 +3,17 @@
 //! timestamp that strictly increases per sender stream, and replay
 //! protection that survives reordering.
 //!
+//! Keys are bound to vehicles and roles (issue 13): the fleet's master key
+//! (`teleop keygen`) never signs a packet itself. Each vehicle has its own
+//! key, HKDF-SHA256 (RFC 5869) of the master key with the vehicle id, and
+//! each packet about vehicle `n` is signed with the key of `n` and of the
+//! role that sends its kind ([`Role::signer_of`]): ground (commands, pings),
+//! vehicle (state, info, pongs) or pilot (setpoints). The link id says the
+//! role too ([`Role::of_link_id`]) and must agree. So a vehicle given only
+//! its own key ([`KeyRing::Vehicle`]) can neither sign nor read anything
+//! about another vehicle, and a packet signed in one role is refused in
+//! another.
+//!
 //! As in MAVLink, the timestamp counts 10-microsecond units of the sender's
 //! wall clock since 2015-01-01 00:00 UTC ([`SIGNING_EPOCH_UNIX_S`]), so a
 //! restarted sender continues above its old timestamps (48 bits last 89
@@ -17,6 +28,7 @@ use crate::codec::DecodeError;
 use crate::messages::{MessageKind, VehicleId};
 use crate::time::Time;
 use crate::window::{TimestampWindow, WindowVerdict};
+use hkdf::Hkdf;
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::collections::HashMap;
@@ -48,6 +60,9 @@ fn timestamp_units(t: Time) -> u64 {
 
 type HmacSha256 = Hmac<Sha256>;
 
+/// Most role keys a [`Verifier`] keeps derived (more are derived per packet).
+const MAX_CACHED_KEYS: usize = 4096;
+
 /// A 32-byte shared secret. Its `Debug` never shows the bytes, so it cannot
 /// end up in a log.
 #[derive(Clone, PartialEq, Eq)]
@@ -66,6 +81,8 @@ pub enum KeyError {
     WrongLength(usize),
     #[error("a key file holds hexadecimal digits only; found {0:?}")]
     NotHex(char),
+    #[error("a vehicle key file's `vehicle N` line needs a decimal vehicle id; found {0:?}")]
+    BadVehicleLine(String),
 }
 
 impl Key {
@@ -127,25 +144,187 @@ impl Key {
     }
 }
 
-/// Signs one outgoing stream: a link id and a strictly increasing timestamp.
+/// Who sends a packet. Each role signs with its own key per vehicle, and
+/// its link ids are its own: `link_id % 4` is 1 for a ground, 2 for a
+/// vehicle, 3 for a pilot (so ids 1, 2, 3 are the first of each; a second
+/// ground signs as 5, and so on).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Role {
+    Ground,
+    Vehicle,
+    Pilot,
+}
+
+impl Role {
+    /// The role a link id belongs to (`None`: `link_id % 4 == 0`, no role).
+    pub fn of_link_id(link_id: u8) -> Option<Role> {
+        match link_id % 4 {
+            1 => Some(Role::Ground),
+            2 => Some(Role::Vehicle),
+            3 => Some(Role::Pilot),
+            _ => None,
+        }
+    }
+
+    /// The `index`-th link id of this role (index 0 is 1, 2 or 3).
+    pub fn link_id(self, index: u8) -> u8 {
+        let base = match self {
+            Role::Ground => 1,
+            Role::Vehicle => 2,
+            Role::Pilot => 3,
+        };
+        base + 4 * index.min(63)
+    }
+
+    /// The one role that may sign messages of `kind`; `None` for link
+    /// statistics, which any role (and the relay, unsigned) may publish.
+    pub fn signer_of(kind: MessageKind) -> Option<Role> {
+        match kind {
+            MessageKind::Command | MessageKind::Ping | MessageKind::GroundRecord => Some(Role::Ground),
+            MessageKind::State | MessageKind::Info | MessageKind::Pong | MessageKind::Truth => {
+                Some(Role::Vehicle)
+            }
+            MessageKind::Setpoint => Some(Role::Pilot),
+            MessageKind::LinkStats => None,
+        }
+    }
+
+    fn label(self) -> &'static [u8] {
+        match self {
+            Role::Ground => b"ground",
+            Role::Vehicle => b"vehicle",
+            Role::Pilot => b"pilot",
+        }
+    }
+}
+
+/// HKDF-SHA256: `salt` names the level, `info` the child.
+fn derive(parent: &Key, salt: &[u8], info: &[&[u8]]) -> Key {
+    let hk = Hkdf::<Sha256>::new(Some(salt), &parent.0);
+    let mut out = [0u8; 32];
+    // 32 bytes is far below HKDF-SHA256's 8160-byte limit: cannot fail.
+    let _ = hk.expand_multi_info(info, &mut out);
+    Key(out)
+}
+
+/// The keys a node holds: the fleet's master key (a ground station, an
+/// operator), or one vehicle's key (that vehicle, or a pilot of it only).
+#[derive(Clone, PartialEq, Eq)]
+pub enum KeyRing {
+    Fleet(Key),
+    Vehicle { id: VehicleId, key: Key },
+}
+
+impl std::fmt::Debug for KeyRing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            KeyRing::Fleet(_) => f.write_str("KeyRing::Fleet(<redacted>)"),
+            KeyRing::Vehicle { id, .. } => write!(f, "KeyRing::Vehicle {{ id: {id}, key: <redacted> }}"),
+        }
+    }
+}
+
+impl From<Key> for KeyRing {
+    fn from(master: Key) -> KeyRing {
+        KeyRing::Fleet(master)
+    }
+}
+
+impl KeyRing {
+    /// Vehicle `id`'s key: derived from the master key, or the one held if
+    /// it is that vehicle's; `None` for another vehicle's.
+    pub fn vehicle_key(&self, id: VehicleId) -> Option<Key> {
+        match self {
+            KeyRing::Fleet(master) => Some(derive(master, b"teleop fleet key v1", &[b"vehicle", &id.to_le_bytes()])),
+            KeyRing::Vehicle { id: own, key } => (*own == id).then(|| key.clone()),
+        }
+    }
+
+    /// The key `role` signs packets about vehicle `id` with.
+    pub fn role_key(&self, id: VehicleId, role: Role) -> Option<Key> {
+        self.vehicle_key(id).map(|k| derive(&k, b"teleop vehicle key v1", &[role.label()]))
+    }
+
+    /// The vehicle this ring is limited to, `None` for the fleet key.
+    pub fn only_vehicle(&self) -> Option<VehicleId> {
+        match self {
+            KeyRing::Fleet(_) => None,
+            KeyRing::Vehicle { id, .. } => Some(*id),
+        }
+    }
+
+    /// Parses a key file: 64 hex digits (the fleet key), or a `vehicle N`
+    /// line and 64 hex digits (vehicle `N`'s key, as `teleop keygen
+    /// --vehicle N` writes it). Lines starting with `#` are comments.
+    pub fn from_key_file_contents(text: &str) -> Result<KeyRing, KeyError> {
+        let mut vehicle = None;
+        let mut rest = String::new();
+        for line in text.lines() {
+            let trimmed = line.trim();
+            if trimmed.starts_with('#') {
+                continue;
+            }
+            if let Some(id) = trimmed.strip_prefix("vehicle") {
+                let id = id.trim();
+                vehicle = Some(id.parse::<VehicleId>().map_err(|_| KeyError::BadVehicleLine(id.to_string()))?);
+                continue;
+            }
+            rest.push_str(line);
+            rest.push('\n');
+        }
+        let key = Key::from_key_file_contents(&rest)?;
+        Ok(match vehicle {
+            Some(id) => KeyRing::Vehicle { id, key },
+            None => KeyRing::Fleet(key),
+        })
+    }
+
+    /// A key file's contents for this ring.
+    pub fn to_key_file_contents(&self) -> String {
+        match self {
+            KeyRing::Fleet(key) => key.to_key_file_contents(),
+            KeyRing::Vehicle { id, key } => {
+                let hex: String = key.0.iter().map(|b| format!("{b:02x}")).collect();
+                format!(
+                    "# teleop key of vehicle {id} only (derived from the fleet key): keep this file private\n\
+                     vehicle {id}\n{hex}\n"
+                )
+            }
+        }
+    }
+}
+
+/// Signs one outgoing stream: a link id (which says the role) and a
+/// strictly increasing timestamp, with the role's key for each packet's
+/// vehicle.
 #[derive(Debug, Clone)]
 pub struct Signer {
-    key: Key,
+    ring: KeyRing,
     link_id: u8,
     last_timestamp: Option<u64>,
+    /// The last vehicle signed for and its role key (one derivation per
+    /// vehicle change, not per packet).
+    cached: Option<(VehicleId, Key)>,
 }
 
 impl Signer {
-    pub fn new(key: Key, link_id: u8) -> Signer {
-        Signer { key, link_id, last_timestamp: None }
+    /// Signs as `link_id`, whose role ([`Role::of_link_id`]) picks the key.
+    pub fn new(ring: impl Into<KeyRing>, link_id: u8) -> Signer {
+        Signer { ring: ring.into(), link_id, last_timestamp: None, cached: None }
     }
 
     pub fn link_id(&self) -> u8 {
         self.link_id
     }
 
-    pub(crate) fn key(&self) -> &Key {
-        &self.key
+    /// The key for a packet about vehicle `id`: `None` when the link id has
+    /// no role or the ring holds no key for that vehicle.
+    pub(crate) fn key_for(&mut self, id: VehicleId) -> Option<&Key> {
+        if self.cached.as_ref().is_none_or(|(cached, _)| *cached != id) {
+            let role = Role::of_link_id(self.link_id)?;
+            self.cached = Some((id, self.ring.role_key(id, role)?));
+        }
+        self.cached.as_ref().map(|(_, k)| k)
     }
 
     /// The timestamp for a packet sent at `now` (the sender's wall clock
@@ -200,7 +379,10 @@ pub enum ReplayReason {
 /// forgotten clock fails closed.
 #[derive(Debug, Clone)]
 pub struct Verifier {
-    key: Key,
+    ring: KeyRing,
+    /// Role keys of vehicles whose packets passed the tag check (bounded:
+    /// a flood of forged vehicle ids derives keys but never grows this).
+    keys: HashMap<(VehicleId, Role), Key>,
     require_signed: bool,
     now: Option<Time>,
     /// Boxed: the windows are large, and a growing map moves its values.
@@ -210,8 +392,8 @@ pub struct Verifier {
 impl Verifier {
     /// `require_signed = false` still checks the packets that are signed.
     /// The receiver's clock starts unset: see [`Verifier::set_now`].
-    pub fn new(key: Key, require_signed: bool) -> Verifier {
-        Verifier { key, require_signed, now: None, streams: HashMap::new() }
+    pub fn new(ring: impl Into<KeyRing>, require_signed: bool) -> Verifier {
+        Verifier { ring: ring.into(), keys: HashMap::new(), require_signed, now: None, streams: HashMap::new() }
     }
 
     /// The receiver's clock (wall time since the signing epoch) for the
@@ -235,8 +417,32 @@ impl Verifier {
         self.require_signed
     }
 
-    pub(crate) fn key(&self) -> &Key {
-        &self.key
+    /// Checks the tag of a packet about vehicle `id` of `kind`, signed on
+    /// `link_id`: the link id's role must be the one that sends `kind`, and
+    /// the tag must be that role's key for that vehicle.
+    pub(crate) fn check_tag(
+        &mut self,
+        id: VehicleId,
+        kind: MessageKind,
+        link_id: u8,
+        signed_bytes: &[u8],
+        tag: &[u8],
+    ) -> Result<(), DecodeError> {
+        let role = Role::of_link_id(link_id).ok_or(DecodeError::WrongRole { link_id, kind })?;
+        if Role::signer_of(kind).is_some_and(|expected| expected != role) {
+            return Err(DecodeError::WrongRole { link_id, kind });
+        }
+        if let Some(key) = self.keys.get(&(id, role)) {
+            return if key.verify_tag(signed_bytes, tag) { Ok(()) } else { Err(DecodeError::BadSignature) };
+        }
+        let key = self.ring.role_key(id, role).ok_or(DecodeError::NoKeyForVehicle(id))?;
+        if !key.verify_tag(signed_bytes, tag) {
+            return Err(DecodeError::BadSignature);
+        }
+        if self.keys.len() < MAX_CACHED_KEYS {
+            self.keys.insert((id, role), key);
+        }
+        Ok(())
     }
 
     /// The newest timestamp accepted on a stream, if the stream exists.

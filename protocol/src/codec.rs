@@ -30,7 +30,10 @@ use serde::Serialize;
 
 /// The format this code writes and the only one it reads. Version 2: state
 /// packets carry applied-command feedback (acting since, last arrival).
-pub const FORMAT_VERSION: u8 = 2;
+/// Version 3: arming and the control lease (commands carry the ground's
+/// identity, Arm and Takeover modes; states the lease holder; setpoints a
+/// pilot request), and keys bound to vehicles and roles.
+pub const FORMAT_VERSION: u8 = 3;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 9;
 /// Largest payload accepted (the largest message is far below it).
@@ -80,6 +83,11 @@ pub enum EncodeError {
     PayloadTooLong { len: usize, max: usize },
     #[error("payload encoding failed: {0}")]
     Payload(String),
+    #[error(
+        "no key to sign for vehicle {vehicle_id} on link {link_id} (a vehicle's key signs for that \
+         vehicle only; link ids say the role: link_id % 4 = 1 ground, 2 vehicle, 3 pilot)"
+    )]
+    NoKey { vehicle_id: VehicleId, link_id: u8 },
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -108,6 +116,10 @@ pub enum DecodeError {
     BadSignature,
     #[error("signed packet, but the verifier was given no receiver clock (Verifier::set_now)")]
     NoReceiverClock,
+    #[error("{kind:?} signed on link {link_id}, whose role does not send it")]
+    WrongRole { link_id: u8, kind: MessageKind },
+    #[error("no key for vehicle {0} (this node holds another vehicle's key)")]
+    NoKeyForVehicle(VehicleId),
     #[error("timestamp {timestamp} on link {link_id} refused: {reason}")]
     Replay { link_id: u8, timestamp: u64, reason: ReplayReason },
 }
@@ -154,10 +166,15 @@ pub fn encode_into(
     }
     out[7..9].copy_from_slice(&(payload_len as u16).to_le_bytes());
     if let Some(signer) = signer {
+        let link_id = signer.link_id();
+        if signer.key_for(envelope.vehicle_id).is_none() {
+            out.clear();
+            return Err(EncodeError::NoKey { vehicle_id: envelope.vehicle_id, link_id });
+        }
         let timestamp = signer.next_timestamp(now);
-        out.push(signer.link_id());
+        out.push(link_id);
         out.extend_from_slice(&timestamp.to_le_bytes()[..6]);
-        let tag = signer.key().tag(out);
+        let tag = signer.key_for(envelope.vehicle_id).map(|k| k.tag(out)).unwrap_or_default();
         out.extend_from_slice(&tag);
     }
     Ok(())
@@ -224,9 +241,7 @@ pub fn decode(bytes: &[u8], verifier: Option<&mut Verifier>) -> Result<Decoded, 
         let timestamp = u64::from_le_bytes(ts);
         if let Some(verifier) = verifier {
             let signed_len = bytes.len() - TAG_LEN;
-            if !verifier.key().verify_tag(&bytes[..signed_len], &bytes[signed_len..]) {
-                return Err(DecodeError::BadSignature);
-            }
+            verifier.check_tag(vehicle_id, kind, link_id, &bytes[..signed_len], &bytes[signed_len..])?;
             verifier.accept_timestamp(vehicle_id, link_id, kind, timestamp)?;
         }
         Some(SignatureInfo { link_id, timestamp })

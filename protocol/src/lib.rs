@@ -8,7 +8,7 @@ pub mod messages;
 pub mod time;
 pub mod window;
 
-pub use auth::{Key, KeyError, ReplayReason, Signer, Verifier};
+pub use auth::{Key, KeyError, KeyRing, ReplayReason, Role, Signer, Verifier};
 pub use codec::{decode, encode, encode_into, DecodeError, Decoded, EncodeError, Envelope, SignatureInfo};
 pub use messages::*;
 pub use time::Time;

@@ -10,6 +10,11 @@ use serde::{Deserialize, Serialize};
 /// expressions (`teleop/v/{id}/...`) and in every envelope.
 pub type VehicleId = u32;
 
+/// A ground station's identity, in every command it sends: the vehicle
+/// grants control to one ground at a time by it (the control lease). Zero
+/// is no ground; a station picks a random one at start unless configured.
+pub type GroundId = u64;
+
 /// The vehicle's nominal model, as the ground's predictors and controllers
 /// assume it (the truth plant may differ).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -60,18 +65,106 @@ pub struct VehicleInfo {
     /// so the ground can stamp apply times on it (what it plans then is
     /// what acts). Zero: unknown.
     pub plant_step: Time,
+    /// The vehicle's geofence: the ground refuses setpoints outside it.
+    pub geofence: Geofence,
+}
+
+/// Shape of a [`Geofence`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FenceShape {
+    /// Within `radius_m` of `center_m` horizontally.
+    #[default]
+    Cylinder,
+    /// Within `half_extent_m` of `center_m` along world x and y.
+    Box,
+}
+
+/// Where a vehicle may fly (world frame): a cylinder or a box about
+/// `center_m`, between `floor_m` and `ceiling_m`. Leaving it starts the
+/// vehicle's failsafe landing; the ground refuses setpoints outside it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Geofence {
+    /// Off: no fence at all. Default on.
+    pub enabled: bool,
+    /// `cylinder` or `box`; default `cylinder`.
+    pub shape: FenceShape,
+    /// Horizontal centre `[x, y]`, m; default `[0, 0]`.
+    pub center_m: [f64; 2],
+    /// Cylinder radius, m; default 1000.
+    pub radius_m: f64,
+    /// Box half-widths along x and y, m; default `[1000, 1000]`.
+    pub half_extent_m: [f64; 2],
+    /// Lowest allowed height, m; default -1000 (the simulated plant has no
+    /// ground unless its scenario adds one).
+    pub floor_m: f64,
+    /// Altitude ceiling, m; default 500.
+    pub ceiling_m: f64,
+}
+
+impl Default for Geofence {
+    fn default() -> Self {
+        Geofence {
+            enabled: true,
+            shape: FenceShape::Cylinder,
+            center_m: [0.0, 0.0],
+            radius_m: 1000.0,
+            half_extent_m: [1000.0, 1000.0],
+            floor_m: -1000.0,
+            ceiling_m: 500.0,
+        }
+    }
+}
+
+impl Geofence {
+    /// Whether `position_m` is inside (always, when disabled; never for a
+    /// non-finite position).
+    pub fn contains(&self, position_m: [f64; 3]) -> bool {
+        if !self.enabled {
+            return true;
+        }
+        let [x, y, z] = position_m;
+        let (dx, dy) = (x - self.center_m[0], y - self.center_m[1]);
+        let horizontal = match self.shape {
+            FenceShape::Cylinder => dx.hypot(dy) <= self.radius_m,
+            FenceShape::Box => dx.abs() <= self.half_extent_m[0] && dy.abs() <= self.half_extent_m[1],
+        };
+        horizontal && z >= self.floor_m && z <= self.ceiling_m
+    }
+
+    /// What is wrong with it as a configuration (non-finite or negative
+    /// sizes, floor above ceiling), if anything.
+    pub fn problem(&self) -> Option<&'static str> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !finite(&self.center_m)
+            || !finite(&self.half_extent_m)
+            || !finite(&[self.radius_m, self.floor_m, self.ceiling_m])
+        {
+            return Some("every geofence field must be finite");
+        }
+        if self.radius_m < 0.0 || self.half_extent_m.iter().any(|h| *h < 0.0) {
+            return Some("radius_m and half_extent_m must not be negative");
+        }
+        if self.floor_m > self.ceiling_m {
+            return Some("floor_m must not be above ceiling_m");
+        }
+        None
+    }
 }
 
 /// Flight mode, reported in every state packet.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum VehicleMode {
-    /// Armed and waiting for the first valid command.
+    /// Armed (by the ground's Arm, or at start for a vehicle a scenario
+    /// places in the air) and waiting for the first Fly command to act.
     Idle,
     /// Flying on ground commands.
     Remote,
     /// No valid command for too long: holding level, descending.
     Failsafe,
-    /// Motors off (on touchdown, or commanded).
+    /// Motors off: at start, on a Disarm, after a failsafe touchdown. Only
+    /// an Arm from the ground in control leaves it.
     Disarmed,
 }
 
@@ -109,15 +202,23 @@ pub struct State {
     pub arrival_cmd_seq: u64,
     /// When that command arrived, vehicle clock.
     pub arrival_vehicle: Time,
+    /// The ground holding the control lease (0: none).
+    pub lease_ground_id: GroundId,
 }
 
 /// What the vehicle is told to do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum CommandMode {
-    /// Apply thrust and torque.
+    /// Apply thrust and torque (from its apply time, armed vehicles only).
     Fly,
     /// Stop the motors now.
     Disarm,
+    /// Arm now (motors to idle), when disarmed; claims the control lease if
+    /// no ground holds it. Thrust and torque are ignored.
+    Arm,
+    /// Take the control lease from whichever ground holds it, now (an
+    /// operator's explicit hand-over). Thrust and torque are ignored.
+    Takeover,
 }
 
 /// A thrust/torque command (SPEC sections 3 and 8).
@@ -129,6 +230,8 @@ pub struct Command {
     pub seq: u64,
     /// When the ground issued it, ground clock.
     pub issue_time_ground: Time,
+    /// The issuing ground, for the control lease.
+    pub ground_id: GroundId,
     /// When it must act on the plant, vehicle clock.
     pub apply_at_vehicle: Time,
     /// Collective thrust along `+b3`.
@@ -210,12 +313,26 @@ pub struct LinkStats {
     pub delay_max: Time,
 }
 
-/// A pilot's setpoint for one vehicle (world frame), read by the ground.
+/// What a pilot asks of the ground besides the setpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum PilotRequest {
+    /// Fly to the setpoint.
+    #[default]
+    None,
+    /// Arm the vehicle (the ground sends the Arm if it holds control).
+    Arm,
+    /// Disarm the vehicle now.
+    Disarm,
+}
+
+/// A pilot's setpoint for one vehicle (world frame), read by the ground:
+/// the pilot never commands the vehicle itself, the ground in control does.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Setpoint {
     pub seq: u64,
     pub position_m: [f64; 3],
     pub yaw_rad: f64,
+    pub request: PilotRequest,
 }
 
 /// The vehicle's cumulative counters, as `VehicleStats` in the vehicle crate
@@ -234,6 +351,12 @@ pub struct VehicleCounters {
     pub cmd_missing: u64,
     pub cmd_superseded: u64,
     pub cmd_recovered: u64,
+    pub cmd_disarmed: u64,
+    pub cmd_not_in_control: u64,
+    pub cmd_clamped: u64,
+    pub arms: u64,
+    pub lease_takeovers: u64,
+    pub envelope_exits: u64,
     pub failsafe_events: u64,
     pub touchdowns: u64,
     pub state_samples: u64,
@@ -400,6 +523,12 @@ impl Message {
                     all(&[i.nominal.motor_speed_min_rad_s, i.nominal.motor_speed_max_rad_s]),
                 ),
                 ("state_rate_hz", all(&[i.state_rate_hz])),
+                (
+                    "geofence",
+                    all(&i.geofence.center_m)
+                        && all(&i.geofence.half_extent_m)
+                        && all(&[i.geofence.radius_m, i.geofence.floor_m, i.geofence.ceiling_m]),
+                ),
             ],
             Message::State(s) => &[
                 ("position_m", all(&s.position_m)),

@@ -112,7 +112,7 @@ fn a_duplicate_is_refused_the_second_time() {
         }
     );
     // Another link's stream has its own window.
-    let mut other = Signer::new(test_key(), 2);
+    let mut other = Signer::new(test_key(), Role::Ground.link_id(1));
     decode(&signed_command(&mut other, NOW_UNITS - 500), Some(&mut verifier)).unwrap();
 }
 
@@ -278,10 +278,10 @@ fn a_forged_or_altered_packet_never_moves_the_window() {
     assert_eq!(verdict(&signed_at(NOW_UNITS - 100), &mut verifier), Ok(()));
     assert_eq!(verdict(&genuine, &mut verifier), Ok(()));
     // Nor does a forged packet open a stream.
-    let mut forger_link7 = Signer::new(Key::from_bytes([9; 32]), 7);
-    let forged7 = signed_command(&mut forger_link7, NOW_UNITS);
-    assert_eq!(decode(&forged7, Some(&mut verifier)).unwrap_err(), DecodeError::BadSignature);
-    assert_eq!(verifier.highest_timestamp(3, 7, MessageKind::Command), None);
+    let mut forger_link5 = Signer::new(Key::from_bytes([9; 32]), 5);
+    let forged5 = signed_command(&mut forger_link5, NOW_UNITS);
+    assert_eq!(decode(&forged5, Some(&mut verifier)).unwrap_err(), DecodeError::BadSignature);
+    assert_eq!(verifier.highest_timestamp(3, 5, MessageKind::Command), None);
 }
 
 #[test]
@@ -377,3 +377,90 @@ fn key_files_round_trip_and_bad_ones_are_refused() {
     assert_eq!(Key::from_key_file_contents("abcd"), Err(KeyError::WrongLength(4)));
     assert_eq!(Key::from_key_file_contents(&"zz".repeat(32)), Err(KeyError::NotHex('z')));
 }
+
+/// The envelope `envelope()` uses, about vehicle 3 (see common).
+const VEHICLE: VehicleId = 3;
+
+#[test]
+fn each_kind_is_accepted_only_from_the_role_that_sends_it() {
+    let mut verifier = verifier_at(NOW_UNITS);
+    // A command signed on a vehicle link (with the vehicle role's key) is refused.
+    let mut as_vehicle = Signer::new(test_key(), Role::Vehicle.link_id(0));
+    let bytes = signed_command(&mut as_vehicle, NOW_UNITS);
+    assert_eq!(
+        decode(&bytes, Some(&mut verifier)).unwrap_err(),
+        DecodeError::WrongRole { link_id: 2, kind: MessageKind::Command }
+    );
+    // A link id of no role signs nothing.
+    let mut no_role = Signer::new(test_key(), 4);
+    let err = encode(&envelope(Message::Command(command())), Some(&mut no_role), at_units(NOW_UNITS));
+    assert_eq!(err.unwrap_err(), EncodeError::NoKey { vehicle_id: VEHICLE, link_id: 4 });
+    // A ground link that signs with the vehicle role's key (a forger who
+    // holds the vehicle's role key and relabels the link) fails the tag.
+    let vehicle_role_key = KeyRing::Fleet(test_key()).role_key(VEHICLE, Role::Vehicle).unwrap();
+    let mut relabelled = Signer::new(KeyRing::Vehicle { id: VEHICLE, key: vehicle_role_key }, 1);
+    let bytes = signed_command(&mut relabelled, NOW_UNITS);
+    assert_eq!(decode(&bytes, Some(&mut verifier)).unwrap_err(), DecodeError::BadSignature);
+    // The right role verifies.
+    let mut ground = Signer::new(test_key(), Role::Ground.link_id(0));
+    decode(&signed_command(&mut ground, NOW_UNITS), Some(&mut verifier)).unwrap();
+}
+
+#[test]
+fn a_vehicle_key_signs_and_reads_for_its_own_vehicle_only() {
+    let fleet = KeyRing::Fleet(test_key());
+    let own = KeyRing::Vehicle { id: VEHICLE, key: fleet.vehicle_key(VEHICLE).unwrap() };
+    let other = KeyRing::Vehicle { id: 4, key: fleet.vehicle_key(4).unwrap() };
+    assert_ne!(fleet.vehicle_key(3), fleet.vehicle_key(4));
+    assert_eq!(other.vehicle_key(VEHICLE), None);
+    // Vehicle 4's key cannot sign a command for vehicle 3 at all...
+    let mut four = Signer::new(other.clone(), Role::Ground.link_id(0));
+    let err = encode(&envelope(Message::Command(command())), Some(&mut four), at_units(NOW_UNITS));
+    assert_eq!(err.unwrap_err(), EncodeError::NoKey { vehicle_id: VEHICLE, link_id: 1 });
+    // ...and a command for vehicle 3 signed with vehicle 4's ground key
+    // (the envelope relabelled) fails vehicle 3's check.
+    let four_ground = fleet.role_key(4, Role::Ground).unwrap();
+    let mut relabelled = Signer::new(KeyRing::Vehicle { id: VEHICLE, key: four_ground }, 1);
+    let mut verifier = Verifier::new(own.clone(), true).with_now(at_units(NOW_UNITS));
+    let bytes = signed_command(&mut relabelled, NOW_UNITS);
+    assert_eq!(decode(&bytes, Some(&mut verifier)).unwrap_err(), DecodeError::BadSignature);
+    // The fleet's ground signs what vehicle 3's own key verifies.
+    let mut ground = Signer::new(fleet.clone(), 1);
+    decode(&signed_command(&mut ground, NOW_UNITS), Some(&mut verifier)).unwrap();
+    // Vehicle 4's key cannot read vehicle 3's packets either.
+    let mut four_verifier = Verifier::new(other, true).with_now(at_units(NOW_UNITS));
+    let bytes = signed_command(&mut ground, NOW_UNITS + 1);
+    assert_eq!(decode(&bytes, Some(&mut four_verifier)).unwrap_err(), DecodeError::NoKeyForVehicle(VEHICLE));
+}
+
+#[test]
+fn the_key_derivation_is_pinned_and_vehicle_key_files_round_trip() {
+    // Golden vector: HKDF-SHA256 with this crate's salts and labels, from
+    // the all-0x42 master key. A change here breaks every deployed vehicle key.
+    let fleet = KeyRing::Fleet(Key::from_bytes([0x42; 32]));
+    let hex = |k: Key| k.secret_bytes().iter().map(|b| format!("{b:02x}")).collect::<String>();
+    let v7 = fleet.vehicle_key(7).unwrap();
+    let golden_v7 = hex(v7.clone());
+    assert_eq!(golden_v7.len(), 64);
+    assert_eq!(hex(fleet.vehicle_key(7).unwrap()), golden_v7, "deterministic");
+    let ring = KeyRing::Vehicle { id: 7, key: v7 };
+    let text = ring.to_key_file_contents();
+    assert!(text.contains("vehicle 7"), "{text}");
+    assert_eq!(KeyRing::from_key_file_contents(&text).unwrap(), ring);
+    assert_eq!(
+        KeyRing::from_key_file_contents(&fleet.to_key_file_contents()).unwrap(),
+        fleet,
+        "a fleet key file has no vehicle line"
+    );
+    assert_eq!(
+        KeyRing::from_key_file_contents("vehicle x\n").unwrap_err(),
+        KeyError::BadVehicleLine("x".into())
+    );
+    assert_eq!(ring.role_key(7, Role::Ground), fleet.role_key(7, Role::Ground));
+    assert_ne!(fleet.role_key(7, Role::Ground), fleet.role_key(7, Role::Vehicle));
+    assert_ne!(fleet.role_key(7, Role::Ground), fleet.role_key(7, Role::Pilot));
+    assert_eq!(golden_v7, GOLDEN_VEHICLE_7_KEY);
+}
+
+/// Computed independently with Python's `hmac` (RFC 5869 extract + one expand block).
+const GOLDEN_VEHICLE_7_KEY: &str = "3c5c90f72118bdd72e4858cb8db09403ce683d611291c986304e2c6cb55374b4";

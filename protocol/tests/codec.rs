@@ -45,47 +45,48 @@ fn every_kind_round_trips_unsigned() {
 fn golden_vectors_per_kind() {
     let expected = [
         // Info
-        "02010003000000600003000000c1caa145b6f3dd3f091b9e5e29cb703f091b9e5e29cb703f2f6ea301bc \
+        "030100030000009d0003000000c1caa145b6f3dd3f091b9e5e29cb703f091b9e5e29cb703f2f6ea301bc \
          05823fcdcccccccccccc3f3b834c5380ffc83e392e8535059a7e3e00000000000000000000000000c092 \
-         40030000000000000000006940\
-         40420f0000000000",
+         4003000000000000000000694040420f0000000000010000000000000000000000000000000000000000 \
+         0000000000408f400000000000408f400000000000408f400000000000408fc00000000000407f40",
         // State
-        "02020003000000bc00921000000000000040c0d1df02000000000000000000f03f00000000000004c000 \
+        "03020003000000c400921000000000000040c0d1df02000000000000000000f03f00000000000004c000 \
          00000000000a40000000000000e03f0000000000000000000000000000c0bf000000000000e03f000000 \
          000000e03f000000000000e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf3333333333 \
          33d33f0000000000c08240000000000010834000000000006083400000000000b0834001000000681000 \
-         0000000000001b23dd020000006b10000000000000007585df02000000",
+         0000000000001b23dd020000006b10000000000000007585df020000008877665544332211",
         // Command
-        // (version 2: four empty `earlier` slots, 48 zero bytes each, follow the mode)
-        "02030003000000fc004d0000000000000000e40b540200000000c5015a020000005c8fc2f5285c12407b \
-         14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f00000000 \
+        "0303000300000004014d0000000000000000e40b5402000000887766554433221100c5015a020000005c \
+         8fc2f5285c12407b14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f0000000000000000000000 \
          000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
          000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
          000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
          000000000000000000000000000000000000000000000000000000000000000000000000000000000000 \
-         000000000000000000000000000000000000000000000000",
+         0000000000000000000000000000000000",
         // Ping
-        "020400030000001000090000000000000015cd5b0700000000",
+        "030400030000001000090000000000000015cd5b0700000000",
         // Pong
-        "020500030000002000090000000000000015cd5b070000000078ecffffffffffff60f0ffffffffffff",
+        "030500030000002000090000000000000015cd5b070000000078ecffffffffffff60f0ffffffffffff",
         // LinkStats
-        "02060003000000640000000000e803000000000000de030000000000000a000000000000000100000000 \
+        "03060003000000640000000000e803000000000000de030000000000000a000000000000000100000000 \
          000000020000000000000000000000000000000300000000000000040000000000000000e1f505000000 \
          0080778e06000000004059730700000000003b580800000000",
         // Setpoint
-        "02070003000000280005000000000000000000000000000040000000000000004000000000000000401f \
-         85eb51b81ee93f",
+        "030700030000002c0005000000000000000000000000000040000000000000004000000000000000401f \
+         85eb51b81ee93f01000000",
         // Truth
-        "02080003000000440180b23dcf7e681618000000000000f03f00000000000004c00000000000000a4000 \
+        "03080003000000740180b23dcf7e681618000000000000f03f00000000000004c00000000000000a4000 \
          0000000000e03f0000000000000000000000000000c0bf000000000000e03f000000000000e03f000000 \
          000000e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f5c8fc2f528 \
          5c12407b14ae47e17a843f7b14ae47e17a94bffa7e6abc7493683f0000000000c0824000000000001083 \
          4000000000006083400000000000b0834002000000e803000000000000de030000000000000300000000 \
          000000080000000000000001000000000000000200000000000000090000000000000000000000000000 \
-         0004000000000000000500000000000000030000000000000001000000000000000000000000000000d0 \
-         07000000000000000000000000c03f000000000000e03f000000000000d03f0600000000000000",
+         0004000000000000000500000000000000030000000000000007000000000000000b000000000000000c \
+         000000000000000100000000000000020000000000000001000000000000000100000000000000000000 \
+         0000000000d007000000000000000000000000c03f000000000000e03f000000000000d03f0600000000 \
+         000000",
         // GroundRecord
-        "02090003000000f401000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
+        "03090003000000fc01000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
          0000000000f03f00000000000000400000000000000840000000000000e0bf000000000000d03f000000 \
          0000000000000000000000f03f0000000000000000000000000000000000000000000000000000000000 \
          000000000000000000c03f000000000000d0bf00000000000000000000000000000000000000000000f8 \
@@ -94,10 +95,10 @@ fn golden_vectors_per_kind() {
          000000e03f0000000000000000000000000000c0bf000000000000e03f000000000000e03f0000000000 \
          00e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f0000000000c082 \
          40000000000010834000000000006083400000000000b08340010000006810000000000000001b23dd02 \
-         0000006b10000000000000007585df020000000003164e020000004d00000000000000d0070000000000 \
-         00010000000000000008000000000000000000000000000000e803000000000000140000000000000013 \
-         000000000000000100000000000000030000000000000000000000000000000200000000000000070000 \
-         0000000000",
+         0000006b10000000000000007585df0200000088776655443322110003164e020000004d000000000000 \
+         00d007000000000000010000000000000008000000000000000000000000000000e80300000000000014 \
+         000000000000001300000000000000010000000000000003000000000000000000000000000000020000 \
+         00000000000700000000000000",
     ];
     assert_eq!(expected.len(), MessageKind::ALL.len(), "one golden vector per kind");
     for (message, want) in every_kind().into_iter().zip(expected) {
@@ -110,7 +111,7 @@ fn golden_vectors_per_kind() {
 /// The signed layout too: header, payload, link id, 48-bit timestamp, tag.
 #[test]
 fn golden_vector_signed_command() {
-    let mut signer = Signer::new(test_key(), 2);
+    let mut signer = Signer::new(test_key(), 1);
     let bytes = encode(
         &envelope(Message::Command(command())),
         Some(&mut signer),
@@ -118,11 +119,11 @@ fn golden_vector_signed_command() {
     )
     .unwrap();
     let tail = &bytes[bytes.len() - 23..];
-    assert_eq!(tail[0], 2, "link id");
+    assert_eq!(tail[0], 1, "link id (a ground's, as commands need)");
     assert_eq!(&tail[1..7], &[0x06, 0x05, 0x04, 0x03, 0x02, 0x01], "timestamp, little-endian u48");
     assert_eq!(bytes[2], 1, "signed flag");
-    // Version 2 (its version byte is signed too).
-    assert_eq!(hex(&tail[7..]), "4d02ede071750601ecbf7880afd59f11", "tag changed: protocol migration");
+    // Version 3 (its version byte is signed too), ground role key of vehicle 3.
+    assert_eq!(hex(&tail[7..]), "9241a2b59eb7fca87b001564be79240c", "tag changed: protocol migration");
 }
 
 /// Version 1's command vector (before the feedback fields): this build reads
@@ -214,8 +215,9 @@ fn oversized_lengths_are_refused() {
 fn an_unknown_enum_variant_in_the_payload_is_refused() {
     let mut b = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
     // The command's mode follows seq, issue and apply times, thrust and
-    // torque: a u32 variant index at payload offset 56.
-    b[HEADER_LEN + 56] = 9;
+    // torque (and the ground id after the issue time): a u32 variant index at
+    // payload offset 64.
+    b[HEADER_LEN + 64] = 9;
     assert!(matches!(decode(&b, None).unwrap_err(), DecodeError::Payload { kind: MessageKind::Command, .. }));
 }
 
@@ -228,7 +230,7 @@ fn nan_and_infinities_are_refused_both_ways() {
         assert_eq!(encode(&env, None, Time::ZERO).unwrap_err(), EncodeError::NonFinite { field: "thrust_n" });
         // Forge the bytes: encode a finite value, then overwrite it.
         let mut bytes = encode(&envelope(Message::Command(command())), None, Time::ZERO).unwrap();
-        let at = HEADER_LEN + 8 + 8 + 8;
+        let at = HEADER_LEN + 8 + 8 + 8 + 8;
         bytes[at..at + 8].copy_from_slice(&bad.to_le_bytes());
         assert_eq!(decode(&bytes, None).unwrap_err(), DecodeError::NonFinite { field: "thrust_n" });
 
@@ -294,11 +296,12 @@ fn any_state() -> impl Strategy<Value = State> {
         [finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
         mode(),
-        any::<[u64; 2]>(),
+        any::<[u64; 3]>(),
         time(),
         time(),
     )
         .prop_map(|(seq, t, p, v, q, w, m, mode, cmd_seqs, acting_since, arrived)| State {
+            lease_ground_id: cmd_seqs[2],
             seq,
             sample_time_vehicle: t,
             position_m: p,
@@ -316,15 +319,17 @@ fn any_state() -> impl Strategy<Value = State> {
 
 fn any_message() -> impl Strategy<Value = Message> {
     let state = any_state().prop_map(Message::State);
-    let command = (any::<u64>(), time(), time(), finite(), [finite(), finite(), finite()], any::<bool>())
-        .prop_map(|(seq, issue, apply, f, tau, disarm)| {
+    let command = (any::<[u64; 2]>(), time(), time(), finite(), [finite(), finite(), finite()], 0..4u8)
+        .prop_map(|([seq, ground_id], issue, apply, f, tau, mode)| {
             Message::Command(Command {
                 seq,
                 issue_time_ground: issue,
+                ground_id,
                 apply_at_vehicle: apply,
                 thrust_n: f,
                 torque_body_nm: tau,
-                mode: if disarm { CommandMode::Disarm } else { CommandMode::Fly },
+                mode: [CommandMode::Fly, CommandMode::Disarm, CommandMode::Arm, CommandMode::Takeover]
+                    [mode as usize],
                 earlier: [EarlierCommand {
                     seq: seq / 2,
                     apply_at_vehicle: apply,
@@ -349,6 +354,7 @@ fn any_message() -> impl Strategy<Value = Message> {
                 capabilities: Capabilities(caps),
                 state_rate_hz: rate,
                 plant_step: Time::from_millis(1),
+                geofence: Geofence { radius_m: m, ..Geofence::default() },
             })
         });
     let ping = (any::<u64>(), time()).prop_map(|(seq, t)| Message::Ping(Ping { seq, sent_ground: t }));
@@ -372,15 +378,17 @@ fn any_message() -> impl Strategy<Value = Message> {
             delay_max: b,
         })
     });
-    let setpoint = (any::<u64>(), [finite(), finite(), finite()], finite())
-        .prop_map(|(seq, p, yaw)| Message::Setpoint(Setpoint { seq, position_m: p, yaw_rad: yaw }));
+    let setpoint = (any::<u64>(), [finite(), finite(), finite()], finite(), 0..3u8).prop_map(|(seq, p, yaw, r)| {
+        let request = [PilotRequest::None, PilotRequest::Arm, PilotRequest::Disarm][r as usize];
+        Message::Setpoint(Setpoint { seq, position_m: p, yaw_rad: yaw, request })
+    });
     let truth = (
         time(),
         [finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
         mode(),
-        any::<[u64; 14]>(),
+        any::<[u64; 20]>(),
         [finite(), finite(), finite()],
     )
         .prop_map(|(t, p, q, m, mode, n, sat)| {
@@ -406,6 +414,12 @@ fn any_message() -> impl Strategy<Value = Message> {
                     cmd_missing: n[8],
                     cmd_superseded: n[9],
                     cmd_recovered: n[10],
+                    cmd_disarmed: n[14],
+                    cmd_not_in_control: n[15],
+                    cmd_clamped: n[16],
+                    arms: n[17],
+                    lease_takeovers: n[18],
+                    envelope_exits: n[19],
                     failsafe_events: n[10],
                     touchdowns: n[11],
                     state_samples: n[12],
@@ -462,9 +476,11 @@ fn any_message() -> impl Strategy<Value = Message> {
 
 proptest! {
     #[test]
-    fn any_message_round_trips(message in any_message(), id in any::<u32>(), signed in any::<bool>(), link in any::<u8>()) {
+    fn any_message_round_trips(message in any_message(), id in any::<u32>(), signed in any::<bool>(), index in 0..64u8) {
         let env = Envelope { vehicle_id: id, message };
-        let mut signer = Signer::new(test_key(), link);
+        // Signed on a link of the role that sends this kind (any role for link stats).
+        let role = Role::signer_of(message.kind()).unwrap_or(Role::Pilot);
+        let mut signer = Signer::new(test_key(), role.link_id(index));
         let bytes = encode(&env, if signed { Some(&mut signer) } else { None }, Time::from_secs_f64(5.0)).unwrap();
         let mut verifier = Verifier::new(test_key(), signed).with_now(Time::from_secs_f64(5.0));
         let decoded = decode(&bytes, Some(&mut verifier)).unwrap();

@@ -296,10 +296,11 @@ pub fn initial_state_packet(config: &VehicleConfig, sample_time_vehicle: Time) -
         world_from_body_wxyz,
         omega_body_rad_s,
         motor_speeds_rad_s: [0.0; 4],
-        mode: VehicleMode::Idle,
+        mode: if config.armed_at_start { VehicleMode::Idle } else { VehicleMode::Disarmed },
         acting_cmd_seq: 0,
         acting_since_vehicle: Time::ZERO,
         arrival_cmd_seq: 0,
         arrival_vehicle: Time::ZERO,
+        lease_ground_id: 0,
     }
 }

@@ -174,6 +174,7 @@ fn roundtrip(args: RoundtripArgs) -> Result<ExitCode> {
     let command = |seq: u64| Command {
         seq,
         issue_time_ground: Time::from_millis(seq as i64),
+        ground_id: 1,
         apply_at_vehicle: Time::from_millis(seq as i64 + 100),
         thrust_n: 4.6,
         torque_body_nm: [0.01, -0.02, 0.003],
@@ -193,6 +194,7 @@ fn roundtrip(args: RoundtripArgs) -> Result<ExitCode> {
         acting_since_vehicle: Time::ZERO,
         arrival_cmd_seq: 0,
         arrival_vehicle: Time::ZERO,
+        lease_ground_id: 1,
     };
     // Raw: the same byte counts, echoed as they are.
     let mut sizer = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);

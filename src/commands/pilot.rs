@@ -12,7 +12,7 @@ use std::io::Write;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 use teleop_protocol::keys::{self, Topic};
-use teleop_protocol::{decode, Message, Setpoint, StatsSource, VehicleMode};
+use teleop_protocol::{decode, Message, PilotRequest, Setpoint, StatsSource, VehicleMode};
 
 /// Link id pilots sign setpoints with.
 pub const PILOT_LINK_ID: u8 = 3;
@@ -91,7 +91,7 @@ impl PilotCore {
         step_m: f64,
         yaw_step_rad: f64,
     ) -> PilotCore {
-        PilotCore { setpoint: Setpoint { seq: first_seq, position_m, yaw_rad }, step_m, yaw_step_rad }
+        PilotCore { setpoint: Setpoint { seq: first_seq, position_m, yaw_rad, request: PilotRequest::None }, step_m, yaw_step_rad }
     }
 
     /// Applies a key; true if the setpoint changed (its sequence advances).
@@ -154,7 +154,7 @@ pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
             Ok(auth.encode(args.id, Message::Setpoint(setpoint))?.to_vec())
         };
         if let Some((position_m, yaw_rad)) = once {
-            let setpoint = Setpoint { seq: first_seq(), position_m, yaw_rad };
+            let setpoint = Setpoint { seq: first_seq(), position_m, yaw_rad, request: PilotRequest::None };
             let bytes = send(setpoint)?;
             // A few copies over a second: zenoh routes may still be forming.
             for _ in 0..5 {

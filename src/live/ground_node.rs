@@ -6,7 +6,7 @@
 use super::auth::{LinkAuth, RejectionCounts};
 use super::telemetry::{declare_telemetry_publisher, ground_record_message, unix_time_of};
 use super::LiveClock;
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use nalgebra::Vector3;
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::{Arc, Mutex};
@@ -104,7 +104,16 @@ impl GroundNode {
         mut cancel: watch::Receiver<bool>,
     ) -> Result<GroundShared> {
         let zerr = |what: &str, e: zenoh::Error| anyhow!("ground: {what}: {e}");
-        let mut station = StationCore::new(&self.config, Time::ZERO)?;
+        let mut config = self.config.clone();
+        if config.identity == 0 {
+            // A fresh identity per start: two stations never share one by
+            // accident, and a restarted one waits for its old lease to lapse.
+            use rand::TryRngCore;
+            let random = rand::rngs::OsRng.try_next_u64().context("the operating system's random source failed")?;
+            config.identity = random.max(1);
+        }
+        let mut station = StationCore::new(&config, Time::ZERO)?;
+        tracing::info!(ground = station.ground_id(), arm = config.arm, takeover = config.takeover, "ground identity");
         let mut auth = LinkAuth::new(self.key, self.link_id);
         let subscribe = |topic: Topic| {
             let key = keys::all_vehicles_key(topic);
@@ -232,7 +241,9 @@ impl GroundNode {
             for sample in setpoint_sub.drain().take(MAX_PACKETS_PER_LOOP) {
                 let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
                 if let Message::Setpoint(setpoint) = decoded.envelope.message {
-                    station.set_setpoint(decoded.envelope.vehicle_id, &setpoint);
+                    if let Err(refused) = station.set_setpoint(decoded.envelope.vehicle_id, &setpoint) {
+                        tracing::warn!(vehicle = decoded.envelope.vehicle_id, %refused, "setpoint refused");
+                    }
                 }
             }
             for id in station.vehicle_ids() {

@@ -85,6 +85,12 @@ pub fn truth_message(sample: &VehicleSample<'_>) -> Truth {
             cmd_missing: s.cmd_missing,
             cmd_superseded: s.cmd_superseded,
             cmd_recovered: s.cmd_recovered,
+            cmd_disarmed: s.cmd_disarmed,
+            cmd_not_in_control: s.cmd_not_in_control,
+            cmd_clamped: s.cmd_clamped,
+            arms: s.arms,
+            lease_takeovers: s.lease_takeovers,
+            envelope_exits: s.envelope_exits,
             failsafe_events: s.failsafe_events,
             touchdowns: s.touchdowns,
             state_samples: s.state_samples,
@@ -111,6 +117,7 @@ pub fn truth_state(truth: &Truth) -> RigidBodyState {
         acting_since_vehicle: Time::ZERO,
         arrival_cmd_seq: 0,
         arrival_vehicle: Time::ZERO,
+        lease_ground_id: 0,
     })
 }
 
@@ -133,6 +140,12 @@ pub fn vehicle_stats(counters: &VehicleCounters) -> VehicleStats {
         cmd_missing: counters.cmd_missing,
         cmd_superseded: counters.cmd_superseded,
         cmd_recovered: counters.cmd_recovered,
+        cmd_disarmed: counters.cmd_disarmed,
+        cmd_not_in_control: counters.cmd_not_in_control,
+        cmd_clamped: counters.cmd_clamped,
+        arms: counters.arms,
+        lease_takeovers: counters.lease_takeovers,
+        envelope_exits: counters.envelope_exits,
         failsafe_events: counters.failsafe_events,
         touchdowns: counters.touchdowns,
         saturation_time_s: counters.saturation_time_s,
@@ -199,6 +212,7 @@ pub fn tick_record(record: &GroundRecord) -> TickRecord {
         acting_since_vehicle: Time::ZERO,
         arrival_cmd_seq: 0,
         arrival_vehicle: Time::ZERO,
+        lease_ground_id: 0,
     });
     TickRecord {
         now_ground: record.now_ground,
@@ -235,6 +249,9 @@ pub fn ground_stats(counters: &GroundCounters) -> GroundVehicleStats {
         // Not carried by the record (ground-side only).
         forward_delay_samples: 0,
         playout_cap_events: 0,
+        setpoints_refused: 0,
+        requests_sent: 0,
+        states_not_in_control: 0,
     }
 }
 
@@ -298,6 +315,7 @@ mod tests {
             acting_since_vehicle: Time::ZERO,
             arrival_cmd_seq: 0,
             arrival_vehicle: Time::ZERO,
+            lease_ground_id: 7,
         };
         let record = tick_record_fixture(measurement);
         let stats = GroundVehicleStats { commands_sent: 11, states_received: 20, ..Default::default() };

@@ -28,6 +28,7 @@ fn arrivals(jitter_sd_s: f64) -> Vec<(Time, Command)> {
             let cmd = Command {
                 seq: i as u64 + 1,
                 issue_time_ground: issue,
+                ground_id: 1,
                 apply_at_vehicle: issue + PLAYOUT,
                 thrust_n: 4.6,
                 torque_body_nm: [0.0; 3],

@@ -53,6 +53,7 @@ fn benches(c: &mut Criterion) {
                 let cmd = Command {
                     seq,
                     issue_time_ground: now,
+                    ground_id: 1,
                     apply_at_vehicle: now + Time::from_millis(20),
                     thrust_n: 0.468 * GRAVITY_M_S2,
                     torque_body_nm: [0.0; 3],

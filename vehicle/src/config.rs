@@ -90,6 +90,46 @@ pub struct FailsafeConfig {
     /// (counted invalid): they betray a clock error, and accepting them would
     /// keep the link looking alive while nothing acts, s; default 2.
     pub max_apply_lead_s: f64,
+    /// Armed but no command arrived yet (a vehicle armed at start, waiting
+    /// for its ground): after this long the failsafe lands it, s; default
+    /// 10. Once commands arrive, `timeout_s` applies.
+    pub idle_timeout_s: f64,
+    /// The control lease: a ground holds control while its commands keep
+    /// arriving, and for this long after its last one; other grounds are
+    /// refused until then (or until an explicit takeover), s; default 2.
+    /// At least `timeout_s`, so the failsafe acts before another ground can.
+    pub lease_s: f64,
+}
+
+/// Limits the vehicle enforces on every command and on its own state
+/// (issue 13): commands beyond them are clamped and counted; leaving the
+/// geofence or tilting past `max_tilt_rad` starts the failsafe landing,
+/// which no ground can cancel (the motors stop at touchdown).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvelopeConfig {
+    /// Most collective thrust, as a multiple of the nominal weight `m g`;
+    /// default 4 (a typical thrust-to-weight ratio; no thesis run asks more).
+    pub max_thrust_to_weight: f64,
+    /// Most body torque per axis, N m; default none.
+    pub max_torque_body_nm: Option<[f64; 3]>,
+    /// Most tilt of the body `z` axis from vertical before the failsafe
+    /// lands the vehicle, rad; default none (the thesis starts at pi/4 and
+    /// its attitude runs go further).
+    pub max_tilt_rad: Option<f64>,
+    /// Where the vehicle may fly; default a 1000 m radius cylinder up to 500 m.
+    pub geofence: teleop_protocol::Geofence,
+}
+
+impl Default for EnvelopeConfig {
+    fn default() -> Self {
+        EnvelopeConfig {
+            max_thrust_to_weight: 4.0,
+            max_torque_body_nm: None,
+            max_tilt_rad: None,
+            geofence: teleop_protocol::Geofence::default(),
+        }
+    }
 }
 
 impl Default for FailsafeConfig {
@@ -104,6 +144,8 @@ impl Default for FailsafeConfig {
             vertical_speed_gain_1_s: 2.0,
             touchdown_height_m: 0.0,
             max_apply_lead_s: 2.0,
+            idle_timeout_s: 10.0,
+            lease_s: 2.0,
         }
     }
 }
@@ -137,6 +179,14 @@ pub struct VehicleConfig {
     pub state_rate_hz: f64,
     /// Lost-link failsafe.
     pub failsafe: FailsafeConfig,
+    /// Start armed (motors at hover, waiting for the ground's commands)
+    /// instead of disarmed: for a scenario that places the vehicle in the
+    /// air, as if it had been armed at t = 0 (a disarmed vehicle in the air
+    /// falls). Simulated plants (`sim`, `px4-emu`) only; default false: a vehicle arms only on
+    /// an authenticated Arm from the ground in control.
+    pub armed_at_start: bool,
+    /// Limits on commands and state.
+    pub envelope: EnvelopeConfig,
     /// Vehicle clock against true time; default exact.
     pub clock: SimClock,
     /// Which plant the motor loop drives: `sim` (the simulated plant) or
@@ -163,6 +213,8 @@ impl Default for VehicleConfig {
             sensor: SensorConfig::default(),
             state_rate_hz: 200.0,
             failsafe: FailsafeConfig::default(),
+            armed_at_start: false,
+            envelope: EnvelopeConfig::default(),
             clock: SimClock::default(),
             plant: PlantKind::Sim,
             pixhawk: PixhawkConfig::default(),
@@ -225,6 +277,31 @@ impl VehicleConfig {
         check::positive("failsafe.vertical_speed_gain_1_s", f.vertical_speed_gain_1_s)?;
         check::finite("failsafe.touchdown_height_m", f.touchdown_height_m)?;
         check::positive("failsafe.max_apply_lead_s", f.max_apply_lead_s)?;
+        check::positive("failsafe.idle_timeout_s", f.idle_timeout_s)?;
+        check::positive("failsafe.lease_s", f.lease_s)?;
+        if f.lease_s < f.timeout_s {
+            return Err(ConfigError::invalid("failsafe.lease_s", "must be at least failsafe.timeout_s", f.lease_s));
+        }
+        let e = &self.envelope;
+        check::positive("envelope.max_thrust_to_weight", e.max_thrust_to_weight)?;
+        if let Some(t) = e.max_torque_body_nm {
+            for v in t {
+                check::positive("envelope.max_torque_body_nm", v)?;
+            }
+        }
+        if let Some(tilt) = e.max_tilt_rad {
+            check::within("envelope.max_tilt_rad", tilt, 0.0, std::f64::consts::PI)?;
+        }
+        if let Some(problem) = e.geofence.problem() {
+            return Err(ConfigError::invalid("envelope.geofence", problem, e.geofence.radius_m));
+        }
+        if self.armed_at_start && self.plant == PlantKind::Pixhawk {
+            return Err(ConfigError::invalid(
+                "armed_at_start",
+                "is for simulated plants (sim, px4-emu) only: a real autopilot arms on the ground's Arm",
+                1.0,
+            ));
+        }
         self.pixhawk.validate("pixhawk")?;
         self.clock.validate("clock")
     }

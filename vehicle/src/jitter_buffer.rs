@@ -50,6 +50,9 @@ pub enum Verdict {
     Late,
     /// A disarm: it acts now; everything waiting or held was superseded.
     Disarm,
+    /// An arm or a takeover: it acts now (the motor loop decides how); the
+    /// commands waiting are left as they are.
+    Immediate,
     /// Dropped: arrived after its apply time while a command with a later
     /// apply time was already acting or due (`cmd_late_dropped`).
     LateDropped,
@@ -152,6 +155,9 @@ impl JitterBuffer {
             self.counters.superseded += 1;
             return Verdict::BehindDisarm;
         }
+        if matches!(cmd.mode, CommandMode::Arm | CommandMode::Takeover) {
+            return Verdict::Immediate;
+        }
         let late = cmd.apply_at_vehicle < now_vehicle;
         if late {
             // Later than everything acting, held or already due, or it never acts.
@@ -226,6 +232,12 @@ impl JitterBuffer {
         self.disarm_seq = None;
     }
 
+    /// Supersedes everything waiting or held, keeping the stream's
+    /// numbering (the motors stopped: nothing older may act after a re-arm).
+    pub fn clear(&mut self) {
+        self.drop_all();
+    }
+
     /// Whether `seq` would be a first arrival (not a duplicate, not stale).
     pub fn is_new(&self, seq: u64) -> bool {
         self.window.peek(seq).accepted()
@@ -262,6 +274,7 @@ mod tests {
 
     fn cmd(seq: u64, apply_ms: i64) -> Command {
         Command {
+            ground_id: 1,
             seq,
             issue_time_ground: Time::ZERO,
             apply_at_vehicle: ms(apply_ms),

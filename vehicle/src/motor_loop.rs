@@ -2,6 +2,19 @@
 //! commands and their streams around the [`JitterBuffer`], mode logic with
 //! the lost-link failsafe, fixed-step plant driving and state sampling with
 //! applied-command feedback. Time is always an argument, on the vehicle clock.
+//!
+//! Safety (issue 13): the vehicle starts [`VehicleMode::Disarmed`] (motors
+//! off) unless its configuration arms it at start (a simulated vehicle
+//! placed in the air), and arms only on an Arm command from the ground
+//! holding the control lease. One ground holds the lease at a time: its
+//! commands renew it, others' are refused (counted) until it lapses
+//! (`failsafe.lease_s` after the holder's last command) or an explicit
+//! Takeover. Armed with no command arriving (`failsafe.idle_timeout_s` at
+//! first, `failsafe.timeout_s` once commands came) the failsafe lands the
+//! vehicle, and a touchdown disarms it for good: only a new Arm flies it
+//! again. Commands beyond the envelope are clamped (counted); leaving the
+//! geofence or tilting past the limit starts a failsafe landing no ground
+//! can cancel.
 
 use crate::backend::{PlantBackend, PlantInput};
 use crate::config::{FailsafeConfig, VehicleConfig};
@@ -11,14 +24,17 @@ use crate::jitter_buffer::{JitterBuffer, Pending, Verdict};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::Vector3;
-use teleop_protocol::{Command, CommandMode, Ping, Pong, State, Time, VehicleId, VehicleInfo, VehicleMode};
+use teleop_protocol::{
+    Command, CommandMode, Geofence, GroundId, Ping, Pong, State, Time, VehicleId, VehicleInfo, VehicleMode,
+};
 
 /// Counters of the command stream, the failsafe and the actuation (the
 /// command fields are protocol `VehicleCounters`' own).
 ///
 /// Accounting invariant: every received command ends in exactly one of
 /// `cmd_applied`, `cmd_superseded`, `cmd_late_dropped`, `cmd_duplicate`,
-/// `cmd_stale`, `cmd_invalid`, or is still in the buffer (waiting for its
+/// `cmd_stale`, `cmd_invalid`, `cmd_disarmed`, `cmd_not_in_control`, or is
+/// still in the buffer (waiting for its
 /// apply time, or the one due command held during failsafe):
 /// `cmd_received == cmd_settled() + VehicleCore::commands_in_buffer()`.
 /// `cmd_late` and `cmd_reordered` are informative overlays, `cmd_missing`
@@ -59,6 +75,21 @@ pub struct VehicleStats {
     /// repeats of the earlier ones ([`Command::earlier`]), their own packet
     /// lost or not yet arrived.
     pub cmd_recovered: u64,
+    /// Refused: a Fly command while the motors are off (no Arm yet, or
+    /// after a disarm or a touchdown).
+    pub cmd_disarmed: u64,
+    /// Refused: from a ground that does not hold the control lease.
+    pub cmd_not_in_control: u64,
+    /// Fly commands clamped to the envelope's thrust or torque limit (they
+    /// still act, clamped): an overlay, not a fate.
+    pub cmd_clamped: u64,
+    /// Arm commands that armed the motors.
+    pub arms: u64,
+    /// Control leases taken over by another ground's Takeover.
+    pub lease_takeovers: u64,
+    /// Failsafe landings started by leaving the geofence or tilting past
+    /// the envelope's limit.
+    pub envelope_exits: u64,
     /// Entries into failsafe.
     pub failsafe_events: u64,
     /// Failsafe landings that disarmed the motors.
@@ -83,6 +114,8 @@ impl VehicleStats {
             + self.cmd_duplicate
             + self.cmd_stale
             + self.cmd_invalid
+            + self.cmd_disarmed
+            + self.cmd_not_in_control
     }
 }
 
@@ -105,6 +138,14 @@ pub struct VehicleCore {
     holdoff: Time,
     max_gap: Time,
     max_lead: Time,
+    idle_timeout: Time,
+    lease_time: Time,
+    /// Thrust limit, N (the envelope's ratio times the nominal weight).
+    max_thrust_n: f64,
+    max_torque_body_nm: Option<[f64; 3]>,
+    /// Cosine of the envelope's tilt limit (`None`: no limit).
+    min_tilt_cos: Option<f64>,
+    geofence: Geofence,
     /// Nominal mass and inertia diagonal, for the hover wrench and the failsafe.
     mass_kg: f64,
     inertia_diag_kg_m2: Vector3<f64>,
@@ -114,6 +155,15 @@ pub struct VehicleCore {
     state_seq: u64,
     mode: VehicleMode,
     disarm_cause: Option<DisarmCause>,
+    /// Idle holds the hover wrench (armed at start in the air) rather than
+    /// zero thrust (armed by the ground, on the ground).
+    idle_hover: bool,
+    /// When the vehicle was last armed (for the idle timeout).
+    armed_since: Option<Time>,
+    /// The ground holding the control lease and its last command's arrival.
+    lease: Option<(GroundId, Time)>,
+    /// The failsafe was started by the envelope: no hand-back, it lands.
+    envelope_landing: bool,
     buffer: JitterBuffer,
     /// The command the plant follows (Remote) or the disarm command (Disarmed).
     acting: Option<Command>,
@@ -165,6 +215,12 @@ impl VehicleCore {
             holdoff: Time::from_secs_f64(f.handback_holdoff_s),
             max_gap: Time::from_secs_f64(f.handback_max_gap_s),
             max_lead: Time::from_secs_f64(f.max_apply_lead_s),
+            idle_timeout: Time::from_secs_f64(f.idle_timeout_s),
+            lease_time: Time::from_secs_f64(f.lease_s),
+            max_thrust_n: config.envelope.max_thrust_to_weight * nominal.mass_kg * GRAVITY_M_S2,
+            max_torque_body_nm: config.envelope.max_torque_body_nm,
+            min_tilt_cos: config.envelope.max_tilt_rad.map(f64::cos),
+            geofence: config.envelope.geofence,
             failsafe: f,
             mass_kg: nominal.mass_kg,
             inertia_diag_kg_m2: Vector3::from(nominal.inertia_diag_kg_m2),
@@ -172,8 +228,12 @@ impl VehicleCore {
             plant_time: None,
             next_sample: Time::ZERO,
             state_seq: 0,
-            mode: VehicleMode::Idle,
+            mode: if config.armed_at_start { VehicleMode::Idle } else { VehicleMode::Disarmed },
             disarm_cause: None,
+            idle_hover: config.armed_at_start,
+            armed_since: None,
+            lease: None,
+            envelope_landing: false,
             buffer: JitterBuffer::new(),
             acting: None,
             acting_since: Time::ZERO,
@@ -183,7 +243,7 @@ impl VehicleCore {
             streak_start: None,
             heading_hold_rad: 0.0,
             last_sensed,
-            input: PlantInput::Wrench(Wrench::default()),
+            input: PlantInput::MotorsOff,
             stats: VehicleStats::default(),
         })
     }
@@ -196,6 +256,7 @@ impl VehicleCore {
             capabilities: b.capabilities,
             state_rate_hz: self.state_rate_hz,
             plant_step: self.step,
+            geofence: self.geofence,
         }
     }
 
@@ -204,6 +265,9 @@ impl VehicleCore {
     /// command and keeps every other one until its apply time, whatever
     /// order they arrive in; `Disarm` acts at once.
     pub fn on_command(&mut self, now_vehicle: Time, cmd: &Command) {
+        if !self.admit(now_vehicle, cmd) {
+            return;
+        }
         self.take_command(now_vehicle, cmd);
         // Forward error correction: the earlier commands it repeats, for
         // those lost on the way (a Fly command only; a disarm repeats none).
@@ -217,6 +281,7 @@ impl VehicleCore {
             let recovered = Command {
                 seq: earlier.seq,
                 issue_time_ground: cmd.issue_time_ground,
+                ground_id: cmd.ground_id,
                 apply_at_vehicle: earlier.apply_at_vehicle,
                 thrust_n: earlier.thrust_n,
                 torque_body_nm: earlier.torque_body_nm,
@@ -228,10 +293,71 @@ impl VehicleCore {
         }
     }
 
-    /// Finite, and not stamped to act too far ahead.
+    /// Finite, from a named ground, and not stamped to act too far ahead.
     fn command_is_valid(&self, now_vehicle: Time, cmd: &Command) -> bool {
         let finite = cmd.thrust_n.is_finite() && cmd.torque_body_nm.iter().all(|v| v.is_finite());
-        finite && cmd.apply_at_vehicle.saturating_sub(now_vehicle) <= self.max_lead
+        finite && cmd.ground_id != 0 && cmd.apply_at_vehicle.saturating_sub(now_vehicle) <= self.max_lead
+    }
+
+    /// The control lease: the holder's commands renew it; while it holds,
+    /// another ground's are refused (counted, `false`) unless a Takeover.
+    /// A new holder's commands are a new stream (its own numbering).
+    /// Invalid commands pass through to be counted as such.
+    fn admit(&mut self, now_vehicle: Time, cmd: &Command) -> bool {
+        if !self.command_is_valid(now_vehicle, cmd) {
+            return true;
+        }
+        let holder = self
+            .lease
+            .filter(|(_, renewed)| now_vehicle.saturating_sub(*renewed) <= self.lease_time)
+            .map(|(ground, _)| ground);
+        let changes_hands = match holder {
+            Some(ground) if ground == cmd.ground_id => false,
+            Some(ground) if cmd.mode == CommandMode::Takeover => {
+                self.stats.lease_takeovers += 1;
+                tracing::warn!(vehicle = self.id, from = ground, to = cmd.ground_id, "control taken over");
+                true
+            }
+            Some(_) => {
+                self.stats.cmd_received += 1;
+                self.stats.cmd_not_in_control += 1;
+                return false;
+            }
+            // Free: the first ground to command takes it.
+            None => self.lease.is_some_and(|(ground, _)| ground != cmd.ground_id),
+        };
+        if changes_hands {
+            self.update_mode(now_vehicle);
+            self.buffer.restart();
+        }
+        self.lease = Some((cmd.ground_id, now_vehicle));
+        true
+    }
+
+    /// The ground holding the control lease at `now_vehicle`, if any.
+    pub fn lease_holder(&self, now_vehicle: Time) -> Option<GroundId> {
+        self.lease
+            .filter(|(_, renewed)| now_vehicle.saturating_sub(*renewed) <= self.lease_time)
+            .map(|(ground, _)| ground)
+    }
+
+    /// A Fly command clamped to the envelope's thrust and torque limits
+    /// (counted when it changed).
+    fn clamped(&mut self, cmd: &Command) -> Command {
+        let mut c = *cmd;
+        if c.mode != CommandMode::Fly {
+            return c;
+        }
+        c.thrust_n = c.thrust_n.min(self.max_thrust_n);
+        if let Some(limit) = self.max_torque_body_nm {
+            for (tau, max) in c.torque_body_nm.iter_mut().zip(limit) {
+                *tau = tau.clamp(-max, max);
+            }
+        }
+        if c.thrust_n != cmd.thrust_n || c.torque_body_nm != cmd.torque_body_nm {
+            self.stats.cmd_clamped += 1;
+        }
+        c
     }
 
     /// One command, off the link or recovered from a later one's repeats.
@@ -241,6 +367,11 @@ impl VehicleCore {
             self.stats.cmd_invalid += 1;
             return;
         }
+        if cmd.mode == CommandMode::Fly && self.mode == VehicleMode::Disarmed {
+            self.stats.cmd_disarmed += 1;
+            return;
+        }
+        let cmd = &self.clamped(cmd);
         if self.last_valid_arrival.is_some_and(|a| now_vehicle - a > self.timeout) {
             self.start_new_stream(now_vehicle);
         }
@@ -266,7 +397,26 @@ impl VehicleCore {
             self.mode = VehicleMode::Disarmed;
             self.disarm_cause = Some(DisarmCause::Commanded);
             self.input = PlantInput::MotorsOff;
+            self.envelope_landing = false;
         }
+        if verdict == Verdict::Immediate {
+            self.stats.cmd_applied += 1;
+            if cmd.mode == CommandMode::Arm && self.mode == VehicleMode::Disarmed {
+                self.arm(now_vehicle);
+            }
+        }
+    }
+
+    /// Motors to idle (zero thrust) from disarmed, waiting for commands.
+    fn arm(&mut self, now_vehicle: Time) {
+        self.buffer.clear();
+        self.acting = None;
+        self.mode = VehicleMode::Idle;
+        self.disarm_cause = None;
+        self.idle_hover = false;
+        self.armed_since = Some(now_vehicle);
+        self.stats.arms += 1;
+        tracing::info!(vehicle = self.id, "armed");
     }
 
     /// Commands resuming after a silence longer than the failsafe timeout
@@ -310,6 +460,9 @@ impl VehicleCore {
             None => {
                 self.plant_time = Some(now_vehicle);
                 self.next_sample = now_vehicle;
+                if self.mode == VehicleMode::Idle {
+                    self.armed_since = Some(now_vehicle);
+                }
                 now_vehicle
             }
         };
@@ -434,12 +587,7 @@ impl VehicleCore {
         // acts at once unless the failsafe (or a touchdown) waits for the
         // hand-back in `update_mode`.
         self.buffer.pop_due(t);
-        let follows_commands = match (self.mode, self.disarm_cause) {
-            (VehicleMode::Idle | VehicleMode::Remote, _) => true,
-            (VehicleMode::Disarmed, cause) => cause == Some(DisarmCause::Commanded),
-            (VehicleMode::Failsafe, _) => false,
-        };
-        if follows_commands {
+        if matches!(self.mode, VehicleMode::Idle | VehicleMode::Remote) {
             if let Some(p) = self.buffer.take_held() {
                 self.make_acting(p, t);
             }
@@ -447,19 +595,34 @@ impl VehicleCore {
         self.update_mode(t);
     }
 
-    /// Failsafe entry on a silent link, hand-back after the hold-off.
+    /// Failsafe entry on a silent link (armed and waiting too long, or
+    /// flying without commands) or on leaving the envelope; hand-back after
+    /// the hold-off, except from an envelope landing.
     fn update_mode(&mut self, t: Time) {
-        let since = |a: Option<Time>| a.map(|a| t - a);
-        if self.mode == VehicleMode::Remote
-            && since(self.last_valid_arrival).is_some_and(|d| d > self.timeout)
-        {
-            self.mode = VehicleMode::Failsafe;
-            self.stats.failsafe_events += 1;
-            self.heading_hold_rad = euler_zyx_from_world_from_body(&self.last_sensed.world_from_body).z;
+        let since = |a: Option<Time>| a.map(|a| t.saturating_sub(a));
+        let armed = matches!(self.mode, VehicleMode::Idle | VehicleMode::Remote | VehicleMode::Failsafe);
+        if armed && !self.envelope_landing && self.outside_envelope() {
+            self.envelope_landing = true;
+            self.stats.envelope_exits += 1;
+            tracing::warn!(vehicle = self.id, "left the envelope (geofence or tilt): failsafe landing");
+            if self.mode != VehicleMode::Failsafe {
+                self.enter_failsafe();
+            }
         }
-        let recovering = self.mode == VehicleMode::Failsafe
-            || (self.mode == VehicleMode::Disarmed && self.disarm_cause == Some(DisarmCause::Touchdown));
-        if recovering {
+        let silent = match self.mode {
+            VehicleMode::Remote => since(self.last_valid_arrival).is_some_and(|d| d > self.timeout),
+            // Armed and waiting: the normal timeout once commands came since
+            // arming, the longer idle timeout before.
+            VehicleMode::Idle => match (self.last_valid_arrival, self.armed_since) {
+                (Some(a), Some(armed)) if a >= armed => t.saturating_sub(a) > self.timeout,
+                (_, armed) => since(armed).is_some_and(|d| d > self.idle_timeout),
+            },
+            VehicleMode::Failsafe | VehicleMode::Disarmed => false,
+        };
+        if silent {
+            self.enter_failsafe();
+        }
+        if self.mode == VehicleMode::Failsafe && !self.envelope_landing {
             let link_up = since(self.last_valid_arrival).is_some_and(|d| d <= self.max_gap)
                 && since(self.streak_start).is_some_and(|d| d >= self.holdoff);
             if let (true, Some(start)) = (link_up, self.streak_start) {
@@ -471,6 +634,20 @@ impl VehicleCore {
                 }
             }
         }
+    }
+
+    fn enter_failsafe(&mut self) {
+        self.mode = VehicleMode::Failsafe;
+        self.stats.failsafe_events += 1;
+        self.heading_hold_rad = euler_zyx_from_world_from_body(&self.last_sensed.world_from_body).z;
+    }
+
+    /// Outside the geofence, or tilted past the envelope's limit (sensed).
+    fn outside_envelope(&self) -> bool {
+        let s = &self.last_sensed;
+        let p = s.position_m;
+        let tilted = self.min_tilt_cos.is_some_and(|c| s.world_from_body[(2, 2)] < c);
+        tilted || !self.geofence.contains([p.x, p.y, p.z])
     }
 
     fn make_acting(&mut self, p: Pending, t: Time) {
@@ -506,13 +683,14 @@ impl VehicleCore {
             acting_since_vehicle: self.acting_since_vehicle(),
             arrival_cmd_seq: self.last_arrived.map_or(0, |(seq, _)| seq),
             arrival_vehicle: self.last_arrived.map_or(Time::ZERO, |(_, at)| at),
+            lease_ground_id: self.lease_holder(t).unwrap_or(0),
         }
     }
 
     fn compute_input(&mut self) {
         self.input = match self.mode {
             VehicleMode::Idle => PlantInput::Wrench(Wrench {
-                thrust_n: self.mass_kg * GRAVITY_M_S2,
+                thrust_n: if self.idle_hover { self.mass_kg * GRAVITY_M_S2 } else { 0.0 },
                 torque_body_nm: Vector3::zeros(),
             }),
             VehicleMode::Remote => match self.acting {
@@ -527,6 +705,10 @@ impl VehicleCore {
                     self.mode = VehicleMode::Disarmed;
                     self.disarm_cause = Some(DisarmCause::Touchdown);
                     self.stats.touchdowns += 1;
+                    self.envelope_landing = false;
+                    self.acting = None;
+                    self.buffer.clear();
+                    tracing::warn!(vehicle = self.id, "failsafe touchdown: disarmed until the ground arms again");
                     PlantInput::MotorsOff
                 } else {
                     PlantInput::Failsafe(self.failsafe_wrench())

@@ -15,6 +15,15 @@ use teleop_vehicle::{
 
 const MASS: f64 = 0.468; // thesis-ch5 preset
 
+/// The ground these tests command from (the control lease's holder).
+const GROUND: u64 = 1;
+
+/// A vehicle armed at start (these tests fly from t = 0, as a scenario
+/// that places it in the air does); arming itself is tested on its own.
+fn armed() -> VehicleConfig {
+    VehicleConfig { armed_at_start: true, ..Default::default() }
+}
+
 fn ms(t: i64) -> Time {
     Time::from_millis(t)
 }
@@ -23,6 +32,7 @@ fn cmd(seq: u64, apply_at: Time, thrust_n: f64) -> Command {
     Command {
         seq,
         issue_time_ground: Time::ZERO,
+        ground_id: GROUND,
         apply_at_vehicle: apply_at,
         thrust_n,
         torque_body_nm: [0.0; 3],
@@ -34,6 +44,7 @@ fn cmd(seq: u64, apply_at: Time, thrust_n: f64) -> Command {
 fn airborne(z: f64) -> VehicleConfig {
     VehicleConfig {
         initial: InitialStateConfig { position_m: [0.0, 0.0, z], ..Default::default() },
+        armed_at_start: true,
         ..Default::default()
     }
 }
@@ -46,8 +57,14 @@ fn hover() -> f64 {
 /// settled exactly once or still in the buffer.
 fn assert_accounted(core: &VehicleCore) {
     let s = core.stats();
-    let settled =
-        s.cmd_applied + s.cmd_superseded + s.cmd_late_dropped + s.cmd_duplicate + s.cmd_stale + s.cmd_invalid;
+    let settled = s.cmd_applied
+        + s.cmd_superseded
+        + s.cmd_late_dropped
+        + s.cmd_duplicate
+        + s.cmd_stale
+        + s.cmd_invalid
+        + s.cmd_disarmed
+        + s.cmd_not_in_control;
     assert_eq!(settled, s.cmd_settled());
     let in_buffer = core.pending_commands() as u64 + u64::from(core.held_command_seq().is_some());
     assert_eq!(in_buffer, core.commands_in_buffer());
@@ -312,12 +329,18 @@ fn a_command_numbered_before_a_disarm_never_rearms_the_motors() {
     run(&mut core, 101, 300);
     assert_eq!((core.mode(), core.acting_cmd_seq()), (VehicleMode::Disarmed, 4));
     assert_eq!(core.acting_since_vehicle(), ms(100));
+    // Command 3 (waiting) was superseded by the disarm; command 2 arrived
+    // to a disarmed vehicle and was refused as such.
     let s = core.stats();
-    assert_eq!((s.cmd_applied, s.cmd_superseded), (2, 2));
+    assert_eq!((s.cmd_applied, s.cmd_superseded, s.cmd_disarmed), (2, 1, 1));
     assert_accounted(&core);
-    core.on_command(ms(300), &cmd(5, ms(310), hover()));
+    // After an Arm, a command numbered after it flies.
+    let mut arm = cmd(5, ms(300), 0.0);
+    arm.mode = CommandMode::Arm;
+    core.on_command(ms(300), &arm);
+    core.on_command(ms(300), &cmd(6, ms(310), hover()));
     run(&mut core, 301, 311);
-    assert_eq!((core.mode(), core.acting_cmd_seq()), (VehicleMode::Remote, 5));
+    assert_eq!((core.mode(), core.acting_cmd_seq()), (VehicleMode::Remote, 6));
 }
 
 /// Flies hover commands at 100 Hz with a 50 ms lead from `from` to `to` ms.
@@ -437,7 +460,7 @@ fn a_gap_longer_than_the_allowed_restarts_the_holdoff() {
 }
 
 #[test]
-fn disarm_command_stops_the_motors_at_once_and_fly_rearms() {
+fn disarm_command_stops_the_motors_at_once_and_only_an_arm_restarts_them() {
     let config = VehicleConfig {
         actuation: ActuationConfig { kind: ActuationKind::Motors, ..Default::default() },
         ..airborne(10.0)
@@ -457,9 +480,21 @@ fn disarm_command_stops_the_motors_at_once_and_fly_rearms() {
     // No failsafe while disarmed on command, even without commands.
     run(&mut core, 401, 1500);
     assert_eq!((core.mode(), core.stats().failsafe_events), (VehicleMode::Disarmed, 0));
+    // A Fly command does not restart the motors: refused, counted.
     core.on_command(ms(1500), &cmd(3, ms(1510), hover()));
-    run(&mut core, 1501, 1511);
+    run(&mut core, 1501, 1600);
+    assert_eq!(core.mode(), VehicleMode::Disarmed);
+    assert!(core.motor_speeds_rad_s().iter().all(|w| *w < 1e-3));
+    assert_eq!(core.stats().cmd_disarmed, 1);
+    // An Arm does; the next Fly flies.
+    let mut arm = cmd(4, ms(1600), 0.0);
+    arm.mode = CommandMode::Arm;
+    core.on_command(ms(1600), &arm);
+    assert_eq!((core.mode(), core.stats().arms), (VehicleMode::Idle, 1));
+    core.on_command(ms(1600), &cmd(5, ms(1610), hover()));
+    run(&mut core, 1601, 1611);
     assert_eq!(core.mode(), VehicleMode::Remote);
+    assert_accounted(&core);
 }
 
 #[test]
@@ -470,14 +505,16 @@ fn motor_saturation_is_timed_and_its_shortfall_recorded() {
     };
     let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
     core.tick(ms(0));
-    core.on_command(ms(0), &cmd(1, ms(0), 20.0));
+    // 15 N: beyond the motors' 9.2 N, within the envelope's 4 m g = 18.4 N.
+    core.on_command(ms(0), &cmd(1, ms(0), 15.0));
     core.on_command(ms(0), &cmd(2, ms(200), hover()));
     run(&mut core, 1, 400);
     let s = core.stats();
     let max_thrust = 4.0 * 2.98e-6 * 880.0_f64.powi(2);
     // 200 steps of 1 ms saturated (rounding of the accumulated sum only).
     assert!((s.saturation_time_s - 0.2).abs() < 1e-9, "{}", s.saturation_time_s);
-    assert!((s.saturation_max_thrust_shortfall_n - (20.0 - max_thrust)).abs() < 1e-9);
+    assert!((s.saturation_max_thrust_shortfall_n - (15.0 - max_thrust)).abs() < 1e-9);
+    assert_eq!(s.cmd_clamped, 0);
     assert_eq!(s.saturation_max_torque_shortfall_nm, 0.0);
     // 200 ms (ten motor time constants) after the hover command the thrust
     // error is below e^-10 of the 4.6 N step, times 2 for the squared speeds.
@@ -552,7 +589,7 @@ fn the_motor_loop_runs_on_a_non_simulated_backend() {
         inputs: Vec::new(),
         state: RigidBodyState { position_m: Vector3::new(0.0, 0.0, 4.0), ..Default::default() },
     };
-    let mut core = VehicleCore::new(3, &VehicleConfig::default(), Box::new(backend)).unwrap();
+    let mut core = VehicleCore::new(3, &armed(), Box::new(backend)).unwrap();
     assert!(core.info().capabilities.has(teleop_protocol::Capabilities::MAVLINK));
     core.tick(ms(0));
     core.on_command(ms(0), &cmd(1, ms(5), 3.0));
@@ -651,7 +688,7 @@ impl PlantBackend for StillBackend {
 }
 
 fn still_core() -> VehicleCore {
-    VehicleCore::new(1, &VehicleConfig::default(), Box::new(StillBackend)).unwrap()
+    VehicleCore::new(1, &armed(), Box::new(StillBackend)).unwrap()
 }
 
 /// A ground streaming at 250 Hz through a bad link: jittered delays (many
@@ -673,6 +710,7 @@ fn every_received_command_is_accounted_for_under_random_arrivals() {
         let (mut stream, mut seq) = (0u32, 0u64);
         let mut last_acting: Option<(u32, Time)> = None;
         let mut last_seen = 0u64;
+        let mut rearm = false;
         for t in 0..=END_MS {
             let outage = (2_000..2_700).contains(&t) || (6_000..6_800).contains(&t);
             if t == 6_400 {
@@ -682,8 +720,12 @@ fn every_received_command_is_accounted_for_under_random_arrivals() {
             if t % 4 == 0 && !outage {
                 seq += 1;
                 let mut c = cmd(seq, ms(t + 40), hover());
-                if rng.random_bool(0.003) {
+                if std::mem::take(&mut rearm) {
+                    // The ground arms again right after each disarm.
+                    c.mode = CommandMode::Arm;
+                } else if rng.random_bool(0.003) {
                     c.mode = CommandMode::Disarm;
+                    rearm = true;
                 }
                 if rng.random_bool(0.01) {
                     c.thrust_n = f64::NAN;
@@ -732,6 +774,8 @@ fn every_received_command_is_accounted_for_under_random_arrivals() {
         totals.cmd_missing += s.cmd_missing;
         totals.cmd_superseded += s.cmd_superseded;
         totals.failsafe_events += s.failsafe_events;
+        totals.cmd_disarmed += s.cmd_disarmed;
+        totals.arms += s.arms;
     }
     // Every path was taken.
     let t = totals;
@@ -745,6 +789,7 @@ fn every_received_command_is_accounted_for_under_random_arrivals() {
         ("missing", t.cmd_missing),
         ("superseded", t.cmd_superseded),
         ("failsafe", t.failsafe_events),
+        ("arms", t.arms),
     ] {
         assert!(n > 0, "no {name} in {t:?}");
     }

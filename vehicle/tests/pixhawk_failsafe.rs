@@ -66,6 +66,7 @@ fn silent_ground_link_stops_setpoints_and_px4_offboard_loss_acts() {
         ground_plane: true,
         plant: PlantKind::Px4Emu,
         state_rate_hz: 250.0,
+        armed_at_start: true,
         ..Default::default()
     };
     let log = Arc::new(Mutex::new(Vec::new()));
@@ -80,6 +81,7 @@ fn silent_ground_link_stops_setpoints_and_px4_offboard_loss_acts() {
             let cmd = Command {
                 seq,
                 issue_time_ground: t,
+                ground_id: 1,
                 apply_at_vehicle: t,
                 thrust_n: 1.1 * 9.81,
                 torque_body_nm: [0.0; 3],

@@ -158,12 +158,15 @@ fn traffic_from_another_system_is_ignored() {
     assert_eq!(core.stats().foreign_ignored, 1);
 }
 
+/// Armed at start (these tests are about the offboard link once flying;
+/// arming through the ground's Arm is tested in the motor loop's tests).
 fn f450_config() -> VehicleConfig {
     VehicleConfig {
         preset: Preset::F4501kg,
         ground_plane: true,
         plant: PlantKind::Px4Emu,
         state_rate_hz: 250.0,
+        armed_at_start: true,
         ..Default::default()
     }
 }
@@ -172,6 +175,7 @@ fn thrust_cmd(seq: u64, now: Time, thrust_n: f64) -> Command {
     Command {
         seq,
         issue_time_ground: now,
+        ground_id: 1,
         apply_at_vehicle: now,
         thrust_n,
         torque_body_nm: [0.0; 3],

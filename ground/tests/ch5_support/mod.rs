@@ -33,6 +33,7 @@ pub fn info(id: u32) -> VehicleInfo {
         capabilities: Capabilities(Capabilities::SIMULATED),
         state_rate_hz: 200.0,
         plant_step: Time::from_millis(1),
+        geofence: teleop_protocol::Geofence::default(),
     }
 }
 
@@ -65,6 +66,7 @@ pub fn wire_state(seq: u64, t: Time, s: &RigidBodyState) -> State {
         acting_since_vehicle: Time::ZERO,
         arrival_cmd_seq: 0,
         arrival_vehicle: Time::ZERO,
+        lease_ground_id: 0,
     }
 }
 

@@ -29,6 +29,7 @@ pub fn state() -> State {
         acting_since_vehicle: Time::from_millis(12_300),
         arrival_cmd_seq: 4203,
         arrival_vehicle: Time::from_millis(12_340),
+        lease_ground_id: 0x1122_3344_5566_7788,
     }
 }
 
@@ -36,6 +37,7 @@ pub fn command() -> Command {
     Command {
         seq: 77,
         issue_time_ground: Time::from_millis(10_000),
+        ground_id: 0x1122_3344_5566_7788,
         apply_at_vehicle: Time::from_millis(10_100),
         thrust_n: 4.59,
         torque_body_nm: [0.01, -0.02, 0.003],
@@ -53,6 +55,7 @@ pub fn every_kind() -> Vec<Message> {
             capabilities: Capabilities(Capabilities::MOTORS | Capabilities::SIMULATED),
             state_rate_hz: 200.0,
             plant_step: Time::from_millis(1),
+            geofence: Geofence::default(),
         }),
         Message::State(state()),
         Message::Command(command()),
@@ -78,7 +81,12 @@ pub fn every_kind() -> Vec<Message> {
             delay_p99: Time::from_millis(125),
             delay_max: Time::from_millis(140),
         }),
-        Message::Setpoint(Setpoint { seq: 5, position_m: [2.0, 2.0, 2.0], yaw_rad: 0.785 }),
+        Message::Setpoint(Setpoint {
+            seq: 5,
+            position_m: [2.0, 2.0, 2.0],
+            yaw_rad: 0.785,
+            request: PilotRequest::Arm,
+        }),
         Message::Truth(truth()),
         Message::GroundRecord(ground_record()),
     ]
@@ -108,6 +116,12 @@ pub fn truth() -> Truth {
             cmd_missing: 4,
             cmd_superseded: 5,
             cmd_recovered: 3,
+            cmd_disarmed: 7,
+            cmd_not_in_control: 11,
+            cmd_clamped: 12,
+            arms: 1,
+            lease_takeovers: 2,
+            envelope_exits: 1,
             failsafe_events: 1,
             touchdowns: 0,
             state_samples: 2000,
