@@ -13,8 +13,10 @@ use teleop_vehicle::{Preset, VehicleConfig};
 
 #[derive(Debug, Args)]
 pub struct Px4EmuArgs {
-    /// Where to listen for the offboard client: `udp:HOST:PORT` (answers
-    /// whoever sent last); default udp:127.0.0.1:14540 (PX4 SITL's offboard port).
+    /// Where to listen for the offboard client: `udp:HOST:PORT` (answers the
+    /// first sender of a valid MAVLink frame, signed when --signing-key is
+    /// given, and ignores every other address); default udp:127.0.0.1:14540
+    /// (PX4 SITL's offboard port).
     #[arg(long, default_value = "udp:127.0.0.1:14540", value_name = "udp:HOST:PORT")]
     pub listen: String,
     /// Vehicle preset of the emulated plant: thesis-ch5, lee-4.34 or f450-1kg; default f450-1kg.
@@ -52,12 +54,13 @@ pub fn px4_emu(args: Px4EmuArgs) -> Result<ExitCode> {
         Some(addr) => format!("udpin:{addr}"),
         None => args.listen.clone(),
     };
-    let mut link =
-        UdpTransport::open(&listen).with_context(|| format!("cannot listen on {}", args.listen))?;
+    let key = args.signing_key.as_deref().map(MavSigningKey::load).transpose()?;
+    // The link locks to its first peer under the same rules the emulator's framer applies.
+    let mut link = UdpTransport::open(&listen, key.as_ref())
+        .with_context(|| format!("cannot listen on {}", args.listen))?;
     let mut emulator = Px4Emulator::new(&config, args.seed)?;
+    emulator.set_signing_key(key.as_ref());
     if let Some(path) = &args.signing_key {
-        let key = MavSigningKey::load(path)?;
-        emulator.set_signing_key(Some(&key));
         tracing::info!("px4-emu: MAVLink 2 signing required (key {})", path.display());
     }
     tracing::info!("px4-emu listening on {}", link.local_addr()?);
@@ -96,7 +99,11 @@ pub fn px4_emu(args: Px4EmuArgs) -> Result<ExitCode> {
         }
         if now >= next_report {
             let s = emulator.truth();
+            let dropped = link.peer_lock_stats();
             tracing::info!(
+                peer = ?link.peer(),
+                foreign_datagrams = dropped.foreign_datagrams,
+                unverified_datagrams = dropped.unverified_datagrams,
                 "t {:.1} s armed {} mode {:?} position [{:.2}, {:.2}, {:.2}] m",
                 emulator.time().as_secs_f64(),
                 emulator.armed(),

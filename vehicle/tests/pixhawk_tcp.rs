@@ -15,7 +15,7 @@ fn backend_and_emulator_over_tcp_reach_offboard_and_armed() {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     config.pixhawk.connection = format!("tcpout:{}", listener.local_addr().unwrap());
     config.validate().unwrap();
-    let link = open_transport(&config.pixhawk.connection).unwrap();
+    let link = open_transport(&config.pixhawk.connection, None).unwrap();
     let mut backend = PixhawkBackend::new(&config, link).unwrap();
     let input = PlantInput::Wrench(Wrench { thrust_n: 9.81, torque_body_nm: Vector3::zeros() });
     // The first step starts the (threaded) connect and returns at once.

@@ -9,10 +9,10 @@ use teleop_vehicle::{PlantBackend, PlantInput, Preset, VehicleConfig, Wrench};
 #[test]
 fn backend_and_emulator_over_udp_reach_offboard_and_armed() {
     let mut config = VehicleConfig { preset: Preset::F4501kg, ground_plane: true, ..Default::default() };
-    let mut emu_link = UdpTransport::open("udpin:127.0.0.1:0").unwrap();
+    let mut emu_link = UdpTransport::open("udpin:127.0.0.1:0", None).unwrap();
     let port = emu_link.local_addr().unwrap().port();
     config.pixhawk.connection = format!("udpout:127.0.0.1:{port}");
-    let link = UdpTransport::open(&config.pixhawk.connection).unwrap();
+    let link = UdpTransport::open(&config.pixhawk.connection, None).unwrap();
     let mut backend = PixhawkBackend::new(&config, link).unwrap();
     let mut emulator = Px4Emulator::new(&config, 1).unwrap();
     let input = PlantInput::Wrench(Wrench { thrust_n: 9.81, torque_body_nm: Vector3::zeros() });
@@ -40,4 +40,8 @@ fn backend_and_emulator_over_udp_reach_offboard_and_armed() {
     assert!(steps >= 1200, "{steps}");
     assert!(backend.stats().attitude_messages > 0 && backend.stats().position_messages > 0);
     assert!(backend.offboard().clock_offset().is_some(), "TIMESYNC answered");
+    // The emulator's udpin link locked to the backend's socket and dropped nothing.
+    let backend_port = backend.transport().local_addr().unwrap().port();
+    assert_eq!(emu_link.peer().map(|a| a.port()), Some(backend_port));
+    assert_eq!(emu_link.peer_lock_stats(), PeerLockStats::default());
 }

@@ -47,6 +47,12 @@ pub struct PixhawkStats {
     pub transport_errors: u64,
     /// Steps whose request was clamped by the normalisation.
     pub saturated_steps: u64,
+    /// Datagrams a listening (`udpin:`) link ignored for coming from an
+    /// address other than its locked peer ([`crate::pixhawk::PeerLock`]).
+    pub foreign_datagrams: u64,
+    /// Datagrams a listening link ignored, before it locked, for holding no
+    /// valid (CRC-checked and, with a key, signed) frame.
+    pub unverified_datagrams: u64,
 }
 
 /// The Pixhawk plant over MAVLink.
@@ -121,8 +127,14 @@ impl<T: MavTransport> PixhawkBackend<T> {
         &self.core
     }
 
+    /// The backend's counters and its link's peer-lock counters.
     pub fn stats(&self) -> PixhawkStats {
-        self.stats
+        let link = self.transport.peer_lock_stats();
+        PixhawkStats {
+            foreign_datagrams: link.foreign_datagrams,
+            unverified_datagrams: link.unverified_datagrams,
+            ..self.stats
+        }
     }
 
     /// What the link's framer refused or skipped (bad CRCs, unsigned or badly signed frames).
@@ -416,7 +428,8 @@ pub fn live_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBack
         PlantKind::Sim | PlantKind::Px4Emu => lockstep_plant(config, seed)?,
         PlantKind::Pixhawk => {
             config.validate()?;
-            let link = open_transport(&config.pixhawk.connection).map_err(|source| {
+            let key = load_signing_key(&config.pixhawk)?;
+            let link = open_transport(&config.pixhawk.connection, key.as_ref()).map_err(|source| {
                 LivePlantError::Connection { connection: config.pixhawk.connection.clone(), source }
             })?;
             Box::new(PixhawkBackend::new(config, link)?)

@@ -160,6 +160,12 @@ impl Framer {
         self.buf.len() - self.start
     }
 
+    /// Drops the buffered bytes (a partial frame included); counters and signing stay.
+    pub fn clear(&mut self) {
+        self.buf.clear();
+        self.start = 0;
+    }
+
     /// Appends received bytes (as many as fit under [`MAX_BUFFERED_BYTES`]).
     pub fn push(&mut self, bytes: &[u8]) {
         if self.start > 0 && self.start >= self.buf.len() / 2 {

@@ -94,8 +94,9 @@ impl Default for EmulatorConfig {
 pub struct PixhawkConfig {
     /// `actuator-controls` (PX4 <= v1.13) or `attitude-target` (PX4 >= v1.14); default `actuator-controls`.
     pub command_path: CommandPath,
-    /// Live link to the autopilot: `udpin:HOST:PORT` (listen, answer the
-    /// sender), `udpout:HOST:PORT` (send there), `tcpout:HOST:PORT`
+    /// Live link to the autopilot: `udpin:HOST:PORT` (listen; lock to the
+    /// first sender of a valid, signed if keyed, frame and ignore all other
+    /// addresses), `udpout:HOST:PORT` (send there), `tcpout:HOST:PORT`
     /// (connect, reconnect on loss) or `serial:PATH:BAUD` (e.g.
     /// `serial:/dev/ttyACM0:921600`); default `udpout:127.0.0.1:14540`.
     pub connection: String,

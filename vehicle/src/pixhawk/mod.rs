@@ -12,6 +12,7 @@ pub mod config;
 pub mod emulator;
 pub mod frames;
 pub mod offboard;
+pub mod peer_lock;
 pub mod transport;
 
 pub use actuators::{ActuatorLimits, NormalizedControls};
@@ -23,6 +24,7 @@ pub use codec::{MavSigningKey, SigningKeyError};
 pub use config::{CommandPath, EmulatorConfig, OffboardLossAction, PixhawkConfig, PlantKind};
 pub use emulator::{EmulatorMode, Px4Emulator};
 pub use offboard::{OffboardCore, OffboardError, OffboardPhase, Setpoint};
+pub use peer_lock::{Admission, PeerLock, PeerLockStats, Refusal};
 pub use transport::{
     memory_pair, open_transport, Endpoint, EndpointError, MavTransport, MemoryTransport, SerialTransport,
     StreamStats, TcpTransport, UdpTransport,

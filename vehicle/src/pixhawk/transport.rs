@@ -1,5 +1,6 @@
 //! Byte transports under the MAVLink framer: non-blocking send and receive.
-//! UDP (`udpin:` listens and answers the latest sender, `udpout:` sends to a
+//! UDP (`udpin:` listens, locks to the first sender of a valid MAVLink frame
+//! and ignores every other address, see [`PeerLock`]; `udpout:` sends to a
 //! fixed address) and TCP (`tcpout:` connects, reconnecting on loss) for
 //! network links, a serial port (`serial:PATH:BAUD`, a telemetry radio or
 //! the autopilot's USB port) for wired ones, and an in-memory pair of byte
@@ -14,6 +15,9 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::pixhawk::codec::{MavSigning, MavSigningKey};
+use crate::pixhawk::peer_lock::{PeerLock, PeerLockStats};
+
 /// A non-blocking byte link to the autopilot (or to the backend, for the emulator).
 pub trait MavTransport: Send {
     /// Sends `bytes` (one or more whole frames). Never blocks; a link that
@@ -22,6 +26,11 @@ pub trait MavTransport: Send {
     /// Appends up to `max_bytes` received bytes to `out` (fewer, or none,
     /// if that is all there is) and returns how many. Never blocks.
     fn recv(&mut self, out: &mut Vec<u8>, max_bytes: usize) -> io::Result<usize>;
+    /// What a listening link dropped to stay with its peer (`udpin:`, see
+    /// [`PeerLock`]); zero for links whose peer is fixed by construction.
+    fn peer_lock_stats(&self) -> PeerLockStats {
+        PeerLockStats::default()
+    }
 }
 
 impl MavTransport for Box<dyn MavTransport> {
@@ -32,12 +41,17 @@ impl MavTransport for Box<dyn MavTransport> {
     fn recv(&mut self, out: &mut Vec<u8>, max_bytes: usize) -> io::Result<usize> {
         (**self).recv(out, max_bytes)
     }
+
+    fn peer_lock_stats(&self) -> PeerLockStats {
+        (**self).peer_lock_stats()
+    }
 }
 
 /// Where a live link goes: one parser for every connection string.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Endpoint {
-    /// `udpin:HOST:PORT` (or `udp:`): bind here, answer whoever sent last.
+    /// `udpin:HOST:PORT` (or `udp:`): bind here; answer the first sender of a
+    /// valid frame and ignore everyone else ([`PeerLock`]).
     UdpIn(String),
     /// `udpout:HOST:PORT`: bind an ephemeral port, send here.
     UdpOut(String),
@@ -106,24 +120,37 @@ impl Endpoint {
     }
 }
 
-/// Opens the link `connection` names (see [`Endpoint`]): the live Pixhawk plant's transport.
-pub fn open_transport(connection: &str) -> io::Result<Box<dyn MavTransport>> {
+/// Opens the link `connection` names (see [`Endpoint`]): the live Pixhawk
+/// plant's transport. `signing_key`: the MAVLink 2 key frames must be
+/// signed with (the backend's), which a `udpin:` link also requires of the
+/// frame it locks its peer on.
+pub fn open_transport(
+    connection: &str,
+    signing_key: Option<&MavSigningKey>,
+) -> io::Result<Box<dyn MavTransport>> {
     let endpoint = Endpoint::parse(connection)
         .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
     Ok(match endpoint {
-        Endpoint::UdpIn(_) | Endpoint::UdpOut(_) => Box::new(UdpTransport::open(connection)?),
+        Endpoint::UdpIn(_) | Endpoint::UdpOut(_) => Box::new(UdpTransport::open(connection, signing_key)?),
         Endpoint::TcpOut(addr) => Box::new(TcpTransport::connect(&addr)),
         Endpoint::Serial { path, baud } => Box::new(SerialTransport::open(&path, baud)?),
     })
+}
+
+/// Whom a UDP link sends to and hears from.
+#[derive(Debug)]
+enum UdpPeer {
+    /// `udpout:`: the configured address (datagrams from any address are read).
+    Fixed(SocketAddr),
+    /// `udpin:`: the first sender of a valid frame; nothing is sent before it.
+    Locked(Box<PeerLock>),
 }
 
 /// UDP, non-blocking.
 #[derive(Debug)]
 pub struct UdpTransport {
     socket: UdpSocket,
-    /// Where `send` goes: fixed (`udpout`) or the latest sender (`udpin`).
-    peer: Option<SocketAddr>,
-    fixed_peer: bool,
+    peer: UdpPeer,
     datagram: Vec<u8>,
 }
 
@@ -134,18 +161,25 @@ fn resolve(addr: &str) -> io::Result<SocketAddr> {
 }
 
 impl UdpTransport {
-    /// Opens `udpin:HOST:PORT` or `udpout:HOST:PORT` (port 0 in `udpin` binds any free port).
-    pub fn open(connection: &str) -> io::Result<UdpTransport> {
+    /// Opens `udpin:HOST:PORT` or `udpout:HOST:PORT` (port 0 in `udpin` binds
+    /// any free port). `udpin` locks to the first sender of a frame that
+    /// passes the CRC check and, with `signing_key`, is signed with it (the
+    /// key the receiving framer requires); `udpout` does not use the key.
+    pub fn open(connection: &str, signing_key: Option<&MavSigningKey>) -> io::Result<UdpTransport> {
         let endpoint = Endpoint::parse(connection)
             .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, e.to_string()))?;
-        let (socket, peer, fixed_peer) = match endpoint {
-            Endpoint::UdpIn(addr) => (UdpSocket::bind(resolve(&addr)?)?, None, false),
+        let (socket, peer) = match endpoint {
+            Endpoint::UdpIn(addr) => {
+                // Only verifies (never signs), so the link id is not used.
+                let signing = signing_key.map(|k| MavSigning::new(k, 0));
+                (UdpSocket::bind(resolve(&addr)?)?, UdpPeer::Locked(Box::new(PeerLock::new(signing))))
+            }
             Endpoint::UdpOut(addr) => {
                 let peer = resolve(&addr)?;
                 let any: SocketAddr = if peer.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }
                     .parse()
                     .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "bad wildcard address"))?;
-                (UdpSocket::bind(any)?, Some(peer), true)
+                (UdpSocket::bind(any)?, UdpPeer::Fixed(peer))
             }
             _ => {
                 return Err(io::Error::new(
@@ -155,17 +189,25 @@ impl UdpTransport {
             }
         };
         socket.set_nonblocking(true)?;
-        Ok(UdpTransport { socket, peer, fixed_peer, datagram: vec![0; 65536] })
+        Ok(UdpTransport { socket, peer, datagram: vec![0; 65536] })
     }
 
     pub fn local_addr(&self) -> io::Result<SocketAddr> {
         self.socket.local_addr()
     }
+
+    /// Where `send` goes: the fixed address, or the locked peer (`None` before it).
+    pub fn peer(&self) -> Option<SocketAddr> {
+        match &self.peer {
+            UdpPeer::Fixed(addr) => Some(*addr),
+            UdpPeer::Locked(lock) => lock.peer(),
+        }
+    }
 }
 
 impl MavTransport for UdpTransport {
     fn send(&mut self, bytes: &[u8]) -> io::Result<()> {
-        let Some(peer) = self.peer else { return Ok(()) };
+        let Some(peer) = self.peer() else { return Ok(()) };
         match self.socket.send_to(bytes, peer) {
             Ok(_) => Ok(()),
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(()),
@@ -175,16 +217,25 @@ impl MavTransport for UdpTransport {
         }
     }
 
+    /// Reads datagrams while fewer than `max_bytes` have been read, those
+    /// dropped by the peer lock included (a flood from elsewhere costs the
+    /// step no more than the peer's own traffic would).
     fn recv(&mut self, out: &mut Vec<u8>, max_bytes: usize) -> io::Result<usize> {
+        let mut read = 0;
         let mut total = 0;
-        while total < max_bytes {
+        while read < max_bytes {
             match self.socket.recv_from(&mut self.datagram) {
                 Ok((n, from)) => {
-                    if !self.fixed_peer {
-                        self.peer = Some(from);
+                    let room = max_bytes - read;
+                    read += n;
+                    let datagram = &self.datagram[..n];
+                    if let UdpPeer::Locked(lock) = &mut self.peer {
+                        if !lock.admit(from, datagram).delivers() {
+                            continue;
+                        }
                     }
-                    let n = n.min(max_bytes - total);
-                    out.extend_from_slice(&self.datagram[..n]);
+                    let n = n.min(room);
+                    out.extend_from_slice(&datagram[..n]);
                     total += n;
                 }
                 Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
@@ -193,6 +244,13 @@ impl MavTransport for UdpTransport {
             }
         }
         Ok(total)
+    }
+
+    fn peer_lock_stats(&self) -> PeerLockStats {
+        match &self.peer {
+            UdpPeer::Fixed(_) => PeerLockStats::default(),
+            UdpPeer::Locked(lock) => lock.stats(),
+        }
     }
 }
 
@@ -625,7 +683,7 @@ mod tests {
         let path = "/dev/teleop-no-such-serial-device";
         let e = SerialTransport::open(path, 57600).err().expect("no such device");
         assert!(e.to_string().contains(path), "{e}");
-        let e = open_transport(&format!("serial:{path}:57600")).err().expect("no such device");
+        let e = open_transport(&format!("serial:{path}:57600"), None).err().expect("no such device");
         assert!(e.to_string().contains(path), "{e}");
         assert_eq!(e.kind(), io::ErrorKind::NotFound, "{e}");
     }
@@ -670,6 +728,61 @@ mod tests {
             server.recv(&mut got, 100).unwrap();
         }
         assert_eq!(got, b"hello");
+    }
+
+    /// `udpin:` on loopback: the first sender of a valid frame is answered;
+    /// a second sender, valid frames and all, is neither delivered nor answered.
+    #[test]
+    fn udpin_locks_to_the_first_valid_sender_and_ignores_a_second() {
+        use crate::pixhawk::codec::encode_into;
+        use mavlink::dialects::common::{MavMessage, SYSTEM_TIME_DATA};
+        let mut link = UdpTransport::open("udpin:127.0.0.1:0", None).unwrap();
+        let to = link.local_addr().unwrap();
+        let first = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let second = UdpSocket::bind("127.0.0.1:0").unwrap();
+        for s in [&first, &second] {
+            s.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        }
+        let frame = |time_boot_ms: u32| {
+            let mut out = Vec::new();
+            let header = mavlink::MavHeader { system_id: 1, component_id: 1, sequence: 0 };
+            let m = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA { time_unix_usec: 0, time_boot_ms });
+            encode_into(&mut out, header, &m);
+            out
+        };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        // Reads until `want` bytes were delivered or `dropped` datagrams were counted.
+        let recv_until = |link: &mut UdpTransport, want: usize, dropped: u64| {
+            let mut got = Vec::new();
+            while got.len() < want || link.peer_lock_stats().foreign_datagrams < dropped {
+                assert!(Instant::now() < deadline, "got {} bytes, {:?}", got.len(), link.peer_lock_stats());
+                link.recv(&mut got, 1 << 16).unwrap();
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            got
+        };
+        // Nobody to answer yet: a send goes nowhere (and is no error).
+        link.send(b"unheard").unwrap();
+        assert_eq!(link.peer(), None);
+        first.send_to(&frame(1), to).unwrap();
+        assert_eq!(recv_until(&mut link, frame(1).len(), 0), frame(1));
+        assert_eq!(link.peer(), Some(first.local_addr().unwrap()));
+        second.send_to(&frame(2), to).unwrap();
+        assert!(recv_until(&mut link, 0, 1).is_empty(), "the second sender's frame was delivered");
+        // The peer is still heard, after the ignored datagram.
+        first.send_to(&frame(3), to).unwrap();
+        assert_eq!(recv_until(&mut link, frame(3).len(), 1), frame(3));
+        assert_eq!(link.peer_lock_stats().foreign_datagrams, 1);
+        // Answers go to the first sender only.
+        link.send(b"answer").unwrap();
+        let mut buf = [0u8; 64];
+        let (n, from) = first.recv_from(&mut buf).unwrap();
+        assert_eq!((&buf[..n], from), (&b"answer"[..], to));
+        let e = second.recv_from(&mut buf).expect_err("the ignored sender got an answer");
+        assert!(matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut), "{e}");
+        // Through the boxed trait object too (what the backend holds).
+        let boxed: Box<dyn MavTransport> = Box::new(link);
+        assert_eq!(boxed.peer_lock_stats().foreign_datagrams, 1);
     }
 
     #[test]
