@@ -436,3 +436,66 @@ pub fn live_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBack
         }
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frames::GRAVITY_M_S2;
+    use crate::params::Preset;
+    use crate::pixhawk::emulator::EmulatorMode;
+    use crate::pixhawk::offboard::OffboardPhase;
+
+    /// The backend half of "a disarmed vehicle never arms the autopilot":
+    /// a minute of `MotorsOff` (all a disarmed motor loop gives its backend)
+    /// never asks the emulated PX4 for offboard or to arm, and it never
+    /// reports armed; a hover wrench then runs offboard, then arm.
+    #[test]
+    fn motors_off_never_asks_for_offboard_or_arming_and_a_hover_wrench_then_does() {
+        let config = VehicleConfig { preset: Preset::F4501kg, ground_plane: true, ..Default::default() };
+        let mut plant = EmulatedPixhawk::new(&config, 1).unwrap();
+        let dt_s = 0.001;
+        for step in 0..60_000 {
+            plant.step(dt_s, &PlantInput::MotorsOff);
+            let (emulator, backend) = (plant.emulator(), plant.backend());
+            let s = emulator.stats();
+            assert_eq!((s.offboard_requests, s.arm_requests), (0, 0), "step {step}: {s:?}");
+            assert!(!emulator.armed(), "step {step}: the emulator armed");
+            assert!(!backend.offboard().autopilot_armed(), "step {step}: a heartbeat said armed");
+        }
+        // The link was alive all along (the silence above is not a dead link):
+        // heartbeats came back and the backend's other commands got through.
+        let backend = plant.backend();
+        assert!(backend.offboard().stats().autopilot_heartbeats >= 59, "{:?}", backend.offboard().stats());
+        assert!(plant.emulator().stats().commands > 0, "{:?}", plant.emulator().stats());
+        assert_eq!(plant.emulator().mode(), EmulatorMode::Manual);
+        assert_ne!(backend.offboard().phase(), OffboardPhase::Active);
+
+        let hover = Wrench {
+            thrust_n: config.nominal_params().mass_kg * GRAVITY_M_S2,
+            torque_body_nm: Vector3::zeros(),
+        };
+        let (mut offboard_asked_at, mut arm_asked_at) = (None, None);
+        for step in 0..10_000 {
+            plant.step(dt_s, &PlantInput::Wrench(hover));
+            let s = plant.emulator().stats();
+            if offboard_asked_at.is_none() && s.offboard_requests > 0 {
+                offboard_asked_at = Some(step);
+            }
+            if arm_asked_at.is_none() && s.arm_requests > 0 {
+                arm_asked_at = Some(step);
+            }
+            if plant.backend().offboard().phase() == OffboardPhase::Active {
+                break;
+            }
+        }
+        let (Some(offboard_at), Some(arm_at)) = (offboard_asked_at, arm_asked_at) else {
+            panic!("no offboard ({offboard_asked_at:?}) or arm ({arm_asked_at:?}) request in 10 s of hover");
+        };
+        // Offboard only after the setpoint warm-up (1.2 s of 1 ms steps), arming after offboard.
+        assert!(offboard_at >= 1200, "offboard asked after {offboard_at} steps");
+        assert!(offboard_at < arm_at, "offboard at step {offboard_at}, arm at step {arm_at}");
+        assert_eq!(plant.backend().offboard().phase(), OffboardPhase::Active);
+        assert!(plant.emulator().armed());
+        assert_eq!(plant.emulator().mode(), EmulatorMode::Offboard);
+    }
+}

@@ -82,6 +82,10 @@ pub struct EmulatorStats {
     pub touchdowns: u64,
     /// Messages addressed to another system, ignored.
     pub foreign_ignored: u64,
+    /// MAV_CMD_DO_SET_MODE requests for offboard received (accepted or not).
+    pub offboard_requests: u64,
+    /// MAV_CMD_COMPONENT_ARM_DISARM requests to arm (param1 = 1) received (accepted or not).
+    pub arm_requests: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -316,6 +320,9 @@ impl Px4Emulator {
         match m.command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                 let arm = m.param1 >= 0.5;
+                if arm {
+                    self.stats.arm_requests += 1;
+                }
                 // PX4 refuses to disarm in the air unless forced (param2 = 21196).
                 let landed = self.truth().position_m.z <= TOUCHDOWN_HEIGHT_M;
                 if !arm && self.armed && !landed && m.param2.round() as i32 != 21196 {
@@ -331,6 +338,7 @@ impl Px4Emulator {
                 let main = m.param2.round() as u32;
                 let sub = m.param3.round() as u32;
                 if main == PX4_MAIN_MODE_OFFBOARD {
+                    self.stats.offboard_requests += 1;
                     let required = Time::from_secs_f64(self.config.offboard_signal_required_s);
                     let ready =
                         self.signal_live() && self.signal_since.is_some_and(|s| self.time - s >= required);
