@@ -10,7 +10,7 @@
 use crate::error::{positive, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
-use teleop_protocol::{Pong, Time};
+use teleop_protocol::{Pong, Time, SEQ_MAX_STEP};
 
 /// `[ground.clock_sync]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -89,12 +89,22 @@ impl ClockSync {
     }
 
     /// A pong received at `now_ground`; returns whether it was used (pongs
-    /// with impossible or too long round trips, or not newer than the last
-    /// used one, are refused).
+    /// with impossible or too long round trips, not newer than the last used
+    /// one, or more than [`SEQ_MAX_STEP`] above it, are refused).
     pub fn on_pong(&mut self, now_ground: Time, pong: &Pong) -> bool {
         let (t1, t2, t3, t4) = (pong.sent_ground, pong.received_vehicle, pong.sent_vehicle, now_ground);
-        let rtt = (t4.saturating_sub(t1)).saturating_sub(t3.saturating_sub(t2));
-        let fresh = self.last_seq.is_none_or(|s| pong.seq > s);
+        // Exact or refused: a saturated difference of absurd stamps (i64::MIN,
+        // i64::MAX) could pass for a short round trip.
+        let Some(rtt) =
+            t4.checked_sub(t1).zip(t3.checked_sub(t2)).and_then(|(total, held)| total.checked_sub(held))
+        else {
+            self.rejected += 1;
+            return false;
+        };
+        // Newer than the last used, by a sane step: one absurd sequence
+        // (u64::MAX) would otherwise leave every later pong "not newer".
+        let fresh =
+            self.last_seq.map_or(pong.seq <= SEQ_MAX_STEP, |s| pong.seq > s && pong.seq - s <= SEQ_MAX_STEP);
         if !fresh || t4 < t1 || t3 < t2 || rtt < Time::ZERO || rtt.as_secs_f64() > self.config.max_rtt_s {
             self.rejected += 1;
             return false;

@@ -170,11 +170,15 @@ pub struct GroundVehicleStats {
     pub states_reordered: u64,
     /// A sequence already received.
     pub states_duplicate: u64,
-    /// Non-finite contents.
+    /// Non-finite contents, a sequence more than
+    /// [`teleop_protocol::SEQ_MAX_STEP`] above the newest, or a sample time
+    /// over a minute after its receipt (`sample_lead_max`).
     pub states_rejected: u64,
     pub commands_sent: u64,
     pub pings_sent: u64,
     pub pongs_received: u64,
+    /// Impossible stamps, a round trip too long, not newer than the last
+    /// used, or answering a ping never sent (a sequence above the last ping's).
     pub pongs_rejected: u64,
     /// Control periods with nothing sent (no measurement or clock estimate yet).
     pub ticks_without_command: u64,
@@ -405,15 +409,25 @@ impl StationCore {
     /// forward delay of the command it reports as last arrived).
     pub fn on_state(&mut self, now_ground: Time, id: VehicleId, state: &State) {
         let wait = self.config.wait_for_clock_estimate;
+        let lead_max = sample_lead_max(&self.config);
         let Some(slot) = self.vehicles.get_mut(&id) else { return };
         slot.stats.states_received += 1;
         let body = RigidBodyState::from_wire(state);
-        if !body.is_finite() {
+        // The mapping to the ground clock is trusted once estimated (or when
+        // the clocks are said to agree); until then the check waits for the pong.
+        let mapped = slot.clock.has_estimate() || !wait;
+        let sampled_after_receipt = mapped
+            && slot.ground_from_vehicle(state.sample_time_vehicle) > now_ground.saturating_add(lead_max);
+        if !body.is_finite() || sampled_after_receipt {
             slot.stats.states_rejected += 1;
             return;
         }
         let newest = match slot.states_seen.check(state.seq) {
             WindowVerdict::Newest { .. } => true,
+            WindowVerdict::TooFarAhead => {
+                slot.stats.states_rejected += 1;
+                return;
+            }
             WindowVerdict::Reordered | WindowVerdict::TooOld => {
                 slot.stats.states_reordered += 1;
                 false
@@ -437,11 +451,13 @@ impl StationCore {
 
     /// A pong from vehicle `id`, received at `now_ground`.
     pub fn on_pong(&mut self, now_ground: Time, id: VehicleId, pong: &Pong) {
+        let lead_max = sample_lead_max(&self.config);
         let Some(slot) = self.vehicles.get_mut(&id) else { return };
         slot.stats.pongs_received += 1;
         let first = !slot.clock.has_estimate();
         let before = slot.clock.offset_at(now_ground);
-        if !slot.clock.on_pong(now_ground, pong) {
+        // A pong answers a ping of ours: none was numbered above the last.
+        if pong.seq > slot.ping_seq || !slot.clock.on_pong(now_ground, pong) {
             slot.stats.pongs_rejected += 1;
             return;
         }
@@ -462,6 +478,13 @@ impl StationCore {
         if slot.latest_pending {
             if let Some((state, _)) = slot.latest {
                 let sample_ground = slot.ground_from_vehicle(state.sample_time_vehicle);
+                if sample_ground > now_ground.saturating_add(lead_max) {
+                    // Sampled after its receipt on the clock now known: refused.
+                    slot.latest = None;
+                    slot.latest_pending = false;
+                    slot.stats.states_rejected += 1;
+                    return;
+                }
                 slot.latest = Some((state, sample_ground));
                 slot.feed_latest(now_ground);
             }
@@ -645,6 +668,16 @@ impl StationCore {
     }
 }
 
+/// How long after its receipt (ground clock) a state's sample time may be
+/// before it is refused: one minute, or the longest round trip the clock
+/// sync accepts if longer, far beyond the mapping's error (at most half a
+/// round trip). A sample time from the future is absurd (`i64::MAX`, say),
+/// and the predictors only take samples newer than their latest: as the
+/// newest it would freeze the measurement stream for good.
+fn sample_lead_max(config: &GroundConfig) -> Time {
+    Time::from_secs_f64(config.clock_sync.max_rtt_s).max(Time::from_millis(60_000))
+}
+
 /// The largest forward delay the chapter-5 predictor's fixed gains are
 /// certified for with the nominal backward delay (`None`: no such bound,
 /// because another predictor runs, gains are automatic or certification is
@@ -767,10 +800,12 @@ impl VehicleSlot {
         let sample_ground = self.ground_from_vehicle(state.sample_time_vehicle);
         self.backward_delays.record(now_ground.saturating_sub(sample_ground));
         let seq = state.arrival_cmd_seq;
+        // Only a command we remember sending may move the window (an absurd
+        // sequence would leave the real ones below it).
+        let Some(issued) = self.sent_command(seq).map(|c| c.issue_time_ground) else { return };
         if seq == 0 || !self.arrivals_measured.check(seq).accepted() {
             return;
         }
-        let Some(issued) = self.sent_command(seq).map(|c| c.issue_time_ground) else { return };
         let arrival_ground = self.ground_from_vehicle(state.arrival_vehicle);
         let delay = arrival_ground.saturating_sub(issued);
         self.forward_delays.record(delay);

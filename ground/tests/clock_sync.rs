@@ -4,7 +4,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Exp};
 use teleop_ground::clock_sync::{ClockSync, ClockSyncConfig};
-use teleop_protocol::{Pong, Time};
+use teleop_protocol::{Pong, Time, SEQ_MAX_STEP};
 
 const OFFSET_S: f64 = 3.2;
 const DRIFT: f64 = 50e-6;
@@ -104,4 +104,33 @@ fn conversions_invert_and_bad_pongs_are_refused() {
     assert!(!sync.on_pong(Time::from_secs_f64(80.1), &backwards), "vehicle sent before it received");
     assert_eq!(sync.accepted(), accepted);
     assert_eq!(sync.rejected(), 2);
+}
+
+#[test]
+fn absurd_sequences_and_stamps_are_refused_and_later_pongs_still_used() {
+    let secs = Time::from_secs_f64;
+    let pong = |seq: u64, t1: Time, t2: Time, t3: Time| Pong {
+        seq,
+        sent_ground: t1,
+        received_vehicle: t2,
+        sent_vehicle: t3,
+    };
+    let mut sync = ClockSync::new(&ClockSyncConfig::default());
+    // The first of a stream must be a plausible count too.
+    assert!(!sync.on_pong(secs(1.1), &pong(u64::MAX, secs(1.0), secs(1.05), secs(1.05))));
+    assert!(sync.on_pong(secs(1.1), &pong(1, secs(1.0), secs(1.05), secs(1.05))));
+    assert!(!sync.on_pong(secs(2.1), &pong(u64::MAX, secs(2.0), secs(2.05), secs(2.05))), "u64::MAX");
+    assert!(!sync.on_pong(secs(2.1), &pong(2 + SEQ_MAX_STEP, secs(2.0), secs(2.05), secs(2.05))));
+    // Stamps whose differences leave the i64 range: refused, not saturated
+    // into a short round trip (MIN to MAX held "for 0 ns" after saturation).
+    let (min, max) = (Time::MIN, Time::MAX);
+    assert!(!sync.on_pong(secs(3.1), &pong(3, min, min, max)));
+    assert!(!sync.on_pong(secs(3.1), &pong(3, min, secs(3.05), secs(3.05))));
+    assert!(!sync.on_pong(secs(3.1), &pong(3, secs(3.0), min, max)));
+    assert!(!sync.on_pong(secs(3.1), &pong(3, max, secs(3.05), secs(3.05))));
+    assert_eq!((sync.accepted(), sync.rejected()), (1, 7));
+    // The stream goes on with the next ping's answer.
+    assert!(sync.on_pong(secs(4.1), &pong(4, secs(4.0), secs(4.05), secs(4.05))));
+    assert_eq!(sync.accepted(), 2);
+    assert!((sync.offset_at(secs(4.0))).abs() <= Time::from_nanos(1));
 }

@@ -10,7 +10,7 @@ use teleop_ground::predictors::{Ch5GainsKeyword, Ch5GainsSetting, PredictorConfi
 use teleop_ground::reference::ReferenceConfig;
 use teleop_ground::station::{GroundConfig, Outgoing, StationCore};
 use teleop_ground::ConfigError;
-use teleop_protocol::{CommandMode, Pong, Setpoint, Time};
+use teleop_protocol::{CommandMode, Pong, Setpoint, Time, SEQ_MAX_STEP};
 use teleop_vehicle::RigidBodyState;
 
 fn ms(v: i64) -> Time {
@@ -321,8 +321,15 @@ fn feedback_state(
     s
 }
 
-/// A clock estimate of zero offset from one symmetric exchange.
+/// A clock estimate of zero offset from one symmetric exchange (the first
+/// ping, sent by a tick at `at`: a pong must answer a ping sent).
 fn sync_clock(station: &mut StationCore, at: Time) {
+    station.tick(at);
+    sync_clock_answering(station, at);
+}
+
+/// The answer to ping 1 sent at `at`, symmetric, zero offset.
+fn sync_clock_answering(station: &mut StationCore, at: Time) {
     let pong = Pong { seq: 1, sent_ground: at, received_vehicle: at + ms(1), sent_vehicle: at + ms(1) };
     station.on_pong(at + ms(2), 1, &pong);
 }
@@ -463,5 +470,126 @@ fn apply_times_land_on_the_vehicles_step_grid_and_commands_repeat_the_earlier_on
                 None => assert_eq!(earlier.seq, 0, "no command that early"),
             }
         }
+    }
+}
+
+/// The three stamps that break unchecked arithmetic: both ends and zero.
+const EXTREME_STAMPS: [Time; 3] = [Time::MIN, Time::ZERO, Time::MAX];
+
+/// A station with a fixed playout delay: commands fly once a state and one
+/// pong arrived.
+fn fixed_playout_station(predictor: PredictorConfig) -> StationCore {
+    let config = GroundConfig {
+        playout: teleop_ground::PlayoutConfig { adaptive: false, ..Default::default() },
+        predictor,
+        ..GroundConfig::default()
+    };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid config");
+    station.attach(Time::ZERO, &info(1));
+    station
+}
+
+fn sent_command(out: &[(u32, Outgoing)]) -> Option<teleop_protocol::Command> {
+    out.iter().find_map(|(_, o)| match o {
+        Outgoing::Command(c) => Some(*c),
+        Outgoing::Ping(_) => None,
+    })
+}
+
+#[test]
+fn pongs_with_extreme_stamps_are_refused_unless_their_round_trip_is_exact_and_short() {
+    for t1 in EXTREME_STAMPS {
+        for t2 in EXTREME_STAMPS {
+            for t3 in EXTREME_STAMPS {
+                let mut station = fixed_playout_station(PredictorConfig::default());
+                station.tick(ms(0)); // ping 1, sent at 0
+                let pong = Pong { seq: 1, sent_ground: t1, received_vehicle: t2, sent_vehicle: t3 };
+                station.on_pong(ms(10), 1, &pong);
+                // Sent at 0 and held for no time: the only exact short round
+                // trips (the vehicle's clock may be anywhere, even at an end).
+                let usable = t1 == Time::ZERO && t2 == t3;
+                let stats = station.vehicle_stats(1).expect("attached");
+                assert_eq!(stats.pongs_received, 1);
+                assert_eq!(stats.pongs_rejected, u64::from(!usable), "{pong:?}");
+                // What follows runs on whatever mapping came out of it.
+                station.on_state(ms(11), 1, &wire_state(1, t2, &RigidBodyState::default()));
+                for t in 12..20 {
+                    station.tick(ms(t));
+                }
+                assert_eq!(station.vehicle_stats(1).expect("attached").states_received, 1);
+            }
+        }
+    }
+}
+
+#[test]
+fn a_pong_with_an_absurd_sequence_is_refused_and_the_next_one_used() {
+    let mut station = fixed_playout_station(PredictorConfig::default());
+    station.tick(ms(0)); // ping 1
+    let pong = |seq: u64, at: Time| Pong { seq, sent_ground: at, received_vehicle: at, sent_vehicle: at };
+    station.on_pong(ms(4), 1, &pong(1, ms(0)));
+    // Pings go every 20 ms until synced: ping 2 at 20 ms.
+    station.tick(ms(20));
+    station.on_pong(ms(22), 1, &pong(u64::MAX, ms(20)));
+    station.on_pong(ms(22), 1, &pong(3, ms(20)));
+    station.on_pong(ms(24), 1, &pong(2, ms(20)));
+    let stats = station.vehicle_stats(1).expect("attached");
+    assert_eq!((stats.pongs_received, stats.pongs_rejected), (4, 2), "u64::MAX and a ping never sent");
+    assert_eq!(station.clock(1).expect("attached").accepted(), 2);
+}
+
+#[test]
+fn states_with_extreme_stamps_neither_panic_nor_freeze_the_measurements() {
+    for predictor in
+        [PredictorConfig::default(), PredictorConfig::Replay(Default::default()), PredictorConfig::None]
+    {
+        let mut station = fixed_playout_station(predictor.clone());
+        station.tick(ms(0)); // ping 1
+        sync_clock_answering(&mut station, ms(0));
+        station.on_state(ms(3), 1, &wire_state(1, ms(2), &RigidBodyState::default()));
+        let first = sent_command(&station.tick(ms(4))).expect("synced and measured: a command");
+        let mut seq = 1;
+        let mut now = ms(4);
+        let mut sampled_after_receipt = 0;
+        for sample in EXTREME_STAMPS {
+            for arrival in EXTREME_STAMPS {
+                for acting_since in EXTREME_STAMPS {
+                    seq += 1;
+                    now += ms(2);
+                    let mut state = feedback_state(seq, sample, first.seq, first.seq, arrival);
+                    state.acting_since_vehicle = acting_since;
+                    station.on_state(now, 1, &state);
+                    station.tick(now);
+                    sampled_after_receipt += u64::from(sample == Time::MAX);
+                }
+            }
+        }
+        // An absurd sequence: refused, the window does not move.
+        now += ms(2);
+        station.on_state(now, 1, &wire_state(u64::MAX, now - ms(1), &RigidBodyState::default()));
+        station.on_state(
+            now,
+            1,
+            &wire_state(seq + 1 + SEQ_MAX_STEP, now - ms(1), &RigidBodyState::default()),
+        );
+        // The stream goes on: the next state is the newest, and what is flown on.
+        seq += 1;
+        let at = |x: f64| RigidBodyState { position_m: Vector3::new(x, 0.0, 1.0), ..Default::default() };
+        station.on_state(now + ms(1), 1, &wire_state(seq, now, &at(0.5)));
+        let mut last = None;
+        for t in 1..=4 {
+            if let Some(c) = sent_command(&station.tick(now + ms(2 * t))) {
+                last = Some(c);
+            }
+        }
+        assert!(last.is_some(), "{predictor:?}: commands still fly");
+        let record = station.last_record(1).expect("commanded");
+        assert_eq!(record.measurement.seq, seq, "{predictor:?}");
+        assert_eq!(record.measurement.position_m[0], 0.5, "{predictor:?}");
+        let stats = station.vehicle_stats(1).expect("attached");
+        assert_eq!(stats.states_received, 1 + 27 + 2 + 1, "{predictor:?}");
+        assert_eq!(sampled_after_receipt, 9);
+        assert_eq!(stats.states_rejected, sampled_after_receipt + 2, "{predictor:?}");
+        assert_eq!((stats.states_reordered, stats.states_duplicate), (0, 0), "{predictor:?}");
     }
 }

@@ -12,4 +12,4 @@ pub use auth::{Key, KeyError, ReplayReason, Signer, Verifier};
 pub use codec::{decode, encode, encode_into, DecodeError, Decoded, EncodeError, Envelope, SignatureInfo};
 pub use messages::*;
 pub use time::Time;
-pub use window::{SeqWindow, SlidingWindow, TimestampWindow, WindowVerdict};
+pub use window::{SeqWindow, SlidingWindow, TimestampWindow, WindowVerdict, SEQ_MAX_STEP};

@@ -1,5 +1,12 @@
 //! Time as integer nanoseconds (SPEC section 1): every crate shares this type,
 //! seconds as `f64` only at the edges (configuration, plots, metrics).
+//!
+//! Arithmetic saturates at the `i64` range (about +-292 years): stamps come
+//! off the network, and an authentic but absurd one (`i64::MAX`, `i64::MIN`)
+//! must neither panic (debug) nor wrap round to the other end (release).
+//! `+`, `-`, `+=` and `-=` therefore all saturate, in this one place; use
+//! [`Time::checked_add`] and [`Time::checked_sub`] where reaching the end of
+//! the range must be told apart from a true result.
 
 use serde::{Deserialize, Serialize};
 use std::ops::{Add, AddAssign, Sub, SubAssign};
@@ -13,6 +20,7 @@ pub struct Time(pub i64);
 impl Time {
     pub const ZERO: Time = Time(0);
     pub const MAX: Time = Time(i64::MAX);
+    pub const MIN: Time = Time(i64::MIN);
 
     /// Nanoseconds from seconds, rounded to the nearest nanosecond and
     /// saturated at the `i64` range (non-finite input gives zero).
@@ -27,12 +35,14 @@ impl Time {
         Time(nanos)
     }
 
+    /// Saturated at the `i64` range (about +-292 years).
     pub const fn from_micros(micros: i64) -> Time {
-        Time(micros * 1_000)
+        Time(micros.saturating_mul(1_000))
     }
 
+    /// Saturated at the `i64` range (about +-292 years).
     pub const fn from_millis(millis: i64) -> Time {
-        Time(millis * 1_000_000)
+        Time(millis.saturating_mul(1_000_000))
     }
 
     pub const fn as_nanos(self) -> i64 {
@@ -43,12 +53,30 @@ impl Time {
         self.0 as f64 * 1e-9
     }
 
-    pub fn saturating_add(self, other: Time) -> Time {
+    /// The same as `+` (which saturates too); kept for call sites that say so.
+    pub const fn saturating_add(self, other: Time) -> Time {
         Time(self.0.saturating_add(other.0))
     }
 
-    pub fn saturating_sub(self, other: Time) -> Time {
+    /// The same as `-` (which saturates too); kept for call sites that say so.
+    pub const fn saturating_sub(self, other: Time) -> Time {
         Time(self.0.saturating_sub(other.0))
+    }
+
+    /// `None` where the sum leaves the `i64` range.
+    pub const fn checked_add(self, other: Time) -> Option<Time> {
+        match self.0.checked_add(other.0) {
+            Some(nanos) => Some(Time(nanos)),
+            None => None,
+        }
+    }
+
+    /// `None` where the difference leaves the `i64` range.
+    pub const fn checked_sub(self, other: Time) -> Option<Time> {
+        match self.0.checked_sub(other.0) {
+            Some(nanos) => Some(Time(nanos)),
+            None => None,
+        }
     }
 
     pub fn abs(self) -> Time {
@@ -56,29 +84,33 @@ impl Time {
     }
 }
 
+/// Saturating (see the module documentation).
 impl Add for Time {
     type Output = Time;
     fn add(self, rhs: Time) -> Time {
-        Time(self.0 + rhs.0)
+        self.saturating_add(rhs)
     }
 }
 
+/// Saturating (see the module documentation).
 impl AddAssign for Time {
     fn add_assign(&mut self, rhs: Time) {
-        self.0 += rhs.0;
+        *self = self.saturating_add(rhs);
     }
 }
 
+/// Saturating (see the module documentation).
 impl Sub for Time {
     type Output = Time;
     fn sub(self, rhs: Time) -> Time {
-        Time(self.0 - rhs.0)
+        self.saturating_sub(rhs)
     }
 }
 
+/// Saturating (see the module documentation).
 impl SubAssign for Time {
     fn sub_assign(&mut self, rhs: Time) {
-        self.0 -= rhs.0;
+        *self = self.saturating_sub(rhs);
     }
 }
 
@@ -101,5 +133,53 @@ mod tests {
         }
         assert_eq!(Time::from_secs_f64(f64::NAN), Time::ZERO);
         assert_eq!(Time::from_millis(3) + Time::from_micros(5), Time(3_005_000));
+    }
+
+    #[test]
+    fn operators_saturate_at_the_ends_of_the_range() {
+        let second = Time::from_millis(1_000);
+        assert_eq!(Time::MAX + second, Time::MAX);
+        assert_eq!(Time::MIN - second, Time::MIN);
+        assert_eq!(Time::MAX - Time::MIN, Time::MAX);
+        assert_eq!(Time::MIN - Time::MAX, Time::MIN);
+        assert_eq!(Time::MIN + Time::MIN, Time::MIN);
+        assert_eq!(Time::ZERO - Time::MIN, Time::MAX);
+        let mut t = Time::MAX - second;
+        t += second;
+        t += second;
+        assert_eq!(t, Time::MAX);
+        t = Time::MIN + second;
+        t -= second;
+        t -= second;
+        assert_eq!(t, Time::MIN);
+        // Inside the range nothing changes.
+        assert_eq!(Time::MAX - second + second, Time::MAX);
+        assert_eq!(Time(-5) - Time(7), Time(-12));
+    }
+
+    #[test]
+    fn checked_operations_say_where_the_range_ends() {
+        let second = Time::from_millis(1_000);
+        assert_eq!(Time::MAX.checked_add(second), None);
+        assert_eq!(Time::MIN.checked_sub(second), None);
+        assert_eq!(Time::MAX.checked_sub(Time::MIN), None);
+        assert_eq!(Time::MAX.checked_sub(second), Some(Time(i64::MAX - 1_000_000_000)));
+        assert_eq!(Time::MIN.checked_add(Time::MAX), Some(Time(-1)));
+    }
+
+    #[test]
+    fn unit_constructors_saturate() {
+        assert_eq!(Time::from_millis(i64::MAX), Time::MAX);
+        assert_eq!(Time::from_millis(i64::MIN), Time::MIN);
+        assert_eq!(Time::from_micros(i64::MAX), Time::MAX);
+        assert_eq!(Time::from_micros(i64::MIN), Time::MIN);
+        // The largest exact values still convert exactly.
+        assert_eq!(Time::from_millis(i64::MAX / 1_000_000), Time(i64::MAX / 1_000_000 * 1_000_000));
+        assert_eq!(Time::from_micros(-7), Time(-7_000));
+        assert_eq!(Time::from_secs_f64(1e300), Time::MAX);
+        assert_eq!(Time::from_secs_f64(-1e300), Time::MIN);
+        // Conversions out of the extremes are finite.
+        assert!(Time::MAX.as_secs_f64().is_finite() && Time::MIN.as_secs_f64() < 0.0);
+        assert_eq!(Time::MIN.abs(), Time::MAX);
     }
 }

@@ -8,10 +8,22 @@
 //! ([`crate::auth::Verifier`]), the vehicle's command sequences (duplicates
 //! by sequence) and the ground's state sequences (reordered vs duplicate).
 
-/// The window over command and state sequence numbers: 1024 values.
-pub type SeqWindow = SlidingWindow<16>;
+/// Largest step a sequence number may take above the highest one accepted
+/// (or above zero, for the first of a stream): 2^32, which is 99 days of
+/// packets lost in a row at 500 Hz. Sequences count up by one per packet from
+/// near zero, so a larger jump is an absurd sequence (say `u64::MAX`, from a
+/// buggy or restarted sender), and moving the window up to it would leave
+/// every later, normal sequence below the window for good: the stream would
+/// freeze. Such a value is refused ([`WindowVerdict::TooFarAhead`]) and the
+/// window stays where it is.
+pub const SEQ_MAX_STEP: u64 = 1 << 32;
+
+/// The window over command and state sequence numbers: 1024 values, steps
+/// above [`SEQ_MAX_STEP`] refused.
+pub type SeqWindow = SlidingWindow<16, SEQ_MAX_STEP>;
 /// The window over signature timestamps (10 us units): 131,072 units, about
-/// 1.31 s of reordering, 16 KiB per stream.
+/// 1.31 s of reordering, 16 KiB per stream. No step bound here: timestamps
+/// are wall time, and the verifier refuses those from the future itself.
 pub type TimestampWindow = SlidingWindow<2048>;
 
 /// What [`SlidingWindow::check`] found.
@@ -26,6 +38,9 @@ pub enum WindowVerdict {
     Duplicate,
     /// Below the window: too old to tell from a replay.
     TooOld,
+    /// More than the window's step bound (`MAX_STEP`) above the highest seen
+    /// (above zero while nothing was seen): refused, the window unmoved.
+    TooFarAhead,
 }
 
 impl WindowVerdict {
@@ -38,19 +53,22 @@ impl WindowVerdict {
 /// The window itself: the highest value accepted and a ring bitmap of the
 /// `64 * WORDS` values at and below it (bit `v % bits` stands for `v`), so a
 /// move clears only the bits it passes (RFC 6479's layout: no shifting).
+/// A value more than `MAX_STEP` above the highest (above zero for the first)
+/// is refused as [`WindowVerdict::TooFarAhead`]; the default, `u64::MAX`,
+/// refuses nothing.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SlidingWindow<const WORDS: usize> {
+pub struct SlidingWindow<const WORDS: usize, const MAX_STEP: u64 = { u64::MAX }> {
     highest: Option<u64>,
     bits: [u64; WORDS],
 }
 
-impl<const WORDS: usize> Default for SlidingWindow<WORDS> {
+impl<const WORDS: usize, const MAX_STEP: u64> Default for SlidingWindow<WORDS, MAX_STEP> {
     fn default() -> Self {
         SlidingWindow::new()
     }
 }
 
-impl<const WORDS: usize> SlidingWindow<WORDS> {
+impl<const WORDS: usize, const MAX_STEP: u64> SlidingWindow<WORDS, MAX_STEP> {
     /// Values the window covers: `highest - (SIZE - 1) ..= highest`.
     pub const SIZE: u64 = 64 * WORDS as u64;
 
@@ -69,8 +87,16 @@ impl<const WORDS: usize> SlidingWindow<WORDS> {
 
     /// Classifies `value` without recording it.
     pub fn peek(&self, value: u64) -> WindowVerdict {
-        let Some(highest) = self.highest else { return WindowVerdict::Newest { skipped: 0 } };
+        let Some(highest) = self.highest else {
+            if value > MAX_STEP {
+                return WindowVerdict::TooFarAhead;
+            }
+            return WindowVerdict::Newest { skipped: 0 };
+        };
         if value > highest {
+            if value - highest > MAX_STEP {
+                return WindowVerdict::TooFarAhead;
+            }
             return WindowVerdict::Newest { skipped: value - highest - 1 };
         }
         if highest - value >= Self::SIZE {
@@ -98,7 +124,7 @@ impl<const WORDS: usize> SlidingWindow<WORDS> {
                 self.set_bit(value);
             }
             WindowVerdict::Reordered => self.set_bit(value),
-            WindowVerdict::Duplicate | WindowVerdict::TooOld => {}
+            WindowVerdict::Duplicate | WindowVerdict::TooOld | WindowVerdict::TooFarAhead => {}
         }
         verdict
     }
@@ -156,6 +182,27 @@ mod tests {
         assert_eq!(w.check(13), WindowVerdict::TooOld);
         assert_eq!(w.check(far - (WINDOW_BITS - 1)), WindowVerdict::Reordered);
         assert_eq!(w.highest(), Some(far));
+    }
+
+    #[test]
+    fn an_absurd_sequence_is_refused_and_the_stream_goes_on() {
+        let mut w = SeqWindow::new();
+        assert_eq!(w.check(u64::MAX), WindowVerdict::TooFarAhead, "first of a stream");
+        assert_eq!(w.highest(), None);
+        for seq in 1..=5 {
+            assert!(w.check(seq).accepted(), "{seq}");
+        }
+        assert_eq!(w.check(u64::MAX), WindowVerdict::TooFarAhead);
+        assert_eq!(w.check(5 + SEQ_MAX_STEP + 1), WindowVerdict::TooFarAhead);
+        assert_eq!(w.highest(), Some(5));
+        assert_eq!(w.check(6), WindowVerdict::Newest { skipped: 0 });
+        assert_eq!(w.check(4), WindowVerdict::Duplicate, "the bits survived the refusals");
+        // A step of exactly the bound is a (long) loss, not an absurd value.
+        assert_eq!(w.check(6 + SEQ_MAX_STEP), WindowVerdict::Newest { skipped: SEQ_MAX_STEP - 1 });
+        // The unbounded windows accept any step.
+        let mut unbounded = SlidingWindow::<16>::new();
+        assert_eq!(unbounded.check(u64::MAX), WindowVerdict::Newest { skipped: 0 });
+        assert_eq!(TimestampWindow::new().check(u64::MAX), WindowVerdict::Newest { skipped: 0 });
     }
 
     #[test]

@@ -9,16 +9,21 @@ use teleop_protocol::*;
 /// and the highest one.
 struct NaiveWindow {
     size: u64,
+    /// Largest step above the highest (above zero for the first value).
+    max_step: u64,
     highest: Option<u64>,
     seen: HashSet<u64>,
 }
 
 impl NaiveWindow {
-    fn new(size: u64) -> NaiveWindow {
-        NaiveWindow { size, highest: None, seen: HashSet::new() }
+    fn new(size: u64, max_step: u64) -> NaiveWindow {
+        NaiveWindow { size, max_step, highest: None, seen: HashSet::new() }
     }
 
     fn peek(&self, value: u64) -> WindowVerdict {
+        if value as u128 > self.highest.unwrap_or(0) as u128 + self.max_step as u128 {
+            return WindowVerdict::TooFarAhead;
+        }
         match self.highest {
             None => WindowVerdict::Newest { skipped: 0 },
             Some(h) if value > h => WindowVerdict::Newest { skipped: value - h - 1 },
@@ -53,10 +58,13 @@ fn steps(size: u64) -> impl Strategy<Value = Vec<i64>> {
     )
 }
 
-fn agrees_with_the_model<const WORDS: usize>(start: u64, steps: &[i64]) -> Result<(), TestCaseError> {
-    let size = SlidingWindow::<WORDS>::SIZE;
-    let mut window = SlidingWindow::<WORDS>::new();
-    let mut model = NaiveWindow::new(size);
+fn agrees_with_the_model<const WORDS: usize, const MAX_STEP: u64>(
+    start: u64,
+    steps: &[i64],
+) -> Result<(), TestCaseError> {
+    let size = SlidingWindow::<WORDS, MAX_STEP>::SIZE;
+    let mut window = SlidingWindow::<WORDS, MAX_STEP>::new();
+    let mut model = NaiveWindow::new(size, MAX_STEP);
     for (i, step) in steps.iter().enumerate() {
         let value = model.highest.unwrap_or(start).saturating_add_signed(*step);
         let want = model.check(value);
@@ -75,22 +83,44 @@ fn agrees_with_the_model<const WORDS: usize>(start: u64, steps: &[i64]) -> Resul
 proptest! {
     #[test]
     fn a_one_word_window_agrees_with_the_model(start in 0u64..1 << 20, steps in steps(64)) {
-        agrees_with_the_model::<1>(start, &steps)?;
+        agrees_with_the_model::<1, { u64::MAX }>(start, &steps)?;
     }
 
     #[test]
     fn a_three_word_window_agrees_with_the_model(start in 0u64..1 << 20, steps in steps(192)) {
-        agrees_with_the_model::<3>(start, &steps)?;
+        agrees_with_the_model::<3, { u64::MAX }>(start, &steps)?;
     }
 
     #[test]
     fn the_sequence_window_agrees_with_the_model(start in 0u64..1 << 40, steps in steps(SeqWindow::SIZE)) {
-        agrees_with_the_model::<16>(start, &steps)?;
+        agrees_with_the_model::<16, { u64::MAX }>(start, &steps)?;
+    }
+
+    #[test]
+    fn a_window_with_a_step_bound_agrees_with_the_model(start in 0u64..400, steps in steps(128)) {
+        // Steps up to four windows (512) against a bound of 300: some refused,
+        // the first value too when the start is above the bound.
+        agrees_with_the_model::<2, 300>(start, &steps)?;
+    }
+
+    #[test]
+    fn the_sequence_window_refuses_absurd_steps_and_agrees_with_the_model(
+        start in 0u64..1 << 40,
+        steps in steps(SeqWindow::SIZE),
+        absurd in prop::collection::vec((0usize..400, (SEQ_MAX_STEP + 1)..=u64::MAX), 0..8),
+    ) {
+        // The steps with far jumps added in (relative to the highest).
+        let mut steps = steps;
+        for (at, jump) in absurd {
+            let at = at.min(steps.len());
+            steps.insert(at, i64::try_from(jump).unwrap_or(i64::MAX));
+        }
+        agrees_with_the_model::<16, SEQ_MAX_STEP>(start, &steps)?;
     }
 
     #[test]
     fn windows_near_the_top_of_u64_agree_with_the_model(back in 0u64..1 << 12, steps in steps(128)) {
-        agrees_with_the_model::<2>(u64::MAX - back, &steps)?;
+        agrees_with_the_model::<2, { u64::MAX }>(u64::MAX - back, &steps)?;
     }
 }
 

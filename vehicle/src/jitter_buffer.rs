@@ -61,13 +61,17 @@ pub enum Verdict {
     /// Dropped: its sequence is below the window, too old to tell from a
     /// duplicate (`cmd_stale`).
     Stale,
+    /// Dropped: its sequence jumps more than [`teleop_protocol::SEQ_MAX_STEP`] above the
+    /// highest received (or above zero, the first of a stream): an absurd
+    /// sequence that would otherwise freeze the stream (`cmd_invalid`).
+    TooFarAhead,
 }
 
 impl Verdict {
     /// The first arrival of its sequence in the stream: evidence that the
     /// link is alive and a usable forward-delay measurement.
     pub fn first_arrival(self) -> bool {
-        !matches!(self, Verdict::Duplicate | Verdict::Stale)
+        !matches!(self, Verdict::Duplicate | Verdict::Stale | Verdict::TooFarAhead)
     }
 }
 
@@ -78,6 +82,8 @@ pub struct JitterCounters {
     pub duplicate: u64,
     /// Dropped: sequence below the window.
     pub stale: u64,
+    /// Dropped: sequence more than [`teleop_protocol::SEQ_MAX_STEP`] above the highest.
+    pub too_far_ahead: u64,
     /// First arrivals below the highest sequence already received
     /// (informative: they are not dropped for it).
     pub reordered: u64,
@@ -122,6 +128,10 @@ impl JitterBuffer {
             WindowVerdict::TooOld => {
                 c.stale += 1;
                 return Verdict::Stale;
+            }
+            WindowVerdict::TooFarAhead => {
+                c.too_far_ahead += 1;
+                return Verdict::TooFarAhead;
             }
             WindowVerdict::Newest { skipped } => {
                 c.missing += skipped;
@@ -255,6 +265,7 @@ impl JitterBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use teleop_protocol::SEQ_MAX_STEP;
 
     fn ms(t: i64) -> Time {
         Time::from_millis(t)
@@ -305,6 +316,22 @@ mod tests {
         assert_eq!(b.insert(ms(0), &cmd(7, 100)), Verdict::Duplicate);
         b.insert(ms(0), &cmd(2000, 100));
         assert_eq!(b.insert(ms(0), &cmd(1, 100)), Verdict::Stale);
+    }
+
+    #[test]
+    fn an_absurd_sequence_is_dropped_and_the_stream_goes_on() {
+        let mut b = JitterBuffer::new();
+        assert_eq!(b.insert(ms(0), &cmd(u64::MAX, 10)), Verdict::TooFarAhead, "first of a stream");
+        assert_eq!(b.insert(ms(0), &cmd(1, 10)), Verdict::Waiting);
+        assert_eq!(b.insert(ms(0), &cmd(u64::MAX, 15)), Verdict::TooFarAhead);
+        assert_eq!(b.insert(ms(0), &cmd(2 + SEQ_MAX_STEP, 15)), Verdict::TooFarAhead);
+        assert!(!Verdict::TooFarAhead.first_arrival());
+        assert_eq!(b.insert(ms(0), &cmd(2, 20)), Verdict::Waiting);
+        assert_eq!(b.insert(ms(0), &cmd(3, 30)), Verdict::Waiting);
+        let c = b.counters();
+        assert_eq!((c.too_far_ahead, c.missing, c.stale), (3, 0, 0));
+        let due: Vec<_> = (10..=30).filter_map(|t| pop(&mut b, t)).collect();
+        assert_eq!(due, [1, 2, 3]);
     }
 
     #[test]

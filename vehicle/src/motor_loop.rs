@@ -44,7 +44,8 @@ pub struct VehicleStats {
     /// Dropped: sequence more than the 1024-value window below the highest
     /// received, too old to tell from a duplicate.
     pub cmd_stale: u64,
-    /// Refused: non-finite values or an apply time beyond `failsafe.max_apply_lead_s`.
+    /// Refused: non-finite values, an apply time beyond `failsafe.max_apply_lead_s`,
+    /// or a sequence more than `teleop_protocol::SEQ_MAX_STEP` above the highest.
     pub cmd_invalid: u64,
     /// Sequence numbers never received in the stream (gaps; a reordered
     /// arrival that fills one takes it back; stale arrivals do not).
@@ -356,6 +357,8 @@ impl VehicleCore {
             cmd_stale: b.stale,
             cmd_missing: b.missing,
             cmd_superseded: b.superseded,
+            // Sequences too far ahead are refused as invalid, like bad values.
+            cmd_invalid: self.stats.cmd_invalid + b.too_far_ahead,
             ..self.stats
         }
     }

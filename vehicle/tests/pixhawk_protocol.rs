@@ -384,3 +384,21 @@ command_pth = 1"
     bad.pixhawk.emulator.offboard_loss_timeout_s = -1.0;
     assert!(bad.validate().unwrap_err().to_string().starts_with("pixhawk.emulator.offboard_loss_timeout_s"));
 }
+
+#[test]
+fn a_timesync_answer_with_an_extreme_autopilot_clock_saturates_instead_of_panicking() {
+    let mut core = OffboardCore::new(&PixhawkConfig::default());
+    let now = Time(5_000 * MS);
+    for tc1 in [i64::MIN, i64::MIN + 1, i64::MAX] {
+        let answer = TIMESYNC_DATA { tc1, ts1: 4_000 * MS, ..Default::default() };
+        core.on_message(now, &autopilot(), &MavMessage::TIMESYNC(answer));
+    }
+    // Equal round trips replace: the last answer (tc1 = i64::MAX) is kept,
+    // minus our half-way stamp.
+    let (offset, rtt) = core.clock_offset().expect("the answers were taken");
+    assert_eq!(rtt, Time(1_000 * MS));
+    assert_eq!(offset, Time(i64::MAX - 4_500 * MS));
+    let low = TIMESYNC_DATA { tc1: i64::MIN, ts1: 4_999 * MS, ..Default::default() };
+    core.on_message(now, &autopilot(), &MavMessage::TIMESYNC(low));
+    assert_eq!(core.clock_offset(), Some((Time::MIN, Time(MS))), "saturated at the bottom");
+}

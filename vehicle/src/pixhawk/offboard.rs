@@ -230,8 +230,9 @@ impl OffboardCore {
             MavMessage::TIMESYNC(ts) => {
                 // Our probe coming back: tc1 is the autopilot's clock, ts1 our send time.
                 if ts.tc1 != 0 && ts.ts1 > 0 && ts.ts1 <= now.0 {
-                    let rtt = Time(now.0 - ts.ts1);
-                    let offset = Time(ts.tc1 - (ts.ts1 + rtt.0 / 2));
+                    // tc1 is the autopilot's, any i64: Time's arithmetic saturates.
+                    let rtt = now - Time(ts.ts1);
+                    let offset = Time(ts.tc1) - (Time(ts.ts1) + Time(rtt.0 / 2));
                     if self.clock_offset.is_none_or(|(_, best)| rtt <= best) {
                         self.clock_offset = Some((offset, rtt));
                     }
