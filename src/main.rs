@@ -3,6 +3,7 @@
 
 mod cli;
 mod commands;
+mod key_file;
 mod live;
 mod viz;
 

@@ -41,7 +41,8 @@ impl AuthArgs {
 
 /// Reads a key file. The key itself never reaches a log or a message.
 pub fn load_key(path: &Path) -> Result<Key> {
-    let text = std::fs::read_to_string(path).with_context(|| {
+    // Warns when group or others may read or write it.
+    let text = crate::key_file::read_key_file(path).with_context(|| {
         format!(
             "cannot read key file {} (create one with `teleop keygen {}`, or pass --insecure)",
             path.display(),
