@@ -151,6 +151,13 @@ pub struct KeygenArgs {
     /// Overwrite an existing file.
     #[arg(long)]
     pub force: bool,
+    /// Write vehicle N's own key, derived from the fleet key (HKDF-SHA256),
+    /// instead of a new fleet key: it signs and reads for vehicle N only.
+    #[arg(long, value_name = "N")]
+    pub vehicle: Option<u32>,
+    /// The fleet key to derive from, with `--vehicle`.
+    #[arg(long, value_name = "PATH", default_value = "teleop.key")]
+    pub fleet_key: PathBuf,
 }
 
 /// `tracing` to stderr: `RUST_LOG` if set, else warn/info/debug/trace by -v.

@@ -28,6 +28,8 @@ fn ground_args<'a>(ground_ep: &'a str, key: &'a str, extra: &[&'a str]) -> Vec<&
         "ground.reference.kind=\"hover\"",
         "--set",
         "ground.reference.position_m=[1.0,0.0,1.5]",
+        // Re-arms the vehicle should a failsafe have landed it.
+        "--arm",
     ];
     args.extend_from_slice(extra);
     args
@@ -69,6 +71,11 @@ fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_cra
             "tcp/127.0.0.1:0",
             "--set",
             "vehicle.initial.position_m=[0.0,0.0,1.0]",
+            // In the air at start: armed at t = 0 (arming is tested on its own).
+            "--set",
+            "vehicle.armed_at_start=true",
+            "--set",
+            "vehicle.ground_plane=true",
         ],
         &dir,
     );
@@ -115,7 +122,9 @@ fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_cra
     ground.kill();
     let failsafe = monitor.wait_for(3, Duration::from_secs(3), |s| s.mode == VehicleMode::Failsafe);
     assert!(failsafe.is_some(), "no failsafe after the ground died");
-    // ... and a restarted ground takes it back (after the hand-back hold-off).
+    // ... and a restarted ground takes it back: once the dead ground's
+    // lease lapsed, after the hand-back hold-off (or, if the failsafe
+    // landed it meanwhile, by arming it again).
     let _ground = Node::spawn("ground2", &ground_args(&ground_ep, "k.key", &[]), &dir);
     let back = monitor.wait_for(3, Duration::from_secs(15), |s| s.mode == VehicleMode::Remote);
     assert!(
@@ -226,6 +235,11 @@ fn nodes_in_client_mode_reach_each_other_through_the_router_only() {
             &router_ep,
             "--set",
             "vehicle.initial.position_m=[0.0,0.0,1.0]",
+            // In the air at start: armed at t = 0 (arming is tested on its own).
+            "--set",
+            "vehicle.armed_at_start=true",
+            "--set",
+            "vehicle.ground_plane=true",
         ],
         &dir,
     );

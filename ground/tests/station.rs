@@ -190,10 +190,11 @@ fn setpoint_overrides_the_reference_and_vehicles_run_independently() {
     // Helix at apply time 0.102 s: x = 2 cos(pi 0.102 / 10).
     let x = station.last_record(1).expect("commanded").reference.position_m.x;
     assert!((x - 2.0 * (std::f64::consts::PI * 0.102 / 10.0).cos()).abs() < 1e-12);
-    let setpoint = |seq, position_m, yaw_rad| Setpoint { seq, position_m, yaw_rad, request: PilotRequest::None };
+    let setpoint =
+        |seq, position_m, yaw_rad| Setpoint { seq, position_m, yaw_rad, request: PilotRequest::None };
     station.set_setpoint(1, &setpoint(1, [4.0, 5.0, 6.0], 0.3)).unwrap();
     station.set_setpoint(1, &setpoint(1, [9.0, 9.0, 9.0], 0.0)).unwrap(); // not newer: ignored
-    // Outside the vehicle's geofence (default: 1000 m radius, 500 m ceiling): refused, counted.
+                                                                          // Outside the vehicle's geofence (default: 1000 m radius, 500 m ceiling): refused, counted.
     let far = station.set_setpoint(1, &setpoint(2, [1e6, 0.0, 1.0], 0.0)).unwrap_err();
     assert!(far.to_string().contains("outside vehicle 1's geofence"), "{far}");
     assert!(station.set_setpoint(1, &setpoint(3, [0.0, 0.0, 600.0], 0.0)).is_err(), "above the ceiling");
@@ -511,7 +512,8 @@ fn arm_requests_repeat_until_the_vehicle_reports_armed_and_carry_the_identity() 
     assert_eq!(modes(station.tick(ms(300))), vec![(CommandMode::Fly, 77)]);
     assert_eq!(station.vehicle_stats(1).unwrap().requests_sent, 2);
     // A pilot's disarm request: a Disarm and no Fly until the state shows it.
-    let request = Setpoint { seq: 1, position_m: [0.0, 0.0, 1.0], yaw_rad: 0.0, request: PilotRequest::Disarm };
+    let request =
+        Setpoint { seq: 1, position_m: [0.0, 0.0, 1.0], yaw_rad: 0.0, request: PilotRequest::Disarm };
     station.set_setpoint(1, &request).unwrap();
     assert_eq!(modes(station.tick(ms(500))), vec![(CommandMode::Disarm, 77)]);
 }

@@ -235,7 +235,9 @@ impl KeyRing {
     /// it is that vehicle's; `None` for another vehicle's.
     pub fn vehicle_key(&self, id: VehicleId) -> Option<Key> {
         match self {
-            KeyRing::Fleet(master) => Some(derive(master, b"teleop fleet key v1", &[b"vehicle", &id.to_le_bytes()])),
+            KeyRing::Fleet(master) => {
+                Some(derive(master, b"teleop fleet key v1", &[b"vehicle", &id.to_le_bytes()]))
+            }
             KeyRing::Vehicle { id: own, key } => (*own == id).then(|| key.clone()),
         }
     }
@@ -266,7 +268,8 @@ impl KeyRing {
             }
             if let Some(id) = trimmed.strip_prefix("vehicle") {
                 let id = id.trim();
-                vehicle = Some(id.parse::<VehicleId>().map_err(|_| KeyError::BadVehicleLine(id.to_string()))?);
+                vehicle =
+                    Some(id.parse::<VehicleId>().map_err(|_| KeyError::BadVehicleLine(id.to_string()))?);
                 continue;
             }
             rest.push_str(line);
@@ -393,7 +396,13 @@ impl Verifier {
     /// `require_signed = false` still checks the packets that are signed.
     /// The receiver's clock starts unset: see [`Verifier::set_now`].
     pub fn new(ring: impl Into<KeyRing>, require_signed: bool) -> Verifier {
-        Verifier { ring: ring.into(), keys: HashMap::new(), require_signed, now: None, streams: HashMap::new() }
+        Verifier {
+            ring: ring.into(),
+            keys: HashMap::new(),
+            require_signed,
+            now: None,
+            streams: HashMap::new(),
+        }
     }
 
     /// The receiver's clock (wall time since the signing epoch) for the

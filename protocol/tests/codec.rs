@@ -378,10 +378,11 @@ fn any_message() -> impl Strategy<Value = Message> {
             delay_max: b,
         })
     });
-    let setpoint = (any::<u64>(), [finite(), finite(), finite()], finite(), 0..3u8).prop_map(|(seq, p, yaw, r)| {
-        let request = [PilotRequest::None, PilotRequest::Arm, PilotRequest::Disarm][r as usize];
-        Message::Setpoint(Setpoint { seq, position_m: p, yaw_rad: yaw, request })
-    });
+    let setpoint =
+        (any::<u64>(), [finite(), finite(), finite()], finite(), 0..3u8).prop_map(|(seq, p, yaw, r)| {
+            let request = [PilotRequest::None, PilotRequest::Arm, PilotRequest::Disarm][r as usize];
+            Message::Setpoint(Setpoint { seq, position_m: p, yaw_rad: yaw, request })
+        });
     let truth = (
         time(),
         [finite(), finite(), finite()],

@@ -18,6 +18,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+use teleop_protocol::KeyRing;
 use teleop_protocol::{keys, Message, Time};
 use teleop_scenarios::lockstep::initial_state_packet;
 use teleop_scenarios::scenario::{derive_seed, FleetMember, STREAM_VEHICLE};
@@ -103,6 +104,14 @@ pub struct GroundArgs {
     /// in-process run does, instead of waiting to discover them.
     #[arg(long)]
     pub fleet_known: bool,
+    /// Arm every vehicle once it is ready to fly (`ground.arm`); without
+    /// it, a vehicle that starts disarmed stays so until a pilot arms it.
+    #[arg(long)]
+    pub arm: bool,
+    /// Take control of every vehicle from whichever ground holds it
+    /// (`ground.takeover`).
+    #[arg(long)]
+    pub takeover: bool,
     #[command(flatten)]
     pub start: StartArgs,
     #[command(flatten)]
@@ -182,6 +191,18 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
     let source = ScenarioSource { scenario: args.source.scenario.clone(), set: source_set };
     let scenario = source.load()?;
     let key = args.auth.key()?;
+    match key.as_ref().and_then(KeyRing::only_vehicle) {
+        Some(id) if id != args.id => {
+            anyhow::bail!("the key file holds vehicle {id}'s key, not vehicle {}'s", args.id)
+        }
+        None if key.is_some() => tracing::warn!(
+            vehicle = args.id,
+            "this vehicle holds the fleet key, which signs for every vehicle and role: give it its own \
+             (`teleop keygen --vehicle {} vehicle.key`)",
+            args.id
+        ),
+        _ => {}
+    }
     let member = scenario
         .members()
         .into_iter()
@@ -228,6 +249,8 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
     let references = scenario.members().iter().map(|m| (m.id, scenario.reference(m))).collect();
     let mut config = scenario.ground.clone();
     config.forward_delay_nominal_s += scenario.live_transport_margin_s;
+    config.arm |= args.arm;
+    config.takeover |= args.takeover;
     let known = if args.fleet_known { known_fleet(&scenario)? } else { Vec::new() };
     let node = GroundNode { config, key, link_id: args.link_id, references, known };
     let session_config = args.session.to_config().or_role_default(NodeRole::Ground);

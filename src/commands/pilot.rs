@@ -34,6 +34,10 @@ pub struct PilotArgs {
     /// degrees), for a second and exit: no terminal needed (scripts, tests).
     #[arg(long, value_name = "X,Y,Z,YAW_DEG")]
     pub once: Option<String>,
+    /// Ask the ground to arm the vehicle with the first setpoint (with
+    /// `--once`: arm and fly there).
+    #[arg(long)]
+    pub arm: bool,
     #[command(flatten)]
     pub session: SessionArgs,
     #[command(flatten)]
@@ -51,12 +55,16 @@ pub enum PilotKey {
     Down,
     YawLeft,
     YawRight,
+    /// Ask the ground to arm the vehicle.
+    Arm,
+    /// Ask the ground to disarm the vehicle (motors off at once).
+    Disarm,
     Quit,
 }
 
 impl PilotKey {
     /// w/s forward/back, a/d left/right, r/f up/down, q/e heading left/right,
-    /// Esc or x quits.
+    /// p arms, o disarms, Esc or x quits.
     pub fn from_char(c: char) -> Option<PilotKey> {
         Some(match c.to_ascii_lowercase() {
             'w' => PilotKey::Forward,
@@ -67,6 +75,8 @@ impl PilotKey {
             'f' => PilotKey::Down,
             'q' => PilotKey::YawLeft,
             'e' => PilotKey::YawRight,
+            'p' => PilotKey::Arm,
+            'o' => PilotKey::Disarm,
             'x' | '\u{1b}' => PilotKey::Quit,
             _ => return None,
         })
@@ -91,7 +101,11 @@ impl PilotCore {
         step_m: f64,
         yaw_step_rad: f64,
     ) -> PilotCore {
-        PilotCore { setpoint: Setpoint { seq: first_seq, position_m, yaw_rad, request: PilotRequest::None }, step_m, yaw_step_rad }
+        PilotCore {
+            setpoint: Setpoint { seq: first_seq, position_m, yaw_rad, request: PilotRequest::None },
+            step_m,
+            yaw_step_rad,
+        }
     }
 
     /// Applies a key; true if the setpoint changed (its sequence advances).
@@ -99,6 +113,8 @@ impl PilotCore {
         let (s, c) = self.setpoint.yaw_rad.sin_cos();
         let step = self.step_m;
         let p = &mut self.setpoint.position_m;
+        // A request goes with one setpoint; the next key clears it.
+        self.setpoint.request = PilotRequest::None;
         match key {
             PilotKey::Forward => (p[0], p[1]) = (p[0] + step * c, p[1] + step * s),
             PilotKey::Back => (p[0], p[1]) = (p[0] - step * c, p[1] - step * s),
@@ -108,6 +124,8 @@ impl PilotCore {
             PilotKey::Down => p[2] = (p[2] - step).max(0.0),
             PilotKey::YawLeft => self.setpoint.yaw_rad = wrap(self.setpoint.yaw_rad + self.yaw_step_rad),
             PilotKey::YawRight => self.setpoint.yaw_rad = wrap(self.setpoint.yaw_rad - self.yaw_step_rad),
+            PilotKey::Arm => self.setpoint.request = PilotRequest::Arm,
+            PilotKey::Disarm => self.setpoint.request = PilotRequest::Disarm,
             PilotKey::Quit => return false,
         }
         self.setpoint.seq += 1;
@@ -149,13 +167,16 @@ pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
         let publisher = session.declare_publisher(keys::vehicle_key(args.id, Topic::Setpoint)).await.map_err(zerr)?;
         let states = session.declare_subscriber(keys::vehicle_key(args.id, Topic::State)).await.map_err(zerr)?;
         let stats = session.declare_subscriber(keys::netsim_stats_key("*")).await.map_err(zerr)?;
+        // Signs the setpoints, and verifies the states it shows: a spoofed
+        // (unsigned or wrongly signed) state never seeds the setpoint.
         let mut auth = LinkAuth::new(key, PILOT_LINK_ID);
-        let mut send = |setpoint: Setpoint| -> Result<Vec<u8>> {
+        let send = |auth: &mut LinkAuth, setpoint: Setpoint| -> Result<Vec<u8>> {
             Ok(auth.encode(args.id, Message::Setpoint(setpoint))?.to_vec())
         };
+        let request = if args.arm { PilotRequest::Arm } else { PilotRequest::None };
         if let Some((position_m, yaw_rad)) = once {
-            let setpoint = Setpoint { seq: first_seq(), position_m, yaw_rad, request: PilotRequest::None };
-            let bytes = send(setpoint)?;
+            let setpoint = Setpoint { seq: first_seq(), position_m, yaw_rad, request };
+            let bytes = send(&mut auth, setpoint)?;
             // A few copies over a second: zenoh routes may still be forming.
             for _ in 0..5 {
                 publisher.put(bytes.clone()).await.map_err(zerr)?;
@@ -169,8 +190,8 @@ pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
         println!("waiting for vehicle {}'s state...", args.id);
         let first = loop {
             let sample = states.recv_async().await.map_err(zerr)?;
-            if let Ok(d) = decode(&sample.payload().to_bytes(), None) {
-                if let Message::State(s) = d.envelope.message {
+            if let Some(d) = auth.decode(&sample.payload().to_bytes()) {
+                if let (Message::State(s), true) = (d.envelope.message, d.envelope.vehicle_id == args.id) {
                     break s;
                 }
             }
@@ -180,6 +201,7 @@ pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
         )
         .z;
         let mut core = PilotCore::new(first_seq(), first.position_m, yaw, args.step_m, args.yaw_step_deg.to_radians());
+        core.setpoint.request = request;
         let _raw = RawMode::enter()?;
         let mut out = std::io::stdout();
         let (mut mode, mut position) = (first.mode, first.position_m);
@@ -210,12 +232,12 @@ pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
                 }
             }
             if last_sent.elapsed() >= REPEAT {
-                publisher.put(send(core.setpoint)?).await.map_err(zerr)?;
+                publisher.put(send(&mut auth, core.setpoint)?).await.map_err(zerr)?;
                 last_sent = Instant::now();
             }
             for sample in states.drain() {
-                if let Ok(d) = decode(&sample.payload().to_bytes(), None) {
-                    if let Message::State(s) = d.envelope.message {
+                if let Some(d) = auth.decode(&sample.payload().to_bytes()) {
+                    if let (Message::State(s), true) = (d.envelope.message, d.envelope.vehicle_id == args.id) {
                         (mode, position) = (s.mode, s.position_m);
                     }
                 }
@@ -236,7 +258,7 @@ pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
             let p = core.setpoint.position_m;
             write!(
                 out,
-                "\r\x1b[2Kvehicle {} {:<8} at [{:6.2} {:6.2} {:6.2}]  setpoint [{:6.2} {:6.2} {:6.2}] yaw {:5.0} deg  link {} / {}   (wasd move, r/f height, q/e heading, x quit)",
+                "\r\x1b[2Kvehicle {} {:<8} at [{:6.2} {:6.2} {:6.2}]  setpoint [{:6.2} {:6.2} {:6.2}] yaw {:5.0} deg  link {} / {}   (wasd move, r/f height, q/e heading, p arm, o disarm, x quit)",
                 args.id,
                 mode_name(mode),
                 position[0],
@@ -308,6 +330,13 @@ mod tests {
         assert!(!core.on_key(PilotKey::Quit));
         assert_eq!(PilotKey::from_char('W'), Some(PilotKey::Forward));
         assert_eq!(PilotKey::from_char('z'), None);
+        // Arm and disarm go with one setpoint each; the next key clears them.
+        assert!(core.on_key(PilotKey::from_char('p').unwrap()));
+        assert_eq!(core.setpoint.request, PilotRequest::Arm);
+        core.on_key(PilotKey::Up);
+        assert_eq!(core.setpoint.request, PilotRequest::None);
+        core.on_key(PilotKey::from_char('o').unwrap());
+        assert_eq!(core.setpoint.request, PilotRequest::Disarm);
     }
 
     #[test]

@@ -6,8 +6,8 @@ use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use teleop_protocol::auth::SIGNING_EPOCH_UNIX_S;
 use teleop_protocol::{
-    decode, encode_into, DecodeError, Decoded, EncodeError, Envelope, Key, Message, ReplayReason, Signer,
-    Time, Verifier,
+    decode, encode_into, DecodeError, Decoded, EncodeError, Envelope, Key, KeyRing, Message, ReplayReason,
+    Signer, Time, Verifier,
 };
 
 /// Link id the ground signs with (MAVLink's "link id": one per sender).
@@ -27,8 +27,8 @@ pub struct AuthArgs {
 }
 
 impl AuthArgs {
-    /// The key to use, `None` when `--insecure`.
-    pub fn key(&self) -> Result<Option<Key>> {
+    /// The keys to use, `None` when `--insecure`.
+    pub fn key(&self) -> Result<Option<KeyRing>> {
         if self.insecure {
             tracing::warn!(
                 "authentication is off (--insecure): anyone on the network can command the vehicles"
@@ -39,8 +39,9 @@ impl AuthArgs {
     }
 }
 
-/// Reads a key file. The key itself never reaches a log or a message.
-pub fn load_key(path: &Path) -> Result<Key> {
+/// Reads a key file: the fleet key, or one vehicle's (`teleop keygen
+/// --vehicle N`). The key itself never reaches a log or a message.
+pub fn load_key(path: &Path) -> Result<KeyRing> {
     // Warns when group or others may read or write it.
     let text = crate::key_file::read_key_file(path).with_context(|| {
         format!(
@@ -49,7 +50,7 @@ pub fn load_key(path: &Path) -> Result<Key> {
             path.display()
         )
     })?;
-    Key::from_key_file_contents(&text).with_context(|| format!("key file {}", path.display()))
+    KeyRing::from_key_file_contents(&text).with_context(|| format!("key file {}", path.display()))
 }
 
 /// Packets refused on receipt, by reason.
@@ -107,7 +108,8 @@ pub struct LinkAuth {
 impl LinkAuth {
     /// With a key: sign as `link_id` and accept only signed packets.
     /// Without: neither sign nor check.
-    pub fn new(key: Option<Key>, link_id: u8) -> LinkAuth {
+    pub fn new(key: Option<impl Into<KeyRing>>, link_id: u8) -> LinkAuth {
+        let key: Option<KeyRing> = key.map(Into::into);
         LinkAuth {
             signer: key.clone().map(|k| Signer::new(k, link_id)),
             verifier: key.map(|k| Verifier::new(k, true)),
@@ -192,7 +194,7 @@ mod tests {
         let mut intruder = LinkAuth::new(Some(random_key().unwrap()), GROUND_LINK_ID);
         let forged = intruder.encode(7, ping).unwrap().to_vec();
         assert!(vehicle.decode(&forged).is_none());
-        let mut insecure = LinkAuth::new(None, GROUND_LINK_ID);
+        let mut insecure = LinkAuth::new(None::<KeyRing>, GROUND_LINK_ID);
         let unsigned = insecure.encode(7, ping).unwrap().to_vec();
         assert!(vehicle.decode(&unsigned).is_none());
         assert_eq!(
@@ -216,11 +218,11 @@ mod tests {
         let minutes = |m: i64| Time::from_millis(m * 60_000);
         // A sender whose clock is two minutes behind opens no stream.
         let old =
-            encode(&envelope, Some(&mut Signer::new(key.clone(), 3)), signing_time() - minutes(2)).unwrap();
+            encode(&envelope, Some(&mut Signer::new(key.clone(), 5)), signing_time() - minutes(2)).unwrap();
         assert!(vehicle.decode(&old).is_none());
         // One two minutes ahead is refused on any stream.
         let future =
-            encode(&envelope, Some(&mut Signer::new(key.clone(), 4)), signing_time() + minutes(2)).unwrap();
+            encode(&envelope, Some(&mut Signer::new(key.clone(), 9)), signing_time() + minutes(2)).unwrap();
         assert!(vehicle.decode(&future).is_none());
         // A packet reordered behind a newer one on its stream is accepted.
         let mut ground = Signer::new(key, GROUND_LINK_ID);

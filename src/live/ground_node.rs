@@ -15,7 +15,7 @@ use teleop_ground::reference::ReferenceConfig;
 use teleop_ground::station::{GroundConfig, GroundVehicleStats, Outgoing, StationCore, TickRecord};
 use teleop_netsim::relay::declare_link_publisher;
 use teleop_protocol::keys::{self, Direction, Topic};
-use teleop_protocol::{Key, Message, State, Time, VehicleInfo};
+use teleop_protocol::{KeyRing, Message, State, Time, VehicleInfo};
 use teleop_scenarios::recorder::LinkReport;
 use tokio::sync::watch;
 use zenoh::pubsub::Publisher;
@@ -72,7 +72,7 @@ pub struct SentPrediction {
 /// One ground station node.
 pub struct GroundNode {
     pub config: GroundConfig,
-    pub key: Option<Key>,
+    pub key: Option<KeyRing>,
     pub link_id: u8,
     /// References by vehicle id for vehicles discovered later; others get
     /// `config.reference`.
@@ -109,11 +109,17 @@ impl GroundNode {
             // A fresh identity per start: two stations never share one by
             // accident, and a restarted one waits for its old lease to lapse.
             use rand::TryRngCore;
-            let random = rand::rngs::OsRng.try_next_u64().context("the operating system's random source failed")?;
+            let random =
+                rand::rngs::OsRng.try_next_u64().context("the operating system's random source failed")?;
             config.identity = random.max(1);
         }
         let mut station = StationCore::new(&config, Time::ZERO)?;
-        tracing::info!(ground = station.ground_id(), arm = config.arm, takeover = config.takeover, "ground identity");
+        tracing::info!(
+            ground = station.ground_id(),
+            arm = config.arm,
+            takeover = config.takeover,
+            "ground identity"
+        );
         let mut auth = LinkAuth::new(self.key, self.link_id);
         let subscribe = |topic: Topic| {
             let key = keys::all_vehicles_key(topic);

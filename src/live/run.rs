@@ -16,6 +16,7 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use teleop_netsim::relay::{Relay, RelayConfig};
+use teleop_protocol::KeyRing;
 use teleop_protocol::{keys, StatsSource, Time, VehicleMode};
 use teleop_scenarios::lockstep::initial_state_packet;
 use teleop_scenarios::metrics::RunMetrics;
@@ -90,7 +91,11 @@ pub async fn run_live(
         let session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
         let snapshot = Arc::new(Mutex::new(VehicleSnapshot::default()));
         snapshots.insert(member.id, snapshot.clone());
-        let node = VehicleNode { id: member.id, config, seed, key: key.clone() };
+        // Each vehicle holds only its own key, derived from the fleet's.
+        let fleet = key.clone().map(KeyRing::Fleet);
+        let own =
+            fleet.and_then(|f| f.vehicle_key(member.id)).map(|k| KeyRing::Vehicle { id: member.id, key: k });
+        let node = VehicleNode { id: member.id, config, seed, key: own };
         vehicle_tasks.push(tokio::spawn(node.run(session, clock.clone(), Some(snapshot), cancel.clone())));
     }
     let shared = Arc::new(Mutex::new(GroundShared::default()));
@@ -98,7 +103,7 @@ pub async fn run_live(
     ground_config.forward_delay_nominal_s += scenario.live_transport_margin_s;
     let ground = GroundNode {
         config: ground_config,
-        key,
+        key: key.map(KeyRing::Fleet),
         link_id: GROUND_LINK_ID,
         references: Default::default(),
         known,

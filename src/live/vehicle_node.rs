@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use teleop_netsim::relay::declare_link_publisher;
 use teleop_protocol::keys::{self, Direction, Topic};
-use teleop_protocol::{Key, Message, Time, VehicleMode};
+use teleop_protocol::{KeyRing, Message, Time, VehicleMode};
 use teleop_vehicle::pixhawk::live_plant;
 use teleop_vehicle::{RigidBodyState, VehicleConfig, VehicleCore, VehicleStats, Wrench};
 use tokio::sync::watch;
@@ -44,7 +44,7 @@ pub struct VehicleNode {
     pub config: VehicleConfig,
     pub seed: u64,
     /// `None`: insecure.
-    pub key: Option<Key>,
+    pub key: Option<KeyRing>,
 }
 
 impl VehicleNode {

@@ -280,7 +280,11 @@ impl VehicleConfig {
         check::positive("failsafe.idle_timeout_s", f.idle_timeout_s)?;
         check::positive("failsafe.lease_s", f.lease_s)?;
         if f.lease_s < f.timeout_s {
-            return Err(ConfigError::invalid("failsafe.lease_s", "must be at least failsafe.timeout_s", f.lease_s));
+            return Err(ConfigError::invalid(
+                "failsafe.lease_s",
+                "must be at least failsafe.timeout_s",
+                f.lease_s,
+            ));
         }
         let e = &self.envelope;
         check::positive("envelope.max_thrust_to_weight", e.max_thrust_to_weight)?;

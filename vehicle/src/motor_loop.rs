@@ -711,7 +711,10 @@ impl VehicleCore {
                     self.envelope_landing = false;
                     self.acting = None;
                     self.buffer.clear();
-                    tracing::warn!(vehicle = self.id, "failsafe touchdown: disarmed until the ground arms again");
+                    tracing::warn!(
+                        vehicle = self.id,
+                        "failsafe touchdown: disarmed until the ground arms again"
+                    );
                     PlantInput::MotorsOff
                 } else {
                     PlantInput::Failsafe(self.failsafe_wrench())

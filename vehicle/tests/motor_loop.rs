@@ -904,3 +904,145 @@ fn repeats_of_commands_already_received_or_not_earlier_change_nothing() {
     assert_eq!((s.cmd_received, s.cmd_recovered, s.cmd_duplicate), (2, 0, 0));
     assert_accounted(&core);
 }
+
+fn with_mode(mut c: Command, mode: CommandMode) -> Command {
+    c.mode = mode;
+    c
+}
+
+fn from_ground(mut c: Command, ground_id: u64) -> Command {
+    c.ground_id = ground_id;
+    c
+}
+
+/// Issue 13: with no ground, a vehicle never arms and its motors never
+/// spin, however long it waits; Fly commands alone (no Arm) change nothing.
+#[test]
+fn a_vehicle_without_an_arm_never_spins_its_motors() {
+    let config = VehicleConfig {
+        actuation: ActuationConfig { kind: ActuationKind::Motors, ..Default::default() },
+        ground_plane: true,
+        ..Default::default()
+    };
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    for t in 0..=60_000 {
+        // Half-way through, a ground streams Fly commands but never arms.
+        if t >= 30_000 && t % 4 == 0 {
+            core.on_command(ms(t), &cmd(t as u64, ms(t + 20), 2.0 * hover()));
+        }
+        for s in core.tick(ms(t)) {
+            assert_eq!((s.mode, s.motor_speeds_rad_s), (VehicleMode::Disarmed, [0.0; 4]), "t = {t} ms");
+        }
+    }
+    assert_eq!(core.truth().unwrap().position_m.z, 0.0, "resting on the ground plane");
+    let s = core.stats();
+    assert_eq!((s.arms, s.cmd_applied), (0, 0));
+    assert_eq!(s.cmd_disarmed, s.cmd_received);
+}
+
+/// Armed at start but no ground ever commands: the idle timeout lands it
+/// (it does not hover forever); armed by a ground that then goes silent:
+/// the normal timeout does.
+#[test]
+fn an_armed_vehicle_with_no_commands_lands_after_the_idle_timeout() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(1.0), 1).unwrap();
+    let mut failsafe_at = None;
+    for t in 0..=20_000 {
+        core.tick(ms(t));
+        if failsafe_at.is_none() && core.mode() == VehicleMode::Failsafe {
+            failsafe_at = Some(t);
+        }
+    }
+    // Idle timeout 10 s: failsafe on the first step strictly after it.
+    assert_eq!(failsafe_at, Some(10_001));
+    assert_eq!(core.mode(), VehicleMode::Disarmed, "landed (1 m at 0.5 m/s) and disarmed");
+    assert_eq!(core.stats().touchdowns, 1);
+}
+
+/// One ground holds the lease; another's commands are refused (counted)
+/// until the lease lapses or it takes over explicitly.
+#[test]
+fn the_control_lease_refuses_a_second_ground_until_it_lapses_or_is_taken_over() {
+    let mut core = VehicleCore::new_simulated(1, &airborne(10.0), 1).unwrap();
+    core.tick(ms(0));
+    let mut seq = 0;
+    let mut send = |core: &mut VehicleCore, t: i64, ground: u64, mode: CommandMode| {
+        seq += 1;
+        core.on_command(ms(t), &with_mode(from_ground(cmd(seq, ms(t + 10), hover()), ground), mode));
+    };
+    for t in (0..1000).step_by(10) {
+        send(&mut core, t, GROUND, CommandMode::Fly);
+        // The second ground (same key: the tag is not the question here) is refused.
+        send(&mut core, t, 2, CommandMode::Fly);
+        core.tick(ms(t + 5));
+    }
+    assert_eq!(core.lease_holder(ms(1000)), Some(GROUND));
+    assert_eq!(core.stats().cmd_not_in_control, 100);
+    // Its Disarm and Arm too: only the holder disarms.
+    send(&mut core, 1000, 2, CommandMode::Disarm);
+    assert_eq!(core.mode(), VehicleMode::Remote);
+    assert_eq!(core.stats().cmd_not_in_control, 101);
+    // An explicit takeover moves the lease at once; now the first ground is refused.
+    send(&mut core, 1010, 2, CommandMode::Takeover);
+    assert_eq!((core.lease_holder(ms(1010)), core.stats().lease_takeovers), (Some(2), 1));
+    send(&mut core, 1020, GROUND, CommandMode::Fly);
+    assert_eq!(core.stats().cmd_not_in_control, 102);
+    // The new holder's stream flies (its own numbering would be fine too).
+    for t in (1020..1400).step_by(10) {
+        send(&mut core, t, 2, CommandMode::Fly);
+        core.tick(ms(t + 5));
+    }
+    assert_eq!(core.mode(), VehicleMode::Remote);
+    // Silent for longer than the lease (2 s): any ground may take it.
+    run(&mut core, 1400, 3500);
+    assert_eq!(core.lease_holder(ms(3500)), None);
+    send(&mut core, 3500, GROUND, CommandMode::Fly);
+    assert_eq!(core.lease_holder(ms(3500)), Some(GROUND));
+    assert_accounted(&core);
+    // Every state reports the holder.
+    let states = run(&mut core, 3501, 3510);
+    assert!(states.iter().all(|s| s.lease_ground_id == GROUND));
+}
+
+/// Commands beyond the envelope are clamped and counted; leaving the
+/// geofence starts a failsafe landing that the ground's commands cannot
+/// cancel.
+#[test]
+fn the_envelope_clamps_commands_and_a_fence_exit_lands_the_vehicle() {
+    let mut config = airborne(2.0);
+    config.ground_plane = true;
+    config.envelope.max_torque_body_nm = Some([0.01, 0.01, 0.01]);
+    config.envelope.geofence.radius_m = 3.0;
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    core.tick(ms(0));
+    let mut huge = cmd(1, ms(0), 1e6);
+    huge.torque_body_nm = [1.0, -1.0, 0.005];
+    core.on_command(ms(0), &huge);
+    core.tick(ms(1));
+    assert_eq!(core.stats().cmd_clamped, 1);
+    let wrench = core.applied_wrench();
+    assert_eq!(wrench.thrust_n, 4.0 * MASS * 9.81, "4 m g");
+    assert_eq!(wrench.torque_body_nm, Vector3::new(0.01, -0.01, 0.005));
+    // Fly out of the 3 m fence: tilt forward with commands that keep coming.
+    let mut seq = 1;
+    let mut exit_at = None;
+    for t in 2..=60_000 {
+        if t % 4 == 0 {
+            seq += 1;
+            let mut c = cmd(seq, ms(t + 10), 1.05 * hover());
+            // A small pitch torque for the first 0.3 s, then level thrust: drifts in +x.
+            c.torque_body_nm = if t < 300 { [0.0, 2e-4, 0.0] } else { [0.0; 3] };
+            core.on_command(ms(t), &c);
+        }
+        core.tick(ms(t));
+        if exit_at.is_none() && core.stats().envelope_exits > 0 {
+            exit_at = Some(t);
+        }
+    }
+    let exit_at = exit_at.expect("left the 3 m fence");
+    assert_eq!(core.stats().envelope_exits, 1);
+    // Commands kept arriving, yet it landed and disarmed: no hand-back.
+    assert_eq!(core.mode(), VehicleMode::Disarmed, "exit at {exit_at} ms");
+    assert_eq!(core.stats().touchdowns, 1);
+    assert_eq!(core.truth().unwrap().position_m.z, 0.0);
+}

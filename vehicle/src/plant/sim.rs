@@ -63,12 +63,16 @@ impl SimulatedPlant {
             ActuationKind::Motors => Some(Motors {
                 time_constant_s: config.actuation.motor_time_constant_s,
                 rotor_inertia_kg_m2: config.actuation.rotor_inertia_kg_m2,
-                // Spinning at hover for the true mass, so a run that starts
-                // airborne does not first drop while the motors spin up.
-                speeds_rad_s: [(p.mass_kg * GRAVITY_M_S2 / (4.0 * p.thrust_coeff_n_s2))
-                    .sqrt()
-                    .clamp(p.motor_speed_min_rad_s, p.motor_speed_max_rad_s);
-                    4],
+                // Armed at start (in the air): spinning at hover for the
+                // true mass, so the run does not first drop while the motors
+                // spin up. Disarmed: still.
+                speeds_rad_s: if config.armed_at_start {
+                    [(p.mass_kg * GRAVITY_M_S2 / (4.0 * p.thrust_coeff_n_s2))
+                        .sqrt()
+                        .clamp(p.motor_speed_min_rad_s, p.motor_speed_max_rad_s); 4]
+                } else {
+                    [0.0; 4]
+                },
             }),
         };
         let i = &config.initial;
@@ -263,9 +267,13 @@ mod tests {
         assert_eq!(plant.model().translation, crate::plant::dynamics::TranslationModel::SimplifiedCh4);
         assert_eq!(plant.model().r_g_body_m, Vector3::new(0.02, 0.02, 0.01));
         assert_eq!(plant.model().mass_kg, 1.0);
-        // Ideal actuation starts with nothing applied; motors start at hover.
+        // Ideal actuation starts with nothing applied; motors start still
+        // when disarmed, at hover when armed at start (in the air).
         assert_eq!(plant.applied_wrench(), Wrench::default());
         config.actuation.kind = ActuationKind::Motors;
+        let plant = SimulatedPlant::new(&config, 1).unwrap();
+        assert_eq!(plant.applied_wrench().thrust_n, 0.0);
+        config.armed_at_start = true;
         let plant = SimulatedPlant::new(&config, 1).unwrap();
         assert!((plant.applied_wrench().thrust_n - GRAVITY_M_S2).abs() < 1e-9);
     }
