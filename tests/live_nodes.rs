@@ -12,25 +12,20 @@ use teleop_protocol::VehicleMode;
 const TARGET: [f64; 3] = [1.0, 0.0, 1.5];
 
 fn ground_args<'a>(ground_ep: &'a str, key: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
-    let mut args = vec![
-        "ground",
-        "--key",
-        key,
-        "--connect",
+    let mut args = hover_ground_args(
         ground_ep,
-        "--listen",
-        "tcp/127.0.0.1:0",
-        "--set",
-        "ground.forward_delay_nominal_s=0.105",
-        "--set",
-        "ground.backward_delay_nominal_s=0.105",
-        "--set",
-        "ground.reference.kind=\"hover\"",
-        "--set",
-        "ground.reference.position_m=[1.0,0.0,1.5]",
-        // Re-arms the vehicle should a failsafe have landed it.
-        "--arm",
-    ];
+        key,
+        &[
+            "--set",
+            "ground.forward_delay_nominal_s=0.105",
+            "--set",
+            "ground.backward_delay_nominal_s=0.105",
+            "--set",
+            "ground.reference.position_m=[1.0,0.0,1.5]",
+            // Re-arms the vehicle should a failsafe have landed it.
+            "--arm",
+        ],
+    );
     args.extend_from_slice(extra);
     args
 }
@@ -39,48 +34,28 @@ fn ground_args<'a>(ground_ep: &'a str, key: &'a str, extra: &[&'a str]) -> Vec<&
 fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_crash() {
     let _serial = exclusive();
     let dir = workdir("hold");
-    let (gp, vp) = (free_port(), free_port());
-    let (ground_ep, vehicle_ep) = (endpoint(gp), endpoint(vp));
-    let _netsim = Node::spawn(
-        "netsim",
-        &[
-            "netsim",
-            "--delay",
-            "100ms",
-            "--jitter",
-            "5ms",
-            "--ground-listen",
-            &ground_ep,
-            "--vehicle-listen",
-            &vehicle_ep,
-        ],
-        &dir,
-    );
-    std::thread::sleep(Duration::from_millis(500));
+    let relay = spawn_relay(&dir, "100ms", "5ms");
+    let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
     let _vehicle = Node::spawn(
         "vehicle",
-        &[
-            "vehicle",
-            "--id",
+        &vehicle_args(
             "3",
-            "--key",
             "k.key",
-            "--connect",
-            &vehicle_ep,
-            "--listen",
-            "tcp/127.0.0.1:0",
-            "--set",
-            "vehicle.initial.position_m=[0.0,0.0,1.0]",
-            // In the air at start: armed at t = 0 (arming is tested on its own).
-            "--set",
-            "vehicle.armed_at_start=true",
-            "--set",
-            "vehicle.ground_plane=true",
-        ],
+            vehicle_ep,
+            &[
+                "--set",
+                "vehicle.initial.position_m=[0.0,0.0,1.0]",
+                // In the air at start: armed at t = 0 (arming is tested on its own).
+                "--set",
+                "vehicle.armed_at_start=true",
+                "--set",
+                "vehicle.ground_plane=true",
+            ],
+        ),
         &dir,
     );
-    let monitor = Monitor::connect(&vehicle_ep);
-    let ground = Node::spawn("ground", &ground_args(&ground_ep, "k.key", &[]), &dir);
+    let monitor = Monitor::connect(vehicle_ep);
+    let ground = Node::spawn("ground", &ground_args(ground_ep, "k.key", &[]), &dir);
 
     // Reaches the target and holds it: 2 s on end within 5 cm (lockstep
     // runs of this set-up settle inside 2 cm; 5 cm leaves room for the

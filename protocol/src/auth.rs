@@ -364,6 +364,8 @@ pub enum ReplayReason {
         FIRST_PACKET_MAX_SKEW.as_secs_f64()
     )]
     FirstPacketTooFar { receiver_timestamp: u64 },
+    #[error("first packet of a new stream, signed before this receiver started ({not_before})")]
+    SignedBeforeReceiverStart { not_before: u64 },
 }
 
 /// Checks incoming packets: the tag, then the replay rules of each
@@ -388,6 +390,10 @@ pub struct Verifier {
     keys: HashMap<(VehicleId, Role), Key>,
     require_signed: bool,
     now: Option<Time>,
+    /// No stream opens with a packet signed before this (the receiver's
+    /// start): a stream recorded before a restart cannot be replayed into
+    /// the restarted receiver, whose windows are empty.
+    not_before: Option<Time>,
     /// Boxed: the windows are large, and a growing map moves its values.
     streams: HashMap<(VehicleId, u8, MessageKind), Box<TimestampWindow>>,
 }
@@ -401,6 +407,7 @@ impl Verifier {
             keys: HashMap::new(),
             require_signed,
             now: None,
+            not_before: None,
             streams: HashMap::new(),
         }
     }
@@ -409,6 +416,15 @@ impl Verifier {
     /// packets decoded from now on, until the next call.
     pub fn set_now(&mut self, now: Time) {
         self.now = Some(now);
+    }
+
+    /// Refuses to open a stream with a packet signed before `start` (the
+    /// receiver's start, on the signing clock). Without it a captured
+    /// stream replayed within [`FIRST_PACKET_MAX_SKEW`] of its signing
+    /// would open a fresh window in a restarted receiver. A sender whose
+    /// clock runs `d` behind is heard `d` after the receiver starts.
+    pub fn set_not_before(&mut self, start: Time) {
+        self.not_before = Some(start);
     }
 
     /// [`Verifier::set_now`] in a builder, for a verifier made just to decode.
@@ -480,6 +496,9 @@ impl Verifier {
         let Some(window) = self.streams.get_mut(&stream) else {
             if timestamp.abs_diff(receiver_timestamp) > timestamp_units(FIRST_PACKET_MAX_SKEW) {
                 return Err(refuse(ReplayReason::FirstPacketTooFar { receiver_timestamp }));
+            }
+            if let Some(not_before) = self.not_before.map(timestamp_units).filter(|nb| timestamp < *nb) {
+                return Err(refuse(ReplayReason::SignedBeforeReceiverStart { not_before }));
             }
             let mut window = Box::new(TimestampWindow::new());
             let verdict = window.check(timestamp);

@@ -464,3 +464,25 @@ fn the_key_derivation_is_pinned_and_vehicle_key_files_round_trip() {
 
 /// Computed independently with Python's `hmac` (RFC 5869 extract + one expand block).
 const GOLDEN_VEHICLE_7_KEY: &str = "3c5c90f72118bdd72e4858cb8db09403ce683d611291c986304e2c6cb55374b4";
+
+#[test]
+fn a_stream_captured_before_the_receiver_started_cannot_be_replayed_into_it() {
+    // Captured a second before the receiver (re)started, replayed just after.
+    let mut signer = Signer::new(test_key(), 1);
+    let captured: Vec<Vec<u8>> =
+        (0..5).map(|i| signed_command(&mut signer, NOW_UNITS - UNITS_PER_S + i * 100)).collect();
+    let mut restarted = verifier_at(NOW_UNITS + 10);
+    restarted.set_not_before(at_units(NOW_UNITS));
+    for bytes in &captured {
+        assert_eq!(
+            verdict(bytes, &mut restarted),
+            Err(ReplayReason::SignedBeforeReceiverStart { not_before: NOW_UNITS as u64 })
+        );
+    }
+    assert_eq!(restarted.highest_timestamp(3, 1, MessageKind::Command), None, "no stream opened");
+    // The same sender signing after the start is heard, and its stream then
+    // takes reordered packets from before the start as any window does.
+    let fresh = signed_command(&mut signer, NOW_UNITS + 5);
+    assert_eq!(verdict(&fresh, &mut restarted), Ok(()));
+    assert_eq!(verdict(&captured[4], &mut restarted), Ok(()), "inside an open stream's window");
+}

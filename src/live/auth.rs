@@ -77,6 +77,9 @@ pub struct ReplayCounts {
     pub from_the_future: u64,
     /// A new stream's first packet more than a minute from this node's clock.
     pub first_packet_too_far: u64,
+    /// A new stream's first packet signed before this node started (a
+    /// stream recorded before a restart, replayed).
+    pub signed_before_start: u64,
 }
 
 impl ReplayCounts {
@@ -86,6 +89,7 @@ impl ReplayCounts {
             ReplayReason::BelowWindow { .. } => self.below_window += 1,
             ReplayReason::FromTheFuture { .. } => self.from_the_future += 1,
             ReplayReason::FirstPacketTooFar { .. } => self.first_packet_too_far += 1,
+            ReplayReason::SignedBeforeReceiverStart { .. } => self.signed_before_start += 1,
         }
     }
 }
@@ -106,13 +110,20 @@ pub struct LinkAuth {
 }
 
 impl LinkAuth {
-    /// With a key: sign as `link_id` and accept only signed packets.
+    /// With a key: sign as `link_id` and accept only signed packets, none
+    /// of a stream that opens with a packet signed before now (this node's
+    /// start: a stream captured before a restart is not replayable).
     /// Without: neither sign nor check.
     pub fn new(key: Option<impl Into<KeyRing>>, link_id: u8) -> LinkAuth {
         let key: Option<KeyRing> = key.map(Into::into);
+        let started = signing_time();
         LinkAuth {
             signer: key.clone().map(|k| Signer::new(k, link_id)),
-            verifier: key.map(|k| Verifier::new(k, true)),
+            verifier: key.map(|k| {
+                let mut verifier = Verifier::new(k, true);
+                verifier.set_not_before(started);
+                verifier
+            }),
             rejected: RejectionCounts::default(),
             buffer: Vec::with_capacity(256),
         }
@@ -143,7 +154,11 @@ impl LinkAuth {
             Err(error) => {
                 match error {
                     DecodeError::Unsigned => self.rejected.unsigned += 1,
-                    DecodeError::BadSignature => self.rejected.bad_signature += 1,
+                    // A tag under the wrong role's key, or for a vehicle
+                    // this node holds no key of: as good as forged.
+                    DecodeError::BadSignature
+                    | DecodeError::WrongRole { .. }
+                    | DecodeError::NoKeyForVehicle(_) => self.rejected.bad_signature += 1,
                     DecodeError::Replay { reason, .. } => {
                         self.rejected.replayed += 1;
                         self.rejected.replay_reasons.count(reason);
@@ -236,5 +251,27 @@ mod tests {
         );
         assert_eq!(vehicle.rejected.replayed, 2);
         assert_eq!(vehicle.rejected.total(), 2);
+    }
+
+    #[test]
+    fn a_stream_signed_before_this_node_started_is_refused_and_counted() {
+        let key = random_key().unwrap();
+        let ping = Message::Ping(Ping { seq: 1, sent_ground: Time::from_millis(5) });
+        let envelope = Envelope { vehicle_id: 7, message: ping };
+        // Captured 10 s before the receiver started.
+        let captured = encode(
+            &envelope,
+            Some(&mut Signer::new(key.clone(), GROUND_LINK_ID)),
+            signing_time() - Time::from_millis(10_000),
+        )
+        .unwrap();
+        let mut vehicle = LinkAuth::new(Some(key.clone()), VEHICLE_LINK_ID);
+        assert!(vehicle.decode(&captured).is_none());
+        assert_eq!(vehicle.rejected.replay_reasons.signed_before_start, 1);
+        // A command signed for the wrong role counts as a bad signature.
+        let mut as_pilot = LinkAuth::new(Some(key), 3);
+        let wrong_role = as_pilot.encode(7, ping).unwrap().to_vec();
+        assert!(vehicle.decode(&wrong_role).is_none());
+        assert_eq!(vehicle.rejected.bad_signature, 1);
     }
 }

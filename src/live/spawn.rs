@@ -29,6 +29,7 @@ use std::process::{Child, ChildStdin, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use teleop_netsim::relay::netsim_config_to_toml;
 use teleop_protocol::keys::{self, Topic};
+use teleop_protocol::KeyRing;
 use teleop_protocol::{GroundRecord, LinkStats, Message, StatsSource, Time, Truth};
 use teleop_scenarios::metrics::RunMetrics;
 use teleop_scenarios::recorder::LinkReport;
@@ -92,26 +93,27 @@ pub async fn run_spawned(
     } else {
         Some(random_key()?)
     };
-    let mut auth_args: Vec<String> = Vec::new();
-    if let Some(key) = &key {
-        let path = dir.path.join("teleop.key");
-        write_private(&path, key.to_key_file_contents().as_bytes())?;
-        auth_args.extend(["--key".into(), path.display().to_string()]);
-    } else {
-        auth_args.push("--insecure".into());
-    }
+    // The ground holds the fleet key, each vehicle only its own (derived).
+    let key_args = |file: &str, ring: Option<KeyRing>| -> Result<Vec<String>> {
+        let Some(ring) = ring else { return Ok(vec!["--insecure".into()]) };
+        let path = dir.path.join(file);
+        crate::key_file::write_key_file(&path, ring.to_key_file_contents().as_bytes(), false)?;
+        Ok(vec!["--key".into(), path.display().to_string()])
+    };
+    let fleet = key.clone().map(KeyRing::Fleet);
+    let ground_auth_args = key_args("teleop.key", fleet.clone())?;
     let netsim_path = dir.path.join("netsim.toml");
     std::fs::write(&netsim_path, netsim_config_to_toml(&scenario.netsim)?)
         .with_context(|| format!("writing {}", netsim_path.display()))?;
     let ground_endpoint = loopback_endpoint(free_loopback_port()?);
     let vehicle_endpoint = loopback_endpoint(free_loopback_port()?);
-    let scenario_args = |extra: &[String]| -> Vec<String> {
+    let scenario_args = |extra: &[String], auth_args: &[String]| -> Vec<String> {
         let mut args = vec!["--scenario".to_string(), scenario_path.display().to_string()];
         for set in &options.set {
             args.extend(["--set".to_string(), set.clone()]);
         }
         args.extend_from_slice(extra);
-        args.extend(auth_args.iter().cloned());
+        args.extend_from_slice(auth_args);
         args
     };
 
@@ -159,36 +161,47 @@ pub async fn run_spawned(
     let members = scenario.members();
     for member in &members {
         let id = member.id.to_string();
+        let own = fleet
+            .as_ref()
+            .and_then(|f| f.vehicle_key(member.id))
+            .map(|k| KeyRing::Vehicle { id: member.id, key: k });
+        let vehicle_auth_args = key_args(&format!("vehicle-{id}.key"), own)?;
         let args = [
             vec!["vehicle".to_string(), "--id".into(), id.clone()],
-            scenario_args(&[
-                "--telemetry-hz".into(),
-                TRUTH_RATE_HZ.to_string(),
-                "--start-from-stdin".into(),
-                "--connect".into(),
-                vehicle_endpoint.clone(),
-                "--listen".into(),
-                EPHEMERAL_LOOPBACK.into(),
-            ]),
+            scenario_args(
+                &[
+                    "--telemetry-hz".into(),
+                    TRUTH_RATE_HZ.to_string(),
+                    "--start-from-stdin".into(),
+                    "--connect".into(),
+                    vehicle_endpoint.clone(),
+                    "--listen".into(),
+                    EPHEMERAL_LOOPBACK.into(),
+                ],
+                &vehicle_auth_args,
+            ),
         ]
         .concat();
         children.spawn(&format!("vehicle-{id}"), &args, &exe, StdinUse::StartTimeAndStop)?;
     }
     let ground_args = [
         vec!["ground".to_string()],
-        scenario_args(&[
-            "--duration".into(),
-            (scenario.duration_s + GROUND_OVERRUN_S).to_string(),
-            "--link-id".into(),
-            GROUND_LINK_ID.to_string(),
-            "--telemetry".into(),
-            "--fleet-known".into(),
-            "--start-from-stdin".into(),
-            "--connect".into(),
-            ground_endpoint.clone(),
-            "--listen".into(),
-            EPHEMERAL_LOOPBACK.into(),
-        ]),
+        scenario_args(
+            &[
+                "--duration".into(),
+                (scenario.duration_s + GROUND_OVERRUN_S).to_string(),
+                "--link-id".into(),
+                GROUND_LINK_ID.to_string(),
+                "--telemetry".into(),
+                "--fleet-known".into(),
+                "--start-from-stdin".into(),
+                "--connect".into(),
+                ground_endpoint.clone(),
+                "--listen".into(),
+                EPHEMERAL_LOOPBACK.into(),
+            ],
+            &ground_auth_args,
+        ),
     ]
     .concat();
     children.spawn("ground", &ground_args, &exe, StdinUse::StartTimeAndStop)?;
@@ -431,18 +444,6 @@ impl RunDir {
             tracing::warn!(%error, dir = %self.path.display(), "could not remove the run directory");
         }
     }
-}
-
-/// Writes a file only its owner can read (the key).
-fn write_private(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::os::unix::fs::OpenOptionsExt;
-    let mut file = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .mode(0o600)
-        .open(path)
-        .with_context(|| format!("creating {}", path.display()))?;
-    file.write_all(bytes).with_context(|| format!("writing {}", path.display()))
 }
 
 /// What a child reads on its stdin.

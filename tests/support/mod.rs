@@ -30,6 +30,11 @@ impl Node {
         Node { name: name.to_string(), child }
     }
 
+    /// Its exit status, if it has exited.
+    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
     /// Kills the process at once (SIGKILL: a crash, not a clean stop).
     pub fn kill(mut self) {
         let _ = self.child.kill();
@@ -42,6 +47,63 @@ impl Drop for Node {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// A `teleop netsim` relay between a ground-side and a vehicle-side network
+/// on fresh loopback ports, given half a second to listen.
+pub struct Relay {
+    pub node: Node,
+    pub ground_ep: String,
+    pub vehicle_ep: String,
+}
+
+pub fn spawn_relay(dir: &Path, delay: &str, jitter: &str) -> Relay {
+    let (ground_ep, vehicle_ep) = (endpoint(free_port()), endpoint(free_port()));
+    let node = Node::spawn(
+        "netsim",
+        &[
+            "netsim",
+            "--delay",
+            delay,
+            "--jitter",
+            jitter,
+            "--ground-listen",
+            &ground_ep,
+            "--vehicle-listen",
+            &vehicle_ep,
+        ],
+        dir,
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    Relay { node, ground_ep, vehicle_ep }
+}
+
+/// `teleop vehicle` arguments: vehicle `id` signing with `key`, connected
+/// to the relay's vehicle side, then `extra`.
+pub fn vehicle_args<'a>(id: &'a str, key: &'a str, vehicle_ep: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args =
+        vec!["vehicle", "--id", id, "--key", key, "--connect", vehicle_ep, "--listen", "tcp/127.0.0.1:0"];
+    args.extend_from_slice(extra);
+    args
+}
+
+/// `teleop ground` arguments: signing with `key`, connected to the relay's
+/// ground side, flying every vehicle to a hover reference, then `extra`
+/// (the reference's position among them).
+pub fn hover_ground_args<'a>(ground_ep: &'a str, key: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "ground",
+        "--key",
+        key,
+        "--connect",
+        ground_ep,
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--set",
+        "ground.reference.kind=\"hover\"",
+    ];
+    args.extend_from_slice(extra);
+    args
 }
 
 /// A loopback port free now.
@@ -67,12 +129,23 @@ pub fn workdir(name: &str) -> PathBuf {
     dir
 }
 
-/// Watches state packets on a network (parsed, not verified).
+type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// Watches state packets on a network (parsed, not verified), records the
+/// command packets seen there (as bytes, for replay), and publishes
+/// whatever a test forges.
 pub struct Monitor {
     runtime: tokio::runtime::Runtime,
-    _session: zenoh::Session,
-    states: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    session: zenoh::Session,
+    states: Subscriber,
+    _commands: zenoh::pubsub::Subscriber<()>,
+    /// Recorded by a callback, not a bounded channel: a full channel
+    /// would stall the session's delivery of the states too.
+    captured: std::sync::Arc<std::sync::Mutex<Vec<Vec<u8>>>>,
 }
+
+/// Most command packets a monitor records.
+const MAX_CAPTURED: usize = 100_000;
 
 impl Monitor {
     pub fn connect(endpoint: &str) -> Monitor {
@@ -86,7 +159,31 @@ impl Monitor {
             let states = session.declare_subscriber(keys::all_vehicles_key(Topic::State)).await.unwrap();
             (session, states)
         });
-        Monitor { runtime, _session: session, states }
+        let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = captured.clone();
+        let commands = runtime.block_on(async {
+            session
+                .declare_subscriber(keys::all_vehicles_key(Topic::Cmd))
+                .callback(move |sample| {
+                    let mut sink = sink.lock().unwrap();
+                    if sink.len() < MAX_CAPTURED {
+                        sink.push(sample.payload().to_bytes().to_vec());
+                    }
+                })
+                .await
+                .unwrap()
+        });
+        Monitor { runtime, session, states, _commands: commands, captured }
+    }
+
+    /// Every command packet seen so far, as it was on the wire.
+    pub fn drain_commands(&self) -> Vec<Vec<u8>> {
+        std::mem::take(&mut *self.captured.lock().unwrap())
+    }
+
+    /// Publishes `bytes` on `key` (a forgery or a replay).
+    pub fn put(&self, key: &str, bytes: Vec<u8>) {
+        self.runtime.block_on(async { self.session.put(key, bytes).await.unwrap() });
     }
 
     /// Every state received so far: (vehicle id, state).
