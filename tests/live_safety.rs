@@ -248,3 +248,85 @@ fn monitor_state() -> State {
         lease_ground_id: 0,
     }
 }
+
+/// A minute with no ground at all: a simulated vehicle and a Pixhawk
+/// vehicle (the PX4 emulator, `teleop px4-emu`, over UDP) stay disarmed;
+/// the autopilot never receives a setpoint, an OFFBOARD or an ARM request.
+#[test]
+fn without_a_ground_neither_plant_arms_in_a_minute() {
+    let _serial = exclusive();
+    let dir = workdir("no-ground");
+    for id in ["6", "7"] {
+        keygen(&dir, &["keygen", "--vehicle", id, "--fleet-key", "k.key", &format!("v{id}.key")]);
+    }
+    let relay = spawn_relay(&dir, "20ms", "5ms");
+    let vehicle_ep = relay.vehicle_ep.as_str();
+    let udp_port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let (listen, connect) = (format!("udp:127.0.0.1:{udp_port}"), format!("udpout:127.0.0.1:{udp_port}"));
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/ch3-flight-pixhawk.toml");
+    let _emu = Node::spawn("px4-emu", &["px4-emu", "--listen", &listen, "--scenario", scenario], &dir);
+    std::thread::sleep(Duration::from_millis(300));
+    let _pixhawk = Node::spawn(
+        "vehicle-pixhawk",
+        &vehicle_args(
+            "6",
+            "v6.key",
+            vehicle_ep,
+            &["--scenario", scenario, "--plant", "pixhawk", "--mavlink", &connect],
+        ),
+        &dir,
+    );
+    let _sim = Node::spawn(
+        "vehicle-sim",
+        &vehicle_args("7", "v7.key", vehicle_ep, &["--set", "vehicle.ground_plane=true"]),
+        &dir,
+    );
+    let monitor = Monitor::connect(vehicle_ep);
+    let start = Instant::now();
+    let mut seen = [0usize; 2];
+    while start.elapsed() < Duration::from_secs(60) {
+        for (id, s) in monitor.drain() {
+            assert_eq!(s.mode, VehicleMode::Disarmed, "vehicle {id} armed with no ground: {s:?}");
+            if id == 7 {
+                assert_eq!(s.motor_speeds_rad_s, [0.0; 4], "motors spun: {s:?}");
+                assert!(s.position_m[2].abs() < 1e-9, "left the ground: {s:?}");
+            }
+            if let Some(n) = [6, 7].iter().position(|v| *v == id).map(|i| &mut seen[i]) {
+                *n += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(seen.iter().all(|n| *n > 1000), "states seen per vehicle: {seen:?}; logs in {}", dir.display());
+    // The emulator reports once a second what it received.
+    let log = without_ansi_colours(&std::fs::read_to_string(dir.join("px4-emu.log")).unwrap());
+    let reports: Vec<&str> = log.lines().filter(|l| l.contains("arm_requests")).collect();
+    assert!(reports.len() >= 55, "{} emulator reports; logs in {}", reports.len(), dir.display());
+    let linked = reports.iter().filter(|l| l.contains("peer=Some")).count();
+    assert!(linked >= 50, "the backend never reached the emulator ({linked} reports with a peer)");
+    for line in &reports {
+        assert!(line.contains("armed false"), "the autopilot armed: {line}");
+        for field in ["setpoints=0", "offboard_requests=0", "arm_requests=0"] {
+            assert!(line.contains(field), "{field} expected: {line}");
+        }
+    }
+}
+
+/// The log's text without the terminal colour codes `tracing` writes.
+fn without_ansi_colours(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            // ESC [ ... m
+            for c in chars.by_ref() {
+                if c == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
