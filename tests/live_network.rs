@@ -8,7 +8,12 @@
 use std::process::Command;
 
 fn run(runtime_flag: Option<&str>, json: &std::path::Path) -> serde_json::Value {
-    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/waypoints-jitter.toml");
+    run_file("waypoints-jitter.toml", runtime_flag, json)
+}
+
+fn run_file(file: &str, runtime_flag: Option<&str>, json: &std::path::Path) -> serde_json::Value {
+    let scenario = format!("{}/scenarios/{file}", env!("CARGO_MANIFEST_DIR"));
+    let scenario = scenario.as_str();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_teleop"));
     cmd.args(["run", scenario, "--quiet", "--rerun", "off", "--json", json.to_str().unwrap()]);
     cmd.args(["--set", "vehicle.clock.offset_s=1.7", "--set", "vehicle.clock.drift_ppm=30"]);
@@ -64,5 +69,22 @@ fn the_jittery_waypoint_flight_settles_live_as_in_lockstep() {
         assert!(v["playout_delay"]["start_s"].as_f64().unwrap() > 0.28, "{name}: {summary}");
         assert!(v["forward_delay"]["samples"].as_u64().unwrap() > 500, "{name}: {summary}");
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 13 live: the vehicle starts disarmed on the ground, the ground
+/// arms it through the jittery, lossy link (0.25 s each way, 30 ms normal
+/// jitter, 1 % bursty loss, overtaking) and it takes off to 1.5 m.
+#[test]
+fn a_disarmed_vehicle_is_armed_and_takes_off_live_through_the_jittery_link() {
+    let dir = std::env::temp_dir().join(format!("teleop-live-takeoff-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let m = run_file("takeoff-jitter.toml", None, &dir.join("live.json"));
+    let v = &m["vehicles"][0];
+    let summary = serde_json::to_string_pretty(v).unwrap();
+    assert_eq!(m["settled"], true, "{summary}");
+    assert_eq!(v["failsafe_events"], 0, "{summary}");
+    assert_eq!(v["drops"]["cmd_not_in_control"], 0, "{summary}");
+    assert!(v["max_position_error_m"].as_f64().unwrap() >= 1.4, "it started on the ground: {summary}");
     let _ = std::fs::remove_dir_all(&dir);
 }

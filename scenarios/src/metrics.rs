@@ -95,6 +95,13 @@ pub struct DropCounts {
     /// Recovered from a later command's repeats (its own packet lost or
     /// slower): part of the received commands, not a drop.
     pub cmd_recovered: u64,
+    /// Refused: a Fly command while the vehicle was disarmed (before its
+    /// Arm, after a disarm or a touchdown).
+    pub cmd_disarmed: u64,
+    /// Refused: from a ground not holding the vehicle's control lease.
+    pub cmd_not_in_control: u64,
+    /// Clamped to the vehicle's envelope and acted so (not a drop).
+    pub cmd_clamped: u64,
     /// Backward: sampled but never received (lost in the network).
     pub state_lost: u64,
     /// Refused on receipt: bad signature, replayed, malformed (live only).
@@ -362,9 +369,10 @@ impl RunMetrics {
             let d = v.drops;
             let _ = writeln!(
                 out,
-                "  commands dropped: lost {} rejected {} invalid {} duplicate {} stale {} late {} superseded {}   (reordered {} acted in order, late {} acted late, recovered {} from repeats)",
+                "  commands dropped: lost {} rejected {} invalid {} duplicate {} stale {} late {} superseded {} disarmed {} not-in-control {}   (reordered {} acted in order, late {} acted late, recovered {} from repeats, clamped {} acted clamped)",
                 d.cmd_lost, d.cmd_rejected, d.cmd_invalid, d.cmd_duplicate, d.cmd_stale, d.cmd_late_dropped,
-                d.cmd_superseded, d.cmd_reordered, d.cmd_late, d.cmd_recovered
+                d.cmd_superseded, d.cmd_disarmed, d.cmd_not_in_control, d.cmd_reordered, d.cmd_late, d.cmd_recovered,
+                d.cmd_clamped
             );
             let _ = writeln!(
                 out,

@@ -36,8 +36,14 @@ fn sets(v: &[String]) -> Vec<&str> {
 fn assert_every_command_accounted(v: &VehicleMetrics) {
     let d = &v.drops;
     let p = &v.packets;
-    let decided =
-        p.cmd_applied + d.cmd_superseded + d.cmd_late_dropped + d.cmd_duplicate + d.cmd_stale + d.cmd_invalid;
+    let decided = p.cmd_applied
+        + d.cmd_superseded
+        + d.cmd_late_dropped
+        + d.cmd_duplicate
+        + d.cmd_stale
+        + d.cmd_invalid
+        + d.cmd_disarmed
+        + d.cmd_not_in_control;
     // Received = arrived packets + recovered; waiting = received - decided:
     // at most the commands of one playout delay (a few hundred here).
     let arrived = p.cmd_sent - d.cmd_lost;
@@ -132,4 +138,35 @@ fn a_run_that_ends_off_its_reference_is_stable_but_not_settled() {
     assert_eq!(m.verdict(), "stable, not settled");
     assert!(m.table().contains("stable, not settled"));
     assert!(!m.vehicles[0].settled && m.vehicles[0].settle_time_s.is_none());
+}
+
+#[test]
+fn a_disarmed_vehicle_is_armed_and_takes_off_through_jitter_loss_and_reordering() {
+    // The file's link (0.25 s, 30 ms jitter, 1 % bursty loss each way), both
+    // orderings, normal and pareto-normal jitter: the ground's Arm (repeated
+    // until the vehicle reports armed) gets through, the vehicle climbs from
+    // the ground to 1.5 m and settles; Fly commands that beat the Arm are
+    // refused and counted, never silently lost.
+    for ordering in ["overtake", "fifo"] {
+        for dist in ["normal", "pareto-normal"] {
+            let s = [
+                format!("netsim.forward.ordering={ordering}"),
+                format!("netsim.backward.ordering={ordering}"),
+                format!("netsim.forward.distribution={dist}"),
+                format!("netsim.backward.distribution={dist}"),
+            ];
+            let out = run("takeoff-jitter.toml", &sets(&s));
+            let m = &out.metrics;
+            let v = &m.vehicles[0];
+            assert!(m.settled, "{ordering} {dist}: {}", m.table());
+            assert_eq!(v.failsafe_events, 0, "{ordering} {dist}: {}", m.table());
+            assert_eq!(v.drops.cmd_not_in_control, 0, "{}", m.table());
+            assert!(v.drops.cmd_lost > 10, "the loss really happened: {}", m.table());
+            // It started on the ground: the whole climb is the initial error.
+            assert!((v.max_position_error_m - 1.5).abs() < 1e-6, "{}", m.table());
+            assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.99, "{}", m.table());
+            assert!(m.table().contains(&format!("disarmed {}", v.drops.cmd_disarmed)), "{}", m.table());
+            assert_every_command_accounted(v);
+        }
+    }
 }
