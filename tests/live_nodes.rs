@@ -81,7 +81,7 @@ fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_cra
     let intruder = Node::spawn(
         "intruder",
         &ground_args(
-            &ground_ep,
+            ground_ep,
             intruder_key.to_str().unwrap(),
             &["--link-id", "9", "--set", "ground.reference.position_m=[-3.0,0.0,1.0]"],
         ),
@@ -100,7 +100,7 @@ fn a_vehicle_holds_its_target_through_the_delayed_link_and_survives_a_ground_cra
     // ... and a restarted ground takes it back: once the dead ground's
     // lease lapsed, after the hand-back hold-off (or, if the failsafe
     // landed it meanwhile, by arming it again).
-    let _ground = Node::spawn("ground2", &ground_args(&ground_ep, "k.key", &[]), &dir);
+    let _ground = Node::spawn("ground2", &ground_args(ground_ep, "k.key", &[]), &dir);
     let back = monitor.wait_for(3, Duration::from_secs(15), |s| s.mode == VehicleMode::Remote);
     assert!(
         back.is_some(),

@@ -301,6 +301,19 @@ struct Wants {
     disarm: bool,
 }
 
+impl Wants {
+    /// The latest of arm and disarm wins.
+    fn arm(&mut self) {
+        self.arm = true;
+        self.disarm = false;
+    }
+
+    fn disarm(&mut self) {
+        self.disarm = true;
+        self.arm = false;
+    }
+}
+
 /// Why a setpoint was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SetpointRefused {
@@ -375,16 +388,14 @@ impl StationCore {
     /// armed; refused by the vehicle while another ground holds control).
     pub fn request_arm(&mut self, id: VehicleId) {
         if let Some(slot) = self.vehicles.get_mut(&id) {
-            slot.wants.arm = true;
-            slot.wants.disarm = false;
+            slot.wants.arm();
         }
     }
 
     /// Asks for vehicle `id` to be disarmed now (repeated until done).
     pub fn request_disarm(&mut self, id: VehicleId) {
         if let Some(slot) = self.vehicles.get_mut(&id) {
-            slot.wants.disarm = true;
-            slot.wants.arm = false;
+            slot.wants.disarm();
         }
     }
 
@@ -615,14 +626,8 @@ impl StationCore {
         slot.last_setpoint_seq = Some(setpoint.seq);
         match setpoint.request {
             PilotRequest::None => {}
-            PilotRequest::Arm => {
-                slot.wants.arm = true;
-                slot.wants.disarm = false;
-            }
-            PilotRequest::Disarm => {
-                slot.wants.disarm = true;
-                slot.wants.arm = false;
-            }
+            PilotRequest::Arm => slot.wants.arm(),
+            PilotRequest::Disarm => slot.wants.disarm(),
         }
         slot.reference = ReferenceConfig::Hover(HoverReference {
             position_m: setpoint.position_m,

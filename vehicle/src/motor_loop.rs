@@ -308,11 +308,7 @@ impl VehicleCore {
         if !self.command_is_valid(now_vehicle, cmd) {
             return true;
         }
-        let holder = self
-            .lease
-            .filter(|(_, renewed)| now_vehicle.saturating_sub(*renewed) <= self.lease_time)
-            .map(|(ground, _)| ground);
-        let changes_hands = match holder {
+        let changes_hands = match self.lease_holder(now_vehicle) {
             Some(ground) if ground == cmd.ground_id => false,
             Some(ground) if cmd.mode == CommandMode::Takeover => {
                 self.stats.lease_takeovers += 1;
@@ -342,9 +338,8 @@ impl VehicleCore {
             .map(|(ground, _)| ground)
     }
 
-    /// A Fly command clamped to the envelope's thrust and torque limits
-    /// (counted when it changed).
-    fn clamped(&mut self, cmd: &Command) -> Command {
+    /// A Fly command clamped to the envelope's thrust and torque limits.
+    fn clamped(&self, cmd: &Command) -> Command {
         let mut c = *cmd;
         if c.mode != CommandMode::Fly {
             return c;
@@ -354,9 +349,6 @@ impl VehicleCore {
             for (tau, max) in c.torque_body_nm.iter_mut().zip(limit) {
                 *tau = tau.clamp(-max, max);
             }
-        }
-        if c.thrust_n != cmd.thrust_n || c.torque_body_nm != cmd.torque_body_nm {
-            self.stats.cmd_clamped += 1;
         }
         c
     }
@@ -372,7 +364,9 @@ impl VehicleCore {
             self.stats.cmd_disarmed += 1;
             return;
         }
-        let cmd = &self.clamped(cmd);
+        let clamped = self.clamped(cmd);
+        let was_clamped = clamped.thrust_n != cmd.thrust_n || clamped.torque_body_nm != cmd.torque_body_nm;
+        let cmd = &clamped;
         if self.last_valid_arrival.is_some_and(|a| now_vehicle - a > self.timeout) {
             self.start_new_stream(now_vehicle);
         }
@@ -380,6 +374,8 @@ impl VehicleCore {
         if !verdict.first_arrival() {
             return;
         }
+        // Once per command (not per duplicate copy).
+        self.stats.cmd_clamped += u64::from(was_clamped);
         // Any first arrival shows the link alive, even one dropped as late.
         match self.last_valid_arrival {
             Some(prev) if now_vehicle - prev <= self.max_gap => {}
