@@ -1046,3 +1046,52 @@ fn the_envelope_clamps_commands_and_a_fence_exit_lands_the_vehicle() {
     assert_eq!(core.stats().touchdowns, 1);
     assert_eq!(core.truth().unwrap().position_m.z, 0.0);
 }
+
+/// Tilting past the envelope's limit starts the failsafe landing too:
+/// level again, down, disarmed, whatever the ground keeps commanding; a
+/// tilt inside the limit changes nothing.
+#[test]
+fn tilting_past_the_envelope_limit_lands_the_vehicle() {
+    let mut config = airborne(5.0);
+    config.ground_plane = true;
+    config.envelope.max_tilt_rad = Some(0.3);
+    let mut core = VehicleCore::new_simulated(1, &config, 1).unwrap();
+    core.tick(ms(0));
+    let mut seq = 0;
+    let mut max_tilt_in_remote: f64 = 0.0;
+    let mut exit_tilt = None;
+    for t in 1..=30_000 {
+        if t % 4 == 0 {
+            seq += 1;
+            // Roll torque pulses on I_x = 4.1e-3 kg m^2: a gentle one (10 rad/s^2
+            // for 0.1 s, then back: about 0.1 rad, held) from 0.5 s, a hard one
+            // (10 rad/s^2 from 3 s) that passes 0.3 rad about 0.2 s later.
+            let torque = match t {
+                500..=600 => 4.1e-2,
+                601..=700 => -4.1e-2,
+                3000..=3400 => 4.1e-2,
+                _ => 0.0,
+            };
+            let mut c = cmd(seq, ms(t + 10), hover());
+            c.torque_body_nm = [torque, 0.0, 0.0];
+            core.on_command(ms(t), &c);
+        }
+        core.tick(ms(t));
+        let r = core.truth().unwrap().world_from_body;
+        let tilt = r[(2, 2)].clamp(-1.0, 1.0).acos();
+        if core.mode() == VehicleMode::Remote {
+            max_tilt_in_remote = max_tilt_in_remote.max(tilt);
+        }
+        if exit_tilt.is_none() && core.stats().envelope_exits > 0 {
+            exit_tilt = Some((t, tilt));
+        }
+    }
+    let (t_exit, tilt_exit) = exit_tilt.expect("tilted past 0.3 rad");
+    assert!(t_exit >= 3000, "the gentle pulse stayed inside the limit (exit at {t_exit} ms)");
+    // Sensed on the 1 ms step it crossed: at most a step's rotation past the limit.
+    assert!((0.3..0.33).contains(&tilt_exit), "exit at {tilt_exit} rad");
+    assert!(max_tilt_in_remote < 0.33, "{max_tilt_in_remote}");
+    assert_eq!(core.stats().envelope_exits, 1);
+    assert_eq!(core.mode(), VehicleMode::Disarmed);
+    assert_eq!(core.truth().unwrap().position_m.z, 0.0);
+}
