@@ -12,12 +12,37 @@
 //!   spectrum), stable iff `0 < k tau < pi/2`, so `tau_max = pi / (2 k)`.
 //!
 //! The verdict [`Certificate::ok`] is the exact bound.
+//!
+//! The exact bound assumes the predictor's model is the plant's. With
+//! `model = "rigid_body"` it is, for a rigid body with its CG at O. With
+//! `model = "thesis"` ((5.6) as written, the small-angle model (1.3)) it is
+//! only for a plant that follows (1.3) (`vehicle.rotation = "thesis_euler"`):
+//! against a rigid body (1.3)'s error, of the size of the tilt, drives the
+//! error dynamics, and ch5-regulation's pi/4 start with table 5.1's gains
+//! and the thesis's backstepping settles at 0.14 s each way (`k tau` 1.12)
+//! and diverges from 0.15 s (`k tau` 1.2), well inside `pi/2`. For that model
+//! the limit is [`THESIS_MODEL_K_TAU_MAX`], a measured margin, not a proof.
 
-use crate::predictors::Ch5Gains;
+use crate::predictors::{Ch5Gains, Ch5Model};
 use std::f64::consts::{E, PI};
 use std::fmt;
 use teleop_protocol::NominalParams;
 use teleop_vehicle::frames::GRAVITY_M_S2;
+
+/// Largest `k tau` certified for `model = "thesis"` against a rigid body:
+/// about 10 % below the 1.12 that ch5-regulation was measured to settle at
+/// (see the module comment).
+pub const THESIS_MODEL_K_TAU_MAX: f64 = 1.0;
+
+/// The largest `k tau` the certificate accepts for a predictor model:
+/// `pi / 2` (the exact bound) for `rigid_body`, [`THESIS_MODEL_K_TAU_MAX`]
+/// for `thesis`.
+pub fn k_tau_limit(model: Ch5Model) -> f64 {
+    match model {
+        Ch5Model::RigidBody => PI / 2.0,
+        Ch5Model::Thesis => THESIS_MODEL_K_TAU_MAX,
+    }
+}
 
 const CHANNELS: [&str; 12] =
     ["phi", "q_phi", "theta", "q_theta", "psi", "q_psi", "x", "q_x", "y", "q_y", "z", "q_z"];
@@ -48,7 +73,7 @@ pub struct ChannelBound {
     pub k: f64,
     /// `k tau`.
     pub k_tau: f64,
-    /// `pi / (2 k)` [s].
+    /// `k_tau_limit / k` [s] (`pi / (2 k)` for the rigid-body model).
     pub tau_max_s: f64,
     pub stable: bool,
 }
@@ -60,6 +85,8 @@ pub struct Certificate {
     pub backward_delay_s: f64,
     /// `tau = tau_f + tau_b` [s].
     pub total_delay_s: f64,
+    /// The predictor's model, which sets the accepted `k tau`.
+    pub model: Ch5Model,
     pub channels: Vec<ChannelBound>,
     /// Smallest `tau_max` over the channels [s].
     pub tau_max_s: f64,
@@ -87,15 +114,18 @@ impl Certificate {
     }
 }
 
-/// The certificate for `gains` at the given delays and nominal inertia.
+/// The certificate for `gains` at the given delays and nominal inertia, for
+/// a predictor with `model`.
 pub fn certify(
     gains: &Ch5Gains,
+    model: Ch5Model,
     forward_delay_s: f64,
     backward_delay_s: f64,
     nominal: &NominalParams,
     bounds: &Prop52Bounds,
 ) -> Certificate {
     let tau = forward_delay_s + backward_delay_s;
+    let limit = k_tau_limit(model);
     let channels: Vec<ChannelBound> = gains
         .k
         .iter()
@@ -106,8 +136,8 @@ pub fn certify(
                 name,
                 k,
                 k_tau,
-                tau_max_s: if k > 0.0 { PI / (2.0 * k) } else { 0.0 },
-                stable: k.is_finite() && k > 0.0 && tau.is_finite() && k_tau < PI / 2.0,
+                tau_max_s: if k > 0.0 { limit / k } else { 0.0 },
+                stable: k.is_finite() && k > 0.0 && tau.is_finite() && k_tau < limit,
             }
         })
         .collect();
@@ -128,6 +158,7 @@ pub fn certify(
         forward_delay_s,
         backward_delay_s,
         total_delay_s: tau,
+        model,
         channels,
         tau_max_s,
         gamma_1,
@@ -169,14 +200,26 @@ impl fmt::Display for Certificate {
                 if c.stable { "yes" } else { "NO" }
             )?;
         }
-        writeln!(
-            f,
-            "exact bound (k tau < pi/2 = {:.4}; best damping at 1/e = {:.4}): tau_max = {:.4} s -> {}",
-            PI / 2.0,
-            1.0 / E,
-            self.tau_max_s,
-            if self.ok() { "OK" } else { "FAIL" }
-        )?;
+        match self.model {
+            Ch5Model::RigidBody => writeln!(
+                f,
+                "exact bound, rigid-body model (k tau < pi/2 = {:.4}; best damping at 1/e = {:.4}): \
+                 tau_max = {:.4} s -> {}",
+                PI / 2.0,
+                1.0 / E,
+                self.tau_max_s,
+                if self.ok() { "OK" } else { "FAIL" }
+            )?,
+            Ch5Model::Thesis => writeln!(
+                f,
+                "thesis model (1.3): against a rigid body its model error drives the error dynamics, so \
+                 k tau < {:.4} (a measured margin; pi/2 holds only for a plant that follows (1.3)): \
+                 tau_max = {:.4} s -> {}",
+                THESIS_MODEL_K_TAU_MAX,
+                self.tau_max_s,
+                if self.ok() { "OK" } else { "FAIL" }
+            )?,
+        }
         writeln!(
             f,
             "Proposition 5.2 (5.36), |q| <= {} rad/s, U_bar = {:.3} N, q = {}: lambda_m(K) = {:.4}, \

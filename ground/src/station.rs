@@ -18,7 +18,7 @@
 //! delay and feedback still measured), duplicates as duplicates; each state's
 //! applied-command feedback tells the predictor what really acted. With the
 //! chapter-5 predictor and fixed gains, the playout delay is capped at the
-//! certified bound `k_max (tau_f + tau_b) < pi/2` (policy: cap and report,
+//! certified bound `k_max (tau_f + tau_b) < pi/2` (rigid-body model; see `certify`) (policy: cap and report,
 //! never fly uncertified); `gains = "auto"` retunes instead.
 //!
 //! Safety (issue 13): every command carries this station's identity
@@ -28,17 +28,17 @@
 //! (`takeover`); each request is repeated until the vehicle's state shows
 //! it done. A pilot's setpoint outside the vehicle's geofence is refused.
 
-use crate::certify::{certify, Certificate, Prop52Bounds};
+use crate::certify::{certify, k_tau_limit, Certificate, Prop52Bounds};
 use crate::clock_sync::{ClockSync, ClockSyncConfig};
 use crate::controller_config::{build_controller, ControllerConfig};
+use crate::controllers::backstepping::AttitudeModel;
 use crate::controllers::{Controller, ReferenceSample};
 use crate::error::{non_negative, positive, ConfigError};
 use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
-use crate::predictors::{build_predictor, Predictor, PredictorConfig};
+use crate::predictors::{build_predictor, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
 use crate::reference::{HoverReference, ReferenceConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
-use std::f64::consts::PI;
 use teleop_protocol::{
     Command, CommandMode, EarlierCommand, GroundId, NominalParams, PilotRequest, Ping, Pong, SeqWindow,
     Setpoint, State, Time, VehicleId, VehicleInfo, VehicleMode, WindowVerdict, EARLIER_COMMANDS,
@@ -353,12 +353,37 @@ impl StationCore {
         if let (PredictorConfig::Ch5(c), true) = (&config.predictor, config.require_certified_gains) {
             let gains = c.gains.resolve(config.total_delay_s());
             let tau = config.total_delay_s();
-            if let Some((i, k)) = gains.k.iter().enumerate().find(|(_, &k)| k * tau >= PI / 2.0) {
+            let limit = k_tau_limit(c.model);
+            if let Some((i, k)) = gains.k.iter().enumerate().find(|(_, &k)| k * tau >= limit) {
+                let bound = match c.model {
+                    Ch5Model::RigidBody => "the exact delay bound k tau < pi/2".to_string(),
+                    Ch5Model::Thesis => format!(
+                        "k tau < {limit}, the margin certified for predictor.model = \"thesis\" (its small-angle \
+                         model's error against a rigid body; \"rigid_body\" is certified to pi/2)"
+                    ),
+                };
                 return Err(ConfigError::Uncertified(format!(
-                    "predictor.gains.k[{i}] = {k} breaks the exact delay bound k tau < pi/2 at tau = {tau} s \
-                     (tau_max = {:.4} s); lower the gains or use gains = \"auto\"",
-                    PI / (2.0 * k)
+                    "predictor.gains.k[{i}] = {k} breaks {bound} at tau = {tau} s (tau_max = {:.4} s); lower \
+                     the gains or use gains = \"auto\"",
+                    limit / k
                 )));
+            }
+            // (5.6) as written predicts the response of (1.3) to the
+            // commanded torques; only the thesis's backstepping computes
+            // its torques for (1.3). Against a controller that computes them
+            // for the rigid body the prediction drifts: ch5-regulation
+            // diverges at 0.1 s each way (measured).
+            let thesis_controller = matches!(
+                &config.controller,
+                ControllerConfig::Backstepping(b) if b.model == AttitudeModel::Thesis
+            );
+            if c.model == Ch5Model::Thesis && !thesis_controller {
+                return Err(ConfigError::Uncertified(
+                    "predictor.model = \"thesis\" is certified only with controller kind = \"backstepping\" \
+                     and model = \"thesis\" (its small-angle prediction drifts against torques computed for \
+                     the rigid body); use predictor.model = \"rigid_body\""
+                        .to_string(),
+                ));
             }
         }
         Ok(StationCore {
@@ -437,17 +462,7 @@ impl StationCore {
         let cfg = &self.config;
         let (tau_f, tau_b) = (cfg.forward_delay_nominal_s, cfg.backward_delay_nominal_s);
         let certificate = match &cfg.predictor {
-            PredictorConfig::Ch5(c) => Some(certify(
-                &c.gains.resolve(tau_f + tau_b),
-                tau_f,
-                tau_b,
-                &info.nominal,
-                &Prop52Bounds {
-                    rate_bound_rad_s: cfg.prop52_rate_bound_rad_s,
-                    thrust_bound_n: cfg.prop52_thrust_bound_ratio * info.nominal.mass_kg * GRAVITY_M_S2,
-                    q: 1.0,
-                },
-            )),
+            PredictorConfig::Ch5(c) => Some(ch5_certificate(cfg, c, tau_f, tau_b, &info.nominal)),
             _ => None,
         };
         let mut playout =
@@ -844,8 +859,32 @@ fn certified_forward_cap(config: &GroundConfig, backward_delay_s: f64) -> Option
     let gains = c.gains.resolve(config.total_delay_s());
     let k_max = gains.k.iter().copied().fold(0.0, f64::max);
     (k_max > 0.0).then(|| {
-        Time::from_secs_f64((CERTIFIED_CAP_FRACTION * PI / (2.0 * k_max) - backward_delay_s).max(0.0))
+        Time::from_secs_f64(
+            (CERTIFIED_CAP_FRACTION * k_tau_limit(c.model) / k_max - backward_delay_s).max(0.0),
+        )
     })
+}
+
+/// The chapter-5 certificate for `predictor` at these delays.
+fn ch5_certificate(
+    config: &GroundConfig,
+    predictor: &Ch5PredictorConfig,
+    forward_delay_s: f64,
+    backward_delay_s: f64,
+    nominal: &NominalParams,
+) -> Certificate {
+    certify(
+        &predictor.gains.resolve(forward_delay_s + backward_delay_s),
+        predictor.model,
+        forward_delay_s,
+        backward_delay_s,
+        nominal,
+        &Prop52Bounds {
+            rate_bound_rad_s: config.prop52_rate_bound_rad_s,
+            thrust_bound_n: config.prop52_thrust_bound_ratio * nominal.mass_kg * GRAVITY_M_S2,
+            q: 1.0,
+        },
+    )
 }
 
 /// The first instant at or after `t` on the grid `phase + k step`.
@@ -1004,19 +1043,7 @@ impl VehicleSlot {
         self.predictor.on_delays(forward_delay, backward_delay);
         if let (PredictorConfig::Ch5(c), Some(_)) = (&config.predictor, &self.certificate) {
             let (tau_f, tau_b) = (forward_delay.as_secs_f64(), backward_delay.as_secs_f64());
-            self.certificate = Some(certify(
-                &c.gains.resolve(tau_f + tau_b),
-                tau_f,
-                tau_b,
-                &self.info.nominal,
-                &Prop52Bounds {
-                    rate_bound_rad_s: config.prop52_rate_bound_rad_s,
-                    thrust_bound_n: config.prop52_thrust_bound_ratio
-                        * self.info.nominal.mass_kg
-                        * GRAVITY_M_S2,
-                    q: 1.0,
-                },
-            ));
+            self.certificate = Some(ch5_certificate(config, c, tau_f, tau_b, &self.info.nominal));
         }
     }
 }

@@ -4,7 +4,7 @@ mod ch5_support;
 
 use ch5_support::thesis_ch5;
 use teleop_ground::certify::{auto_gains, certify, Prop52Bounds};
-use teleop_ground::predictors::Ch5Gains;
+use teleop_ground::predictors::{Ch5Gains, Ch5Model};
 
 /// The figure SPEC 5.1 quotes for k = 4, to its four decimals.
 #[allow(clippy::approx_constant)]
@@ -12,7 +12,7 @@ const TAU_MAX_K4_S: f64 = 0.3927;
 
 fn cert(gains: &Ch5Gains, tau_f: f64, tau_b: f64) -> teleop_ground::Certificate {
     let nominal = thesis_ch5();
-    certify(gains, tau_f, tau_b, &nominal, &Prop52Bounds::default_for(&nominal))
+    certify(gains, Ch5Model::RigidBody, tau_f, tau_b, &nominal, &Prop52Bounds::default_for(&nominal))
 }
 
 #[test]
@@ -52,6 +52,7 @@ fn proposition_5_2_fails_for_the_thesis_gains() {
     let nominal = thesis_ch5();
     let best = certify(
         &gains,
+        Ch5Model::RigidBody,
         0.0,
         0.0,
         &nominal,
@@ -70,4 +71,23 @@ fn auto_gains_pass_at_two_seconds_total() {
     assert!(c.ok(), "{c}");
     // k tau = 1/e in every channel (rounding only).
     assert!(c.channels.iter().all(|ch| (ch.k_tau - (-1.0f64).exp()).abs() < 1e-12));
+}
+
+#[test]
+fn the_thesis_model_is_certified_to_its_measured_margin_only() {
+    // (5.6)'s small-angle model against a rigid body: k tau < 1, not pi/2
+    // (ch5-regulation diverges at k tau = 1.2; scenarios/tests/ch5.rs).
+    let nominal = thesis_ch5();
+    let gains = Ch5Gains::table_5_1();
+    let thesis =
+        |d: f64| certify(&gains, Ch5Model::Thesis, d, d, &nominal, &Prop52Bounds::default_for(&nominal));
+    assert!(thesis(0.12).ok(), "{}", thesis(0.12));
+    let refused = thesis(0.15);
+    assert!(!refused.ok());
+    // k = 4: tau_max = 1 / 4 s, to rounding.
+    assert!((refused.tau_max_s - 0.25).abs() < 1e-12, "{}", refused.tau_max_s);
+    let text = refused.to_string();
+    assert!(text.contains("thesis model (1.3)") && text.contains("REFUSED"), "{text}");
+    // The same gains and delay with the rigid-body model: certified.
+    assert!(cert(&gains, 0.15, 0.15).ok());
 }

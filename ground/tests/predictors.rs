@@ -20,7 +20,10 @@ fn ms(v: i64) -> Time {
 #[test]
 fn ch5_history_interpolates_between_substeps() {
     let nominal = thesis_ch5();
-    let mut p = Ch5Predictor::new(&Ch5PredictorConfig::default(), &nominal, 0.1, 0.1);
+    // Started from the measurement itself (not carried ahead), so the
+    // estimate is the free fall from the origin at t = 0.
+    let config = Ch5PredictorConfig { propagate_start: false, ..Default::default() };
+    let mut p = Ch5Predictor::new(&config, &nominal, 0.1, 0.1);
     // Level, moving at 1 m/s along x, in free fall (no thrust): x is linear
     // and z quadratic in time, and no measurement corrects them.
     let start = RigidBodyState { velocity_m_s: Vector3::new(1.0, 0.0, 0.0), ..Default::default() };
@@ -42,6 +45,43 @@ fn ch5_history_interpolates_between_substeps() {
     let mid = p.estimate_at(Time::from_micros(10_500)).expect("initialised").0[6];
     let lo = p.estimate_at(ms(10)).expect("initialised").0[6];
     assert!((mid - lo - 0.0005).abs() < 1e-12);
+}
+
+#[test]
+fn ch5_starts_from_the_first_measurement_carried_ahead_by_the_model() {
+    // Sampled 0.1 s before it arrives, estimating 0.1 s after: the estimate
+    // starts 0.2 s along the model. Tilted 0.4 rad in roll at rest with hover
+    // thrust (the input in force before any command) it accelerates along
+    // `R e3 g - g e3` (sideways and down, 0.2 s: about 0.08 m and 0.02 m).
+    // Checked against the plant's own RK4 over the same 0.2 s (1e-9 m: both
+    // are 4th order at 1 ms steps on a constant-rate motion).
+    let nominal = thesis_ch5();
+    let mut p = Ch5Predictor::new(&Ch5PredictorConfig::default(), &nominal, 0.1, 0.1);
+    let start = RigidBodyState {
+        world_from_body: rotation_about(&Vector3::x(), 0.4),
+        position_m: Vector3::new(0.0, 0.0, 2.0),
+        ..Default::default()
+    };
+    p.on_measurement(ms(100), ms(0), &start);
+    let predicted = p.predict(ms(100), ms(200)).expect("initialised");
+    let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, torque_body_nm: Vector3::zeros() };
+    let mut truth = start;
+    for _ in 0..200 {
+        truth = step_rigid_body(&model(), &truth, &hover, &ExternalWrench::default(), 1e-3);
+    }
+    assert!(
+        (predicted.position_m - truth.position_m).norm() < 1e-9,
+        "{} vs {}",
+        predicted.position_m,
+        truth.position_m
+    );
+    assert!((predicted.position_m - start.position_m).norm() > 0.05, "it moved: {}", predicted.position_m);
+    // As the thesis does it (`propagate_start = false`): the measurement itself.
+    let config = Ch5PredictorConfig { propagate_start: false, ..Default::default() };
+    let mut thesis = Ch5Predictor::new(&config, &nominal, 0.1, 0.1);
+    thesis.on_measurement(ms(100), ms(0), &start);
+    let as_measured = thesis.predict(ms(100), ms(200)).expect("initialised");
+    assert!((as_measured.position_m - start.position_m).norm() < 1e-12);
 }
 
 #[test]

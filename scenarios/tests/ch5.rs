@@ -170,3 +170,119 @@ fn an_observer_sees_the_trace_rows_at_its_rate_and_changes_nothing() {
     assert!(decimated.link_stats.iter().all(|s| s.1 == Some(1)));
     assert!(decimated.link_stats.windows(2).all(|w| w[1].2 > w[0].2));
 }
+
+/// ch5-regulation at `delay_s` each way with `sets`, certification off
+/// unless `certified`.
+fn at_delay(delay_s: f64, sets: &[&str]) -> Scenario {
+    let mut all =
+        vec![format!("netsim.forward.delay_s={delay_s}"), format!("netsim.backward.delay_s={delay_s}")];
+    all.extend(sets.iter().map(|s| s.to_string()));
+    let all: Vec<&str> = all.iter().map(String::as_str).collect();
+    load("ch5-regulation.toml", &all)
+}
+
+/// (5.6) and the backstepping exactly as the thesis writes them: the
+/// small-angle model (1.3) in both, no thrust alignment, the predictor
+/// started from the measurement itself.
+const THESIS_GROUND: [&str; 4] = [
+    "ground.predictor.model=thesis",
+    "ground.predictor.propagate_start=false",
+    "ground.controller.model=thesis",
+    "ground.controller.align_thrust=false",
+];
+
+#[test]
+fn inside_its_certificate_the_chapter_5_loop_settles_at_0_15_and_0_18_s_each_way() {
+    // Issue 18: table 5.1's gains are certified to tau < pi/8 = 0.39 s.
+    // With the defaults (the rigid-body model in the predictor and the
+    // controller) the pi/4 start settles at both delays: every axis enters
+    // and stays in the 0.02 m band inside the 15 s horizon (measured: after
+    // 4.1 / 4.0 / 3.1 s at 0.15 s and 11.1 / 4.0 / 3.3 s at 0.18 s; the
+    // reference on the thesis's model took 24.6 s on x at 0.18 s).
+    for delay_s in [0.15, 0.18] {
+        let scenario = at_delay(delay_s, &[]);
+        let out = run(&scenario, false);
+        let m = &out.metrics;
+        assert!(m.settled, "{delay_s} s: {}", m.table());
+        let worst = worst_settling_s(&out).unwrap_or_else(|| panic!("{delay_s} s: an axis never settles"));
+        assert!(worst < 15.0, "{delay_s} s: settles at {worst} s\n{}", m.table());
+    }
+}
+
+#[test]
+fn on_the_thesis_s_own_model_its_equations_settle_at_0_15_and_0_18_s_each_way() {
+    // The reference reproduction of issue 18: the thesis's equations on the
+    // thesis's plant (1.3) converge at 0.15 s (0.02 m band after 4.1 / 2.9 /
+    // 2.7 s in the reference) and 0.18 s (after 24.6 / 7.1 / 12.4 s). Here
+    // (horizon 30 s, tilt limit 1 rad where the reference had none):
+    // about 4.1 / 4.1 / 2.7 s and 16.9 / 5.1 / 13.1 s. Bound: every axis
+    // inside the band before 25 s, the reference's slowest.
+    for delay_s in [0.15, 0.18] {
+        let mut sets =
+            vec!["vehicle.rotation=thesis_euler", "duration_s=30", "ground.require_certified_gains=false"];
+        sets.extend(THESIS_GROUND);
+        let out = run(&at_delay(delay_s, &sets), false);
+        let worst = worst_settling_s(&out).unwrap_or_else(|| panic!("{delay_s} s: {}", out.metrics.table()));
+        assert!(worst < 25.0, "{delay_s} s: settles at {worst} s\n{}", out.metrics.table());
+    }
+}
+
+#[test]
+fn the_thesis_s_model_against_a_rigid_body_is_refused_where_it_diverges() {
+    // On the full rigid body the thesis's equations diverge at 0.15 s each
+    // way (k tau = 1.2, inside pi/2): the small-angle model's error drives
+    // the prediction error. The certificate for `model = "thesis"` stops
+    // at k tau = 1 (0.125 s each way): 0.12 s is accepted and settles,
+    // 0.15 s is refused with the reason, and forced it diverges.
+    let accepted = run(&at_delay(0.12, &THESIS_GROUND), false);
+    assert!(accepted.metrics.settled, "{}", accepted.metrics.table());
+
+    let refused =
+        run_lockstep(&at_delay(0.15, &THESIS_GROUND), RunOptions::default(), &mut |_| {}).unwrap_err();
+    let reason = refused.to_string();
+    assert!(reason.contains("model = \"thesis\"") && reason.contains("k tau < 1"), "{reason}");
+
+    let mut forced_sets = THESIS_GROUND.to_vec();
+    forced_sets.push("ground.require_certified_gains=false");
+    let forced = run(&at_delay(0.15, &forced_sets), false);
+    assert!(!forced.metrics.stable, "{}", forced.metrics.table());
+
+    // The thesis's (1.3) prediction against torques computed for the rigid
+    // body drifts even at the thesis's own 0.1 s: refused, and forced it
+    // diverges.
+    let mixed = ["ground.predictor.model=thesis"];
+    let refused = run_lockstep(&at_delay(0.1, &mixed), RunOptions::default(), &mut |_| {}).unwrap_err();
+    assert!(refused.to_string().contains("certified only with controller"), "{refused}");
+    let forced = run(
+        &at_delay(0.1, &["ground.predictor.model=thesis", "ground.require_certified_gains=false"]),
+        false,
+    );
+    assert!(!forced.metrics.stable, "{}", forced.metrics.table());
+}
+
+#[test]
+fn replay_and_backstepping_settle_from_the_pi_4_start_at_every_delay_to_1_5_s() {
+    // Issue 18 item 2: with an exact prediction the loop must behave as the
+    // undelayed one. It did not from 0.25 s each way (the thesis's torque
+    // law on the rigid body, and the full thrust along a 45-degree tilted
+    // axis, failed the large-angle transient). Every 0.25 s step to 1.5 s:
+    // settled (final error in the 0.05 m band). And the large-angle guard
+    // is what makes it: without both parts 0.25 s diverges.
+    for step in 0..=6 {
+        let delay_s = 0.25 * step as f64;
+        let out = run(&at_delay(delay_s, &["ground.predictor.kind=replay"]), false);
+        assert!(out.metrics.settled, "{delay_s} s: {}", out.metrics.table());
+    }
+    let old = run(
+        &at_delay(
+            0.25,
+            &[
+                "ground.predictor.kind=replay",
+                "ground.controller.model=thesis",
+                "ground.controller.align_thrust=false",
+            ],
+        ),
+        false,
+    );
+    assert!(!old.metrics.stable, "{}", old.metrics.table());
+}

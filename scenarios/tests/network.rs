@@ -101,10 +101,10 @@ fn fifo_links_fly_the_waypoints_too() {
 
 #[test]
 fn ch5_regulation_through_normal_and_pareto_normal_jitter() {
-    // 20 ms jitter each way. Normal, table 5.1 gains: at least 99 % of the
-    // commands act and every axis settles within 10 s. Pareto-normal: its
-    // tail takes the backward delay to about 0.18 s, where table 5.1's
-    // gains diverge (issue 18); with automatic gains it settles.
+    // 20 ms jitter each way, normal and pareto-normal, table 5.1's gains:
+    // at least 99 % of the commands act and every axis settles within 10 s.
+    // (The pareto-normal tail takes the delays to about 0.18 s each way,
+    // where the thesis's small-angle model diverged; issue 18.)
     let jitter = |dist: &str| {
         vec![
             "netsim.forward.jitter_s=0.02".to_string(),
@@ -113,9 +113,8 @@ fn ch5_regulation_through_normal_and_pareto_normal_jitter() {
             format!("netsim.backward.distribution={dist}"),
         ]
     };
-    for (dist, extra) in [("normal", None), ("pareto-normal", Some("ground.predictor.gains=auto"))] {
-        let mut s = jitter(dist);
-        s.extend(extra.map(str::to_string));
+    for dist in ["normal", "pareto-normal"] {
+        let s = jitter(dist);
         let out = run("ch5-regulation.toml", &sets(&s));
         let m = &out.metrics;
         let v = &m.vehicles[0];

@@ -5,7 +5,7 @@ use crate::error::{check, ConfigError};
 use crate::params::{ParamOverrides, Preset, VehicleParams};
 use crate::pixhawk::config::{PixhawkConfig, PlantKind};
 use crate::plant::disturbance::DisturbanceProfile;
-use crate::plant::dynamics::TranslationModel;
+use crate::plant::dynamics::{RotationModel, TranslationModel};
 use crate::plant::sensor::SensorConfig;
 use serde::{Deserialize, Serialize};
 use teleop_protocol::NominalParams;
@@ -167,6 +167,10 @@ pub struct VehicleConfig {
     pub step_hz: f64,
     /// Translational equation: `full` (SPEC 4) or `simplified_ch4` (thesis 4.2); default `full`.
     pub translation: TranslationModel,
+    /// Rotational equation: `rigid_body` (SPEC 4) or `thesis_euler` (the
+    /// chapter-5 model (1.3): torques drive the Euler-angle rates, for
+    /// reproducing chapter 5); default `rigid_body`.
+    pub rotation: RotationModel,
     /// Force and torque disturbances; default none.
     pub disturbance: DisturbanceConfig,
     /// Ground plane at z = 0 (no falling through, resting on it); default false.
@@ -207,6 +211,7 @@ impl Default for VehicleConfig {
             actuation: ActuationConfig::default(),
             step_hz: 1000.0,
             translation: TranslationModel::Full,
+            rotation: RotationModel::RigidBody,
             disturbance: DisturbanceConfig::default(),
             ground_plane: false,
             initial: InitialStateConfig::default(),

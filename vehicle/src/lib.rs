@@ -23,7 +23,7 @@ pub use jitter_buffer::{JitterBuffer, JitterCounters};
 pub use motor_loop::{VehicleCore, VehicleStats};
 pub use params::{ParamOverrides, Preset, VehicleParams};
 pub use plant::disturbance::DisturbanceProfile;
-pub use plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel, TranslationModel};
+pub use plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel, RotationModel, TranslationModel};
 pub use plant::sensor::SensorConfig;
 pub use plant::sim::SimulatedPlant;
 pub use state::{RigidBodyState, Wrench};

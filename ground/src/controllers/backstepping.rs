@@ -8,8 +8,10 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use teleop_protocol::{NominalParams, Time};
 use teleop_vehicle::frames::{
-    euler_rates_from_body_rates, euler_zyx_from_world_from_body, wrap_angle_rad, GRAVITY_M_S2,
+    body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
+    world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
 };
+use teleop_vehicle::plant::dynamics::euler_rate_transport;
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains and guards of [`BacksteppingController`] (`[ground.controller]
@@ -36,6 +38,25 @@ pub struct BacksteppingConfig {
     pub filter_natural_freq_rad_s: f64,
     /// Damping ratio of that filter. Default 1.
     pub filter_damping: f64,
+    /// Attitude model the torques are computed for: `thesis` ((5.99),
+    /// (5.110), (5.62) as written, for the small-angle model (1.3)) or
+    /// `rigid_body`. Default `rigid_body`.
+    pub model: AttitudeModel,
+    /// Scale `U1` by the alignment `b3 . b3d` of the body thrust axis with
+    /// the demanded one (the large-angle guard); default true.
+    pub align_thrust: bool,
+}
+
+/// The attitude dynamics the backstepping torques invert.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AttitudeModel {
+    /// (1.3): body torques drive the Euler-angle rates directly.
+    Thesis,
+    /// The rigid body: the laws' Euler accelerations `eta''` are produced
+    /// exactly, `tau = I (W(eta) eta'' + W(eta)' eta') + Omega x I Omega`.
+    #[default]
+    RigidBody,
 }
 
 impl Default for BacksteppingConfig {
@@ -49,6 +70,8 @@ impl Default for BacksteppingConfig {
             torque_limit_nm: 10.0,
             filter_natural_freq_rad_s: 50.0,
             filter_damping: 1.0,
+            model: AttitudeModel::RigidBody,
+            align_thrust: true,
         }
     }
 }
@@ -187,10 +210,9 @@ impl BacksteppingController {
         // Heading (5.54)-(5.62); yaw error wrapped (SPEC section 1).
         let z3 = wrap_angle_rad(x5 - reference.yaw_rad);
         let z4 = x6 + c[2] * z3 - reference.yaw_rate_rad_s;
-        let u4 = iz
-            * (-cc * x2 * x4 - c[2] * x6 + c[2] * reference.yaw_rate_rad_s + reference.yaw_accel_rad_s2
-                - z3
-                - c[3] * z4);
+        // The Euler acceleration (5.62) asks of psi.
+        let psi_accel =
+            -c[2] * x6 + c[2] * reference.yaw_rate_rad_s + reference.yaw_accel_rad_s2 - z3 - c[3] * z4;
 
         // y (5.69)-(5.77) and x (5.80)-(5.88).
         let z5 = p.y - pd.y;
@@ -208,6 +230,21 @@ impl BacksteppingController {
         let tilt = cfg.tilt_limit_rad;
         let phi_d = clamp1(v2).asin().clamp(-tilt, tilt);
         let theta_d = clamp1(v1 / phi_d.cos()).asin().clamp(-tilt, tilt);
+
+        // Large-angle guard: the thrust (5.51) asks for acts along the body
+        // axis the vehicle has, not the one it is turning to; far from its
+        // attitude demand (a tilted start, a long dead time) that pushes it
+        // sideways at up to the thrust ceiling. Scaling U1 by the alignment
+        // of the two axes `b3 . b3d` (floored at the thrust floor) spends
+        // thrust only where it helps; near the demand it is 1 to second order.
+        let u1 = if cfg.align_thrust {
+            let b3 = state.world_from_body.column(2).into_owned();
+            let b3d =
+                world_from_body_from_euler_zyx(&Vector3::new(phi_d, theta_d, x5)).column(2).into_owned();
+            (u1 * b3.dot(&b3d).clamp(0.0, 1.0)).max(cfg.thrust_min_ratio * m * g)
+        } else {
+            u1
+        };
 
         // Command filter over the time since the previous call.
         let (wn, zeta) = (cfg.filter_natural_freq_rad_s, cfg.filter_damping);
@@ -234,11 +271,29 @@ impl BacksteppingController {
         // Roll (5.91)-(5.99), with z9' = x2 - phi_d' (SPEC 9 item 3).
         let z9 = x1 - phf;
         let z10 = x2 + c[8] * z9 - dphf;
-        let u2 = ix / l * (-a * x4 * x6 - c[8] * x2 + c[8] * dphf + ddphf - z9 - c[9] * z10);
+        let phi_accel = -c[8] * x2 + c[8] * dphf + ddphf - z9 - c[9] * z10;
         // Pitch (5.102)-(5.110), with l/Iy (SPEC 9 item 2).
         let z11 = x3 - thf;
         let z12 = x4 + c[10] * z11 - dthf;
-        let u3 = iy / l * (-b * x2 * x6 - c[10] * x4 + c[10] * dthf + ddthf - z11 - c[11] * z12);
+        let theta_accel = -c[10] * x4 + c[10] * dthf + ddthf - z11 - c[11] * z12;
+        let (u2, u3, u4) = match cfg.model {
+            // (5.99), (5.110), (5.62): cancel (1.3)'s coupling terms.
+            AttitudeModel::Thesis => (
+                ix / l * (-a * x4 * x6 + phi_accel),
+                iy / l * (-b * x2 * x6 + theta_accel),
+                iz * (-cc * x2 * x4 + psi_accel),
+            ),
+            // The same Euler accelerations, produced on the rigid body.
+            AttitudeModel::RigidBody => {
+                let eta_ddot = Vector3::new(phi_accel, theta_accel, psi_accel);
+                let inertia = Vector3::new(ix, iy, iz);
+                let omega = &state.omega_body_rad_s;
+                let omega_dot =
+                    body_rates_from_euler_rates(&eta, &eta_ddot) + euler_rate_transport(&eta, &rates);
+                let tau = inertia.component_mul(&omega_dot) + omega.cross(&inertia.component_mul(omega));
+                (tau.x / l, tau.y / l, tau.z)
+            }
+        };
 
         BacksteppingTerms { u1_n: u1, u2, u3, u4_nm: u4, u_x, u_y, phi_d_rad: phi_d, theta_d_rad: theta_d }
     }

@@ -25,6 +25,7 @@ use teleop_vehicle::frames::{
     body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
     world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
 };
+use teleop_vehicle::plant::dynamics::{euler_accel_rigid_body, euler_accel_thesis};
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Predictor gains `k_1 .. k_12`, in the order of (5.6): `phi, q_phi, theta,
@@ -99,6 +100,23 @@ impl Ch5GainsSetting {
     }
 }
 
+/// The attitude model inside (5.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ch5Model {
+    /// The thesis's (5.6) as written: body torques drive the Euler-angle
+    /// rates directly (the small-angle model (1.3)).
+    Thesis,
+    /// The rigid body's exact Euler-angle dynamics: `eta'' = W^-1 (I^-1 (tau
+    /// - Omega x I Omega) - W' eta')`. Against the full plant (1.3) is wrong
+    /// by terms of the size of the tilt, a disturbance on the error dynamics
+    /// that the delayed correction cannot reject near its bound (at 0.15 s
+    /// each way with table 5.1's gains ch5-regulation diverges with
+    /// `thesis`, settles with this).
+    #[default]
+    RigidBody,
+}
+
 /// `[ground.predictor] kind = "ch5"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -110,11 +128,23 @@ pub struct Ch5PredictorConfig {
     /// History kept beyond the nominal total delay, for late and jittered
     /// measurements [s]. Default 0.5.
     pub history_margin_s: f64,
+    /// Attitude model: `thesis` ((5.6) as written) or `rigid_body`. Default `rigid_body`.
+    pub model: Ch5Model,
+    /// Start from the first measurement carried forward by the model to the
+    /// instant `zeta_hat` estimates (`true`), or from the measurement itself
+    /// as the thesis does (`false`). Default `true`.
+    pub propagate_start: bool,
 }
 
 impl Default for Ch5PredictorConfig {
     fn default() -> Self {
-        Ch5PredictorConfig { gains: Ch5GainsSetting::default(), substep_s: 0.001, history_margin_s: 0.5 }
+        Ch5PredictorConfig {
+            gains: Ch5GainsSetting::default(),
+            substep_s: 0.001,
+            history_margin_s: 0.5,
+            model: Ch5Model::RigidBody,
+            propagate_start: true,
+        }
     }
 }
 
@@ -183,6 +213,8 @@ pub struct Ch5Predictor {
     history_span: Time,
     mass_kg: f64,
     inertia: [f64; 3],
+    model: Ch5Model,
+    propagate_start: bool,
     /// Ground time of `zeta`.
     t: Time,
     zeta: Option<Ch5State>,
@@ -215,6 +247,8 @@ impl Ch5Predictor {
             history_span: Time::from_secs_f64(tau_s.max(0.0) + config.history_margin_s.max(0.01)),
             mass_kg: nominal.mass_kg,
             inertia: nominal.inertia_diag_kg_m2,
+            model: config.model,
+            propagate_start: config.propagate_start,
             t: Time::ZERO,
             zeta: None,
             history: VecDeque::new(),
@@ -270,8 +304,13 @@ impl Ch5Predictor {
 
     /// The right-hand side of (5.6) with the held correction.
     fn rhs(&self, z: &[f64; 12]) -> [f64; 12] {
-        let [ix, iy, iz] = self.inertia;
-        let (a, b, c) = ((iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz);
+        let eta = Vector3::new(z[0], z[2], z[4]);
+        let rates = Vector3::new(z[1], z[3], z[5]);
+        let torque = Vector3::from(self.torque_nm);
+        let eta_ddot = match self.model {
+            Ch5Model::Thesis => euler_accel_thesis(self.inertia, &rates, &torque),
+            Ch5Model::RigidBody => euler_accel_rigid_body(self.inertia, &eta, &rates, &torque),
+        };
         let k = &self.gains.k;
         let e = &self.error;
         let (sphi, cphi) = z[0].sin_cos();
@@ -280,11 +319,11 @@ impl Ch5Predictor {
         let u1_m = self.thrust_n / self.mass_kg;
         let model = [
             z[1],
-            a * z[3] * z[5] + self.torque_nm[0] / ix,
+            eta_ddot.x,
             z[3],
-            b * z[1] * z[5] + self.torque_nm[1] / iy,
+            eta_ddot.y,
             z[5],
-            c * z[1] * z[3] + self.torque_nm[2] / iz,
+            eta_ddot.z,
             z[7],
             (cphi * sth * cpsi + sphi * spsi) * u1_m,
             z[9],
@@ -316,6 +355,23 @@ impl Ch5Predictor {
             o[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
         }
         o
+    }
+
+    /// `zeta` carried `span` (at most [`MAX_GAP`]) ahead by the model with
+    /// the command in force and the held correction, in fixed substeps; the
+    /// history is left alone.
+    fn integrate_open_loop(&self, mut zeta: Ch5State, span: Time) -> Ch5State {
+        let mut left = span.min(MAX_GAP);
+        while left > Time::ZERO {
+            let step = self.substep.min(left);
+            let next = Ch5State(self.rk4(&zeta.0, step.as_secs_f64()));
+            // A non-finite step (only from absurd inputs) keeps the last finite estimate.
+            if next.is_finite() {
+                zeta = next;
+            }
+            left -= step;
+        }
+        zeta
     }
 
     /// Integrates `zeta_hat` up to ground time `t` in fixed substeps.
@@ -351,11 +407,20 @@ impl Predictor for Ch5Predictor {
         self.latest_sample = Some(sample_time_ground);
         let meas = Ch5State::from_rigid_body(state);
         if self.zeta.is_none() {
-            // Thesis 5.6: started from the system's (measured) state.
+            // Thesis 5.6 starts from the measured state itself, which is the
+            // state `tau` before the one `zeta_hat` estimates: an initial
+            // error of the whole motion over `tau`, which the delayed
+            // correction then has to work off (with the pi/4 start of
+            // ch5-regulation, metres at 0.5 s each way). Starting instead
+            // from the measurement carried forward by the model, with the
+            // input in force (hover thrust until a command acts), leaves
+            // only the model's own error.
+            let ahead = (now_ground - sample_time_ground).max(Time::ZERO).saturating_add(self.forward_delay);
+            let start = if self.propagate_start { self.integrate_open_loop(meas, ahead) } else { meas };
             self.t = now_ground;
-            self.zeta = Some(meas);
+            self.zeta = Some(start);
             self.history.clear();
-            self.history.push_back((now_ground, now_ground + self.forward_delay, meas.0));
+            self.history.push_back((now_ground, now_ground + self.forward_delay, start.0));
             return;
         }
         self.advance_to(now_ground);
@@ -391,16 +456,8 @@ impl Predictor for Ch5Predictor {
     /// correction. Estimated instants in the history never go backwards.
     fn on_delays(&mut self, forward_delay: Time, backward_delay: Time) {
         let forward_delay = forward_delay.max(Time::ZERO);
-        if let (Some(mut zeta), true) = (self.zeta, forward_delay > self.forward_delay) {
-            let mut left = (forward_delay - self.forward_delay).min(MAX_GAP);
-            while left > Time::ZERO {
-                let step = self.substep.min(left);
-                let next = Ch5State(self.rk4(&zeta.0, step.as_secs_f64()));
-                if next.is_finite() {
-                    zeta = next;
-                }
-                left -= step;
-            }
+        if let (Some(zeta), true) = (self.zeta, forward_delay > self.forward_delay) {
+            let zeta = self.integrate_open_loop(zeta, forward_delay - self.forward_delay);
             self.zeta = Some(zeta);
             self.history.push_back((self.t, self.t + forward_delay, zeta.0));
         }

@@ -7,7 +7,9 @@ pub mod ch5;
 pub mod none;
 pub mod replay;
 
-pub use ch5::{Ch5Gains, Ch5GainsKeyword, Ch5GainsSetting, Ch5Predictor, Ch5PredictorConfig, Ch5State};
+pub use ch5::{
+    Ch5Gains, Ch5GainsKeyword, Ch5GainsSetting, Ch5Model, Ch5Predictor, Ch5PredictorConfig, Ch5State,
+};
 pub use none::NoPredictor;
 pub use replay::{ReplayPredictor, ReplayPredictorConfig};
 

@@ -3,7 +3,10 @@
 //! the controller tests integrate the nominal model through
 //! [`step_rigid_body`].
 
-use crate::frames::{e3, hat, project_to_so3, GRAVITY_M_S2};
+use crate::frames::{
+    body_rates_from_euler_rates, e3, euler_rates_from_body_rates, euler_zyx_from_world_from_body, hat,
+    project_to_so3, GRAVITY_M_S2,
+};
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::{Matrix3, Vector3};
 
@@ -21,6 +24,26 @@ pub enum TranslationModel {
     SimplifiedCh4,
 }
 
+/// Which rotational equation the plant integrates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RotationModel {
+    /// SPEC section 4 truth model: Euler's equation for the body rates,
+    /// `I_o Omega' + Omega x I_o Omega = tau (+ ...)`.
+    #[default]
+    RigidBody,
+    /// The thesis's chapter-5 model (1.3) / (5.1), for reproduction: the
+    /// body torque `[l U2, l U3, U4]` drives the ZYX Euler-angle rates
+    /// directly, `phi'' = a theta' psi' + l U2 / Ix`, `theta'' = b phi' psi'
+    /// + l U3 / Iy`, `psi'' = c phi' theta' + U4 / Iz` with `a = (Iy - Iz) /
+    /// Ix`, `b = (Iz - Ix) / Iy`, `c = (Ix - Iy) / Iz` (the small-angle
+    /// identification of Euler rates with body rates). The plant still
+    /// carries `R, Omega`: `Omega' = W(eta) eta'' + W(eta)' eta'`. Uses the
+    /// inertia's diagonal, ignores `r_G` and the torque disturbance's
+    /// coupling to translation, and is singular at `theta = +-pi/2`.
+    ThesisEuler,
+}
+
 /// Mass properties of the body about the geometric centre O.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RigidBodyModel {
@@ -31,6 +54,7 @@ pub struct RigidBodyModel {
     /// `r_G`, centre of gravity relative to O, body frame.
     pub r_g_body_m: Vector3<f64>,
     pub translation: TranslationModel,
+    pub rotation: RotationModel,
 }
 
 impl RigidBodyModel {
@@ -41,6 +65,7 @@ impl RigidBodyModel {
             inertia_kg_m2: Matrix3::from_diagonal(&Vector3::from(inertia_diag_kg_m2)),
             r_g_body_m: Vector3::zeros(),
             translation: TranslationModel::Full,
+            rotation: RotationModel::RigidBody,
         }
     }
 }
@@ -98,6 +123,15 @@ pub fn accelerations(
     let b = wrench.torque_body_nm - m * GRAVITY_M_S2 * rg.cross(&(r.transpose() * e3()))
         + external.torque_body_nm
         - w.cross(&(i_o * w));
+    if model.rotation == RotationModel::ThesisEuler {
+        let omega_dot = thesis_euler_omega_dot(
+            model,
+            world_from_body,
+            w,
+            &(wrench.torque_body_nm + external.torque_body_nm),
+        );
+        return (force_accel, omega_dot);
+    }
     match model.translation {
         TranslationModel::Full => {
             // v' = a + R hat(r_G) Omega', a = force_accel - R (Omega x (Omega x r_G)).
@@ -118,6 +152,67 @@ pub fn accelerations(
             (accel, omega_dot)
         }
     }
+}
+
+/// ZYX Euler accelerations `eta''` of the thesis's chapter-5 model (1.3):
+/// `[a theta' psi' + tau_x / Ix, b phi' psi' + tau_y / Iy, c phi' theta' +
+/// tau_z / Iz]`, `tau = [l U2, l U3, U4]`.
+pub fn euler_accel_thesis(
+    inertia_diag_kg_m2: [f64; 3],
+    euler_rates: &Vector3<f64>,
+    torque_body_nm: &Vector3<f64>,
+) -> Vector3<f64> {
+    let [ix, iy, iz] = inertia_diag_kg_m2;
+    let (a, b, c) = ((iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz);
+    let d = euler_rates;
+    Vector3::new(
+        a * d.y * d.z + torque_body_nm.x / ix,
+        b * d.x * d.z + torque_body_nm.y / iy,
+        c * d.x * d.y + torque_body_nm.z / iz,
+    )
+}
+
+/// `W(eta)' eta'`: the part of `Omega' = W(eta) eta'' + W(eta)' eta'` that
+/// comes from the angles moving (`Omega = W(eta) eta'`, ZYX).
+pub fn euler_rate_transport(euler_rad: &Vector3<f64>, euler_rates: &Vector3<f64>) -> Vector3<f64> {
+    let (sphi, cphi) = euler_rad.x.sin_cos();
+    let (sth, cth) = euler_rad.y.sin_cos();
+    let (dphi, dth, dpsi) = (euler_rates.x, euler_rates.y, euler_rates.z);
+    Vector3::new(
+        -dpsi * dth * cth,
+        -dth * dphi * sphi + dpsi * (dphi * cphi * cth - dth * sphi * sth),
+        -dth * dphi * cphi + dpsi * (-dphi * sphi * cth - dth * cphi * sth),
+    )
+}
+
+/// ZYX Euler accelerations `eta''` of the rigid body (Euler's equation
+/// `I Omega' = tau - Omega x I Omega`, diagonal `I`, CG at O), exact at any
+/// attitude away from `theta = +-pi/2`: `eta'' = W^-1 (Omega' - W' eta')`.
+pub fn euler_accel_rigid_body(
+    inertia_diag_kg_m2: [f64; 3],
+    euler_rad: &Vector3<f64>,
+    euler_rates: &Vector3<f64>,
+    torque_body_nm: &Vector3<f64>,
+) -> Vector3<f64> {
+    let inertia = Vector3::from(inertia_diag_kg_m2);
+    let omega = body_rates_from_euler_rates(euler_rad, euler_rates);
+    let omega_dot = (torque_body_nm - omega.cross(&inertia.component_mul(&omega))).component_div(&inertia);
+    euler_rates_from_body_rates(euler_rad, &(omega_dot - euler_rate_transport(euler_rad, euler_rates)))
+}
+
+/// `Omega'` of [`RotationModel::ThesisEuler`]: the Euler accelerations of
+/// (1.3) mapped to the body frame by differentiating `Omega = W(eta) eta'`.
+fn thesis_euler_omega_dot(
+    model: &RigidBodyModel,
+    world_from_body: &Matrix3<f64>,
+    omega_body_rad_s: &Vector3<f64>,
+    torque_body_nm: &Vector3<f64>,
+) -> Vector3<f64> {
+    let i = &model.inertia_kg_m2;
+    let eta = euler_zyx_from_world_from_body(world_from_body);
+    let rates = euler_rates_from_body_rates(&eta, omega_body_rad_s);
+    let eta_ddot = euler_accel_thesis([i[(0, 0)], i[(1, 1)], i[(2, 2)]], &rates, torque_body_nm);
+    body_rates_from_euler_rates(&eta, &eta_ddot) + euler_rate_transport(&eta, &rates)
 }
 
 /// The full state derivative (SPEC section 4).
@@ -425,5 +520,75 @@ mod tests {
         }
         // RK4 phase error for w h = 1e-3 over 1000 steps: ~1e-15; 1e-10 margin.
         assert!((s.world_from_body - rotation_about(&Vector3::z(), 1.0)).norm() < 1e-10);
+    }
+
+    /// Euler angles and rates of `s`.
+    fn euler_and_rates(s: &RigidBodyState) -> (Vector3<f64>, Vector3<f64>) {
+        let eta = euler_zyx_from_world_from_body(&s.world_from_body);
+        (eta, euler_rates_from_body_rates(&eta, &s.omega_body_rad_s))
+    }
+
+    /// `eta''` at `s` measured on the integrated trajectory: the
+    /// second-order one-sided difference of the Euler rates over two RK4
+    /// steps of `h`.
+    fn measured_euler_accel(
+        model: &RigidBodyModel,
+        s: &RigidBodyState,
+        wrench: &Wrench,
+        h: f64,
+    ) -> Vector3<f64> {
+        let ext = ExternalWrench::default();
+        let ahead = step_rigid_body(model, s, wrench, &ext, h);
+        let (_, r0) = euler_and_rates(s);
+        let (_, r1) = euler_and_rates(&ahead);
+        let ahead2 = step_rigid_body(model, &ahead, wrench, &ext, h);
+        let (_, r2) = euler_and_rates(&ahead2);
+        (-3.0 * r0 + 4.0 * r1 - r2) / (2.0 * h)
+    }
+
+    #[test]
+    fn the_rigid_body_s_euler_accelerations_are_what_the_plant_does() {
+        // euler_accel_rigid_body (the ch5 predictor's and the backstepping
+        // controller's rigid-body model) against the plant's own
+        // trajectory, at a large attitude with fast rates and a torque:
+        // agreement to the difference's O(h^2) error (h = 1e-4 s, rates of
+        // a few rad/s: about 1e-5 rad/s^2; bound 1e-4).
+        let model = RigidBodyModel::centred(0.468, [4.1e-3, 4.1e-3, 8.8e-3]);
+        let s = tumbling_state();
+        let wrench = Wrench { thrust_n: 5.0, torque_body_nm: Vector3::new(0.02, -0.01, 0.005) };
+        let (eta, rates) = euler_and_rates(&s);
+        let predicted =
+            euler_accel_rigid_body([4.1e-3, 4.1e-3, 8.8e-3], &eta, &rates, &wrench.torque_body_nm);
+        let measured = measured_euler_accel(&model, &s, &wrench, 1e-4);
+        assert!((predicted - measured).norm() < 1e-4, "{predicted} vs {measured}");
+        // And the thesis's (1.3) is not the rigid body there: off by far more.
+        let thesis = euler_accel_thesis([4.1e-3, 4.1e-3, 8.8e-3], &rates, &wrench.torque_body_nm);
+        assert!((thesis - measured).norm() > 1.0, "{thesis} vs {measured}");
+    }
+
+    #[test]
+    fn the_thesis_euler_plant_follows_1_3() {
+        // RotationModel::ThesisEuler: the plant's Euler accelerations are
+        // (1.3)'s, to the same difference error (bound 1e-4 rad/s^2).
+        let model = RigidBodyModel {
+            rotation: RotationModel::ThesisEuler,
+            ..RigidBodyModel::centred(0.468, [4.1e-3, 4.1e-3, 8.8e-3])
+        };
+        let s = tumbling_state();
+        let wrench = Wrench { thrust_n: 5.0, torque_body_nm: Vector3::new(0.02, -0.01, 0.005) };
+        let (_, rates) = euler_and_rates(&s);
+        let expected = euler_accel_thesis([4.1e-3, 4.1e-3, 8.8e-3], &rates, &wrench.torque_body_nm);
+        let measured = measured_euler_accel(&model, &s, &wrench, 1e-4);
+        assert!((expected - measured).norm() < 1e-4, "{expected} vs {measured}");
+        // Translation is unchanged: v' = -g e3 + R U1 e3 / m.
+        let (accel, _) = accelerations(
+            &model,
+            &s.world_from_body,
+            &s.omega_body_rad_s,
+            &wrench,
+            &ExternalWrench::default(),
+        );
+        let expected_accel = -GRAVITY_M_S2 * e3() + s.world_from_body * e3() * (5.0 / 0.468);
+        assert!((accel - expected_accel).norm() < 1e-12);
     }
 }

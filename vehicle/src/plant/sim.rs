@@ -57,6 +57,7 @@ impl SimulatedPlant {
             inertia_kg_m2: p.inertia_matrix_kg_m2(),
             r_g_body_m: p.r_g(),
             translation: config.translation,
+            rotation: config.rotation,
         };
         let motors = match config.actuation.kind {
             ActuationKind::Ideal => None,
