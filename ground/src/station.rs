@@ -32,7 +32,7 @@ use crate::certify::{certify, k_tau_limit, Certificate, Prop52Bounds};
 use crate::clock_sync::{ClockSync, ClockSyncConfig};
 use crate::controller_config::{build_controller, ControllerConfig};
 use crate::controllers::backstepping::AttitudeModel;
-use crate::controllers::{Controller, ReferenceSample};
+use crate::controllers::{Controller, ModelEstimate, ReferenceSample};
 use crate::error::{non_negative, positive, ConfigError};
 use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
 use crate::predictors::{build_predictor, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
@@ -739,6 +739,9 @@ impl StationCore {
                 };
             }
             slot.predictor.on_command(now_ground, apply_at_ground, &wrench);
+            if let Some(estimate) = slot.controller.model_estimate().filter(ModelEstimate::is_usable) {
+                slot.predictor.on_model_estimate(now_ground, &estimate);
+            }
             slot.last_apply_at_ground = Some(apply_at_ground);
             slot.last_apply_at_vehicle = Some(apply_at_vehicle);
             slot.command_seq += 1;

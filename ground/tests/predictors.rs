@@ -213,7 +213,7 @@ fn replay_is_exact_when_the_model_is_exact() {
 #[test]
 fn replay_bounds_its_cost_with_coarser_steps() {
     let nominal = thesis_ch5();
-    let config = ReplayPredictorConfig { step_s: 0.001, max_steps: 200 };
+    let config = ReplayPredictorConfig { step_s: 0.001, max_steps: 200, ..Default::default() };
     let mut p = ReplayPredictor::new(&config, &nominal);
     p.on_measurement(ms(0), ms(0), &RigidBodyState::default());
     p.predict(ms(0), ms(2000));

@@ -186,6 +186,27 @@ pub const LINK_PREDICTORS: [(&str, &str); 3] = [
     ("ch5 (auto gains)", "ground.predictor={kind=\"ch5\",gains=\"auto\"}"),
 ];
 
+/// Delays of the jitter study (issue 18), seconds each way.
+pub const JITTER_DELAYS_S: [f64; 3] = [0.25, 0.5, 1.0];
+
+/// Jitter of the jitter study: 20 ms normal, each way.
+pub const JITTER_OVERRIDES: [&str; 4] = [
+    "netsim.forward.jitter_s=0.02",
+    "netsim.backward.jitter_s=0.02",
+    "netsim.forward.distribution=normal",
+    "netsim.backward.distribution=normal",
+];
+
+/// Every controller on its chapter's scenario for the jitter study:
+/// controller label and scenario file.
+pub const JITTER_CONTROLLERS: [(&str, &str); 5] = [
+    ("geometric + NDOB (ch3)", "ch3-ndob-I.toml"),
+    ("adaptive CG (ch4)", "ch4-cg-I.toml"),
+    ("backstepping (ch5)", "ch5-regulation.toml"),
+    ("predictor feedback (ch6)", "ch6-attitude.toml"),
+    ("finite-time (ch7)", "ch7-ft.toml"),
+];
+
 /// Attitude figures from a trace.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AttitudeScore {
@@ -327,9 +348,26 @@ pub fn build_report(
             }
         }
     }
+    let link_runs = plan.len() - main_runs;
+    // The jitter study: each controller's file without delay, then through
+    // each delay with jitter, all with the replay predictor.
+    for (_, file) in JITTER_CONTROLLERS {
+        for d in std::iter::once(0.0).chain(JITTER_DELAYS_S) {
+            let mut overrides = vec![
+                "ground.predictor={kind=\"replay\"}".to_string(),
+                format!("netsim.forward.delay_s={d}"),
+                format!("netsim.backward.delay_s={d}"),
+            ];
+            if d > 0.0 {
+                overrides.extend(JITTER_OVERRIDES.iter().map(|o| o.to_string()));
+            }
+            plan.push(Job { file: file.to_string(), overrides });
+        }
+    }
     let results = parallel_map(&plan, jobs, progress, |job| run_variant(dir, &job.file, &job.overrides));
     let failures = results.iter().filter(|r| r.metrics.is_err()).count();
-    let (main, link) = results.split_at(main_runs);
+    let (main, rest) = results.split_at(main_runs);
+    let (link, jitter) = rest.split_at(link_runs);
 
     let mut md = String::new();
     let mut plots = Vec::new();
@@ -358,6 +396,7 @@ pub fn build_report(
     md.push('\n');
     md.push_str(&sections);
     md.push_str(&link_section(&experiments, link));
+    md.push_str(&jitter_section(jitter));
     Report { markdown: md, plots, failures }
 }
 
@@ -626,6 +665,75 @@ fn link_section(experiments: &[Experiment], link: &[RunSummary]) -> String {
                 let _ =
                     writeln!(s, "| {} | {d} | {label} | {} | {rms} | {max} | {att} |", e.id, error_text(r));
             }
+        }
+    }
+    s.push('\n');
+    s
+}
+
+fn jitter_section(runs: &[RunSummary]) -> String {
+    let mut s = String::new();
+    s.push_str(
+        "## Every controller through delay and jitter\n\n\
+         Each controller on its chapter's scenario with the model-replay predictor (SPEC 5.2; it \
+         replays with the controller's own model estimate: chapter 4's mass, inertia and CG, \
+         chapter 3's disturbance observer), first without delay, then through each delay each \
+         way with 20 ms of normal jitter on both links. Settled: the final position error \
+         within the scenario's band (default 0.05 m); settling per axis: the time to enter and \
+         stay in the 0.02 m band (`never` if it does not within the horizon). Chapter 6 is an \
+         attitude problem: its settling column is the attitude (Psi <= 1e-4 from) and it has no \
+         position RMS. RMS ratio: against the same controller without delay.\n\n\
+         | controller | scenario | delay each way (s) | outcome | settled | RMS position error (m) | RMS ratio | settling x, y, z (s) |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    let per = 1 + JITTER_DELAYS_S.len();
+    for (c, (label, file)) in JITTER_CONTROLLERS.iter().enumerate() {
+        let group = &runs[c * per..(c + 1) * per];
+        let base_rms =
+            group[0].metrics.as_ref().ok().and_then(|m| m.vehicles.first()).map(|v| v.rms_position_m);
+        let attitude = file.starts_with("ch6");
+        for (i, r) in group.iter().enumerate() {
+            let delay =
+                if i == 0 { "0 (no jitter)".to_string() } else { format!("{}", JITTER_DELAYS_S[i - 1]) };
+            let v = r.metrics.as_ref().ok().and_then(|m| m.vehicles.first());
+            let settled = match (&r.metrics, attitude) {
+                (Ok(_), true) => r.attitude.map_or("-", |a| if a.settle_s.is_some() { "yes" } else { "no" }),
+                (Ok(m), false) => {
+                    if m.settled {
+                        "yes"
+                    } else {
+                        "no"
+                    }
+                }
+                _ => "-",
+            };
+            let (rms, ratio, settling) = match (v, attitude) {
+                (Some(v), false) => (
+                    fmt3(v.rms_position_m, 4),
+                    base_rms.map_or("-".to_string(), |b| {
+                        let worst = (0..3)
+                            .filter(|&k| b[k] > 1e-9)
+                            .map(|k| v.rms_position_m[k] / b[k])
+                            .fold(0.0, f64::max);
+                        format!("{worst:.2}")
+                    }),
+                    format!(
+                        "{}, {}, {}",
+                        fmt_settle(v.settling_time_s[0]),
+                        fmt_settle(v.settling_time_s[1]),
+                        fmt_settle(v.settling_time_s[2])
+                    ),
+                ),
+                (_, true) => {
+                    ("-".into(), "-".into(), r.attitude.map_or("-".into(), |a| fmt_settle(a.settle_s)))
+                }
+                _ => ("-".into(), "-".into(), "-".into()),
+            };
+            let _ = writeln!(
+                s,
+                "| {label} | {file} | {delay} | {} | {settled} | {rms} | {ratio} | {settling} |",
+                error_text(r)
+            );
         }
     }
     s.push('\n');

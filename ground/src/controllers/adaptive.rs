@@ -8,11 +8,12 @@ use super::geometric_common::{
     attitude_error, check_non_negative, check_positive, desired_attitude, diag, elapsed_s, finite_or_zero,
     heading_from_yaw, AttitudeTarget, CommandFilter, ConfigError,
 };
-use super::{Controller, ReferenceSample};
+use super::{Controller, ModelEstimate, ReferenceSample};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use teleop_protocol::{NominalParams, Time};
 use teleop_vehicle::frames::{e3, hat, GRAVITY_M_S2};
+use teleop_vehicle::plant::dynamics::{ExternalWrench, RigidBodyModel, RotationModel, TranslationModel};
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains and initial estimates of the chapter 4 controller; defaults are
@@ -135,6 +136,8 @@ pub struct AdaptiveEstimates {
 pub struct AdaptiveController {
     config: AdaptiveConfig,
     estimates: AdaptiveEstimates,
+    /// The nominal inertia (diagonal), for [`Controller::model_estimate`].
+    nominal_inertia: Matrix3<f64>,
     filter: CommandFilter,
     prev: Option<(Time, Wrench)>,
 }
@@ -157,6 +160,7 @@ impl AdaptiveController {
                     Vector3::zeros()
                 },
             },
+            nominal_inertia: diag(&nominal.inertia_diag_kg_m2.map(|v| positive_or(v, 1.0))),
             filter: CommandFilter::new(config.command_filter_rate_per_s),
             prev: None,
         }
@@ -326,6 +330,28 @@ impl Controller for AdaptiveController {
             Wrench { thrust_n: if thrust_n.is_finite() { thrust_n } else { 0.0 }, torque_body_nm: torque };
         self.prev = Some((t, wrench));
         wrench
+    }
+
+    /// Its estimates, on the model it is designed for: (4.2) for
+    /// translation (the `r_G` terms dropped), (4.1) for rotation.
+    fn model_estimate(&self) -> Option<ModelEstimate> {
+        let est = &self.estimates;
+        // The inertia update (4.5) follows the Lyapunov function, not the
+        // truth: within tens of ms its off-diagonal terms reach the size of
+        // the diagonal and it can stop being a physical inertia; then the
+        // nominal one stands in.
+        let inertia =
+            if est.inertia_kg_m2.cholesky().is_some() { est.inertia_kg_m2 } else { self.nominal_inertia };
+        Some(ModelEstimate {
+            model: RigidBodyModel {
+                mass_kg: est.mass_kg,
+                inertia_kg_m2: inertia,
+                r_g_body_m: est.cg_body_m,
+                translation: TranslationModel::SimplifiedCh4,
+                rotation: RotationModel::RigidBody,
+            },
+            disturbance: ExternalWrench::default(),
+        })
     }
 
     fn name(&self) -> &'static str {

@@ -6,7 +6,37 @@ pub mod backstepping;
 
 use nalgebra::Vector3;
 use teleop_protocol::Time;
+use teleop_vehicle::plant::dynamics::{ExternalWrench, RigidBodyModel};
 use teleop_vehicle::{RigidBodyState, Wrench};
+
+/// What a controller has learnt about the vehicle (issue 18): its current
+/// mass, inertia and CG estimates (the chapter-4 adaptive law) or the
+/// disturbance its observer estimates (the chapter-3 NDOB). A model-based
+/// predictor takes it, so that it predicts the vehicle the controller
+/// believes it flies: through model mismatch and disturbances any
+/// controller still runs with any predictor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelEstimate {
+    /// Mass, inertia about O, CG offset and translational equation.
+    pub model: RigidBodyModel,
+    /// Disturbance force (world frame) and torque (body frame).
+    pub disturbance: ExternalWrench,
+}
+
+impl ModelEstimate {
+    /// Finite, positive mass and a positive definite inertia: anything else
+    /// (an estimate gone wrong) is not worth predicting with.
+    pub fn is_usable(&self) -> bool {
+        let m = &self.model;
+        let d = &self.disturbance;
+        m.mass_kg.is_finite()
+            && m.mass_kg > 0.0
+            && m.inertia_kg_m2.iter().all(|v| v.is_finite())
+            && m.inertia_kg_m2.cholesky().is_some()
+            && m.r_g_body_m.iter().all(|v| v.is_finite())
+            && d.force_world_n.iter().chain(d.torque_body_nm.iter()).all(|v| v.is_finite())
+    }
+}
 
 /// The reference at one instant, analytic up to the derivatives the
 /// controllers need (world frame).
@@ -45,6 +75,12 @@ pub trait Controller: Send {
     /// observers integrate them over the time since the previous call. Must
     /// return finite values for any finite input.
     fn command(&mut self, t: Time, state: &RigidBodyState, reference: &ReferenceSample) -> Wrench;
+
+    /// The controller's current model of the vehicle, after the latest
+    /// `command`; `None` (the default) when it has none beyond the nominal.
+    fn model_estimate(&self) -> Option<ModelEstimate> {
+        None
+    }
 
     /// Short stable name, as used in scenario files and reports.
     fn name(&self) -> &'static str;

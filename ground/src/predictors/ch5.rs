@@ -14,7 +14,8 @@
 //! estimated its own sample time. With `gains = "auto"` the gains follow the
 //! delay (`k tau = 1/e`).
 
-use super::Predictor;
+use super::{EstimateFilter, Predictor};
+use crate::controllers::ModelEstimate;
 use crate::error::{positive, ConfigError};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -25,7 +26,7 @@ use teleop_vehicle::frames::{
     body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
     world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
 };
-use teleop_vehicle::plant::dynamics::{euler_accel_rigid_body, euler_accel_thesis};
+use teleop_vehicle::plant::dynamics::{euler_accel_rigid_body, euler_accel_thesis, ExternalWrench};
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Predictor gains `k_1 .. k_12`, in the order of (5.6): `phi, q_phi, theta,
@@ -215,6 +216,9 @@ pub struct Ch5Predictor {
     inertia: [f64; 3],
     model: Ch5Model,
     propagate_start: bool,
+    /// The controller's disturbance estimate (force world frame, torque body frame).
+    disturbance: ExternalWrench,
+    estimate_filter: EstimateFilter,
     /// Ground time of `zeta`.
     t: Time,
     zeta: Option<Ch5State>,
@@ -249,6 +253,8 @@ impl Ch5Predictor {
             inertia: nominal.inertia_diag_kg_m2,
             model: config.model,
             propagate_start: config.propagate_start,
+            disturbance: ExternalWrench::default(),
+            estimate_filter: EstimateFilter::default(),
             t: Time::ZERO,
             zeta: None,
             history: VecDeque::new(),
@@ -306,7 +312,7 @@ impl Ch5Predictor {
     fn rhs(&self, z: &[f64; 12]) -> [f64; 12] {
         let eta = Vector3::new(z[0], z[2], z[4]);
         let rates = Vector3::new(z[1], z[3], z[5]);
-        let torque = Vector3::from(self.torque_nm);
+        let torque = Vector3::from(self.torque_nm) + self.disturbance.torque_body_nm;
         let eta_ddot = match self.model {
             Ch5Model::Thesis => euler_accel_thesis(self.inertia, &rates, &torque),
             Ch5Model::RigidBody => euler_accel_rigid_body(self.inertia, &eta, &rates, &torque),
@@ -317,6 +323,7 @@ impl Ch5Predictor {
         let (sth, cth) = z[2].sin_cos();
         let (spsi, cpsi) = z[4].sin_cos();
         let u1_m = self.thrust_n / self.mass_kg;
+        let d = self.disturbance.force_world_n / self.mass_kg;
         let model = [
             z[1],
             eta_ddot.x,
@@ -325,11 +332,11 @@ impl Ch5Predictor {
             z[5],
             eta_ddot.z,
             z[7],
-            (cphi * sth * cpsi + sphi * spsi) * u1_m,
+            (cphi * sth * cpsi + sphi * spsi) * u1_m + d.x,
             z[9],
-            (cphi * sth * spsi - sphi * cpsi) * u1_m,
+            (cphi * sth * spsi - sphi * cpsi) * u1_m + d.y,
             z[11],
-            -GRAVITY_M_S2 + cphi * cth * u1_m,
+            -GRAVITY_M_S2 + cphi * cth * u1_m + d.z,
         ];
         let mut out = [0.0; 12];
         for i in 0..12 {
@@ -477,6 +484,18 @@ impl Predictor for Ch5Predictor {
         if let Some(t) = self.latest_sample.as_mut() {
             *t = t.saturating_add(delta);
         }
+    }
+
+    /// The controller's mass, the diagonal of its inertia and its
+    /// disturbance estimate enter (5.6), low-passed ([`EstimateFilter`]); a
+    /// CG offset does not (the model has no place for it).
+    fn on_model_estimate(&mut self, now_ground: Time, estimate: &ModelEstimate) {
+        let horizon = self.history_span.saturating_sub(self.history_margin);
+        let filtered = self.estimate_filter.update(now_ground, horizon, estimate);
+        let i = &filtered.model.inertia_kg_m2;
+        self.mass_kg = filtered.model.mass_kg;
+        self.inertia = [i[(0, 0)], i[(1, 1)], i[(2, 2)]];
+        self.disturbance = filtered.disturbance;
     }
 
     fn name(&self) -> &'static str {

@@ -13,6 +13,7 @@ pub use ch5::{
 pub use none::NoPredictor;
 pub use replay::{ReplayPredictor, ReplayPredictorConfig};
 
+use crate::controllers::ModelEstimate;
 use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
 use teleop_protocol::{NominalParams, Time};
@@ -55,8 +56,68 @@ pub trait Predictor: Send {
     /// ground clock, so measurements and commands stay on one time base.
     fn on_clock_shift(&mut self, delta: Time);
 
+    /// The controller's current model of the vehicle (mass, inertia, CG,
+    /// disturbance estimates), given at `now_ground` after each command.
+    /// Default: ignored (no model to update).
+    fn on_model_estimate(&mut self, _now_ground: Time, _estimate: &ModelEstimate) {}
+
     /// Short stable name, as in scenario files.
     fn name(&self) -> &'static str;
+}
+
+/// The controller's model estimate as a predictor uses it: low-passed with
+/// a time constant of at least twice the prediction horizon `H`.
+///
+/// Unfiltered, the estimate closes a loop that is unstable: the
+/// controller's observers and adaptation laws run on the predicted state,
+/// and a change of the estimate moves that state by the change times `H`.
+/// For an observer of rate `r` (chapter 3's torque observer: `K_m / I`, 61
+/// 1/s for the 4.34 kg vehicle) the loop gain is `r H`: 12 at 0.1 s each
+/// way, and ch3-ndob-I diverged within 0.12 s. With a first-order filter of
+/// time constant `T` the loop `d_c' = r (d + H d_p' - d_c)`, `d_p' = (d_c -
+/// d_p) / T` has determinant `r / T > 0` and trace `r (H / T - 1) - 1 / T`,
+/// negative whenever `T > H - 1 / r`: `T = 2 H` is stable for any rate,
+/// and the filtered estimate still converges to the controller's.
+#[derive(Debug, Clone, Default)]
+pub struct EstimateFilter {
+    value: Option<(Time, ModelEstimate)>,
+}
+
+/// Shortest time constant of [`EstimateFilter`]: 20 ms.
+const ESTIMATE_FILTER_MIN: Time = Time::from_millis(20);
+
+impl EstimateFilter {
+    /// Takes `estimate` given at `now` for predictions over `horizon`;
+    /// returns the filtered one.
+    pub fn update(&mut self, now: Time, horizon: Time, estimate: &ModelEstimate) -> ModelEstimate {
+        let next = match self.value {
+            None => *estimate,
+            Some((last, old)) => {
+                let t_const = horizon.saturating_add(horizon).max(ESTIMATE_FILTER_MIN).as_secs_f64();
+                let w = -(-(now - last).max(Time::ZERO).as_secs_f64() / t_const).exp_m1();
+                let blend = |a: f64, b: f64| a + w * (b - a);
+                let (a, b) = (&old.model, &estimate.model);
+                ModelEstimate {
+                    model: teleop_vehicle::RigidBodyModel {
+                        mass_kg: blend(a.mass_kg, b.mass_kg),
+                        // A convex combination of positive definite
+                        // matrices is positive definite.
+                        inertia_kg_m2: a.inertia_kg_m2 + (b.inertia_kg_m2 - a.inertia_kg_m2) * w,
+                        r_g_body_m: a.r_g_body_m + (b.r_g_body_m - a.r_g_body_m) * w,
+                        ..*b
+                    },
+                    disturbance: teleop_vehicle::ExternalWrench {
+                        force_world_n: old.disturbance.force_world_n
+                            + (estimate.disturbance.force_world_n - old.disturbance.force_world_n) * w,
+                        torque_body_nm: old.disturbance.torque_body_nm
+                            + (estimate.disturbance.torque_body_nm - old.disturbance.torque_body_nm) * w,
+                    },
+                }
+            }
+        };
+        self.value = Some((now, next));
+        next
+    }
 }
 
 /// Which predictor the station runs (`[ground.predictor] kind = "..."`).
@@ -108,5 +169,55 @@ pub fn build_predictor(
         PredictorConfig::None => Box::new(NoPredictor::new()),
         PredictorConfig::Ch5(c) => Box::new(Ch5Predictor::new(c, nominal, forward_delay_s, backward_delay_s)),
         PredictorConfig::Replay(c) => Box::new(ReplayPredictor::new(c, nominal)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Vector3};
+    use teleop_vehicle::{ExternalWrench, RigidBodyModel};
+
+    fn estimate(mass_kg: f64, torque_x_nm: f64) -> ModelEstimate {
+        ModelEstimate {
+            model: RigidBodyModel::centred(mass_kg, [0.1, 0.1, 0.2]),
+            disturbance: ExternalWrench {
+                torque_body_nm: Vector3::new(torque_x_nm, 0.0, 0.0),
+                ..Default::default()
+            },
+        }
+    }
+
+    #[test]
+    fn the_estimate_filter_follows_with_a_time_constant_of_twice_the_horizon() {
+        // A step from 1 kg to 2 kg, horizon 0.5 s: T = 1 s. After 1 s of
+        // 1 ms updates the filtered mass has covered 1 - 1/e of the step
+        // (1e-9: the discrete updates compose exactly to exp(-t / T)).
+        let mut f = EstimateFilter::default();
+        let horizon = Time::from_millis(500);
+        assert_eq!(f.update(Time::ZERO, horizon, &estimate(1.0, 0.0)).model.mass_kg, 1.0);
+        let mut out = estimate(1.0, 0.0);
+        for ms in 1..=1000 {
+            out = f.update(Time::from_millis(ms), horizon, &estimate(2.0, 0.3));
+        }
+        let expected = 2.0 - (-1.0f64).exp();
+        assert!((out.model.mass_kg - expected).abs() < 1e-9, "{}", out.model.mass_kg);
+        assert!((out.disturbance.torque_body_nm.x - 0.3 * (1.0 - (-1.0f64).exp())).abs() < 1e-9);
+        // A short horizon is held to the 20 ms floor, not followed at once.
+        let mut g = EstimateFilter::default();
+        g.update(Time::ZERO, Time::ZERO, &estimate(1.0, 0.0));
+        let next = g.update(Time::from_millis(1), Time::ZERO, &estimate(2.0, 0.0));
+        assert!(next.model.mass_kg < 1.06, "{}", next.model.mass_kg);
+    }
+
+    #[test]
+    fn an_estimate_that_is_no_physical_body_is_not_used() {
+        assert!(estimate(1.0, 0.0).is_usable());
+        assert!(!estimate(-1.0, 0.0).is_usable());
+        assert!(!estimate(1.0, f64::NAN).is_usable());
+        // Off-diagonal terms larger than the diagonal: not positive definite.
+        let mut bad = estimate(1.0, 0.0);
+        bad.model.inertia_kg_m2 = Matrix3::new(0.1, 0.3, 0.0, 0.3, 0.1, 0.0, 0.0, 0.0, 0.2);
+        assert!(!bad.is_usable());
     }
 }

@@ -1,9 +1,14 @@
 //! The model-replay predictor (SPEC 5.2): from the latest measurement,
 //! integrate the nominal rigid-body model (r_G = 0) over the commands already
 //! sent, each from its own apply time, up to the target apply time. This is
-//! chapter 6's predictor generalised to the full SE(3) state.
+//! chapter 6's predictor generalised to the full SE(3) state. A controller
+//! that estimates the vehicle's model (chapter 4's mass, inertia and CG,
+//! chapter 3's disturbance observer) hands its estimate over after each
+//! command ([`Predictor::on_model_estimate`]) and the replay uses it,
+//! low-passed ([`EstimateFilter`]).
 
-use super::Predictor;
+use super::{EstimateFilter, Predictor};
+use crate::controllers::ModelEstimate;
 use crate::error::{positive, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -22,11 +27,14 @@ pub struct ReplayPredictorConfig {
     /// (`horizon / max_steps`), which bounds the cost. Default 500 (2 ms
     /// steps at a 1 s horizon, about 0.4 ms per full replay).
     pub max_steps: u32,
+    /// Replay with the controller's model estimate (mass, inertia, CG) when
+    /// it has one, instead of the nominal model. Default true.
+    pub use_controller_model: bool,
 }
 
 impl Default for ReplayPredictorConfig {
     fn default() -> Self {
-        ReplayPredictorConfig { step_s: 0.001, max_steps: 500 }
+        ReplayPredictorConfig { step_s: 0.001, max_steps: 500, use_controller_model: true }
     }
 }
 
@@ -53,8 +61,14 @@ fn ceil_div(a: i64, b: i64) -> i64 {
 #[derive(Debug, Clone)]
 pub struct ReplayPredictor {
     model: RigidBodyModel,
+    /// Disturbance estimate from the controller, held over the replay.
+    disturbance: ExternalWrench,
     step: Time,
     max_steps: u32,
+    use_controller_model: bool,
+    estimate_filter: EstimateFilter,
+    /// Horizon of the latest replay (target - sample time).
+    last_horizon: Time,
     latest: Option<(Time, RigidBodyState)>,
     /// Applied-command feedback of the latest measurement: the wrench really
     /// acting at its sample time (`None`: as planned, the command list's).
@@ -73,8 +87,12 @@ impl ReplayPredictor {
     pub fn new(config: &ReplayPredictorConfig, nominal: &NominalParams) -> ReplayPredictor {
         ReplayPredictor {
             model: RigidBodyModel::centred(nominal.mass_kg, nominal.inertia_diag_kg_m2),
+            disturbance: ExternalWrench::default(),
             step: Time::from_secs_f64(config.step_s.max(1e-6)),
             max_steps: config.max_steps.max(1),
+            use_controller_model: config.use_controller_model,
+            estimate_filter: EstimateFilter::default(),
+            last_horizon: Time::ZERO,
             latest: None,
             acting_at_latest: None,
             commands: VecDeque::new(),
@@ -108,6 +126,7 @@ impl ReplayPredictor {
         let (t_m, measured) = self.latest?;
         let target = target.min(t_m + MAX_HORIZON);
         self.last_steps = 0;
+        self.last_horizon = (target - t_m).max(Time::ZERO);
         if target <= t_m {
             return Some(measured);
         }
@@ -134,7 +153,7 @@ impl ReplayPredictor {
             let n = ceil_div(seg.as_nanos(), step.as_nanos().max(1)).max(1);
             let h = seg.as_secs_f64() / n as f64;
             for _ in 0..n {
-                state = step_rigid_body(&self.model, &state, &wrench, &ExternalWrench::default(), h);
+                state = step_rigid_body(&self.model, &state, &wrench, &self.disturbance, h);
             }
             self.last_steps += n as u32;
             t = seg_end;
@@ -199,6 +218,21 @@ impl Predictor for ReplayPredictor {
         }
         if let Some((t, _)) = self.cache.as_mut() {
             *t = t.saturating_add(delta);
+        }
+    }
+
+    /// Replays with the controller's model from now on: mass, inertia, CG
+    /// and translational equation, and the disturbance held constant over
+    /// the horizon.
+    fn on_model_estimate(&mut self, now_ground: Time, estimate: &ModelEstimate) {
+        if !self.use_controller_model {
+            return;
+        }
+        let filtered = self.estimate_filter.update(now_ground, self.last_horizon, estimate);
+        if filtered.model != self.model || filtered.disturbance != self.disturbance {
+            self.model = filtered.model;
+            self.disturbance = filtered.disturbance;
+            self.cache = None;
         }
     }
 
