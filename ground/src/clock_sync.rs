@@ -1,9 +1,11 @@
 //! Ground/vehicle clock offset from ping/pong (SPEC section 3), NTP style:
 //! each pong gives `offset = ((t2 - t1) + (t3 - t4)) / 2` and
-//! `rtt = (t4 - t1) - (t3 - t2)`; a minimum-RTT filter keeps the best sample
-//! of each window (queueing and jitter only ever add delay, so the fastest
-//! exchange is the least biased), and a least-squares line through the
-//! windows' best samples tracks drift. The residual error is bounded by half
+//! `rtt = (t4 - t1) - (t3 - t2)`; a low-RTT filter keeps the mean of each
+//! window's fastest quarter of exchanges (queueing only ever adds delay, so
+//! the fastest exchanges are the least biased; averaging them removes the
+//! asymmetry of symmetric jitter, which no single exchange reveals: see
+//! `low_rtt_fraction`), and a least-squares line through the windows'
+//! points tracks drift. The residual error is bounded by half
 //! the asymmetry of the fastest exchanges (NTP's limit: a constant asymmetry
 //! between the two directions cannot be observed).
 
@@ -28,11 +30,28 @@ pub struct ClockSyncConfig {
     pub max_rtt_s: f64,
     /// Largest drift believed, as a rate (1e-3 = 1000 ppm). Default 1e-3.
     pub max_drift: f64,
+    /// Each window's offset is the mean over its exchanges with the
+    /// shortest round trips, this fraction of them (at least one). Default
+    /// 0.25. The minimum-RTT sample alone (NTP's filter, fraction 0) is
+    /// right for one-sided queueing jitter, where the fastest exchange is
+    /// fast both ways; under symmetric (normal) jitter a round trip's sum
+    /// says nothing of its asymmetry (the sum and difference of two iid
+    /// normal delays are independent), so one sample keeps an offset error
+    /// of `sigma / sqrt 2` (21 ms at 30 ms each way) however many pings it
+    /// is chosen from, and only averaging removes it.
+    pub low_rtt_fraction: f64,
 }
 
 impl Default for ClockSyncConfig {
     fn default() -> Self {
-        ClockSyncConfig { window_s: 10.0, fit_windows: 12, min_samples: 3, max_rtt_s: 10.0, max_drift: 1e-3 }
+        ClockSyncConfig {
+            window_s: 10.0,
+            fit_windows: 12,
+            min_samples: 3,
+            max_rtt_s: 10.0,
+            max_drift: 1e-3,
+            low_rtt_fraction: 0.25,
+        }
     }
 }
 
@@ -43,7 +62,14 @@ impl ClockSyncConfig {
             return Err(ConfigError::invalid("fit_windows", "must be at least 1, got 0"));
         }
         positive("max_rtt_s", self.max_rtt_s)?;
-        positive("max_drift", self.max_drift)
+        positive("max_drift", self.max_drift)?;
+        if !(0.0..=1.0).contains(&self.low_rtt_fraction) {
+            return Err(ConfigError::invalid(
+                "low_rtt_fraction",
+                format!("must be within [0, 1], got {}", self.low_rtt_fraction),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -56,11 +82,17 @@ struct Sample {
     rtt: Time,
 }
 
+/// Most exchanges one window keeps (at 10 Hz pings a 10 s window holds 100).
+const WINDOW_SAMPLES_MAX: usize = 1024;
+
 /// Offset/drift estimator for one vehicle.
 #[derive(Debug, Clone)]
 pub struct ClockSync {
     config: ClockSyncConfig,
     window_start: Option<Time>,
+    /// The current window's exchanges (at most [`WINDOW_SAMPLES_MAX`]).
+    window: Vec<Sample>,
+    /// Its representative point: the mean of its fastest exchanges.
     window_best: Option<Sample>,
     points: VecDeque<Sample>,
     accepted: u64,
@@ -77,6 +109,7 @@ impl ClockSync {
         ClockSync {
             config: config.clone(),
             window_start: None,
+            window: Vec::new(),
             window_best: None,
             points: VecDeque::new(),
             accepted: 0,
@@ -126,15 +159,41 @@ impl ClockSync {
                         self.points.pop_front();
                     }
                 }
+                self.window.clear();
                 self.window_start = Some(now_ground);
             }
             None => self.window_start = Some(now_ground),
         }
-        if self.window_best.is_none_or(|b| rtt <= b.rtt) {
-            self.window_best = Some(sample);
+        if self.window.len() < WINDOW_SAMPLES_MAX {
+            self.window.push(sample);
+        } else if let Some(slowest) = self.window.iter_mut().max_by_key(|s| s.rtt) {
+            // Full (pings far faster than the window): keep the fast ones.
+            if rtt < slowest.rtt {
+                *slowest = sample;
+            }
         }
+        self.window_best = self.window_point();
         self.refit();
         true
+    }
+
+    /// The mean over the current window's `low_rtt_fraction` fastest
+    /// exchanges (at least one); its round trip is the fastest one's.
+    fn window_point(&self) -> Option<Sample> {
+        let mut by_rtt: Vec<&Sample> = self.window.iter().collect();
+        by_rtt.sort_by_key(|s| s.rtt);
+        let fastest = **by_rtt.first()?;
+        let n =
+            ((by_rtt.len() as f64 * self.config.low_rtt_fraction).floor() as usize).clamp(1, by_rtt.len());
+        let used = &by_rtt[..n];
+        let t0 = fastest.t_ground;
+        let mean_dt_ns = used.iter().map(|s| (s.t_ground - t0).as_nanos() as f64).sum::<f64>() / n as f64;
+        let mean_offset_ns = used.iter().map(|s| s.offset_ns).sum::<f64>() / n as f64;
+        Some(Sample {
+            t_ground: t0 + Time::from_nanos(mean_dt_ns.round() as i64),
+            offset_ns: mean_offset_ns,
+            rtt: fastest.rtt,
+        })
     }
 
     fn refit(&mut self) {

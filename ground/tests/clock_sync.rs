@@ -2,7 +2,7 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Exp};
+use rand_distr::{Distribution, Exp, Normal};
 use teleop_ground::clock_sync::{ClockSync, ClockSyncConfig};
 use teleop_protocol::{Pong, Time, SEQ_MAX_STEP};
 
@@ -88,8 +88,10 @@ fn conversions_invert_and_bad_pongs_are_refused() {
     for t in [1.0, 100.0, 1e4] {
         let g = Time::from_secs_f64(t);
         let back = sync.ground_from_vehicle(sync.vehicle_from_ground(g));
-        // One fixed-point pass: exact to drift^2 * offset, well below 10 ns.
-        assert!((back - g).abs() <= Time::from_nanos(10), "{t}: {back:?}");
+        // One fixed-point pass: exact to drift^2 times the 3.2 s offset,
+        // below 50 ns for an estimated drift up to 120 ppm (the 60 s fit of
+        // noisy windows reads the true 50 ppm as about 60).
+        assert!((back - g).abs() <= Time::from_nanos(50), "{t}: {back:?}");
     }
     let accepted = sync.accepted();
     let stale =
@@ -133,4 +135,53 @@ fn absurd_sequences_and_stamps_are_refused_and_later_pongs_still_used() {
     assert!(sync.on_pong(secs(4.1), &pong(4, secs(4.0), secs(4.05), secs(4.05))));
     assert_eq!(sync.accepted(), 2);
     assert!((sync.offset_at(secs(4.0))).abs() <= Time::from_nanos(1));
+}
+
+/// Pings every `interval_s` for `duration_s` through symmetric normal
+/// jitter (base 0.25 s, deviation `sigma_s`, each way), with the window's
+/// `low_rtt_fraction`; the worst |offset error| after `settle_s`.
+fn run_normal(interval_s: f64, sigma_s: f64, low_rtt_fraction: f64, duration_s: f64, settle_s: f64) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let jitter = Normal::new(0.0, sigma_s).expect("positive deviation");
+    let config = ClockSyncConfig { low_rtt_fraction, ..Default::default() };
+    let mut sync = ClockSync::new(&config);
+    let (mut worst, mut seq, mut t) = (0.0f64, 0, 0.5);
+    while t < duration_s {
+        seq += 1;
+        let arrive = t + (0.25 + jitter.sample(&mut rng)).max(0.0);
+        let back_at = arrive + (0.25 + jitter.sample(&mut rng)).max(0.0);
+        let pong = Pong {
+            seq,
+            sent_ground: Time::from_secs_f64(t),
+            received_vehicle: Time::from_secs_f64(vehicle_clock(arrive)),
+            sent_vehicle: Time::from_secs_f64(vehicle_clock(arrive)),
+        };
+        assert!(sync.on_pong(Time::from_secs_f64(back_at), &pong));
+        if back_at > settle_s {
+            let est = sync.vehicle_from_ground(Time::from_secs_f64(back_at)).as_secs_f64();
+            worst = worst.max((est - vehicle_clock(back_at)).abs());
+        }
+        t += interval_s;
+    }
+    worst
+}
+
+#[test]
+fn averaging_the_fastest_exchanges_removes_symmetric_jitter_that_one_exchange_keeps() {
+    // 30 ms normal jitter each way, pings at 10 Hz for 60 s, scored from
+    // 5 s on. The fastest exchange alone (fraction 0, NTP's filter) keeps an
+    // asymmetry of sigma / sqrt 2 = 21 ms in expectation whatever it is
+    // chosen from (sum and difference of iid normals are independent):
+    // measured 32.5 ms worst here. The mean of each window's fastest
+    // quarter (the default): 8.3 ms worst, from the first seconds' few
+    // exchanges. Bounds: under 12 ms, and over 20 ms for the fastest alone.
+    let averaged = run_normal(0.1, 0.03, ClockSyncConfig::default().low_rtt_fraction, 60.0, 5.0);
+    let fastest_only = run_normal(0.1, 0.03, 0.0, 60.0, 5.0);
+    println!(
+        "worst offset error: averaged {:.2} ms, fastest only {:.2} ms",
+        averaged * 1e3,
+        fastest_only * 1e3
+    );
+    assert!(averaged < 0.012, "averaged {averaged}");
+    assert!(fastest_only > 0.020, "fastest only {fastest_only}");
 }
