@@ -237,7 +237,10 @@ fn no_predictor_returns_the_newest_measurement() {
 fn replay_follows_what_the_vehicle_reports_acting_not_what_was_planned() {
     let nominal = thesis_ch5();
     let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Wrench::default() };
-    let mut p = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal);
+    // The residual observer off: the measurements below (at rest after a
+    // reported free fall) are made up, and it would read a force into them.
+    let config = ReplayPredictorConfig { disturbance_rate_per_s: 0.0, ..Default::default() };
+    let mut p = ReplayPredictor::new(&config, &nominal);
     // Planned: hover from 0 ms, and hover again from 50 ms.
     p.on_command(ms(0), ms(0), &hover);
     p.on_command(ms(0), ms(50), &hover);

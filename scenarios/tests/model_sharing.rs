@@ -1,6 +1,6 @@
-//! Predictors that share the controller's model (issue 18 item 3): the
-//! replay predictor takes the chapter-3 disturbance observer's estimates
-//! (and chapter 4's mass, inertia and CG), low-passed.
+//! Model mismatch and disturbances through delay (issue 18 item 3): the
+//! replay predictor's residual observer estimates the force and torque its
+//! model is missing from the measurements.
 
 use std::path::Path;
 use teleop_scenarios::{run_lockstep, Override, RunOptions, RunOutput, Scenario};
@@ -11,10 +11,11 @@ fn run(name: &str, sets: &[String]) -> RunOutput {
     run_lockstep(&scenario, RunOptions::default(), &mut |_| {}).unwrap()
 }
 
-/// Replay, `delay_s` each way with 20 ms normal jitter (none at 0).
-fn through(delay_s: f64, use_controller_model: bool) -> Vec<String> {
+/// Replay (with its residual observer at `rate_per_s`, 0 off), `delay_s`
+/// each way with 20 ms normal jitter (none at 0).
+fn through(delay_s: f64, rate_per_s: f64) -> Vec<String> {
     let mut s = vec![
-        format!("ground.predictor={{kind=\"replay\",use_controller_model={use_controller_model}}}"),
+        format!("ground.predictor={{kind=\"replay\",disturbance_rate_per_s={rate_per_s}}}"),
         format!("netsim.forward.delay_s={delay_s}"),
         format!("netsim.backward.delay_s={delay_s}"),
     ];
@@ -28,21 +29,34 @@ fn through(delay_s: f64, use_controller_model: bool) -> Vec<String> {
 }
 
 #[test]
-fn ndob_through_delay_and_jitter_keeps_its_accuracy_only_with_its_own_disturbance_estimate() {
+fn ndob_through_delay_and_jitter_keeps_its_accuracy_only_with_the_residual_observer() {
     // ch3-ndob-I (ramp disturbance) at 0.1 s each way with 20 ms jitter.
-    // With the observer's estimate in the replay: RMS per axis within 2x the
-    // no-delay figures (measured [0.338, 0.069, 0.034] against [0.344,
-    // 0.072, 0.025] m). With the nominal replay the disturbance the
-    // controller cancels is missing from the prediction: about 3 m RMS.
-    let base = run("ch3-ndob-I.toml", &through(0.0, true));
+    // With the replay's residual observer: RMS per axis within 2x the
+    // no-delay figures (measured [0.343, 0.068, 0.034] against [0.344,
+    // 0.072, 0.025] m). Without it the disturbance the controller cancels
+    // is missing from the prediction: about 3 m RMS.
+    let base = run("ch3-ndob-I.toml", &through(0.0, 5.0));
     let base_rms = base.metrics.vehicles[0].rms_position_m;
-    let shared = run("ch3-ndob-I.toml", &through(0.1, true));
+    let shared = run("ch3-ndob-I.toml", &through(0.1, 5.0));
     assert!(shared.metrics.stable, "{}", shared.metrics.table());
     for axis in 0..3 {
         let ratio = shared.metrics.vehicles[0].rms_position_m[axis] / base_rms[axis];
         assert!(ratio <= 2.0, "axis {axis}: {ratio} x the no-delay RMS\n{}", shared.metrics.table());
     }
-    let nominal = run("ch3-ndob-I.toml", &through(0.1, false));
+    let nominal = run("ch3-ndob-I.toml", &through(0.1, 0.0));
     let worst = nominal.metrics.vehicles[0].rms_position_m.iter().copied().fold(0.0, f64::max);
     assert!(worst > 1.0, "nominal replay: {}", nominal.metrics.table());
+}
+
+#[test]
+fn the_residual_observer_estimates_a_constant_disturbance_from_the_measurements() {
+    // ch3-ndob-II: a constant force [0.13, 0.2, 0.26] N and torque of the
+    // same components (N m) on the 4.34 kg vehicle, 0.25 s each way. With
+    // the observer the prediction error RMS is 3.9 mm, without it 73 mm
+    // (and the flight is off by metres). Bound: 5 times lower.
+    let with = run("ch3-ndob-II.toml", &through(0.25, 5.0));
+    let without = run("ch3-ndob-II.toml", &through(0.25, 0.0));
+    let (w, wo) =
+        (with.metrics.vehicles[0].prediction_error_rms_m, without.metrics.vehicles[0].prediction_error_rms_m);
+    assert!(w * 5.0 < wo, "prediction error RMS {w} m with the observer, {wo} m without");
 }

@@ -13,7 +13,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use teleop_protocol::{NominalParams, Time};
 use teleop_vehicle::frames::{e3, hat, GRAVITY_M_S2};
-use teleop_vehicle::plant::dynamics::{ExternalWrench, RigidBodyModel, RotationModel, TranslationModel};
+use teleop_vehicle::plant::dynamics::{RigidBodyModel, RotationModel, TranslationModel};
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains and initial estimates of the chapter 4 controller; defaults are
@@ -350,7 +350,6 @@ impl Controller for AdaptiveController {
                 translation: TranslationModel::SimplifiedCh4,
                 rotation: RotationModel::RigidBody,
             },
-            disturbance: ExternalWrench::default(),
         })
     }
 

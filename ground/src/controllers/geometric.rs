@@ -6,12 +6,11 @@ use super::geometric_common::{
     attitude_error, check_positive, desired_attitude, diag, elapsed_s, finite_or_zero, heading_from_yaw,
     AttitudeError, AttitudeTarget, CommandFilter, ConfigError,
 };
-use super::{Controller, ModelEstimate, ReferenceSample};
+use super::{Controller, ReferenceSample};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 use teleop_protocol::{NominalParams, Time};
 use teleop_vehicle::frames::{e3, GRAVITY_M_S2};
-use teleop_vehicle::plant::dynamics::{ExternalWrench, RigidBodyModel};
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains of the chapter 3 controller; defaults are table 3.1.
@@ -326,22 +325,6 @@ impl Controller for GeometricController {
         };
         self.prev = Some((t, *state, wrench));
         wrench
-    }
-
-    /// With the observers on: the nominal model and their disturbance
-    /// estimates (`d_x` world frame, `d_Omega` body frame, as the plant
-    /// takes them).
-    fn model_estimate(&self) -> Option<ModelEstimate> {
-        self.config.observer_enabled.then(|| ModelEstimate {
-            model: RigidBodyModel {
-                inertia_kg_m2: self.inertia,
-                ..RigidBodyModel::centred(self.mass_kg, [1.0; 3])
-            },
-            disturbance: ExternalWrench {
-                force_world_n: self.observer.force_estimate_n,
-                torque_body_nm: self.observer.torque_estimate_nm,
-            },
-        })
     }
 
     fn name(&self) -> &'static str {

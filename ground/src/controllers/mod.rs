@@ -6,21 +6,20 @@ pub mod backstepping;
 
 use nalgebra::Vector3;
 use teleop_protocol::Time;
-use teleop_vehicle::plant::dynamics::{ExternalWrench, RigidBodyModel};
+use teleop_vehicle::plant::dynamics::RigidBodyModel;
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// What a controller has learnt about the vehicle (issue 18): its current
-/// mass, inertia and CG estimates (the chapter-4 adaptive law) or the
-/// disturbance its observer estimates (the chapter-3 NDOB). A model-based
-/// predictor takes it, so that it predicts the vehicle the controller
-/// believes it flies: through model mismatch and disturbances any
-/// controller still runs with any predictor.
+/// mass, inertia and CG estimates (the chapter-4 adaptive law). A
+/// model-based predictor takes it, so that it predicts the vehicle the
+/// controller believes it flies. (A disturbance observer's estimate is not
+/// handed over: it is made from the predictions, and fed back into them it
+/// closes an unstable loop; the replay predictor estimates disturbances
+/// from the measurements instead.)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModelEstimate {
     /// Mass, inertia about O, CG offset and translational equation.
     pub model: RigidBodyModel,
-    /// Disturbance force (world frame) and torque (body frame).
-    pub disturbance: ExternalWrench,
 }
 
 impl ModelEstimate {
@@ -28,13 +27,11 @@ impl ModelEstimate {
     /// (an estimate gone wrong) is not worth predicting with.
     pub fn is_usable(&self) -> bool {
         let m = &self.model;
-        let d = &self.disturbance;
         m.mass_kg.is_finite()
             && m.mass_kg > 0.0
             && m.inertia_kg_m2.iter().all(|v| v.is_finite())
             && m.inertia_kg_m2.cholesky().is_some()
             && m.r_g_body_m.iter().all(|v| v.is_finite())
-            && d.force_world_n.iter().chain(d.torque_body_nm.iter()).all(|v| v.is_finite())
     }
 }
 

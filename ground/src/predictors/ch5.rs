@@ -26,7 +26,7 @@ use teleop_vehicle::frames::{
     body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
     world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
 };
-use teleop_vehicle::plant::dynamics::{euler_accel_rigid_body, euler_accel_thesis, ExternalWrench};
+use teleop_vehicle::plant::dynamics::{euler_accel_rigid_body, euler_accel_thesis};
 use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Predictor gains `k_1 .. k_12`, in the order of (5.6): `phi, q_phi, theta,
@@ -216,8 +216,6 @@ pub struct Ch5Predictor {
     inertia: [f64; 3],
     model: Ch5Model,
     propagate_start: bool,
-    /// The controller's disturbance estimate (force world frame, torque body frame).
-    disturbance: ExternalWrench,
     estimate_filter: EstimateFilter,
     /// Ground time of `zeta`.
     t: Time,
@@ -253,7 +251,6 @@ impl Ch5Predictor {
             inertia: nominal.inertia_diag_kg_m2,
             model: config.model,
             propagate_start: config.propagate_start,
-            disturbance: ExternalWrench::default(),
             estimate_filter: EstimateFilter::default(),
             t: Time::ZERO,
             zeta: None,
@@ -312,7 +309,7 @@ impl Ch5Predictor {
     fn rhs(&self, z: &[f64; 12]) -> [f64; 12] {
         let eta = Vector3::new(z[0], z[2], z[4]);
         let rates = Vector3::new(z[1], z[3], z[5]);
-        let torque = Vector3::from(self.torque_nm) + self.disturbance.torque_body_nm;
+        let torque = Vector3::from(self.torque_nm);
         let eta_ddot = match self.model {
             Ch5Model::Thesis => euler_accel_thesis(self.inertia, &rates, &torque),
             Ch5Model::RigidBody => euler_accel_rigid_body(self.inertia, &eta, &rates, &torque),
@@ -323,7 +320,6 @@ impl Ch5Predictor {
         let (sth, cth) = z[2].sin_cos();
         let (spsi, cpsi) = z[4].sin_cos();
         let u1_m = self.thrust_n / self.mass_kg;
-        let d = self.disturbance.force_world_n / self.mass_kg;
         let model = [
             z[1],
             eta_ddot.x,
@@ -332,11 +328,11 @@ impl Ch5Predictor {
             z[5],
             eta_ddot.z,
             z[7],
-            (cphi * sth * cpsi + sphi * spsi) * u1_m + d.x,
+            (cphi * sth * cpsi + sphi * spsi) * u1_m,
             z[9],
-            (cphi * sth * spsi - sphi * cpsi) * u1_m + d.y,
+            (cphi * sth * spsi - sphi * cpsi) * u1_m,
             z[11],
-            -GRAVITY_M_S2 + cphi * cth * u1_m + d.z,
+            -GRAVITY_M_S2 + cphi * cth * u1_m,
         ];
         let mut out = [0.0; 12];
         for i in 0..12 {
@@ -486,16 +482,15 @@ impl Predictor for Ch5Predictor {
         }
     }
 
-    /// The controller's mass, the diagonal of its inertia and its
-    /// disturbance estimate enter (5.6), low-passed ([`EstimateFilter`]); a
-    /// CG offset does not (the model has no place for it).
+    /// The controller's mass and the diagonal of its inertia enter (5.6),
+    /// low-passed ([`EstimateFilter`]); a CG offset does not (the model has
+    /// no place for it).
     fn on_model_estimate(&mut self, now_ground: Time, estimate: &ModelEstimate) {
         let horizon = self.history_span.saturating_sub(self.history_margin);
         let filtered = self.estimate_filter.update(now_ground, horizon, estimate);
         let i = &filtered.model.inertia_kg_m2;
         self.mass_kg = filtered.model.mass_kg;
         self.inertia = [i[(0, 0)], i[(1, 1)], i[(2, 2)]];
-        self.disturbance = filtered.disturbance;
     }
 
     fn name(&self) -> &'static str {

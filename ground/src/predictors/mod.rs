@@ -56,8 +56,8 @@ pub trait Predictor: Send {
     /// ground clock, so measurements and commands stay on one time base.
     fn on_clock_shift(&mut self, delta: Time);
 
-    /// The controller's current model of the vehicle (mass, inertia, CG,
-    /// disturbance estimates), given at `now_ground` after each command.
+    /// The controller's current model of the vehicle (mass, inertia, CG),
+    /// given at `now_ground` after each command.
     /// Default: ignored (no model to update).
     fn on_model_estimate(&mut self, _now_ground: Time, _estimate: &ModelEstimate) {}
 
@@ -68,16 +68,14 @@ pub trait Predictor: Send {
 /// The controller's model estimate as a predictor uses it: low-passed with
 /// a time constant of at least twice the prediction horizon `H`.
 ///
-/// Unfiltered, the estimate closes a loop that is unstable: the
-/// controller's observers and adaptation laws run on the predicted state,
-/// and a change of the estimate moves that state by the change times `H`.
-/// For an observer of rate `r` (chapter 3's torque observer: `K_m / I`, 61
-/// 1/s for the 4.34 kg vehicle) the loop gain is `r H`: 12 at 0.1 s each
-/// way, and ch3-ndob-I diverged within 0.12 s. With a first-order filter of
-/// time constant `T` the loop `d_c' = r (d + H d_p' - d_c)`, `d_p' = (d_c -
-/// d_p) / T` has determinant `r / T > 0` and trace `r (H / T - 1) - 1 / T`,
-/// negative whenever `T > H - 1 / r`: `T = 2 H` is stable for any rate,
-/// and the filtered estimate still converges to the controller's.
+/// The controller's adaptation runs on the predicted state, and a change of
+/// the estimate moves that state by the change times `H` (times `H^2 / 2`
+/// in position): fed back at once, an estimate of rate `r` closes a loop of
+/// gain about `r H`. With a first-order filter of time constant `T` the
+/// scalar loop `d_c' = r (d + H d_p' - d_c)`, `d_p' = (d_c - d_p) / T` has
+/// determinant `r / T > 0` and trace `r (H / T - 1) - 1 / T`, negative
+/// whenever `T > H - 1 / r`: `T = 2 H` keeps it stable for any rate, and
+/// the filtered estimate still converges to the controller's.
 #[derive(Debug, Clone, Default)]
 pub struct EstimateFilter {
     value: Option<(Time, ModelEstimate)>,
@@ -95,22 +93,15 @@ impl EstimateFilter {
             Some((last, old)) => {
                 let t_const = horizon.saturating_add(horizon).max(ESTIMATE_FILTER_MIN).as_secs_f64();
                 let w = -(-(now - last).max(Time::ZERO).as_secs_f64() / t_const).exp_m1();
-                let blend = |a: f64, b: f64| a + w * (b - a);
                 let (a, b) = (&old.model, &estimate.model);
                 ModelEstimate {
                     model: teleop_vehicle::RigidBodyModel {
-                        mass_kg: blend(a.mass_kg, b.mass_kg),
+                        mass_kg: a.mass_kg + w * (b.mass_kg - a.mass_kg),
                         // A convex combination of positive definite
                         // matrices is positive definite.
                         inertia_kg_m2: a.inertia_kg_m2 + (b.inertia_kg_m2 - a.inertia_kg_m2) * w,
                         r_g_body_m: a.r_g_body_m + (b.r_g_body_m - a.r_g_body_m) * w,
                         ..*b
-                    },
-                    disturbance: teleop_vehicle::ExternalWrench {
-                        force_world_n: old.disturbance.force_world_n
-                            + (estimate.disturbance.force_world_n - old.disturbance.force_world_n) * w,
-                        torque_body_nm: old.disturbance.torque_body_nm
-                            + (estimate.disturbance.torque_body_nm - old.disturbance.torque_body_nm) * w,
                     },
                 }
             }
@@ -176,14 +167,13 @@ pub fn build_predictor(
 mod tests {
     use super::*;
     use nalgebra::{Matrix3, Vector3};
-    use teleop_vehicle::{ExternalWrench, RigidBodyModel};
+    use teleop_vehicle::RigidBodyModel;
 
-    fn estimate(mass_kg: f64, torque_x_nm: f64) -> ModelEstimate {
+    fn estimate(mass_kg: f64, cg_x_m: f64) -> ModelEstimate {
         ModelEstimate {
-            model: RigidBodyModel::centred(mass_kg, [0.1, 0.1, 0.2]),
-            disturbance: ExternalWrench {
-                torque_body_nm: Vector3::new(torque_x_nm, 0.0, 0.0),
-                ..Default::default()
+            model: RigidBodyModel {
+                r_g_body_m: Vector3::new(cg_x_m, 0.0, 0.0),
+                ..RigidBodyModel::centred(mass_kg, [0.1, 0.1, 0.2])
             },
         }
     }
@@ -202,7 +192,7 @@ mod tests {
         }
         let expected = 2.0 - (-1.0f64).exp();
         assert!((out.model.mass_kg - expected).abs() < 1e-9, "{}", out.model.mass_kg);
-        assert!((out.disturbance.torque_body_nm.x - 0.3 * (1.0 - (-1.0f64).exp())).abs() < 1e-9);
+        assert!((out.model.r_g_body_m.x - 0.3 * (1.0 - (-1.0f64).exp())).abs() < 1e-9);
         // A short horizon is held to the 20 ms floor, not followed at once.
         let mut g = EstimateFilter::default();
         g.update(Time::ZERO, Time::ZERO, &estimate(1.0, 0.0));

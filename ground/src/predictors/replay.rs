@@ -1,11 +1,17 @@
 //! The model-replay predictor (SPEC 5.2): from the latest measurement,
 //! integrate the nominal rigid-body model (r_G = 0) over the commands already
 //! sent, each from its own apply time, up to the target apply time. This is
-//! chapter 6's predictor generalised to the full SE(3) state. A controller
-//! that estimates the vehicle's model (chapter 4's mass, inertia and CG,
-//! chapter 3's disturbance observer) hands its estimate over after each
-//! command ([`Predictor::on_model_estimate`]) and the replay uses it,
-//! low-passed ([`EstimateFilter`]).
+//! chapter 6's predictor generalised to the full SE(3) state.
+//!
+//! Model mismatch and disturbances (issue 18): a residual observer compares
+//! each measurement with the previous one carried forward by the model and
+//! estimates the force and torque the model is missing, which the replay
+//! then includes; a controller that estimates mass, inertia and CG (chapter
+//! 4's adaptive law) hands its estimate over after each command
+//! ([`Predictor::on_model_estimate`]), low-passed ([`EstimateFilter`]). A
+//! controller's disturbance observer (chapter 3's NDOB) runs on the
+//! predictions, so its estimate cannot be fed back: the loop it closes
+//! through the prediction diverged at 1 s each way.
 
 use super::{EstimateFilter, Predictor};
 use crate::controllers::ModelEstimate;
@@ -28,13 +34,23 @@ pub struct ReplayPredictorConfig {
     /// steps at a 1 s horizon, about 0.4 ms per full replay).
     pub max_steps: u32,
     /// Replay with the controller's model estimate (mass, inertia, CG) when
-    /// it has one, instead of the nominal model. Default true.
+    /// it has one (the chapter-4 adaptive law), instead of the nominal
+    /// model. Default true.
     pub use_controller_model: bool,
+    /// Rate at which the residual observer's force and torque estimate
+    /// follows the measurements' residuals against the replayed model
+    /// [1/s]; 0 turns it off. Default 5 (a 0.2 s time constant).
+    pub disturbance_rate_per_s: f64,
 }
 
 impl Default for ReplayPredictorConfig {
     fn default() -> Self {
-        ReplayPredictorConfig { step_s: 0.001, max_steps: 500, use_controller_model: true }
+        ReplayPredictorConfig {
+            step_s: 0.001,
+            max_steps: 500,
+            use_controller_model: true,
+            disturbance_rate_per_s: 5.0,
+        }
     }
 }
 
@@ -44,6 +60,12 @@ impl ReplayPredictorConfig {
         if self.max_steps == 0 {
             return Err(ConfigError::invalid("max_steps", "must be at least 1, got 0"));
         }
+        if !(self.disturbance_rate_per_s.is_finite() && self.disturbance_rate_per_s >= 0.0) {
+            return Err(ConfigError::invalid(
+                "disturbance_rate_per_s",
+                format!("must be finite and at least 0, got {}", self.disturbance_rate_per_s),
+            ));
+        }
         Ok(())
     }
 }
@@ -51,6 +73,10 @@ impl ReplayPredictorConfig {
 /// Longest horizon replayed; beyond it the estimate is the horizon's end
 /// (a measurement minutes old is not worth integrating).
 const MAX_HORIZON: Time = Time::from_millis(10_000);
+
+/// Longest gap between consecutive measurements the residual observer
+/// bridges (a longer one, after loss or an outage, is skipped).
+const OBSERVER_MAX_GAP: Time = Time::from_millis(100);
 
 /// `ceil(a / b)` for `a >= 0`, `b > 0`.
 fn ceil_div(a: i64, b: i64) -> i64 {
@@ -61,11 +87,12 @@ fn ceil_div(a: i64, b: i64) -> i64 {
 #[derive(Debug, Clone)]
 pub struct ReplayPredictor {
     model: RigidBodyModel,
-    /// Disturbance estimate from the controller, held over the replay.
+    /// Disturbance estimate of the residual observer, held over the replay.
     disturbance: ExternalWrench,
     step: Time,
     max_steps: u32,
     use_controller_model: bool,
+    disturbance_rate_per_s: f64,
     estimate_filter: EstimateFilter,
     /// Horizon of the latest replay (target - sample time).
     last_horizon: Time,
@@ -91,6 +118,7 @@ impl ReplayPredictor {
             step: Time::from_secs_f64(config.step_s.max(1e-6)),
             max_steps: config.max_steps.max(1),
             use_controller_model: config.use_controller_model,
+            disturbance_rate_per_s: config.disturbance_rate_per_s,
             estimate_filter: EstimateFilter::default(),
             last_horizon: Time::ZERO,
             latest: None,
@@ -131,7 +159,7 @@ impl ReplayPredictor {
             return Some(measured);
         }
         // Resume from the previous replay when it is on the way.
-        let (mut t, mut state) = match self.cache {
+        let (from_t, from_state) = match self.cache {
             Some((t_c, s_c)) if t_c <= target => (t_c, s_c),
             _ => (t_m, measured),
         };
@@ -141,25 +169,79 @@ impl ReplayPredictor {
         } else {
             self.step
         };
-        while t < target {
+        let (state, steps) = self.integrate(t_m, self.acting_at_latest, from_t, from_state, target, step);
+        self.last_steps = steps;
+        self.cache = Some((target, state));
+        Some(state)
+    }
+
+    /// `state` at `from` carried to `to` over the command list, in steps of
+    /// at most `step`, with the disturbance estimate held; `acting` (the
+    /// vehicle's report at sample time `sample`) replaces the planned
+    /// command until the first apply time after `sample`. Returns the state
+    /// and the RK4 steps taken.
+    fn integrate(
+        &self,
+        sample: Time,
+        acting: Option<Wrench>,
+        from: Time,
+        mut state: RigidBodyState,
+        to: Time,
+        step: Time,
+    ) -> (RigidBodyState, u32) {
+        let (mut t, mut steps) = (from, 0u32);
+        while t < to {
             // The command acting at t and when the next one starts; until the
             // first apply time after the sample, what the vehicle reported.
             let idx = self.commands.partition_point(|(a, _)| *a <= t);
             let planned = if idx == 0 { self.hover } else { self.commands[idx - 1].1 };
-            let before_next_apply = idx == 0 || self.commands[idx - 1].0 <= t_m;
-            let wrench = self.acting_at_latest.filter(|_| before_next_apply).unwrap_or(planned);
-            let seg_end = self.commands.get(idx).map_or(target, |(a, _)| (*a).min(target));
+            let before_next_apply = idx == 0 || self.commands[idx - 1].0 <= sample;
+            let wrench = acting.filter(|_| before_next_apply).unwrap_or(planned);
+            let seg_end = self.commands.get(idx).map_or(to, |(a, _)| (*a).min(to));
             let seg = seg_end - t;
             let n = ceil_div(seg.as_nanos(), step.as_nanos().max(1)).max(1);
             let h = seg.as_secs_f64() / n as f64;
             for _ in 0..n {
                 state = step_rigid_body(&self.model, &state, &wrench, &self.disturbance, h);
             }
-            self.last_steps += n as u32;
+            steps = steps.saturating_add(n as u32);
             t = seg_end;
         }
-        self.cache = Some((target, state));
-        Some(state)
+        (state, steps)
+    }
+
+    /// The residual observer: the new measurement against the previous one
+    /// carried to its sample time by the model (with the disturbance
+    /// estimate), over the commands that acted between them. The velocity
+    /// and rate residuals over `dt` are the force (world) and torque (body)
+    /// the model is missing; the estimate moves toward them at
+    /// `disturbance_rate_per_s`. Measurements are what really happened, so
+    /// unlike an estimate made from the predictions (the controllers'
+    /// observers) this one closes no loop through the prediction.
+    fn observe_residual(&mut self, sample_time: Time, state: &RigidBodyState) {
+        let Some((t_prev, s_prev)) = self.latest else { return };
+        let dt = sample_time - t_prev;
+        if self.disturbance_rate_per_s <= 0.0 || dt <= Time::ZERO || dt > OBSERVER_MAX_GAP {
+            return;
+        }
+        let (model_state, _) =
+            self.integrate(t_prev, self.acting_at_latest, t_prev, s_prev, sample_time, self.step);
+        let dt_s = dt.as_secs_f64();
+        let inertia = self.model.inertia_kg_m2;
+        let force_residual = self.model.mass_kg * (state.velocity_m_s - model_state.velocity_m_s) / dt_s;
+        let torque_residual = inertia * (state.omega_body_rad_s - model_state.omega_body_rad_s) / dt_s;
+        if !(force_residual.iter().chain(torque_residual.iter()).all(|v| v.is_finite())) {
+            return;
+        }
+        let gain = -(-self.disturbance_rate_per_s * dt_s).exp_m1();
+        self.disturbance.force_world_n += gain * force_residual;
+        self.disturbance.torque_body_nm += gain * torque_residual;
+    }
+
+    /// The disturbance the residual observer estimates: force (world
+    /// frame) and torque (body frame).
+    pub fn disturbance_estimate(&self) -> ExternalWrench {
+        self.disturbance
     }
 }
 
@@ -168,6 +250,7 @@ impl Predictor for ReplayPredictor {
         if !state.is_finite() || self.latest.is_some_and(|(t, _)| sample_time_ground <= t) {
             return;
         }
+        self.observe_residual(sample_time_ground, state);
         self.latest = Some((sample_time_ground, *state));
         self.acting_at_latest = None;
         self.cache = None;
@@ -229,9 +312,8 @@ impl Predictor for ReplayPredictor {
             return;
         }
         let filtered = self.estimate_filter.update(now_ground, self.last_horizon, estimate);
-        if filtered.model != self.model || filtered.disturbance != self.disturbance {
+        if filtered.model != self.model {
             self.model = filtered.model;
-            self.disturbance = filtered.disturbance;
             self.cache = None;
         }
     }
