@@ -12,11 +12,24 @@ fn run(runtime_flag: Option<&str>, json: &std::path::Path) -> serde_json::Value 
 }
 
 fn run_file(file: &str, runtime_flag: Option<&str>, json: &std::path::Path) -> serde_json::Value {
+    run_file_with(file, runtime_flag, json, &[])
+}
+
+/// As [`run_file`], with extra `--set` overrides.
+fn run_file_with(
+    file: &str,
+    runtime_flag: Option<&str>,
+    json: &std::path::Path,
+    sets: &[&str],
+) -> serde_json::Value {
     let scenario = format!("{}/scenarios/{file}", env!("CARGO_MANIFEST_DIR"));
     let scenario = scenario.as_str();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_teleop"));
     cmd.args(["run", scenario, "--quiet", "--rerun", "off", "--json", json.to_str().unwrap()]);
     cmd.args(["--set", "vehicle.clock.offset_s=1.7", "--set", "vehicle.clock.drift_ppm=30"]);
+    for set in sets {
+        cmd.args(["--set", set]);
+    }
     if let Some(flag) = runtime_flag {
         cmd.arg(flag);
     }
@@ -31,23 +44,53 @@ fn run_file(file: &str, runtime_flag: Option<&str>, json: &std::path::Path) -> s
     serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
 }
 
+/// Lockstep seeds the live run is compared with (the file's own is 12).
+const LOCKSTEP_SEEDS: [u64; 6] = [1, 2, 3, 4, 5, 12];
+
 #[test]
 fn the_jittery_waypoint_flight_settles_live_as_in_lockstep() {
     let dir = std::env::temp_dir().join(format!("teleop-live-network-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
+    // Live against lockstep (issue 12's "agree within 25 % RMS"). One run
+    // is one realisation of the jitter and the loss, and lockstep's own RMS
+    // spreads over seeds (x: 1.4 to 4.8 mm over seeds 1-8 and 12; it was
+    // 1.3 to 13 mm while the clock estimate took one exchange per window,
+    // whose asymmetry under normal jitter shifts the vehicle against its
+    // reference), so no single pair holds a fixed 25 %. What must hold: on
+    // each horizontal axis the live RMS lies inside the range lockstep
+    // spans over these seeds, widened by 25 % each way.
+    let mut lockstep_rms = [(f64::INFINITY, 0.0f64); 2];
+    for seed in LOCKSTEP_SEEDS {
+        let m = run_file_with(
+            "waypoints-jitter.toml",
+            Some("--lockstep"),
+            &dir.join(format!("lockstep-{seed}.json")),
+            &[&format!("seed={seed}")],
+        );
+        assert_eq!(m["settled"], true, "lockstep seed {seed}");
+        for (axis, range) in lockstep_rms.iter_mut().enumerate() {
+            let rms = m["vehicles"][0]["rms_position_m"][axis].as_f64().unwrap();
+            *range = (range.0.min(rms), range.1.max(rms));
+        }
+    }
     for (flag, name) in [(Some("--lockstep"), "lockstep"), (None, "live")] {
         let m = run(flag, &dir.join(format!("{name}.json")));
         let v = &m["vehicles"][0];
         let summary = serde_json::to_string_pretty(v).unwrap();
         assert_eq!(m["settled"], true, "{name}: {summary}");
-        // The issue's bound at 0.25 s: RMS per axis at most 0.05 m, held in
-        // lockstep. Live runs are one random realisation each on a machine
-        // whose scheduling adds to it (seen here: 0.0071 and 0.056 m on y in
-        // two runs), so live is held to 0.1 m.
-        let rms_bound_m = if name == "live" { 0.1 } else { 0.05 };
+        // The issue's bound at 0.25 s: RMS per axis at most 0.05 m.
         for axis in 0..3 {
             let rms = v["rms_position_m"][axis].as_f64().unwrap();
-            assert!(rms <= rms_bound_m, "{name}: rms[{axis}] = {rms}\n{summary}");
+            assert!(rms <= 0.05, "{name}: rms[{axis}] = {rms}\n{summary}");
+        }
+        if name == "live" {
+            for (axis, (lo, hi)) in lockstep_rms.iter().enumerate() {
+                let rms = v["rms_position_m"][axis].as_f64().unwrap();
+                assert!(
+                    rms >= lo / 1.25 && rms <= hi * 1.25,
+                    "live rms[{axis}] = {rms} outside lockstep's [{lo}, {hi}] widened by 25 %\n{summary}"
+                );
+            }
         }
         // 99 % on time is the issue's bound; a loaded 2-core CI machine can
         // wake the live loops late, so live is held to 97 % here (measured

@@ -109,16 +109,15 @@ fn replay_predictor_regulates_and_predicts_exactly_on_the_exact_model() {
     assert!(err.max() < 0.02, "replay 0.1+0.1 s error after 10 s {err:?}");
     // After the first commands act the replayed model is the plant itself,
     // step for step: only rounding separates them (1e-9 m is far above the
-    // ~1e-14 seen and far below any physical effect). From 6 s: until the
-    // first command acts this harness idles the motors while the replay
-    // assumes hover, which its residual observer reads as a force of m g
-    // and forgets at 5 1/s (e^-29 of it is left at 6 s).
+    // ~1e-14 seen and far below any physical effect). This harness's
+    // states report no acting command, so the residual observer, which
+    // needs that report, keeps its estimate at zero.
     let worst = run
         .predictions
         .iter()
-        .filter(|(ms, _)| *ms >= 6000 && *ms < run.truth.len())
+        .filter(|(ms, _)| *ms >= 2000 && *ms < run.truth.len())
         .map(|(ms, p)| (p.position_m - run.truth[*ms].position_m).norm())
         .fold(0.0, f64::max);
-    println!("replay prediction error 6-12 s: {worst:.3e} m");
+    println!("replay prediction error 2-12 s: {worst:.3e} m");
     assert!(worst < 1e-9, "replay prediction error {worst}");
 }

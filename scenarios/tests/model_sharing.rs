@@ -31,13 +31,13 @@ fn through(delay_s: f64, rate_per_s: f64) -> Vec<String> {
 #[test]
 fn ndob_through_delay_and_jitter_keeps_its_accuracy_only_with_the_residual_observer() {
     // ch3-ndob-I (ramp disturbance) at 0.1 s each way with 20 ms jitter.
-    // With the replay's residual observer: RMS per axis within 2x the
-    // no-delay figures (measured [0.343, 0.068, 0.034] against [0.344,
-    // 0.072, 0.025] m). Without it the disturbance the controller cancels
-    // is missing from the prediction: about 3 m RMS.
-    let base = run("ch3-ndob-I.toml", &through(0.0, 5.0));
+    // With the replay's residual observer (its default 2 1/s): RMS per axis
+    // within 2x the no-delay figures (measured [0.342, 0.095, 0.033]
+    // against [0.344, 0.072, 0.025] m). Without it the disturbance the
+    // controller cancels is missing from the prediction: about 3 m RMS.
+    let base = run("ch3-ndob-I.toml", &through(0.0, 2.0));
     let base_rms = base.metrics.vehicles[0].rms_position_m;
-    let shared = run("ch3-ndob-I.toml", &through(0.1, 5.0));
+    let shared = run("ch3-ndob-I.toml", &through(0.1, 2.0));
     assert!(shared.metrics.stable, "{}", shared.metrics.table());
     for axis in 0..3 {
         let ratio = shared.metrics.vehicles[0].rms_position_m[axis] / base_rms[axis];
@@ -52,9 +52,9 @@ fn ndob_through_delay_and_jitter_keeps_its_accuracy_only_with_the_residual_obser
 fn the_residual_observer_estimates_a_constant_disturbance_from_the_measurements() {
     // ch3-ndob-II: a constant force [0.13, 0.2, 0.26] N and torque of the
     // same components (N m) on the 4.34 kg vehicle, 0.25 s each way. With
-    // the observer the prediction error RMS is 3.9 mm, without it 73 mm
+    // the observer the prediction error RMS is 7.0 mm, without it 73 mm
     // (and the flight is off by metres). Bound: 5 times lower.
-    let with = run("ch3-ndob-II.toml", &through(0.25, 5.0));
+    let with = run("ch3-ndob-II.toml", &through(0.25, 2.0));
     let without = run("ch3-ndob-II.toml", &through(0.25, 0.0));
     let (w, wo) =
         (with.metrics.vehicles[0].prediction_error_rms_m, without.metrics.vehicles[0].prediction_error_rms_m);

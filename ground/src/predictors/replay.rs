@@ -39,7 +39,11 @@ pub struct ReplayPredictorConfig {
     pub use_controller_model: bool,
     /// Rate at which the residual observer's force and torque estimate
     /// follows the measurements' residuals against the replayed model
-    /// [1/s]; 0 turns it off. Default 5 (a 0.2 s time constant).
+    /// [1/s]; 0 turns it off. Default 2 (a 0.5 s time constant): faster
+    /// rates follow a disturbance sooner but read more of a transient's
+    /// unexplained residuals into it (the waypoint flight at 0.5 s each
+    /// way with 40 ms jitter: 2.5 m worst error with the observer off, 4.4
+    /// m at 2 1/s, diverging at 5).
     pub disturbance_rate_per_s: f64,
 }
 
@@ -49,7 +53,7 @@ impl Default for ReplayPredictorConfig {
             step_s: 0.001,
             max_steps: 500,
             use_controller_model: true,
-            disturbance_rate_per_s: 5.0,
+            disturbance_rate_per_s: 2.0,
         }
     }
 }
@@ -83,12 +87,25 @@ fn ceil_div(a: i64, b: i64) -> i64 {
     (a + b - 1) / b
 }
 
+/// A residual of the observer, awaiting confirmation.
+#[derive(Debug, Clone, Copy)]
+struct PendingResidual {
+    sample_time: Time,
+    dt_s: f64,
+    /// World frame, N.
+    force: nalgebra::Vector3<f64>,
+    /// Body frame, N m.
+    torque: nalgebra::Vector3<f64>,
+}
+
 /// The replay predictor for one vehicle.
 #[derive(Debug, Clone)]
 pub struct ReplayPredictor {
     model: RigidBodyModel,
     /// Disturbance estimate of the residual observer, held over the replay.
     disturbance: ExternalWrench,
+    /// The latest measurement's residual, awaiting the vehicle's report.
+    pending_residual: Option<PendingResidual>,
     step: Time,
     max_steps: u32,
     use_controller_model: bool,
@@ -115,6 +132,7 @@ impl ReplayPredictor {
         ReplayPredictor {
             model: RigidBodyModel::centred(nominal.mass_kg, nominal.inertia_diag_kg_m2),
             disturbance: ExternalWrench::default(),
+            pending_residual: None,
             step: Time::from_secs_f64(config.step_s.max(1e-6)),
             max_steps: config.max_steps.max(1),
             use_controller_model: config.use_controller_model,
@@ -210,15 +228,17 @@ impl ReplayPredictor {
         (state, steps)
     }
 
-    /// The residual observer: the new measurement against the previous one
-    /// carried to its sample time by the model (with the disturbance
-    /// estimate), over the commands that acted between them. The velocity
-    /// and rate residuals over `dt` are the force (world) and torque (body)
-    /// the model is missing; the estimate moves toward them at
-    /// `disturbance_rate_per_s`. Measurements are what really happened, so
-    /// unlike an estimate made from the predictions (the controllers'
+    /// The residual observer, first half: the new measurement against the
+    /// previous one carried to its sample time by the model (with the
+    /// disturbance estimate), over the commands planned between them. The
+    /// velocity and rate residuals over `dt` are the force (world) and
+    /// torque (body) the model is missing. They are held until the
+    /// vehicle's report of what acted at the new sample
+    /// ([`Self::confirm_residual`]). Measurements are what really happened,
+    /// so unlike an estimate made from the predictions (the controllers'
     /// observers) this one closes no loop through the prediction.
     fn observe_residual(&mut self, sample_time: Time, state: &RigidBodyState) {
+        self.pending_residual = None;
         let Some((t_prev, s_prev)) = self.latest else { return };
         let dt = sample_time - t_prev;
         if self.disturbance_rate_per_s <= 0.0 || dt <= Time::ZERO || dt > OBSERVER_MAX_GAP {
@@ -227,15 +247,31 @@ impl ReplayPredictor {
         let (model_state, _) =
             self.integrate(t_prev, self.acting_at_latest, t_prev, s_prev, sample_time, self.step);
         let dt_s = dt.as_secs_f64();
-        let inertia = self.model.inertia_kg_m2;
-        let force_residual = self.model.mass_kg * (state.velocity_m_s - model_state.velocity_m_s) / dt_s;
-        let torque_residual = inertia * (state.omega_body_rad_s - model_state.omega_body_rad_s) / dt_s;
-        if !(force_residual.iter().chain(torque_residual.iter()).all(|v| v.is_finite())) {
+        let force = self.model.mass_kg * (state.velocity_m_s - model_state.velocity_m_s) / dt_s;
+        let torque =
+            self.model.inertia_kg_m2 * (state.omega_body_rad_s - model_state.omega_body_rad_s) / dt_s;
+        if force.iter().chain(torque.iter()).all(|v| v.is_finite()) {
+            self.pending_residual = Some(PendingResidual { sample_time, dt_s, force, torque });
+        }
+    }
+
+    /// The residual observer, second half: the vehicle reports `acting` at
+    /// `sample_time`. Only when it is the command the replay planned there
+    /// does the residual measure the model; otherwise (a lost or late
+    /// command, the vehicle's own failsafe) it measures the plan's error and
+    /// is dropped. The estimate then moves toward the residual at
+    /// `disturbance_rate_per_s`.
+    fn confirm_residual(&mut self, sample_time: Time, acting: Option<&Wrench>) {
+        let Some(r) = self.pending_residual.take() else { return };
+        let idx = self.commands.partition_point(|(a, _)| *a <= sample_time);
+        let planned = if idx == 0 { None } else { Some(&self.commands[idx - 1].1) };
+        if r.sample_time != sample_time || acting.is_none() || acting != planned {
             return;
         }
-        let gain = -(-self.disturbance_rate_per_s * dt_s).exp_m1();
-        self.disturbance.force_world_n += gain * force_residual;
-        self.disturbance.torque_body_nm += gain * torque_residual;
+        let gain = -(-self.disturbance_rate_per_s * r.dt_s).exp_m1();
+        self.disturbance.force_world_n += gain * r.force;
+        self.disturbance.torque_body_nm += gain * r.torque;
+        self.cache = None;
     }
 
     /// The disturbance the residual observer estimates: force (world
@@ -263,6 +299,7 @@ impl Predictor for ReplayPredictor {
         if self.latest.is_none_or(|(t, _)| t != sample_time_ground) {
             return;
         }
+        self.confirm_residual(sample_time_ground, acting);
         self.acting_at_latest = Some(acting.filter(|w| w.is_finite()).copied().unwrap_or(self.hover));
         self.cache = None;
     }
