@@ -18,8 +18,9 @@
 //! delay and feedback still measured), duplicates as duplicates; each state's
 //! applied-command feedback tells the predictor what really acted. With the
 //! chapter-5 predictor and fixed gains, the playout delay is capped at the
-//! certified bound `k_max (tau_f + tau_b) < pi/2` (rigid-body model; see `certify`) (policy: cap and report,
-//! never fly uncertified); `gains = "auto"` retunes instead.
+//! certified bound `k_max (tau_f + tau_b) < pi/2` (for the rigid-body model;
+//! see `certify`), policy: cap and report, never fly uncertified;
+//! `gains = "auto"` retunes instead.
 //!
 //! Safety (issue 13): every command carries this station's identity
 //! (`identity`), by which a vehicle grants one ground control at a time.

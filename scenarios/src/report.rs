@@ -637,9 +637,9 @@ fn link_section(experiments: &[Experiment], link: &[RunSummary]) -> String {
          through the netsim link with the same delay each way (`netsim.forward.delay_s` = \
          `netsim.backward.delay_s`, the ground's nominal delays following), with no predictor \
          (the latest measurement as is), the model-replay predictor (SPEC 5.2), and the chapter-5 \
-         predictor with automatic gains (SPEC 5.1; it models the thesis-ch5 Euler dynamics, so \
-         it is an approximation for the other controllers, and singular at chapter 6's start, \
-         pitch pi/2). Chapter 6's position is not scored: its column is the attitude (Psi <= \
+         predictor with automatic gains (SPEC 5.1; it models the rigid body in Euler angles, with \
+         no CG offset and no disturbance, so it is an approximation for chapters 3, 4 and 7, and \
+         singular at chapter 6's start, pitch pi/2). Chapter 6's position is not scored: its column is the attitude (Psi <= \
          1e-4 from). A run stops (unstable) once the position error passes 50 m or a value \
          becomes non-finite; its RMS is over the time it ran.\n\n\
          | scenario | delay each way (s) | predictor | outcome | RMS position error (m) | max position error (m) | attitude settled (s) |\n\
@@ -675,9 +675,10 @@ fn jitter_section(runs: &[RunSummary]) -> String {
     let mut s = String::new();
     s.push_str(
         "## Every controller through delay and jitter\n\n\
-         Each controller on its chapter's scenario with the model-replay predictor (SPEC 5.2; it \
-         replays with the controller's own model estimate: chapter 4's mass, inertia and CG, \
-         chapter 3's disturbance observer), first without delay, then through each delay each \
+         Each controller on its chapter's scenario with the model-replay predictor (SPEC 5.2, with \
+         its residual observer of the force and torque its model misses, and chapter 4's mass, \
+         inertia and CG estimates when the controller has them), first without delay, then \
+         through each delay each \
          way with 20 ms of normal jitter on both links. Settled: the final position error \
          within the scenario's band (default 0.05 m); settling per axis: the time to enter and \
          stay in the 0.02 m band (`never` if it does not within the horizon). Chapter 6 is an \
@@ -715,7 +716,7 @@ fn jitter_section(runs: &[RunSummary]) -> String {
                             .filter(|&k| b[k] > 1e-9)
                             .map(|k| v.rms_position_m[k] / b[k])
                             .fold(0.0, f64::max);
-                        format!("{worst:.2}")
+                        fmt_num(worst, 2)
                     }),
                     format!(
                         "{}, {}, {}",

@@ -4,9 +4,9 @@
 //! chapter 6's predictor generalised to the full SE(3) state.
 //!
 //! Model mismatch and disturbances (issue 18): a residual observer compares
-//! each measurement with the previous one carried forward by the model and
-//! estimates the force and torque the model is missing, which the replay
-//! then includes; a controller that estimates mass, inertia and CG (chapter
+//! each measurement with the previous one carried forward by the model
+//! (when the vehicle confirms the command that acted) and estimates the
+//! force and torque the model is missing, which the replay then includes; a controller that estimates mass, inertia and CG (chapter
 //! 4's adaptive law) hands its estimate over after each command
 //! ([`Predictor::on_model_estimate`]), low-passed ([`EstimateFilter`]). A
 //! controller's disturbance observer (chapter 3's NDOB) runs on the
