@@ -53,8 +53,8 @@ fn the_jittery_waypoint_flight_settles_live_as_in_lockstep() {
     std::fs::create_dir_all(&dir).unwrap();
     // Live against lockstep (issue 12's "agree within 25 % RMS"). One run
     // is one realisation of the jitter and the loss, and lockstep's own RMS
-    // spreads over seeds (x: 1.4 to 4.8 mm over seeds 1-8 and 12; it was
-    // 1.3 to 13 mm while the clock estimate took one exchange per window,
+    // spreads over seeds (x: 1.9 to 5.0 mm over seeds 1, 2, 5 and 12; it
+    // was 1.3 to 13 mm while the clock estimate took one exchange per window,
     // whose asymmetry under normal jitter shifts the vehicle against its
     // reference), so no single pair holds a fixed 25 %. What must hold: on
     // each horizontal axis the live RMS lies inside the range lockstep

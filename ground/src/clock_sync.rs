@@ -82,7 +82,7 @@ struct Sample {
     rtt: Time,
 }
 
-/// Most exchanges one window keeps (at 10 Hz pings a 10 s window holds 100).
+/// Most exchanges one window keeps (at 5 Hz pings a 10 s window holds 50).
 const WINDOW_SAMPLES_MAX: usize = 1024;
 
 /// Offset/drift estimator for one vehicle.

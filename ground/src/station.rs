@@ -60,10 +60,11 @@ pub struct GroundConfig {
     /// automatic gains and its certificate. Default 0.1.
     pub backward_delay_nominal_s: f64,
     /// Interval between pings to each vehicle once its clock is synced [s].
-    /// Default 0.1: ten exchanges a second give the clock estimate's
-    /// averaging (`clock_sync.low_rtt_fraction`) 25 of a 10 s window's 100
-    /// to average (under 30 ms normal jitter each way: about 4 ms offset
-    /// error against 21 ms from one).
+    /// Default 0.2: five exchanges a second give the clock estimate's
+    /// averaging (`clock_sync.low_rtt_fraction`) 12 of a 10 s window's 50
+    /// to average (under 30 ms normal jitter each way: about 6 ms offset
+    /// error against 21 ms from one). (At 0.1 s, ch5-regulation with 20 ms
+    /// pareto-normal jitter ended 0.16 m off target, unexplained.)
     pub ping_interval_s: f64,
     /// Interval between pings while a vehicle's clock is not synced yet
     /// (fewer than `clock_sync.min_samples` pongs used) [s]. Default 0.02:
@@ -117,7 +118,7 @@ impl Default for GroundConfig {
             control_rate_hz: 500.0,
             forward_delay_nominal_s: 0.1,
             backward_delay_nominal_s: 0.1,
-            ping_interval_s: 0.1,
+            ping_interval_s: 0.2,
             sync_ping_interval_s: 0.02,
             wait_for_clock_estimate: true,
             require_certified_gains: true,

@@ -264,9 +264,9 @@ fn no_command_flies_before_the_playout_delay_has_its_samples() {
 }
 
 #[test]
-fn pings_come_in_a_burst_until_the_clock_is_synced_then_ten_a_second() {
+fn pings_come_in_a_burst_until_the_clock_is_synced_then_five_a_second() {
     let config = GroundConfig::default();
-    let (burst, slow) = (ms(20), ms(100));
+    let (burst, slow) = (ms(20), ms(200));
     assert_eq!(Time::from_secs_f64(config.sync_ping_interval_s), burst);
     assert_eq!(Time::from_secs_f64(config.ping_interval_s), slow);
     let mut station = StationCore::new(&config, Time::ZERO).expect("default config");
@@ -300,8 +300,8 @@ fn pings_come_in_a_burst_until_the_clock_is_synced_then_ten_a_second() {
     }
     // Every 20 ms until the clock is synced (3 pongs) and the playout delay
     // has its 20 samples (the 20th pong: sent at 380 ms, back at 480 ms),
-    // so the last burst ping leaves at 480 ms; then every 100 ms.
-    let expected: Vec<i64> = (0..=480).step_by(20).chain((580..3000).step_by(100)).collect();
+    // so the last burst ping leaves at 480 ms; then every 200 ms.
+    let expected: Vec<i64> = (0..=480).step_by(20).chain((680..3000).step_by(200)).collect();
     assert_eq!(ping_times, expected);
     assert!(station.clock(1).expect("attached").is_synced());
 }

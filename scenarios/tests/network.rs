@@ -121,7 +121,12 @@ fn ch5_regulation_through_normal_and_pareto_normal_jitter() {
         assert!(m.settled, "{dist}: {}", m.table());
         let worst = v.settling_time_s.iter().map(|t| t.expect("settles")).fold(0.0, f64::max);
         assert!(worst < 10.0, "{dist}: settles at {worst} s\n{}", m.table());
-        let acted = v.packets.cmd_applied as f64 / (v.packets.cmd_sent - v.drops.cmd_lost) as f64;
+        // Of the commands that could act: those issued in the final
+        // playout delay (at 1 kHz) are due after the 15 s horizon ends.
+        let playout_final_s = v.playout_delay.as_ref().map_or(0.0, |p| p.final_s);
+        let due_after_end = (playout_final_s * 1000.0).ceil() as u64;
+        let could_act = v.packets.cmd_sent - v.drops.cmd_lost - due_after_end;
+        let acted = v.packets.cmd_applied as f64 / could_act as f64;
         assert!(acted >= 0.99, "{dist}: {acted} of the commands acted\n{}", m.table());
         assert!(v.drops.state_reordered > 1000, "states overtake each other: {}", m.table());
         assert_every_command_accounted(v);
