@@ -108,8 +108,9 @@ pub enum Ch5Model {
     /// The thesis's (5.6) as written: body torques drive the Euler-angle
     /// rates directly (the small-angle model (1.3)).
     Thesis,
-    /// The rigid body's exact Euler-angle dynamics: `eta'' = W^-1 (I^-1 (tau
-    /// - Omega x I Omega) - W' eta')`. Against the full plant (1.3) is wrong
+    /// The rigid body's exact Euler-angle dynamics:
+    /// `eta'' = W^-1 (I^-1 (tau - Omega x I Omega) - W' eta')`. Against the
+    /// full plant (1.3) is wrong
     /// by terms of the size of the tilt, a disturbance on the error dynamics
     /// that the delayed correction cannot reject near its bound (at 0.15 s
     /// each way with table 5.1's gains ch5-regulation diverges with

@@ -33,14 +33,12 @@ pub enum RotationModel {
     #[default]
     RigidBody,
     /// The thesis's chapter-5 model (1.3) / (5.1), for reproduction: the
-    /// body torque `[l U2, l U3, U4]` drives the ZYX Euler-angle rates
-    /// directly, `phi'' = a theta' psi' + l U2 / Ix`, `theta'' = b phi' psi'
-    /// + l U3 / Iy`, `psi'' = c phi' theta' + U4 / Iz` with `a = (Iy - Iz) /
-    /// Ix`, `b = (Iz - Ix) / Iy`, `c = (Ix - Iy) / Iz` (the small-angle
-    /// identification of Euler rates with body rates). The plant still
-    /// carries `R, Omega`: `Omega' = W(eta) eta'' + W(eta)' eta'`. Uses the
-    /// inertia's diagonal, ignores `r_G` and the torque disturbance's
-    /// coupling to translation, and is singular at `theta = +-pi/2`.
+    /// body torque `[l U2, l U3, U4]` (plus the torque disturbance) drives
+    /// the ZYX Euler-angle rates directly (the small-angle identification
+    /// of Euler rates with body rates), as [`euler_accel_thesis`] writes
+    /// it. The plant still carries `R, Omega`:
+    /// `Omega' = W(eta) eta'' + W(eta)' eta'`. Uses the inertia's diagonal,
+    /// ignores `r_G`, and is singular at `theta = +-pi/2`.
     ThesisEuler,
 }
 
