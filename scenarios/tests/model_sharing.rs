@@ -39,8 +39,8 @@ fn ndob_through_delay_and_jitter_keeps_its_accuracy_only_with_the_residual_obser
     let base_rms = base.metrics.vehicles[0].rms_position_m;
     let shared = run("ch3-ndob-I.toml", &through(0.1, 2.0));
     assert!(shared.metrics.stable, "{}", shared.metrics.table());
-    for axis in 0..3 {
-        let ratio = shared.metrics.vehicles[0].rms_position_m[axis] / base_rms[axis];
+    for (axis, (rms, base)) in shared.metrics.vehicles[0].rms_position_m.iter().zip(base_rms).enumerate() {
+        let ratio = rms / base;
         assert!(ratio <= 2.0, "axis {axis}: {ratio} x the no-delay RMS\n{}", shared.metrics.table());
     }
     let nominal = run("ch3-ndob-I.toml", &through(0.1, 0.0));
