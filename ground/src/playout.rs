@@ -35,7 +35,7 @@ pub struct PlayoutConfig {
     pub spread_margin: f64,
     /// Also added: this many control periods, so that a command whose
     /// packet is lost still arrives on time inside the next ones' repeats
-    /// (each command repeats the four before it; the next arrives one
+    /// (each command repeats the twelve before it; the next arrives one
     /// period later). Default 2 (a burst of two lost packets).
     pub repeat_margin_periods: f64,
     /// Forward-delay samples the quantile is taken over (the newest). Default 2000.

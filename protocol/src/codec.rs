@@ -32,12 +32,13 @@ use serde::Serialize;
 /// packets carry applied-command feedback (acting since, last arrival).
 /// Version 3: arming and the control lease (commands carry the ground's
 /// identity, Arm and Takeover modes; states the lease holder; setpoints a
-/// pilot request), and keys bound to vehicles and roles.
-pub const FORMAT_VERSION: u8 = 3;
+/// pilot request), and keys bound to vehicles and roles. Version 4: each
+/// command repeats 12 earlier ones (was 4).
+pub const FORMAT_VERSION: u8 = 4;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 9;
-/// Largest payload accepted (the largest message is far below it).
-pub const MAX_PAYLOAD_LEN: usize = 512;
+/// Largest payload accepted (a command, the largest message, is 644 bytes).
+pub const MAX_PAYLOAD_LEN: usize = 1024;
 /// Largest packet: header, payload, signature.
 pub const MAX_PACKET_LEN: usize = HEADER_LEN + MAX_PAYLOAD_LEN + SIGNATURE_LEN;
 

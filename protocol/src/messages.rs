@@ -241,14 +241,23 @@ pub struct Command {
     pub mode: CommandMode,
     /// Forward error correction: the Fly commands issued just before this
     /// one (newest first; sequence 0: none). A burst of up to
-    /// [`EARLIER_COMMANDS`] lost packets then costs nothing when the next
+    /// [`EARLIER_COMMANDS`] lost packets then costs nothing when a later
     /// packet arrives before their apply times, as it does whenever the
-    /// playout delay covers the jitter.
+    /// playout delay covers the jitter (under jitter a packet issued several
+    /// periods later often arrives first, so a long list helps even past
+    /// the next packet).
     pub earlier: [EarlierCommand; EARLIER_COMMANDS],
 }
 
-/// How many earlier commands each command repeats.
-pub const EARLIER_COMMANDS: usize = 4;
+/// How many earlier commands each command repeats: 12 (576 bytes).
+///
+/// Gilbert-Elliott bursts with r = 0.3 last 1 / r = 3.3 packets on average
+/// and longer than k with probability 0.7^k: longer than 4 in 24 % of
+/// bursts, longer than 12 in 1.4 %. With 4 repeats, a lost burst of 7
+/// commands that held a torque pulse flew the waypoint flight at 1.0 s each
+/// way with 50 ms jitter 2.3 m off its reference (seed 12), and one with
+/// 30 ms jitter diverged (seed 8); with 12 both hold within 0.04 m.
+pub const EARLIER_COMMANDS: usize = 12;
 
 /// An earlier command, repeated in a later one ([`Command::earlier`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]

@@ -6,7 +6,9 @@ use nalgebra::Vector3;
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
-use teleop_protocol::{Command, CommandMode, EarlierCommand, Ping, State, Time, VehicleMode};
+use teleop_protocol::{
+    Command, CommandMode, EarlierCommand, Ping, State, Time, VehicleMode, EARLIER_COMMANDS,
+};
 use teleop_vehicle::frames::{euler_zyx_from_world_from_body, GRAVITY_M_S2};
 use teleop_vehicle::{
     ActuationConfig, ActuationKind, ActuationReport, BackendInfo, InitialStateConfig, PlantBackend,
@@ -886,6 +888,51 @@ fn a_lost_command_is_recovered_from_the_next_ones_repeats_and_acts_on_time() {
     assert_eq!((s.cmd_received, s.cmd_recovered, s.cmd_duplicate, s.cmd_applied), (4, 1, 1, 3));
     assert_eq!(s.cmd_missing, 0, "the gap was filled");
     assert_accounted(&core);
+}
+
+/// Forward error correction's reach: a burst of exactly
+/// `EARLIER_COMMANDS` lost commands is filled from the next command's
+/// repeats (every command acts on time, none missing); one more lost and
+/// the oldest of the burst is gone (counted missing), the rest recovered.
+#[test]
+fn a_burst_of_as_many_lost_commands_as_the_repeats_is_recovered_and_one_more_is_counted_missing() {
+    for burst in [EARLIER_COMMANDS, EARLIER_COMMANDS + 1] {
+        let mut core = VehicleCore::new_simulated(1, &airborne(2.0), 1).unwrap();
+        core.tick(ms(0));
+        // Command k acts at 10 k ms; 1 arrives, 2..=burst+1 are lost, and
+        // burst+2 arrives at 5 ms carrying its repeats.
+        core.on_command(ms(0), &cmd(1, ms(10), 5.0));
+        let last = burst as u64 + 2;
+        let mut carrier = cmd(last, ms(10 * last as i64), 6.0);
+        for (slot, seq) in carrier.earlier.iter_mut().zip((1..last).rev()) {
+            *slot = EarlierCommand {
+                seq,
+                apply_at_vehicle: ms(10 * seq as i64),
+                thrust_n: 6.0,
+                torque_body_nm: [0.0; 3],
+            };
+        }
+        core.on_command(ms(5), &carrier);
+        let mut acted = Vec::new();
+        for t in 1..=10 * last as i64 + 5 {
+            core.tick(ms(t));
+            let seq = core.acting_cmd_seq();
+            if seq != 0 && acted.last() != Some(&seq) {
+                assert_eq!(core.acting_since_vehicle(), ms(10 * seq as i64), "command {seq} on time");
+                acted.push(seq);
+            }
+        }
+        let s = core.stats();
+        let lost_for_good = (burst - EARLIER_COMMANDS) as u64;
+        let expected: Vec<u64> = (1..=last).filter(|&q| q == 1 || q > 1 + lost_for_good).collect();
+        assert_eq!(acted, expected, "burst of {burst}");
+        assert_eq!(
+            (s.cmd_recovered, s.cmd_missing),
+            (EARLIER_COMMANDS as u64, lost_for_good),
+            "burst of {burst}"
+        );
+        assert_accounted(&core);
+    }
 }
 
 #[test]
