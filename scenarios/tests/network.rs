@@ -78,6 +78,28 @@ fn timed_waypoints_through_jitter_and_bursty_loss_settle_with_commands_on_time()
     }
 }
 
+/// Issue 12's transient at long delays: with four repeats per command, a
+/// Gilbert-Elliott burst of seven lost commands that held a torque pulse
+/// left the vehicle flying only the correction of that pulse, and the
+/// ground learnt of it a round trip later. These two runs (1.0 s each way)
+/// went 2.3 m off (seed 12, 50 ms jitter) and diverged (seed 8, 30 ms
+/// jitter); with twelve repeats both must hold the issue's 0.1 m RMS.
+#[test]
+fn long_loss_bursts_at_one_second_each_way_are_recovered_by_the_repeats() {
+    for (seed, jitter_s) in [(8, 0.03), (12, 0.05)] {
+        let mut overrides = link(1.0, "overtake");
+        overrides.push(format!("seed={seed}"));
+        overrides.push(format!("netsim.forward.jitter_s={jitter_s}"));
+        overrides.push(format!("netsim.backward.jitter_s={jitter_s}"));
+        let out = run("waypoints-jitter.toml", &sets(&overrides));
+        let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
+        assert!(m.settled, "seed {seed}: {}", m.table());
+        assert!(v.rms_position_m.iter().all(|r| *r <= 0.1), "seed {seed}: {}", m.table());
+        assert!(v.drops.cmd_lost > 200, "the bursts happened: {}", m.table());
+        assert_every_command_accounted(v);
+    }
+}
+
 #[test]
 fn fifo_links_fly_the_waypoints_too() {
     // Without overtaking, a slow packet holds back those behind it: delays
