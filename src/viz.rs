@@ -112,6 +112,8 @@ struct VehicleLog {
     trails: BTreeMap<PoseKind, VecDeque<(f64, [f32; 3])>>,
     next_trail_s: f64,
     last_mode: Option<String>,
+    /// The playout cap's state and entry count as last logged.
+    playout_cap: (bool, u64),
 }
 
 /// A Rerun recording of one run or one ground node.
@@ -268,6 +270,20 @@ impl RerunLog {
         self.log(format!("events/v{id}"), &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::INFO));
     }
 
+    /// The chapter-5 certificate's playout cap (SPEC section 3): an event on
+    /// every entry (counted by the station, so none is missed between
+    /// logged rows) and on release, and a 0/1 plot.
+    fn playout_cap(&mut self, id: u32, capped: bool, entries: u64) {
+        self.scalar(format!("plots/v{id}/playout_capped"), f64::from(u8::from(capped)));
+        let vehicle = self.vehicles.entry(id).or_default();
+        let event = playout_cap_event(id, vehicle.playout_cap, (capped, entries));
+        vehicle.playout_cap = (capped, entries);
+        if let Some((warn, text)) = event {
+            let level = if warn { rerun::TextLogLevel::WARN } else { rerun::TextLogLevel::INFO };
+            self.log(format!("events/v{id}"), &rerun::TextLog::new(text).with_level(level));
+        }
+    }
+
     fn set_time(&self, t_s: f64) {
         self.stream.set_duration_secs(TIMELINE, t_s);
     }
@@ -298,6 +314,11 @@ impl RerunLog {
         for (axis, value) in ["x", "y", "z"].iter().zip(record.wrench.torque_body_nm.iter()) {
             self.scalar(format!("{plots}/torque_nm/commanded_{axis}"), *value);
         }
+        self.scalar(
+            format!("{plots}/playout_delay_s"),
+            record.apply_at_ground.saturating_sub(record.now_ground).as_secs_f64(),
+        );
+        self.playout_cap(id, record.playout_capped, record.playout_cap_events);
         self.mode(id, &format!("{:?}", record.measurement.mode));
     }
 
@@ -364,6 +385,9 @@ impl RunObserver for RerunLog {
         if let Some(delay_s) = row.playout_delay_s {
             self.scalar(format!("{plots}/playout_delay_s"), delay_s);
         }
+        if let Some((capped, entries)) = row.playout_capped {
+            self.playout_cap(id, capped, entries);
+        }
         self.scalar(format!("{plots}/thrust_n/applied"), row.thrust_n);
         for (axis, value) in ["x", "y", "z"].iter().zip(row.torque_body_nm.iter()) {
             self.scalar(format!("{plots}/torque_nm/applied_{axis}"), *value);
@@ -379,6 +403,24 @@ impl RunObserver for RerunLog {
         let suffix = vehicle.map(|id| format!("/v{id}")).unwrap_or_default();
         self.link_direction(format!("links/forward{suffix}"), forward);
         self.link_direction(format!("links/backward{suffix}"), backward);
+    }
+}
+
+/// The event for a move of vehicle `id`'s playout cap from `logged` to
+/// `now` (each `(capped, entries so far)`): a warning on new entries, a note
+/// on release, nothing otherwise. `true`: a warning.
+fn playout_cap_event(id: u32, logged: (bool, u64), now: (bool, u64)) -> Option<(bool, String)> {
+    let ((was_capped, logged_entries), (capped, entries)) = (logged, now);
+    if entries > logged_entries {
+        let text = format!(
+            "vehicle {id}: playout delay capped at the chapter-5 certified bound (entry {entries}): \
+             the measured delays ask for more, commands may arrive late"
+        );
+        Some((true, text))
+    } else if was_capped && !capped {
+        Some((false, format!("vehicle {id}: playout delay back under the certified bound")))
+    } else {
+        None
     }
 }
 
@@ -423,6 +465,18 @@ fn quadrotor_shape(arm_m: f32, kind: PoseKind) -> (Vec<Vec<[f32; 3]>>, Vec<rerun
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_entry_into_the_playout_cap_is_an_event_even_between_logged_rows() {
+        assert_eq!(playout_cap_event(1, (false, 0), (false, 0)), None);
+        let (warn, text) = playout_cap_event(2, (false, 0), (true, 1)).expect("entry");
+        assert!(warn && text.contains("vehicle 2") && text.contains("entry 1"), "{text}");
+        assert_eq!(playout_cap_event(2, (true, 1), (true, 1)), None, "still capped: once");
+        // Capped and released between two logged rows: the count says so.
+        assert!(playout_cap_event(2, (false, 1), (false, 2)).is_some_and(|(w, _)| w));
+        let (warn, text) = playout_cap_event(2, (true, 2), (false, 2)).expect("release");
+        assert!(!warn && text.contains("back under"), "{text}");
+    }
 
     #[test]
     fn targets_parse_and_bad_ones_say_what_is_expected() {

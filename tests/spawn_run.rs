@@ -105,6 +105,17 @@ fn a_spawned_run_agrees_with_lockstep_and_writes_its_trace() {
     assert!(sent > 1000, "{sent} commands in 6 s at a 1 kHz control rate");
     assert!(packets["cmd_applied"].as_u64().unwrap() * 10 > sent * 8, "{packets}");
     assert!(packets["state_received"].as_u64().unwrap() > 1000, "{packets}");
+    // The ground process's delay percentiles reach the spawned run's
+    // metrics through its records (issue 12), and agree with lockstep's
+    // within 10 ms (the same nominal link; the live one adds the transport).
+    for direction in ["forward_delay", "backward_delay"] {
+        let (d, l) = (&b[direction], &lockstep["vehicles"][0][direction]);
+        assert!(d["samples"].as_u64().unwrap_or(0) > 100, "{direction}: {d}");
+        let (p50, lockstep_p50) = (d["p50_s"].as_f64().unwrap(), l["p50_s"].as_f64().unwrap());
+        assert!((p50 - lockstep_p50).abs() < 0.010, "{direction}: spawned {d}, lockstep {l}");
+        assert!(d["p99_5_s"].as_f64().unwrap() >= p50 && d["max_s"].as_f64().unwrap() >= p50, "{d}");
+    }
+    assert_eq!(b["playout_delay"]["cap_events"], 0, "{}", b["playout_delay"]);
 
     let csv = std::fs::read_to_string(&trace).unwrap();
     let mut lines = csv.lines();
@@ -128,6 +139,7 @@ fn a_spawned_run_agrees_with_lockstep_and_writes_its_trace() {
         assert!(support::has(&entities, &pose, "Transform3D"), "{pose}: {entities:#?}");
     }
     assert!(support::has(&entities, "/plots/v1/prediction_error_m", "Scalars"));
+    assert!(support::has(&entities, "/plots/v1/playout_capped", "Scalars"));
     assert!(support::has(&entities, "/links/forward/delay_s/p50", "Scalars"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

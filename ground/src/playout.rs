@@ -275,6 +275,19 @@ impl DelayHistogram {
         self.max
     }
 
+    /// The percentiles the metrics report, as the wire carries them.
+    pub fn summary(&self) -> teleop_protocol::DelaySummary {
+        let q = |q: f64| self.quantile(q).unwrap_or(Time::ZERO);
+        teleop_protocol::DelaySummary {
+            samples: self.total,
+            p50: q(0.5),
+            p90: q(0.9),
+            p99: q(0.99),
+            p99_5: q(0.995),
+            max: self.max,
+        }
+    }
+
     /// The delay below which a fraction `q` of the samples lie (`None` when empty).
     pub fn quantile(&self, q: f64) -> Option<Time> {
         if self.total == 0 {

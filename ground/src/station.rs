@@ -185,6 +185,11 @@ pub struct TickRecord {
     /// Its sample time converted to the ground clock.
     pub measurement_sample_time_ground: Time,
     pub command_seq: u64,
+    /// The playout delay is held at the chapter-5 certified bound (SPEC
+    /// section 3): commands may arrive late.
+    pub playout_capped: bool,
+    /// Entries into that state so far (the vehicle's `playout_cap_events`).
+    pub playout_cap_events: u64,
 }
 
 /// Per-vehicle counters, cumulative since attach.
@@ -790,6 +795,8 @@ impl StationCore {
                 measurement,
                 measurement_sample_time_ground: sample_ground,
                 command_seq: slot.command_seq,
+                playout_capped: slot.playout.capped(),
+                playout_cap_events: slot.stats.playout_cap_events,
             });
             out.push((id, Outgoing::Command(command)));
         }
@@ -1049,6 +1056,12 @@ impl VehicleSlot {
             return;
         }
         self.told_forward_delay = forward_delay;
+        tracing::debug!(
+            vehicle = self.info.id,
+            playout_ms = forward_delay.as_secs_f64() * 1e3,
+            backward_ms = backward_delay.as_secs_f64() * 1e3,
+            "playout delay moved"
+        );
         self.predictor.on_delays(forward_delay, backward_delay);
         if let (PredictorConfig::Ch5(c), Some(_)) = (&config.predictor, &self.certificate) {
             let (tau_f, tau_b) = (forward_delay.as_secs_f64(), backward_delay.as_secs_f64());

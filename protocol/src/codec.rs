@@ -33,7 +33,8 @@ use serde::Serialize;
 /// Version 3: arming and the control lease (commands carry the ground's
 /// identity, Arm and Takeover modes; states the lease holder; setpoints a
 /// pilot request), and keys bound to vehicles and roles. Version 4: each
-/// command repeats 12 earlier ones (was 4).
+/// command repeats 12 earlier ones (was 4); ground records carry the
+/// playout cap and the measured delay percentiles.
 pub const FORMAT_VERSION: u8 = 4;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 9;

@@ -416,6 +416,21 @@ pub struct GroundCounters {
     pub controller_fallbacks: u64,
     pub setpoints_applied: u64,
     pub rejected: u64,
+    /// Entries into the capped playout state (the chapter-5 certificate
+    /// holding the playout delay below what the measured delays ask for).
+    pub playout_cap_events: u64,
+}
+
+/// Percentiles of one direction's one-way delays as a ground measured them
+/// (its histogram: values within 1 %); `samples` 0: none measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DelaySummary {
+    pub samples: u64,
+    pub p50: Time,
+    pub p90: Time,
+    pub p99: Time,
+    pub p99_5: Time,
+    pub max: Time,
 }
 
 /// One control tick of the ground station for one vehicle (its `TickRecord`),
@@ -448,7 +463,12 @@ pub struct GroundRecord {
     /// Its sample time converted to the ground clock.
     pub measurement_sample_time_ground: Time,
     pub command_seq: u64,
+    /// The playout delay is held at the chapter-5 certified bound.
+    pub playout_capped: bool,
     pub counters: GroundCounters,
+    /// Measured one-way delays so far (refreshed at most every 100 ms).
+    pub forward_delay: DelaySummary,
+    pub backward_delay: DelaySummary,
 }
 
 /// Every message the protocol carries; the codec writes its kind byte.

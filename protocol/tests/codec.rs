@@ -42,7 +42,8 @@ fn every_kind_round_trips_unsigned() {
 /// `states_reordered`, `states_duplicate` for `states_out_of_order_dropped`).
 /// Version 1 is no longer read: see `version_1_packets_are_refused`.
 /// Version 3 added arming and the lease; version 4 made each command repeat
-/// 12 earlier ones (was 4), so only the command vector's length changed.
+/// 12 earlier ones (was 4) and ground records carry the playout cap and
+/// the measured delay percentiles.
 #[test]
 fn golden_vectors_per_kind() {
     let expected = [
@@ -97,7 +98,7 @@ fn golden_vectors_per_kind() {
          0000000000d007000000000000000000000000c03f000000000000e03f000000000000d03f0600000000 \
          000000",
         // GroundRecord
-        "04090003000000fc01000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
+        "040900030000006502000057c07e68161800e40b540200000000c5015a0200000040104e5a0200000000 \
          0000000000f03f00000000000000400000000000000840000000000000e0bf000000000000d03f000000 \
          0000000000000000000000f03f0000000000000000000000000000000000000000000000000000000000 \
          000000000000000000c03f000000000000d0bf00000000000000000000000000000000000000000000f8 \
@@ -107,9 +108,11 @@ fn golden_vectors_per_kind() {
          00e0bf000000000000e03f9a9999999999b93f9a9999999999c9bf333333333333d33f0000000000c082 \
          40000000000010834000000000006083400000000000b08340010000006810000000000000001b23dd02 \
          0000006b10000000000000007585df0200000088776655443322110003164e020000004d000000000000 \
-         00d007000000000000010000000000000008000000000000000000000000000000e80300000000000014 \
-         000000000000001300000000000000010000000000000003000000000000000000000000000000020000 \
-         00000000000700000000000000",
+         0001d007000000000000010000000000000008000000000000000000000000000000e803000000000000 \
+         140000000000000013000000000000000100000000000000030000000000000000000000000000000200 \
+         00000000000007000000000000000100000000000000f4010000000000002039e80e00000000c0ec1a10 \
+         0000000060a04d110000000040729b1100000000a0da811200000000a00f000000000000a0a24f0e0000 \
+         00004056820f00000000e009b51000000000c0db0211000000002044e91100000000",
     ];
     assert_eq!(expected.len(), MessageKind::ALL.len(), "one golden vector per kind");
     for (message, want) in every_kind().into_iter().zip(expected) {
@@ -447,10 +450,11 @@ fn any_message() -> impl Strategy<Value = Message> {
         [finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
         [finite(), finite(), finite(), finite()],
-        any::<[u64; 13]>(),
+        any::<[u64; 16]>(),
         any_state(),
+        any::<bool>(),
     )
-        .prop_map(|(t, p, q, w, n, measurement)| {
+        .prop_map(|(t, p, q, w, n, measurement, capped)| {
             Message::GroundRecord(GroundRecord {
                 ground_start_unix: t[0],
                 now_ground: t[1],
@@ -467,6 +471,23 @@ fn any_message() -> impl Strategy<Value = Message> {
                 measurement,
                 measurement_sample_time_ground: t[4],
                 command_seq: n[12],
+                playout_capped: capped,
+                forward_delay: DelaySummary {
+                    samples: n[14],
+                    p50: t[0],
+                    p90: t[1],
+                    p99: t[2],
+                    p99_5: t[3],
+                    max: t[4],
+                },
+                backward_delay: DelaySummary {
+                    samples: n[15],
+                    p50: t[4],
+                    p90: t[3],
+                    p99: t[2],
+                    p99_5: t[1],
+                    max: t[0],
+                },
                 counters: GroundCounters {
                     states_received: n[0],
                     states_reordered: n[1],
@@ -480,6 +501,7 @@ fn any_message() -> impl Strategy<Value = Message> {
                     controller_fallbacks: n[9],
                     setpoints_applied: n[10],
                     rejected: n[11],
+                    playout_cap_events: n[13],
                 },
             })
         });

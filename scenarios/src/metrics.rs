@@ -120,6 +120,10 @@ pub struct PlayoutMetrics {
     pub start_s: f64,
     pub final_s: f64,
     pub max_s: f64,
+    /// Times the chapter-5 certificate capped the playout delay below what
+    /// the measured delays asked for (entries into the capped state).
+    #[serde(default)]
+    pub cap_events: u64,
 }
 
 /// Percentiles of measured one-way delays [s].
@@ -135,14 +139,18 @@ pub struct DelayPercentiles {
 
 impl DelayPercentiles {
     pub fn of(histogram: &teleop_ground::DelayHistogram) -> Option<DelayPercentiles> {
-        let q = |q: f64| histogram.quantile(q).map_or(f64::NAN, |t| t.as_secs_f64());
-        (histogram.count() > 0).then(|| DelayPercentiles {
-            samples: histogram.count(),
-            p50_s: q(0.5),
-            p90_s: q(0.9),
-            p99_s: q(0.99),
-            p99_5_s: q(0.995),
-            max_s: histogram.max().as_secs_f64(),
+        DelayPercentiles::from_summary(&histogram.summary())
+    }
+
+    /// From the wire's summary (a ground node's record); `None` without samples.
+    pub fn from_summary(d: &teleop_protocol::DelaySummary) -> Option<DelayPercentiles> {
+        (d.samples > 0).then(|| DelayPercentiles {
+            samples: d.samples,
+            p50_s: d.p50.as_secs_f64(),
+            p90_s: d.p90.as_secs_f64(),
+            p99_s: d.p99.as_secs_f64(),
+            p99_5_s: d.p99_5.as_secs_f64(),
+            max_s: d.max.as_secs_f64(),
         })
     }
 }
@@ -386,10 +394,11 @@ impl RunMetrics {
             if let Some(p) = v.playout_delay {
                 let _ = writeln!(
                     out,
-                    "  playout delay start/final/max  {:.1} / {:.1} / {:.1} ms",
+                    "  playout delay start/final/max  {:.1} / {:.1} / {:.1} ms (capped at the certified bound {} times)",
                     p.start_s * 1e3,
                     p.final_s * 1e3,
-                    p.max_s * 1e3
+                    p.max_s * 1e3,
+                    p.cap_events
                 );
             }
             for (name, d) in [("forward", v.forward_delay), ("backward", v.backward_delay)] {

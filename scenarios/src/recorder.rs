@@ -83,8 +83,12 @@ impl VehicleRecorder {
     /// ground clock): its playout delay.
     pub fn on_command_issued(&mut self, issue_time: Time, apply_at: Time) {
         let delay_s = apply_at.saturating_sub(issue_time).as_secs_f64();
-        let p =
-            self.playout.get_or_insert(PlayoutMetrics { start_s: delay_s, final_s: delay_s, max_s: delay_s });
+        let p = self.playout.get_or_insert(PlayoutMetrics {
+            start_s: delay_s,
+            final_s: delay_s,
+            max_s: delay_s,
+            cap_events: 0,
+        });
         p.final_s = delay_s;
         p.max_s = p.max_s.max(delay_s);
     }
@@ -176,7 +180,8 @@ impl VehicleRecorder {
         let decided = stats.cmd_applied + stats.cmd_superseded + stats.cmd_late_dropped;
         metrics.cmd_on_time_fraction =
             (decided > 0).then(|| stats.cmd_applied.saturating_sub(stats.cmd_late) as f64 / decided as f64);
-        metrics.playout_delay = self.playout;
+        metrics.playout_delay =
+            self.playout.map(|p| PlayoutMetrics { cap_events: link.ground.playout_cap_events, ..p });
         metrics.forward_delay = link.forward_delay;
         metrics.backward_delay = link.backward_delay;
         metrics

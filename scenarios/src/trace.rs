@@ -55,6 +55,9 @@ pub struct TraceRow {
     pub mode: String,
     /// The playout delay of the latest command (apply minus issue time), s.
     pub playout_delay_s: Option<f64>,
+    /// Whether the chapter-5 certificate holds the playout delay at its
+    /// bound, and how many times it entered that state so far.
+    pub playout_capped: Option<(bool, u64)>,
 }
 
 impl TraceRow {
@@ -90,6 +93,7 @@ impl TraceRow {
             motor_speeds_rad_s: vehicle.motor_speeds_rad_s,
             mode: format!("{:?}", vehicle.mode),
             playout_delay_s: record.map(|r| (r.apply_at_ground.saturating_sub(r.now_ground)).as_secs_f64()),
+            playout_capped: record.map(|r| (r.playout_capped, r.playout_cap_events)),
         }
     }
 }
@@ -105,7 +109,8 @@ true_x_m,true_y_m,true_z_m,true_vx_m_s,true_vy_m_s,true_vz_m_s,true_roll_rad,tru
 meas_x_m,meas_y_m,meas_z_m,meas_roll_rad,meas_pitch_rad,meas_yaw_rad,meas_sample_time_s,\
 pred_x_m,pred_y_m,pred_z_m,pred_roll_rad,pred_pitch_rad,pred_yaw_rad,pred_error_m,\
 ref_x_m,ref_y_m,ref_z_m,ref_yaw_rad,\
-thrust_n,torque_x_nm,torque_y_nm,torque_z_nm,motor1_rad_s,motor2_rad_s,motor3_rad_s,motor4_rad_s,mode,playout_delay_s";
+thrust_n,torque_x_nm,torque_y_nm,torque_z_nm,motor1_rad_s,motor2_rad_s,motor3_rad_s,motor4_rad_s,mode,playout_delay_s,\
+playout_capped,playout_cap_events";
 
 impl Trace {
     /// The CSV text: a header line, then one line per row. Missing values
@@ -139,6 +144,13 @@ impl Trace {
             cells.extend(r.motor_speeds_rad_s.iter().map(|x| x.to_string()));
             cells.push(r.mode.clone());
             opt(&mut cells, r.playout_delay_s);
+            match r.playout_capped {
+                Some((capped, entries)) => {
+                    cells.push(u8::from(capped).to_string());
+                    cells.push(entries.to_string());
+                }
+                None => cells.extend(std::iter::repeat_n(String::new(), 2)),
+            }
             out.push_str(&cells.join(","));
             out.push('\n');
         }

@@ -196,3 +196,38 @@ fn a_disarmed_vehicle_is_armed_and_takes_off_through_jitter_loss_and_reordering(
         }
     }
 }
+
+/// The chapter-5 certificate's policy when the measured delays outgrow
+/// fixed gains (SPEC section 3): the playout delay is capped at the
+/// certified bound, and the run says so at once in its metrics, table and
+/// trace (the Rerun event is the trace row's, `src/viz.rs`). Table 5.1's
+/// gains (k = 4 1/s) are certified for a round trip below
+/// 0.95 pi / 8 = 0.373 s; at 0.16 s each way with 20 ms jitter (nominal
+/// playout 0.18 s, accepted at the start) the measured forward delays ask
+/// for about 0.22 s of playout, more than 0.373 - 0.16.
+#[test]
+fn fixed_ch5_gains_cap_the_playout_delay_and_every_report_shows_it() {
+    let overrides = [
+        "netsim.forward.delay_s=0.16",
+        "netsim.backward.delay_s=0.16",
+        "netsim.forward.jitter_s=0.02",
+        "netsim.backward.jitter_s=0.02",
+    ];
+    let overrides: Vec<Override> = overrides.iter().map(|s| s.parse().unwrap()).collect();
+    let scenario = Scenario::load(&file("ch5-regulation.toml"), &overrides).unwrap();
+    let options = RunOptions { trace: true, ..RunOptions::default() };
+    let out = run_lockstep(&scenario, options, &mut |_| {}).unwrap();
+    let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
+    let playout = v.playout_delay.expect("commands were issued");
+    assert!(playout.cap_events >= 1, "{playout:?}\n{}", m.table());
+    // The cap holds: the playout never exceeds the bound (1 ms: the apply
+    // times' step grid), whatever the delays asked for.
+    let bound_s = 0.95 * std::f64::consts::PI / 8.0 - 0.16;
+    assert!(playout.max_s <= bound_s + 1e-3, "{playout:?} above {bound_s}");
+    assert!(m.table().contains(&format!("capped at the certified bound {} times", playout.cap_events)));
+    let rows = &out.trace.as_ref().expect("traced").rows;
+    let capped_rows = rows.iter().filter(|r| r.playout_capped.is_some_and(|(c, _)| c)).count();
+    assert!(capped_rows > 0, "no trace row shows the cap");
+    let last_entries = rows.iter().filter_map(|r| r.playout_capped).map(|(_, n)| n).max();
+    assert_eq!(last_entries, Some(playout.cap_events), "the trace counts every entry");
+}

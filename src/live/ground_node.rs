@@ -15,7 +15,7 @@ use teleop_ground::reference::ReferenceConfig;
 use teleop_ground::station::{GroundConfig, GroundVehicleStats, Outgoing, StationCore, TickRecord};
 use teleop_netsim::relay::declare_link_publisher;
 use teleop_protocol::keys::{self, Direction, Topic};
-use teleop_protocol::{KeyRing, Message, State, Time, VehicleInfo};
+use teleop_protocol::{DelaySummary, KeyRing, Message, State, Time, VehicleInfo};
 use teleop_scenarios::recorder::LinkReport;
 use tokio::sync::watch;
 use zenoh::pubsub::Publisher;
@@ -26,6 +26,9 @@ const LOOP_PERIOD: Duration = Duration::from_millis(1);
 const MAX_PACKETS_PER_LOOP: usize = 1024;
 /// No state from a vehicle for this long is logged as a degraded link.
 const DEGRADED_AFTER: Time = Time::from_millis(500);
+/// How often a record's delay percentiles are recomputed (each costs a
+/// walk of two 1,620-bucket histograms).
+const DELAY_SUMMARY_PERIOD: Time = Time::from_millis(100);
 
 /// A vehicle the ground knows before discovery (in-process runs).
 #[derive(Debug, Clone)]
@@ -144,6 +147,9 @@ impl GroundNode {
         let mut view = GroundShared::default();
 
         let mut record_publishers: BTreeMap<u32, Publisher<'static>> = BTreeMap::new();
+        // Delay percentiles per vehicle for the records, with when they were
+        // taken: refreshed at most every `DELAY_SUMMARY_PERIOD`.
+        let mut delay_summaries: BTreeMap<u32, (Time, DelaySummary, DelaySummary)> = BTreeMap::new();
 
         for known in &self.known {
             for topic in [Topic::Ping, Topic::Cmd] {
@@ -291,11 +297,24 @@ impl GroundNode {
                         else {
                             continue;
                         };
+                        let summary = delay_summaries.get(&id).copied();
+                        let delays = match summary {
+                            Some((taken, f, b)) if now - taken < DELAY_SUMMARY_PERIOD => (f, b),
+                            _ => {
+                                let (f, b) = station
+                                    .delay_histograms(id)
+                                    .map(|(f, b)| (f.summary(), b.summary()))
+                                    .unwrap_or_default();
+                                delay_summaries.insert(id, (now, f, b));
+                                (f, b)
+                            }
+                        };
                         let message = Message::GroundRecord(ground_record_message(
                             start_unix,
                             record,
                             &stats,
                             auth.rejected.total(),
+                            delays,
                         ));
                         let publisher = match record_publishers.entry(id) {
                             std::collections::btree_map::Entry::Occupied(entry) => entry.into_mut(),

@@ -31,7 +31,7 @@ use teleop_netsim::relay::netsim_config_to_toml;
 use teleop_protocol::keys::{self, Topic};
 use teleop_protocol::KeyRing;
 use teleop_protocol::{GroundRecord, LinkStats, Message, StatsSource, Time, Truth};
-use teleop_scenarios::metrics::RunMetrics;
+use teleop_scenarios::metrics::{DelayPercentiles, RunMetrics};
 use teleop_scenarios::recorder::LinkReport;
 use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY};
 use teleop_scenarios::trace::{RunObserver, VehicleView};
@@ -344,13 +344,16 @@ pub async fn run_spawned(
         // last sample may still be on the link: not lost.
         let cmd_in_flight =
             vehicle.sent_ground.iter().filter(|&&sent| sent + forward_delay > truth_at).count() as u64;
-        // States and refusals in flight are not known across processes;
-        // nor are the ground's delay percentiles (they stay in its log).
+        // States and refusals in flight are not known across processes.
+        // The delay percentiles are the ground's last record's (refreshed
+        // at most every 100 ms).
         let link = LinkReport {
             ground,
             cmd_in_flight,
             cmd_rejected: truth.counters.rejected,
             state_rejected: vehicle.record.map_or(0, |r| r.counters.rejected),
+            forward_delay: vehicle.record.and_then(|r| DelayPercentiles::from_summary(&r.forward_delay)),
+            backward_delay: vehicle.record.and_then(|r| DelayPercentiles::from_summary(&r.backward_delay)),
             ..LinkReport::default()
         };
         vehicles.push(recorder.finish(&stats, &link));

@@ -12,7 +12,9 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use teleop_ground::station::{GroundVehicleStats, TickRecord};
 use teleop_ground::ReferenceSample;
 use teleop_protocol::keys::Direction;
-use teleop_protocol::{GroundCounters, GroundRecord, Time, Truth, VehicleCounters, VehicleMode};
+use teleop_protocol::{
+    DelaySummary, GroundCounters, GroundRecord, Time, Truth, VehicleCounters, VehicleMode,
+};
 use teleop_vehicle::{RigidBodyState, VehicleStats, Wrench};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
@@ -155,11 +157,14 @@ pub fn vehicle_stats(counters: &VehicleCounters) -> VehicleStats {
     }
 }
 
+/// The record of `record`'s tick; `delays`: the ground's forward and
+/// backward delay percentiles.
 pub fn ground_record_message(
     ground_start_unix: Time,
     record: &TickRecord,
     stats: &GroundVehicleStats,
     rejected: u64,
+    delays: (DelaySummary, DelaySummary),
 ) -> GroundRecord {
     let (position_m, velocity_m_s, world_from_body_wxyz, omega_body_rad_s) =
         record.predicted.to_wire_arrays();
@@ -179,6 +184,9 @@ pub fn ground_record_message(
         measurement: record.measurement,
         measurement_sample_time_ground: record.measurement_sample_time_ground,
         command_seq: record.command_seq,
+        playout_capped: record.playout_capped,
+        forward_delay: delays.0,
+        backward_delay: delays.1,
         counters: GroundCounters {
             states_received: stats.states_received,
             states_reordered: stats.states_reordered,
@@ -192,6 +200,7 @@ pub fn ground_record_message(
             controller_fallbacks: stats.controller_fallbacks,
             setpoints_applied: stats.setpoints_applied,
             rejected,
+            playout_cap_events: stats.playout_cap_events,
         },
     }
 }
@@ -224,6 +233,8 @@ pub fn tick_record(record: &GroundRecord) -> TickRecord {
         measurement: record.measurement,
         measurement_sample_time_ground: record.measurement_sample_time_ground,
         command_seq: record.command_seq,
+        playout_capped: record.playout_capped,
+        playout_cap_events: record.counters.playout_cap_events,
     }
 }
 
@@ -248,7 +259,7 @@ pub fn ground_stats(counters: &GroundCounters) -> GroundVehicleStats {
         setpoints_applied: counters.setpoints_applied,
         // Not carried by the record (ground-side only).
         forward_delay_samples: 0,
-        playout_cap_events: 0,
+        playout_cap_events: counters.playout_cap_events,
         setpoints_refused: 0,
         requests_sent: 0,
         states_not_in_control: 0,
@@ -318,9 +329,23 @@ mod tests {
             lease_ground_id: 7,
         };
         let record = tick_record_fixture(measurement);
-        let stats = GroundVehicleStats { commands_sent: 11, states_received: 20, ..Default::default() };
+        let stats = GroundVehicleStats {
+            commands_sent: 11,
+            states_received: 20,
+            playout_cap_events: 3,
+            ..Default::default()
+        };
         let start = Time::from_millis(1_700_000_000_000);
-        let wire = ground_record_message(start, &record, &stats, 2);
+        let forward = DelaySummary {
+            samples: 40,
+            p50: Time::from_millis(250),
+            p90: Time::from_millis(270),
+            p99: Time::from_millis(290),
+            p99_5: Time::from_millis(295),
+            max: Time::from_millis(301),
+        };
+        let backward = DelaySummary { samples: 9, max: Time::from_millis(400), ..forward };
+        let wire = ground_record_message(start, &record, &stats, 2, (forward, backward));
         let Message::GroundRecord(wire) = through_the_codec(Message::GroundRecord(wire)) else {
             panic!("kind changed")
         };
@@ -339,6 +364,8 @@ mod tests {
         assert_eq!(back.measurement_sample_time_ground, record.measurement_sample_time_ground);
         assert_eq!(ground_stats(&wire.counters), stats);
         assert_eq!(wire.counters.rejected, 2);
+        assert_eq!((wire.forward_delay, wire.backward_delay), (forward, backward));
+        assert_eq!((back.playout_capped, back.playout_cap_events), (true, 3));
     }
 
     fn tick_record_fixture(measurement: State) -> TickRecord {
@@ -352,6 +379,8 @@ mod tests {
             measurement,
             measurement_sample_time_ground: Time::from_millis(95),
             command_seq: 7,
+            playout_capped: true,
+            playout_cap_events: 3,
         }
     }
 }

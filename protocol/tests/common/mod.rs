@@ -150,6 +150,23 @@ pub fn ground_record() -> GroundRecord {
         measurement: state(),
         measurement_sample_time_ground: Time::from_millis(9_900),
         command_seq: 77,
+        playout_capped: true,
+        forward_delay: DelaySummary {
+            samples: 500,
+            p50: Time::from_micros(250_100),
+            p90: Time::from_micros(270_200),
+            p99: Time::from_micros(290_300),
+            p99_5: Time::from_micros(295_400),
+            max: Time::from_micros(310_500),
+        },
+        backward_delay: DelaySummary {
+            samples: 4000,
+            p50: Time::from_micros(240_100),
+            p90: Time::from_micros(260_200),
+            p99: Time::from_micros(280_300),
+            p99_5: Time::from_micros(285_400),
+            max: Time::from_micros(300_500),
+        },
         counters: GroundCounters {
             states_received: 2000,
             states_reordered: 1,
@@ -163,6 +180,7 @@ pub fn ground_record() -> GroundRecord {
             controller_fallbacks: 0,
             setpoints_applied: 2,
             rejected: 7,
+            playout_cap_events: 1,
         },
     }
 }
