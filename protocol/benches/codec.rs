@@ -18,7 +18,9 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("{name}/encode"), |b| {
             b.iter(|| encode_into(&mut buf, black_box(&env), None, Time::ZERO).unwrap())
         });
-        let mut signer = Signer::new(common::test_key(), 1);
+        // Signed by the role that may sign this kind (states: a vehicle's link).
+        let role = Role::signer_of(message.kind()).expect("states and commands have a signer");
+        let mut signer = Signer::new(common::test_key(), role.link_id(0));
         let mut t = 0i64;
         c.bench_function(&format!("{name}/encode+sign"), |b| {
             b.iter(|| {
