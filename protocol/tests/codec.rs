@@ -530,3 +530,34 @@ proptest! {
         let _ = decode(&bytes, None);
     }
 }
+
+/// `docs/protocol.md` states each kind's byte and payload length; they must
+/// be the encoder's (a wire change that forgets the document fails here).
+#[test]
+fn the_protocol_document_matches_the_codec() {
+    let doc = include_str!("../../docs/protocol.md");
+    assert!(doc.starts_with(&format!("# The teleop wire protocol (format {FORMAT_VERSION})")));
+    for message in every_kind() {
+        let bytes = encode(&envelope(message), None, Time::ZERO).unwrap();
+        let payload_len = u16::from_le_bytes([bytes[7], bytes[8]]);
+        let row = format!("| {:?} | {} | {} |", message.kind(), message.kind() as u8, payload_len);
+        assert!(doc.contains(&row), "docs/protocol.md lacks the row `{row}`");
+        let section = format!("### {} ({payload_len} bytes)", section_name(message.kind()));
+        assert!(doc.contains(&section), "docs/protocol.md lacks `{section}`");
+    }
+}
+
+/// The layout section of a kind: its payload struct's name.
+fn section_name(kind: MessageKind) -> &'static str {
+    match kind {
+        MessageKind::Info => "VehicleInfo",
+        MessageKind::State => "State",
+        MessageKind::Command => "Command",
+        MessageKind::Ping => "Ping",
+        MessageKind::Pong => "Pong",
+        MessageKind::LinkStats => "LinkStats",
+        MessageKind::Setpoint => "Setpoint",
+        MessageKind::Truth => "Truth",
+        MessageKind::GroundRecord => "GroundRecord",
+    }
+}
