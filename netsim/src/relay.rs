@@ -47,7 +47,7 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering as AtomicOrdering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use teleop_protocol::keys::{self, Direction};
-use teleop_protocol::{encode, Envelope, Message, StatsSource, Time};
+use teleop_protocol::{encode, Envelope, LinkStats, Message, StatsSource, Time};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use zenoh::bytes::{Encoding, ZBytes};
@@ -79,11 +79,23 @@ pub struct RelayConfig {
     /// Period of the statistics log line and `LinkStats` publication,
     /// seconds, finite and > 0. Default 1.0.
     pub stats_interval_s: f64,
+    /// Largest payload relayed, bytes (issue 14): a larger one is dropped
+    /// on receipt, before it is queued, and counted (`oversized`, the
+    /// published statistics' `rejected`), so a stranger's 50 MB puts cannot
+    /// grow the relay. At least 1. Default
+    /// [`teleop_protocol::codec::MAX_PACKET_LEN`] (1,056: the largest
+    /// packet teleop sends, a signed command).
+    pub max_payload_bytes: usize,
 }
 
 impl Default for RelayConfig {
     fn default() -> Self {
-        RelayConfig { name: "netsim".to_string(), seed: 0, stats_interval_s: 1.0 }
+        RelayConfig {
+            name: "netsim".to_string(),
+            seed: 0,
+            stats_interval_s: 1.0,
+            max_payload_bytes: teleop_protocol::codec::MAX_PACKET_LEN,
+        }
     }
 }
 
@@ -101,6 +113,9 @@ impl RelayConfig {
                 "stats_interval_s",
                 format!("must be finite and > 0, got {}", self.stats_interval_s),
             ));
+        }
+        if self.max_payload_bytes == 0 {
+            return Err(ConfigError::invalid("max_payload_bytes", "must be at least 1, got 0"));
         }
         Ok(())
     }
@@ -152,6 +167,8 @@ pub struct DirectionStats {
     pub republished: u64,
     /// Copies zenoh refused to publish (logged at `warn`).
     pub publish_failures: u64,
+    /// Payloads over `max_payload_bytes`, dropped on receipt.
+    pub oversized: u64,
 }
 
 /// Both directions plus liveliness, as of the call.
@@ -189,6 +206,8 @@ struct Lane {
     wake: Condvar,
     republished: AtomicU64,
     publish_failures: AtomicU64,
+    oversized: AtomicU64,
+    max_payload_bytes: usize,
 }
 
 impl Lane {
@@ -203,6 +222,7 @@ impl Lane {
             link: self.lock().line.stats(),
             republished: self.republished.load(AtomicOrdering::Relaxed),
             publish_failures: self.publish_failures.load(AtomicOrdering::Relaxed),
+            oversized: self.oversized.load(AtomicOrdering::Relaxed),
         }
     }
 
@@ -301,6 +321,8 @@ impl Relay {
                 wake: Condvar::new(),
                 republished: AtomicU64::new(0),
                 publish_failures: AtomicU64::new(0),
+                oversized: AtomicU64::new(0),
+                max_payload_bytes: config.max_payload_bytes,
             })
         };
         let forward = lane(lines.forward);
@@ -450,6 +472,11 @@ async fn subscribe(
                 return;
             }
             let size_bytes = sample.payload().len();
+            if size_bytes > lane.max_payload_bytes {
+                // Counted, not queued, not logged per packet (a flood).
+                lane.oversized.fetch_add(1, AtomicOrdering::Relaxed);
+                return;
+            }
             let packet = RelayPacket {
                 key: sample.key_expr().clone(),
                 payload: sample.payload().clone(),
@@ -634,9 +661,11 @@ async fn publish_report(forward: &Lane, backward: &Lane, publishers: &[Publisher
             delay_max_s = link.delay_max.as_secs_f64(),
             republished = stats.republished,
             publish_failures = stats.publish_failures,
+            oversized = stats.oversized,
             "netsim link stats"
         );
-        let envelope = Envelope { vehicle_id: 0, message: Message::LinkStats(link.to_wire(source)) };
+        let wire = LinkStats { rejected: stats.oversized, ..link.to_wire(source) };
+        let envelope = Envelope { vehicle_id: 0, message: Message::LinkStats(wire) };
         let bytes = match encode(&envelope, None, now) {
             Ok(bytes) => bytes,
             Err(error) => {
@@ -675,6 +704,8 @@ mod tests {
             let bad = RelayConfig { name: name.to_string(), ..RelayConfig::default() };
             assert!(bad.validate().unwrap_err().to_string().starts_with("name must be"), "{name:?}");
         }
+        let bad = RelayConfig { max_payload_bytes: 0, ..RelayConfig::default() };
+        assert_eq!(bad.validate().unwrap_err().to_string(), "max_payload_bytes must be at least 1, got 0");
     }
 
     #[test]

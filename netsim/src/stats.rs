@@ -33,8 +33,8 @@ pub struct LinkStatsReport {
 
 impl LinkStatsReport {
     /// The wire form. The wire has no outage field: `lost` there is
-    /// `lost + outage_drops`; `late` and `rejected` are 0 (netsim does not
-    /// judge either).
+    /// `lost + outage_drops`; `late` and `rejected` are 0 (the delay line
+    /// judges neither; the relay puts its oversized drops in `rejected`).
     pub fn to_wire(&self, source: StatsSource) -> LinkStats {
         LinkStats {
             source,

@@ -82,7 +82,10 @@ fn link(delay_s: f64) -> LinkConfig {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn payloads_cross_byte_for_byte_on_every_link_key_and_local_keys_do_not() {
     let n = networks().await;
-    let relay = start_relay(&n, &NetsimConfig::default(), &RelayConfig::default()).await;
+    // Payload bound raised past the largest payload here (the default, one
+    // teleop packet, is tested below).
+    let config = RelayConfig { max_payload_bytes: 32_000, ..RelayConfig::default() };
+    let relay = start_relay(&n, &NetsimConfig::default(), &config).await;
     wait_for_route(&n.ground, &n.vehicle, &keys::vehicle_key(99, Topic::Cmd)).await;
     wait_for_route(&n.vehicle, &n.ground, &keys::vehicle_key(99, Topic::State)).await;
 
@@ -308,6 +311,55 @@ async fn stats_are_published_on_the_stats_key_on_both_sides_and_decode() {
     ));
     let stats = tokio::spawn(relay.stop()).await.unwrap();
     assert!(stats.forward.link.packets_in >= sent_after_route);
+}
+
+/// Issue 14's input bound: by default the relay carries payloads up to the
+/// largest teleop packet and drops bigger ones on receipt, before they are
+/// queued, counting each (published as `rejected`); packets after a flood
+/// still cross.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn oversized_payloads_are_dropped_on_receipt_and_counted() {
+    let n = networks().await;
+    let config = RelayConfig { name: "bound".into(), stats_interval_s: 0.2, ..RelayConfig::default() };
+    let limit = config.max_payload_bytes;
+    assert_eq!(limit, teleop_protocol::codec::MAX_PACKET_LEN);
+    let stats_sub = subscriber(&n.vehicle, &keys::netsim_stats_key("bound")).await;
+    let relay = start_relay(&n, &NetsimConfig::default(), &config).await;
+    let key = keys::vehicle_key(4, Topic::Cmd);
+    wait_for_route(&n.ground, &n.vehicle, &key).await;
+    let sub = subscriber(&n.vehicle, &key).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let before = relay.stats().forward;
+    // 20 oversized (one byte over the bound, and 5 MB), then one at the bound.
+    for i in 0..20 {
+        let size = if i % 2 == 0 { limit + 1 } else { 5_000_000 };
+        n.ground.put(key.clone(), vec![0xab; size]).await.unwrap();
+    }
+    n.ground.put(key.clone(), vec![7; limit]).await.unwrap();
+    let sample = tokio::time::timeout(Duration::from_secs(3), sub.recv_async()).await.unwrap().unwrap();
+    assert_eq!(sample.payload().len(), limit, "only the payload at the bound crosses");
+    let extra = tokio::time::timeout(Duration::from_millis(300), sub.recv_async()).await;
+    assert!(extra.is_err(), "an oversized payload crossed");
+    let after = relay.stats().forward;
+    assert_eq!(after.oversized - before.oversized, 20);
+    assert_eq!(after.link.packets_in - before.link.packets_in, 1, "oversized ones are never queued");
+    // The published statistics say so.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    loop {
+        assert!(Instant::now() < deadline, "no forward statistics counting the 20 drops");
+        let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_secs(1), stats_sub.recv_async()).await
+        else {
+            continue;
+        };
+        let Message::LinkStats(stats) = decode(&sample.payload().to_bytes(), None).unwrap().envelope.message
+        else {
+            panic!("not LinkStats")
+        };
+        if stats.source == StatsSource::NetsimForward && stats.rejected >= 20 {
+            break;
+        }
+    }
+    relay.stop().await;
 }
 
 /// The ground may see a mirror token a moment before the relay counts it.

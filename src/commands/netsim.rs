@@ -94,6 +94,11 @@ pub struct NetsimArgs {
     /// How often to log and publish link statistics.
     #[arg(long, default_value = "1s", value_parser = duration_s, value_name = "DURATION")]
     pub stats_interval: f64,
+    /// Largest payload relayed, bytes; larger ones are dropped on receipt
+    /// and counted (`rejected` in the published statistics). Default: the
+    /// largest packet teleop sends (1056).
+    #[arg(long, value_name = "BYTES")]
+    pub max_payload: Option<usize>,
     /// Also stop when stdin closes (for an orchestrator: `teleop run
     /// --spawn` keeps it open while it lives).
     #[arg(long)]
@@ -316,8 +321,13 @@ impl NetsimArgs {
     }
 
     pub fn relay_config(&self) -> Result<RelayConfig> {
-        let config =
-            RelayConfig { name: self.name.clone(), seed: self.seed, stats_interval_s: self.stats_interval };
+        let defaults = RelayConfig::default();
+        let config = RelayConfig {
+            name: self.name.clone(),
+            seed: self.seed,
+            stats_interval_s: self.stats_interval,
+            max_payload_bytes: self.max_payload.unwrap_or(defaults.max_payload_bytes),
+        };
         config.validate().context("relay configuration")?;
         Ok(config)
     }

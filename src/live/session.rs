@@ -200,6 +200,11 @@ impl SessionConfig {
                 insert(&mut config, &key, CONTROL_QUEUE_SIZE)?;
             }
         }
+        // Input bound, again only where the file left zenoh's default.
+        let key = "transport/link/rx/max_message_size";
+        if config.get_json(key).ok().as_deref() == Some(ZENOH_DEFAULT_MAX_MESSAGE_SIZE) {
+            insert(&mut config, key, MAX_MESSAGE_SIZE)?;
+        }
         Ok(config)
     }
 }
@@ -209,6 +214,13 @@ impl SessionConfig {
 const CONTROL_QUEUES: [&str; 2] = ["real_time", "interactive_high"];
 const ZENOH_DEFAULT_QUEUE_SIZE: &str = "2";
 const CONTROL_QUEUE_SIZE: &str = "16";
+/// zenoh's default largest message a session reassembles: 1 GiB.
+const ZENOH_DEFAULT_MAX_MESSAGE_SIZE: &str = "1073741824";
+/// The largest message a teleop session reassembles (issue 14): 64 KiB,
+/// far above teleop's largest packet (1,056 bytes) and zenoh's own
+/// declarations, so a stranger's 50 MB put is dropped by the receiving
+/// session's transport instead of being buffered.
+const MAX_MESSAGE_SIZE: &str = "65536";
 
 fn insert(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
     config
@@ -293,5 +305,34 @@ mod tests {
         assert_eq!(json(&config, "scouting/multicast/enabled"), "true");
         let bad = SessionConfig::listening("nonsense").to_zenoh_config();
         assert!(bad.is_err(), "an endpoint without a protocol is refused");
+        assert_eq!(json(&config, "transport/link/rx/max_message_size"), MAX_MESSAGE_SIZE);
+    }
+
+    /// Issue 14: a teleop session drops a message larger than 64 KiB on
+    /// receipt (zenoh's reassembly bound) and keeps delivering normal ones.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_teleop_session_drops_messages_over_its_size_bound() {
+        let port = free_loopback_port().unwrap();
+        let listener = open_session_with(&SessionConfig::listening(loopback_endpoint(port))).await.unwrap();
+        let sender = open_session_with(&SessionConfig::connecting(loopback_endpoint(port))).await.unwrap();
+        let sub = listener.declare_subscriber("teleop/test/size").await.unwrap();
+        // Until the subscription has propagated, small probes.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        loop {
+            assert!(std::time::Instant::now() < deadline, "no route within 5 s");
+            sender.put("teleop/test/size", vec![1u8]).await.unwrap();
+            if tokio::time::timeout(std::time::Duration::from_millis(100), sub.recv_async()).await.is_ok() {
+                break;
+            }
+        }
+        while sub.try_recv().ok().flatten().is_some() {}
+        let bound: usize = MAX_MESSAGE_SIZE.parse().unwrap();
+        sender.put("teleop/test/size", vec![2u8; 5_000_000]).await.unwrap();
+        sender.put("teleop/test/size", vec![3u8; bound / 2]).await.unwrap();
+        let got =
+            tokio::time::timeout(std::time::Duration::from_secs(3), sub.recv_async()).await.unwrap().unwrap();
+        assert_eq!(got.payload().len(), bound / 2, "the 5 MB message must not arrive");
+        let more = tokio::time::timeout(std::time::Duration::from_millis(300), sub.recv_async()).await;
+        assert!(more.is_err(), "something else arrived");
     }
 }
