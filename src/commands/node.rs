@@ -221,13 +221,26 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
         let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
-        let task = tokio::spawn(node.run_with_telemetry(session, clock, None, telemetry_hz, cancel));
-        tokio::select! {
-            signal = tokio::signal::ctrl_c() => signal.context("waiting for Ctrl-C")?,
-            _ = orchestrator_gone(gone) => tracing::info!("stdin closed: stopping"),
-        }
+        let mut task = tokio::spawn(node.run_with_telemetry(session, clock, None, telemetry_hz, cancel));
+        // The node's own end (an error) ends the process at once, with the
+        // error: a node whose loop died must not linger silently.
+        let finished = tokio::select! {
+            signal = tokio::signal::ctrl_c() => {
+                signal.context("waiting for Ctrl-C")?;
+                None
+            }
+            _ = orchestrator_gone(gone) => {
+                tracing::info!("stdin closed: stopping");
+                None
+            }
+            result = &mut task => Some(result),
+        };
         let _ = cancel_tx.send(true);
-        let last = task.await.context("the vehicle node panicked")??;
+        let last = match finished {
+            Some(result) => result,
+            None => task.await,
+        }
+        .context("the vehicle node panicked")??;
         let s = last.stats;
         println!(
             "vehicle {}: commands received {} applied {} late {} rejected {}; failsafe events {}",
@@ -264,7 +277,7 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
         let shared = rerun.is_some().then(|| Arc::new(Mutex::new(GroundShared::default())));
-        let task = tokio::spawn(node.run_with_telemetry(
+        let mut task = tokio::spawn(node.run_with_telemetry(
             session.clone(),
             clock.clone(),
             shared.clone(),
@@ -289,13 +302,26 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
                 None => std::future::pending().await,
             }
         };
-        tokio::select! {
-            _ = elapsed => {}
-            signal = tokio::signal::ctrl_c() => signal.context("waiting for Ctrl-C")?,
-            _ = orchestrator_gone(gone) => tracing::info!("stdin closed: stopping"),
-        }
+        // The node's own end (an error) ends the process at once, with the
+        // error: a station whose loop died must not linger silently.
+        let finished = tokio::select! {
+            _ = elapsed => None,
+            signal = tokio::signal::ctrl_c() => {
+                signal.context("waiting for Ctrl-C")?;
+                None
+            }
+            _ = orchestrator_gone(gone) => {
+                tracing::info!("stdin closed: stopping");
+                None
+            }
+            result = &mut task => Some(result),
+        };
         let _ = cancel_tx.send(true);
-        let last = task.await.context("the ground node panicked")??;
+        let last = match finished {
+            Some(result) => result,
+            None => task.await,
+        }
+        .context("the ground node panicked")??;
         if let Some(logger) = logger {
             logger.await.context("the Rerun logger panicked")??;
         }
