@@ -331,9 +331,15 @@ async fn oversized_payloads_are_dropped_on_receipt_and_counted() {
     tokio::time::sleep(Duration::from_millis(100)).await;
     let before = relay.stats().forward;
     // 20 oversized (one byte over the bound, and 5 MB), then one at the bound.
+    // Blocking congestion control: the sender's zenoh must not drop the 5 MB
+    // ones itself (it did, 2 of 10, under Drop), or the count would vary.
     for i in 0..20 {
         let size = if i % 2 == 0 { limit + 1 } else { 5_000_000 };
-        n.ground.put(key.clone(), vec![0xab; size]).await.unwrap();
+        n.ground
+            .put(key.clone(), vec![0xab; size])
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .unwrap();
     }
     n.ground.put(key.clone(), vec![7; limit]).await.unwrap();
     let sample = tokio::time::timeout(Duration::from_secs(3), sub.recv_async()).await.unwrap().unwrap();
