@@ -315,7 +315,7 @@ async fn stats_are_published_on_the_stats_key_on_both_sides_and_decode() {
 
 /// Issue 14's input bound: by default the relay carries payloads up to the
 /// largest teleop packet and drops bigger ones on receipt, before they are
-/// queued, counting each (published as `rejected`); packets after a flood
+/// queued, counting each (published as `rejected`); packets after them
 /// still cross.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn oversized_payloads_are_dropped_on_receipt_and_counted() {
@@ -330,11 +330,13 @@ async fn oversized_payloads_are_dropped_on_receipt_and_counted() {
     let sub = subscriber(&n.vehicle, &key).await;
     tokio::time::sleep(Duration::from_millis(100)).await;
     let before = relay.stats().forward;
-    // 20 oversized (one byte over the bound, and 5 MB), then one at the bound.
-    // Blocking congestion control: the sender's zenoh must not drop the 5 MB
-    // ones itself (it did, 2 of 10, under Drop), or the count would vary.
+    // 20 oversized (one byte over the bound, and 100 kB: fragmented), then
+    // one at the bound. Blocking congestion control: the sender's zenoh must
+    // not drop the large ones itself (it did, under Drop and load), or the
+    // count would vary. Not megabytes: the other tests of this file run
+    // beside this one, and their own large payloads are sent under Drop.
     for i in 0..20 {
-        let size = if i % 2 == 0 { limit + 1 } else { 5_000_000 };
+        let size = if i % 2 == 0 { limit + 1 } else { 100_000 };
         n.ground
             .put(key.clone(), vec![0xab; size])
             .congestion_control(zenoh::qos::CongestionControl::Block)
