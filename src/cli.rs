@@ -28,6 +28,8 @@ pub enum Command {
     Certify(CertifyArgs),
     /// Write a new random 32-byte key file for packet authentication.
     Keygen(KeygenArgs),
+    /// Make a private CA and a TLS certificate and key for each node (mutual TLS).
+    Certs(crate::commands::certs::CertsArgs),
     /// Run the thesis's simulations (chapters 3, 4, 6, 7) and write docs/reproduction.md with plots.
     Report(crate::commands::report::ReportArgs),
     /// Run the netsim relay between a ground-side and a vehicle-side zenoh network.

@@ -3,8 +3,6 @@
 
 mod cli;
 mod commands;
-mod key_file;
-mod live;
 mod viz;
 
 use clap::Parser;

@@ -170,6 +170,20 @@ impl RerunLog {
             std::mem::forget(stream);
             bail!("flushing the Rerun log: {error}");
         }
+        // The drop closes the sink (a file's end, a connection's). For a
+        // viewer that took the connection and reads nothing it can still
+        // wait without limit after a flush said done (seen in a suite run:
+        // `a_viewer_that_never_answers_loses_the_log_not_the_run` hung with
+        // the main thread joining the sink's thread in a blocking flush), so
+        // it runs on its own thread, waited for at most FLUSH_TIMEOUT.
+        let (closed_tx, closed) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            drop(stream);
+            let _ = closed_tx.send(());
+        });
+        if closed.recv_timeout(FLUSH_TIMEOUT).is_err() {
+            bail!("closing the Rerun log: the viewer did not answer within {FLUSH_TIMEOUT:?}");
+        }
         match first_error {
             Some(error) => bail!("the Rerun log is incomplete: {error}"),
             None => Ok(()),

@@ -262,6 +262,11 @@ fn a_viewer_that_never_answers_loses_the_log_not_the_run() {
     assert!(json.exists(), "the metrics JSON is written before the log is flushed");
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("error: flushing the Rerun log"), "{stderr}");
+    // The flush times out, or (when the sink said it was flushed) closing
+    // it does: either way the lost log is reported, and the command ends.
+    assert!(
+        stderr.contains("error: flushing the Rerun log") || stderr.contains("error: closing the Rerun log"),
+        "{stderr}"
+    );
     drop(silent);
 }

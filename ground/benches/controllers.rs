@@ -10,9 +10,9 @@ use teleop_ground::controllers::geometric::{GeometricConfig, GeometricController
 use teleop_ground::controllers::predictor_feedback::{PredictorFeedbackConfig, PredictorFeedbackController};
 use teleop_ground::controllers::Controller;
 use teleop_ground::reference::{HelixReference, ReferenceConfig};
+use teleop_model::frames::rotation_about;
+use teleop_model::RigidBodyState;
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::rotation_about;
-use teleop_vehicle::RigidBodyState;
 
 fn nominal() -> NominalParams {
     NominalParams {

@@ -8,9 +8,9 @@ use std::hint::black_box;
 use teleop_ground::predictors::{Ch5GainsKeyword, Ch5GainsSetting, Ch5PredictorConfig, PredictorConfig};
 use teleop_ground::reference::{HoverReference, ReferenceConfig};
 use teleop_ground::station::{GroundConfig, StationCore};
+use teleop_model::frames::world_from_body_from_euler_zyx;
+use teleop_model::RigidBodyState;
 use teleop_protocol::{Capabilities, NominalParams, State, Time, VehicleInfo, VehicleMode};
-use teleop_vehicle::frames::world_from_body_from_euler_zyx;
-use teleop_vehicle::RigidBodyState;
 
 fn info() -> VehicleInfo {
     VehicleInfo {

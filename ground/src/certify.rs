@@ -26,8 +26,8 @@
 use crate::predictors::{Ch5Gains, Ch5Model};
 use std::f64::consts::{E, PI};
 use std::fmt;
+use teleop_model::frames::GRAVITY_M_S2;
 use teleop_protocol::NominalParams;
-use teleop_vehicle::frames::GRAVITY_M_S2;
 
 /// Largest `k tau` certified for `model = "thesis"` against a rigid body:
 /// about 10 % below the 1.12 that ch5-regulation was measured to settle at

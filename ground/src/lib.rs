@@ -19,4 +19,4 @@ pub use error::ConfigError;
 pub use playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
 pub use predictors::{build_predictor, Ch5Gains, Predictor, PredictorConfig};
 pub use reference::ReferenceConfig;
-pub use station::{GroundConfig, GroundVehicleStats, Outgoing, PlayoutSummary, StationCore, TickRecord};
+pub use station::{GroundConfig, GroundCounters, Outgoing, PlayoutSummary, StationCore, TickRecord};

@@ -7,7 +7,7 @@ use crate::error::{finite, positive, ConfigError};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
-use teleop_vehicle::frames::wrap_angle_rad;
+use teleop_model::frames::wrap_angle_rad;
 
 /// Which reference a vehicle follows (`[ground.reference] kind = "..."`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

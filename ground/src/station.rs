@@ -7,7 +7,7 @@
 //! default) a clock-offset estimate from at least one pong: an apply time on
 //! a guessed clock could be seconds off. Pings are sent from the moment of
 //! attach. Until then each control period is counted in
-//! [`GroundVehicleStats::ticks_without_command`]. Measurements that arrive
+//! [`GroundCounters::ticks_without_command`]. Measurements that arrive
 //! before the clock estimate are kept and the newest is handed to the
 //! predictor when the estimate appears.
 //!
@@ -40,12 +40,14 @@ use crate::predictors::{build_predictor, Ch5Model, Ch5PredictorConfig, Predictor
 use crate::reference::{HoverReference, ReferenceConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
+use teleop_model::frames::GRAVITY_M_S2;
+use teleop_model::{RigidBodyState, Wrench};
+pub use teleop_protocol::GroundCounters;
 use teleop_protocol::{
     Command, CommandMode, EarlierCommand, GroundId, NominalParams, PilotRequest, Ping, Pong, SeqWindow,
-    Setpoint, State, Time, VehicleId, VehicleInfo, VehicleMode, WindowVerdict, EARLIER_COMMANDS,
+    Setpoint, State, Time, VehicleId, VehicleInfo, VehicleMode, VehicleToGround, WindowVerdict,
+    EARLIER_COMMANDS,
 };
-use teleop_vehicle::frames::GRAVITY_M_S2;
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// The `[ground]` section of a scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -192,44 +194,6 @@ pub struct TickRecord {
     pub playout_cap_events: u64,
 }
 
-/// Per-vehicle counters, cumulative since attach.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct GroundVehicleStats {
-    pub states_received: u64,
-    /// Older than the newest one received, not seen before (arrived
-    /// reordered): its delays and feedback are measured, the predictor keeps
-    /// the newest.
-    pub states_reordered: u64,
-    /// A sequence already received.
-    pub states_duplicate: u64,
-    /// Non-finite contents, a sequence more than
-    /// [`teleop_protocol::SEQ_MAX_STEP`] above the newest, or a sample time
-    /// over a minute after its receipt (`sample_lead_max`).
-    pub states_rejected: u64,
-    pub commands_sent: u64,
-    pub pings_sent: u64,
-    pub pongs_received: u64,
-    /// Impossible stamps, a round trip too long, not newer than the last
-    /// used, or answering a ping never sent (a sequence above the last ping's).
-    pub pongs_rejected: u64,
-    /// Control periods with nothing sent (no measurement or clock estimate yet).
-    pub ticks_without_command: u64,
-    /// Controller outputs replaced by the hover wrench (non-finite).
-    pub controller_fallbacks: u64,
-    pub setpoints_applied: u64,
-    /// Setpoints refused: outside the vehicle's geofence, or not finite.
-    pub setpoints_refused: u64,
-    /// Arm, takeover and disarm requests sent (each repeated until done).
-    pub requests_sent: u64,
-    /// State packets naming another ground as holding the control lease.
-    pub states_not_in_control: u64,
-    /// Forward delays measured (commands whose arrival a state reported).
-    pub forward_delay_samples: u64,
-    /// Times the chapter-5 certificate capped the playout delay below what
-    /// the measured delays ask for (entries into the capped state).
-    pub playout_cap_events: u64,
-}
-
 /// A command sent, kept to match the vehicle's feedback against.
 #[derive(Debug, Clone, Copy)]
 struct SentCommand {
@@ -294,7 +258,7 @@ struct VehicleSlot {
     ping_seq: u64,
     command_seq: u64,
     record: Option<TickRecord>,
-    stats: GroundVehicleStats,
+    stats: GroundCounters,
     playout_was_capped: bool,
     /// Added to the clock estimate's offset; slewed to zero (see `slew_clock`).
     clock_correction: Time,
@@ -346,6 +310,9 @@ pub struct StationCore {
     ping_interval: Time,
     sync_ping_interval: Time,
     vehicles: BTreeMap<VehicleId, VehicleSlot>,
+    /// References for vehicles an info attaches later
+    /// ([`StationCore::set_reference`]); others fly `config.reference`.
+    references: BTreeMap<VehicleId, ReferenceConfig>,
     rejected_infos: u64,
     ground_id: GroundId,
 }
@@ -406,6 +373,7 @@ impl StationCore {
             ping_interval: Time::from_secs_f64(config.ping_interval_s).max(Time::from_nanos(1)),
             sync_ping_interval: Time::from_secs_f64(config.sync_ping_interval_s).max(Time::from_nanos(1)),
             vehicles: BTreeMap::new(),
+            references: BTreeMap::new(),
             rejected_infos: 0,
             ground_id: if config.identity == 0 { LOCKSTEP_GROUND_ID } else { config.identity },
         })
@@ -503,7 +471,7 @@ impl StationCore {
             ping_seq: 0,
             command_seq: 0,
             record: None,
-            stats: GroundVehicleStats::default(),
+            stats: GroundCounters::default(),
             playout_was_capped: false,
             clock_correction: Time::ZERO,
             last_slew: None,
@@ -525,6 +493,47 @@ impl StationCore {
     /// Infos refused by `attach` since start.
     pub fn rejected_infos(&self) -> u64 {
         self.rejected_infos
+    }
+
+    /// The reference vehicle `id` flies when an info attaches it
+    /// ([`StationCore::on_message`]); without one it flies `config.reference`.
+    pub fn set_reference(&mut self, id: VehicleId, reference: ReferenceConfig) {
+        self.references.insert(id, reference);
+    }
+
+    /// Everything a vehicle sends, handled in one place (every runtime calls
+    /// this; `id` is the envelope's vehicle id). A state or a pong goes to
+    /// [`StationCore::on_state`] or [`StationCore::on_pong`]. An info
+    /// attaches a vehicle not attached yet, with the reference set for it
+    /// ([`StationCore::set_reference`]) or `config.reference`; it is refused
+    /// and counted ([`StationCore::rejected_infos`]) when it names another
+    /// vehicle than its envelope, and ignored when the vehicle is attached
+    /// (vehicles repeat their info every second). True when the message
+    /// attached a vehicle (a live node then declares its publishers).
+    pub fn on_message(&mut self, now_ground: Time, id: VehicleId, message: &VehicleToGround) -> bool {
+        match message {
+            VehicleToGround::State(state) => {
+                self.on_state(now_ground, id, state);
+                false
+            }
+            VehicleToGround::Pong(pong) => {
+                self.on_pong(now_ground, id, pong);
+                false
+            }
+            VehicleToGround::Info(info) => {
+                if info.id != id {
+                    self.rejected_infos += 1;
+                    return false;
+                }
+                if self.vehicles.contains_key(&id) {
+                    return false;
+                }
+                let reference =
+                    self.references.get(&id).cloned().unwrap_or_else(|| self.config.reference.clone());
+                self.attach_with_reference(now_ground, info, reference);
+                self.vehicles.contains_key(&id)
+            }
+        }
     }
 
     /// A state packet from vehicle `id`, received at `now_ground`. The
@@ -813,7 +822,7 @@ impl StationCore {
         self.vehicles.get(&id).and_then(|s| s.record.as_ref())
     }
 
-    pub fn vehicle_stats(&self, id: VehicleId) -> Option<GroundVehicleStats> {
+    pub fn vehicle_stats(&self, id: VehicleId) -> Option<GroundCounters> {
         self.vehicles.get(&id).map(|s| s.stats)
     }
 

@@ -8,9 +8,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use teleop_ground::controllers::backstepping::{BacksteppingConfig, BacksteppingController};
 use teleop_ground::controllers::{Controller, ReferenceSample};
+use teleop_model::frames::{project_to_so3, rotation_about, world_from_body_from_euler_zyx, GRAVITY_M_S2};
+use teleop_model::RigidBodyState;
 use teleop_protocol::Time;
-use teleop_vehicle::frames::{project_to_so3, rotation_about, world_from_body_from_euler_zyx, GRAVITY_M_S2};
-use teleop_vehicle::RigidBodyState;
 
 #[test]
 fn exact_hover_at_zero_error() {

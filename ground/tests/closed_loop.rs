@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use teleop_ground::predictors::PredictorConfig;
 use teleop_ground::reference::{HoverReference, ReferenceConfig};
 use teleop_ground::station::GroundConfig;
-use teleop_vehicle::frames::{euler_zyx_from_world_from_body, wrap_angle_rad};
+use teleop_model::frames::{euler_zyx_from_world_from_body, wrap_angle_rad};
 
 const TARGET: [f64; 3] = [2.0, 2.0, 2.0];
 

@@ -8,7 +8,7 @@ mod geometric_support;
 use geometric_support::*;
 use nalgebra::Vector3;
 use teleop_ground::controllers::geometric::{GeometricConfig, GeometricController};
-use teleop_vehicle::plant::dynamics::RigidBodyModel;
+use teleop_model::dynamics::RigidBodyModel;
 
 fn run_ch3(observer_enabled: bool, disturbance: Disturbance) -> (RunStats, Vector3<f64>, Vector3<f64>) {
     let cfg = GeometricConfig { observer_enabled, ..Default::default() };
@@ -85,7 +85,7 @@ fn observer_errors_decay_at_the_lemma_rates_in_closed_loop() {
     let mut scenario = Scenario::thesis(model, Disturbance::Constant);
     scenario.horizon_s = 3.0;
     scenario.initial.world_from_body =
-        teleop_vehicle::frames::rotation_about(&Vector3::new(1.0, 0.0, 1.0), 0.5);
+        teleop_model::frames::rotation_about(&Vector3::new(1.0, 0.0, 1.0), 0.5);
     scenario.initial.omega_body_rad_s = Vector3::new(0.2, 0.1, 0.5);
     let d = Vector3::from(DIST);
     let mut worst_x: f64 = 0.0;

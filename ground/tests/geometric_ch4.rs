@@ -8,7 +8,7 @@ mod geometric_support;
 use geometric_support::*;
 use nalgebra::Vector3;
 use teleop_ground::controllers::adaptive::{AdaptiveConfig, AdaptiveController};
-use teleop_vehicle::plant::dynamics::{RigidBodyModel, TranslationModel};
+use teleop_model::dynamics::{RigidBodyModel, TranslationModel};
 
 fn model(r_g: [f64; 3]) -> RigidBodyModel {
     RigidBodyModel {

@@ -18,10 +18,10 @@ use std::collections::VecDeque;
 use teleop_ground::controllers::predictor_feedback::{PredictorFeedbackConfig, PredictorFeedbackController};
 use teleop_ground::controllers::{Controller, ReferenceSample};
 use teleop_ground::predictors::{Predictor, ReplayPredictor, ReplayPredictorConfig};
+use teleop_model::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
+use teleop_model::frames::{rotation_about, GRAVITY_M_S2};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::Time;
-use teleop_vehicle::frames::{rotation_about, GRAVITY_M_S2};
-use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 const MASS_KG: f64 = 4.34;
 

@@ -11,7 +11,7 @@ mod geometric_support;
 use geometric_support::*;
 use teleop_ground::controllers::finite_time::{FiniteTimeConfig, FiniteTimeController};
 use teleop_ground::controllers::geometric::{GeometricConfig, GeometricController};
-use teleop_vehicle::plant::dynamics::RigidBodyModel;
+use teleop_model::dynamics::RigidBodyModel;
 
 fn exponential() -> GeometricController {
     let cfg = GeometricConfig {

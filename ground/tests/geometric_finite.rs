@@ -11,9 +11,9 @@ use teleop_ground::controllers::finite_time::{FiniteTimeConfig, FiniteTimeContro
 use teleop_ground::controllers::geometric::{GeometricConfig, GeometricController};
 use teleop_ground::controllers::predictor_feedback::{PredictorFeedbackConfig, PredictorFeedbackController};
 use teleop_ground::controllers::{Controller, ReferenceSample};
+use teleop_model::frames::GRAVITY_M_S2;
+use teleop_model::RigidBodyState;
 use teleop_protocol::Time;
-use teleop_vehicle::frames::GRAVITY_M_S2;
-use teleop_vehicle::RigidBodyState;
 
 fn states() -> Vec<RigidBodyState> {
     let big = 1e150;

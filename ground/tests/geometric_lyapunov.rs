@@ -15,9 +15,9 @@ use teleop_ground::controllers::finite_time::{FiniteTimeConfig, FiniteTimeContro
 use teleop_ground::controllers::geometric::{GeometricConfig, GeometricController};
 use teleop_ground::controllers::geometric_common::AttitudeTarget;
 use teleop_ground::controllers::predictor_feedback::{PredictorFeedbackConfig, PredictorFeedbackController};
-use teleop_vehicle::frames::{rotation_about, GRAVITY_M_S2};
-use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel, TranslationModel};
-use teleop_vehicle::{RigidBodyState, Wrench};
+use teleop_model::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel, TranslationModel};
+use teleop_model::frames::{rotation_about, GRAVITY_M_S2};
+use teleop_model::{RigidBodyState, Wrench};
 
 const DT: f64 = 1e-3;
 /// The chapter 4 run starts from a smaller error so that the CG estimate

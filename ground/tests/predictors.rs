@@ -8,10 +8,10 @@ use teleop_ground::predictors::{
     Ch5Predictor, Ch5PredictorConfig, Ch5State, NoPredictor, Predictor, ReplayPredictor,
     ReplayPredictorConfig,
 };
+use teleop_model::dynamics::{step_rigid_body, ExternalWrench};
+use teleop_model::frames::{rotation_about, wrap_angle_rad, GRAVITY_M_S2};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::Time;
-use teleop_vehicle::frames::{rotation_about, wrap_angle_rad, GRAVITY_M_S2};
-use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 fn ms(v: i64) -> Time {
     Time::from_millis(v)

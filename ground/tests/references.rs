@@ -5,7 +5,7 @@ use std::f64::consts::PI;
 use teleop_ground::reference::{
     FlightPlanReference, HelixReference, HoverReference, ReferenceConfig, Waypoint, WaypointsReference,
 };
-use teleop_vehicle::frames::wrap_angle_rad;
+use teleop_model::frames::wrap_angle_rad;
 
 fn waypoints() -> ReferenceConfig {
     ReferenceConfig::Waypoints(WaypointsReference {

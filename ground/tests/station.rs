@@ -10,8 +10,8 @@ use teleop_ground::predictors::{Ch5GainsKeyword, Ch5GainsSetting, PredictorConfi
 use teleop_ground::reference::ReferenceConfig;
 use teleop_ground::station::{GroundConfig, Outgoing, StationCore};
 use teleop_ground::ConfigError;
+use teleop_model::RigidBodyState;
 use teleop_protocol::{CommandMode, PilotRequest, Pong, Setpoint, Time, VehicleMode, SEQ_MAX_STEP};
-use teleop_vehicle::RigidBodyState;
 
 fn ms(v: i64) -> Time {
     Time::from_millis(v)

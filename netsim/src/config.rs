@@ -34,7 +34,8 @@ pub enum ConfigError {
 }
 
 impl ConfigError {
-    pub(crate) fn invalid(field: &str, message: impl Into<String>) -> ConfigError {
+    /// An `Invalid` error for `field` (also used by the relay's own settings).
+    pub fn invalid(field: &str, message: impl Into<String>) -> ConfigError {
         ConfigError::Invalid { field: field.to_string(), message: message.into() }
     }
 

@@ -1,6 +1,7 @@
 //! teleop-netsim: the netem-like delay line (SPEC section 2, "netsim"), a
-//! sans-I/O core driven by virtual time. The relay (zenoh) drives it in the
-//! live runtime, the lockstep runner in tests and sweeps.
+//! sans-I/O core driven by virtual time. The zenoh relay (`teleop_live::relay`)
+//! drives it in the live runtime, the lockstep runner in tests and sweeps;
+//! this crate opens no socket and reads no clock.
 //!
 //! Feature anchor: Linux `tc netem` (delay/jitter/correlation/distribution,
 //! `loss random`, `loss gemodel p r 1-h 1-k`, duplicate, reorder with gap,
@@ -14,7 +15,6 @@ pub mod config;
 pub mod delay_line;
 pub mod distribution;
 pub mod parse;
-pub mod relay;
 pub mod stats;
 
 pub use config::{ConfigError, LinkConfig, LossConfig, LossModel, NetsimConfig, Ordering};

@@ -32,6 +32,15 @@ pub struct LinkStatsReport {
 }
 
 impl LinkStatsReport {
+    /// Copies taken in (duplicates included) and not yet delivered, lost or
+    /// dropped: still in flight, not lost. The one definition every runtime
+    /// uses; it equals [`crate::DelayLine::in_flight`] of the line these
+    /// statistics describe (`tests/impairments.rs`).
+    pub fn in_flight(&self) -> u64 {
+        (self.packets_in + self.duplicated)
+            .saturating_sub(self.packets_out + self.lost + self.queue_drops + self.outage_drops)
+    }
+
     /// The wire form. The wire has no outage field: `lost` there is
     /// `lost + outage_drops`; `late` and `rejected` are 0 (the delay line
     /// judges neither; the relay puts its oversized drops in `rejected`).

@@ -382,3 +382,37 @@ fn pop_ready_waits_for_the_delay() {
     line.pop_ready_into(Time::from_millis(200), &mut out);
     assert_eq!(out, vec![1, 2]);
 }
+
+/// `LinkStatsReport::in_flight` (what the live runtimes read off the relay)
+/// is the line's own count of copies scheduled and not yet popped, at every
+/// instant, with every impairment that creates or removes copies on.
+#[test]
+fn in_flight_from_the_statistics_is_the_lines_own_count() {
+    let config = LinkConfig {
+        delay_s: 0.05,
+        jitter_s: 0.02,
+        distribution: Distribution::ParetoNormal,
+        loss: LossConfig { model: LossModel::GilbertElliott, p: 0.02, r: Some(0.3), ..LossConfig::default() },
+        duplicate: 0.05,
+        reorder: 0.02,
+        rate_bytes_per_s: 200_000.0,
+        queue_limit_packets: 20,
+        outages: vec![[0.5, 0.7]],
+        ..LinkConfig::default()
+    };
+    let mut line = DelayLine::<u64>::new(&config, 7).unwrap();
+    let mut checked = 0;
+    for i in 0..3000u64 {
+        let now = Time::from_millis(i as i64 / 2);
+        while line.pop_next(now).is_some() {}
+        line.push(now, 500, i);
+        assert_eq!(line.stats().in_flight(), line.in_flight() as u64, "packet {i}");
+        checked += u64::from(line.in_flight() > 0);
+    }
+    assert!(checked > 2000, "the line was rarely busy ({checked} instants): the check proved little");
+    let stats = line.stats();
+    assert!(
+        stats.queue_drops > 0 && stats.duplicated > 0 && stats.lost > 0 && stats.outage_drops > 0,
+        "{stats:?}"
+    );
+}

@@ -35,7 +35,7 @@ use serde::Serialize;
 /// pilot request), and keys bound to vehicles and roles. Version 4: each
 /// command repeats 12 earlier ones (was 4); ground records carry the
 /// playout cap and the measured delay percentiles.
-pub const FORMAT_VERSION: u8 = 4;
+pub const FORMAT_VERSION: u8 = 5;
 /// Bytes before the payload.
 pub const HEADER_LEN: usize = 9;
 /// Largest payload accepted (a command, the largest message, is 644 bytes).

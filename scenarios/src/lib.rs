@@ -1,8 +1,10 @@
 //! Scenarios (SPEC sections 2 and 7): scenario files and their overrides, the
-//! lockstep runtime, metrics, traces and sweeps.
+//! lockstep runtime, the run pipeline every runtime shares, metrics, traces
+//! and sweeps.
 
 pub mod lockstep;
 pub mod metrics;
+pub mod pipeline;
 pub mod plot;
 pub mod recorder;
 pub mod report;

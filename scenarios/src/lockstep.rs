@@ -8,15 +8,16 @@
 //! from it through its `SimClock` (offset and drift).
 
 use crate::metrics::RunMetrics;
-use crate::recorder::{LinkReport, VehicleRecorder};
+use crate::pipeline::{initial_state_packet, RunScorer, TruthSample, VehicleFinal};
+use crate::recorder::LinkReport;
 use crate::scenario::{derive_seed, Scenario, STREAM_BACKWARD, STREAM_FORWARD, STREAM_VEHICLE};
-use crate::trace::{Cadence, RunObserver, Trace, TraceRow, VehicleView, LINK_STATS_PERIOD};
-use nalgebra::Vector3;
+use crate::trace::{RunObserver, Trace, VehicleView};
 use teleop_ground::station::{Outgoing, StationCore};
 use teleop_netsim::DelayLine;
-use teleop_protocol::{decode, Envelope, Message, State, StatsSource, Time, VehicleMode};
-use teleop_vehicle::frames::world_from_body_from_euler_zyx;
-use teleop_vehicle::{RigidBodyState, SimClock, VehicleConfig, VehicleCore};
+use teleop_protocol::{
+    decode, Envelope, GroundToVehicle, Message, StatsSource, Time, VehicleId, VehicleToGround,
+};
+use teleop_vehicle::{SimClock, VehicleCore};
 
 /// What a run may be asked to produce besides its metrics.
 #[derive(Debug, Clone, Copy, Default)]
@@ -44,12 +45,11 @@ pub enum RunError {
 
 /// One simulated vehicle and its two links.
 struct SimVehicle {
-    offset_m: Vector3<f64>,
+    id: VehicleId,
     core: VehicleCore,
     clock: SimClock,
     forward: DelayLine<Vec<u8>>,
     backward: DelayLine<Vec<u8>>,
-    recorder: VehicleRecorder,
 }
 
 /// Runs `scenario` to its end (or to divergence). `progress` is called with
@@ -68,7 +68,7 @@ pub fn run_lockstep_observed(
     scenario: &Scenario,
     options: RunOptions,
     progress: &mut dyn FnMut(f64),
-    mut observer: Option<&mut dyn RunObserver>,
+    observer: Option<&mut dyn RunObserver>,
 ) -> Result<RunOutput, RunError> {
     let start = Time::ZERO;
     let end = Time::from_secs_f64(scenario.duration_s);
@@ -78,7 +78,6 @@ pub fn run_lockstep_observed(
     for member in scenario.members() {
         let id = member.id;
         let config = scenario.vehicle_config(&member);
-        let offset_m = Vector3::from(member.offset_m);
         // `vehicle.plant` picks the simulated plant or the Pixhawk backend
         // against the PX4 emulator (in-memory MAVLink link, deterministic).
         let core =
@@ -98,20 +97,16 @@ pub fn run_lockstep_observed(
             );
         }
         vehicles.push(SimVehicle {
-            offset_m,
+            id,
             clock: config.clock,
             core,
             forward: line(&scenario.netsim.forward, STREAM_FORWARD)?,
             backward: line(&scenario.netsim.backward, STREAM_BACKWARD)?,
-            recorder: VehicleRecorder::new(id, scenario.metrics.band_m, scenario.metrics.settle_band_m),
         });
     }
 
     let plant_step = Time::from_secs_f64(1.0 / scenario.vehicle.step_hz);
-    let mut trace = options.trace.then(Trace::default);
-    let mut trace_cadence = Cadence::from_rate_hz(scenario.metrics.trace_rate_hz);
-    let mut view_cadence = Cadence::from_rate_hz(observer.as_ref().map_or(0.0, |o| o.rows_per_s()));
-    let mut link_cadence = Cadence::from_period(LINK_STATS_PERIOD);
+    let mut scorer = RunScorer::new(scenario, options.trace, observer);
     let mut next_plant = start;
     let mut next_progress = 0.0;
     let mut diverged = false;
@@ -126,52 +121,47 @@ pub fn run_lockstep_observed(
             delivered.clear();
             v.forward.pop_ready_into(now, &mut delivered);
             for bytes in &delivered {
-                // The lockstep links carry only what this runtime encoded; a
-                // packet that does not decode is counted as lost, like on a
-                // real link.
-                let Ok(decoded) = decode(bytes, None) else { continue };
-                match decoded.envelope.message {
-                    Message::Command(cmd) => v.core.on_command(now_vehicle, &cmd),
-                    Message::Ping(ping) => {
-                        let pong = v.core.on_ping(now_vehicle, &ping);
-                        send(&mut v.backward, &mut buffer, now, v.recorder.id, Message::Pong(pong));
-                    }
-                    _ => {}
+                let Some(message) = decoded_as::<GroundToVehicle>(bytes) else { continue };
+                if let Some(pong) = v.core.on_message(now_vehicle, &message) {
+                    send(&mut v.backward, &mut buffer, now, v.id, Message::Pong(pong));
                 }
             }
             // 2. The motor loop runs up to now and samples its state.
             for state in v.core.tick(now_vehicle) {
-                v.recorder.packets.state_sent += 1;
-                send(&mut v.backward, &mut buffer, now, v.recorder.id, Message::State(state));
+                if let Some(recorder) = scorer.recorder_mut(v.id) {
+                    recorder.packets.state_sent += 1;
+                }
+                send(&mut v.backward, &mut buffer, now, v.id, Message::State(state));
             }
             // 3. States and pongs reach the ground.
             delivered.clear();
             v.backward.pop_ready_into(now, &mut delivered);
             for bytes in &delivered {
-                let Ok(decoded) = decode(bytes, None) else { continue };
-                match decoded.envelope.message {
-                    Message::State(state) => {
-                        v.recorder.packets.state_received += 1;
-                        station.on_state(now, v.recorder.id, &state);
-                    }
-                    Message::Pong(pong) => station.on_pong(now, v.recorder.id, &pong),
-                    _ => {}
+                let Some(message) = decoded_as::<VehicleToGround>(bytes) else { continue };
+                if let (VehicleToGround::State(_), Some(recorder)) = (&message, scorer.recorder_mut(v.id)) {
+                    recorder.packets.state_received += 1;
                 }
+                station.on_message(now, v.id, &message);
             }
         }
         // 4. The ground runs the vehicles whose control period is due.
         if station.next_tick_time() <= now {
             for (id, outgoing) in station.tick(now) {
-                let Some(v) = vehicles.iter_mut().find(|v| v.recorder.id == id) else { continue };
+                let Some(v) = vehicles.iter_mut().find(|v| v.id == id) else { continue };
                 match outgoing {
                     Outgoing::Command(cmd) => {
-                        v.recorder.packets.cmd_sent += 1;
+                        if let Some(recorder) = scorer.recorder_mut(id) {
+                            recorder.packets.cmd_sent += 1;
+                        }
                         send(&mut v.forward, &mut buffer, now, id, Message::Command(cmd));
                         if let Some(record) = station.last_record(id) {
-                            v.recorder.on_command_issued(record.now_ground, record.apply_at_ground);
-                            v.recorder.on_prediction(record.apply_at_ground, record.predicted.position_m);
-                            let true_reading = v.clock.vehicle_from_true(record.apply_at_ground);
-                            v.recorder.on_apply_time(record.apply_at_vehicle, true_reading);
+                            scorer.on_prediction(
+                                id,
+                                record.now_ground,
+                                record.apply_at_ground,
+                                record.apply_at_vehicle,
+                                record.predicted.position_m,
+                            );
                         }
                     }
                     Outgoing::Ping(ping) => send(&mut v.forward, &mut buffer, now, id, Message::Ping(ping)),
@@ -180,49 +170,23 @@ pub fn run_lockstep_observed(
         }
         // 5. Score on the plant-step grid.
         if now >= next_plant {
-            let t_s = (now - start).as_secs_f64();
-            let trace_due = trace.is_some() && trace_cadence.is_due(now);
-            let view_due = observer.is_some() && view_cadence.is_due(now);
-            for v in &mut vehicles {
-                let Some(truth) = v.core.truth() else { continue };
-                let id = v.recorder.id;
-                let reference = station.reference(id).map(|r| r.sample(t_s));
-                let reference_m = reference.map_or(v.offset_m, |r| r.position_m);
-                diverged |= v.recorder.on_truth(
-                    now,
-                    t_s,
-                    &truth.position_m,
-                    &reference_m,
-                    scenario.metrics.divergence_m,
-                );
-                if trace_due || view_due {
-                    let row = TraceRow::capture(
-                        t_s,
-                        id,
-                        &truth,
-                        &VehicleView::of(&v.core),
-                        station.last_record(id),
-                        v.recorder.last_prediction_error_m(),
-                        reference.as_ref(),
-                    );
-                    if let Some(observer) = observer.as_mut().filter(|_| view_due) {
-                        observer.on_row(&row);
-                    }
-                    if let Some(trace) = trace.as_mut().filter(|_| trace_due) {
-                        trace.rows.push(row);
-                    }
-                }
+            diverged = scorer.sample(now, |id| {
+                let Some(v) = vehicles.iter().find(|v| v.id == id) else { return (None, None) };
+                let truth =
+                    v.core.truth().map(|truth| TruthSample { now, truth, view: VehicleView::of(&v.core) });
+                (truth, station.last_record(id).copied())
+            });
+            if scorer.link_stats_due(now) {
+                let links: Vec<_> = vehicles
+                    .iter()
+                    .map(|v| {
+                        let forward = v.forward.stats().to_wire(StatsSource::NetsimForward);
+                        let backward = v.backward.stats().to_wire(StatsSource::NetsimBackward);
+                        (Some(v.id), forward, backward)
+                    })
+                    .collect();
+                scorer.on_link_stats(now, &links);
             }
-            if let Some(observer) = observer.as_mut().filter(|_| link_cadence.is_due(now)) {
-                for v in &vehicles {
-                    let forward = v.forward.stats().to_wire(StatsSource::NetsimForward);
-                    let backward = v.backward.stats().to_wire(StatsSource::NetsimBackward);
-                    observer.on_link_stats(t_s, Some(v.recorder.id), &forward, &backward);
-                }
-            }
-            trace_cadence.advance(now);
-            view_cadence.advance(now);
-            link_cadence.advance(now);
             next_plant += plant_step;
         }
         let fraction = (now - start).as_secs_f64() / scenario.duration_s;
@@ -241,30 +205,17 @@ pub fn run_lockstep_observed(
     }
     progress(1.0);
 
-    let mut stable = !diverged;
-    let mut per_vehicle = Vec::new();
-    for v in &vehicles {
-        let stats = v.core.stats();
-        if stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
-            stable = false;
-        }
-        let link = LinkReport {
-            cmd_in_flight: v.forward.in_flight() as u64,
-            state_in_flight: v.backward.in_flight() as u64,
-            ..LinkReport::from_station(&station, v.recorder.id)
+    Ok(scorer.finish("lockstep", scenario, (now.min(end) - start).as_secs_f64(), |id| {
+        let Some(v) = vehicles.iter().find(|v| v.id == id) else {
+            return VehicleFinal { counters: Default::default(), link: LinkReport::default(), packets: None };
         };
-        per_vehicle.push(v.recorder.finish(&stats, &link));
-    }
-    let mut metrics = RunMetrics {
-        scenario: scenario.name.clone(),
-        runtime: "lockstep".into(),
-        duration_s: (now.min(end) - start).as_secs_f64(),
-        stable,
-        settled: false,
-        vehicles: per_vehicle,
-    };
-    metrics.conclude();
-    Ok(RunOutput { metrics, trace })
+        let link = LinkReport {
+            cmd_in_flight: v.forward.stats().in_flight(),
+            state_in_flight: v.backward.stats().in_flight(),
+            ..LinkReport::from_station(&station, id)
+        };
+        VehicleFinal { counters: v.core.stats(), link, packets: None }
+    }))
 }
 
 /// Encodes and pushes one message into a delay line. The runtime only
@@ -277,30 +228,11 @@ fn send(line: &mut DelayLine<Vec<u8>>, buffer: &mut Vec<u8>, now: Time, id: u32,
     }
 }
 
-/// The vehicle's configured initial state as a state packet sampled at
-/// `sample_time_vehicle`, with sequence 0 (the vehicle's own start at 1).
-pub fn initial_state_packet(config: &VehicleConfig, sample_time_vehicle: Time) -> State {
-    let initial = &config.initial;
-    let body = RigidBodyState {
-        position_m: Vector3::from(initial.position_m),
-        velocity_m_s: Vector3::from(initial.velocity_m_s),
-        world_from_body: world_from_body_from_euler_zyx(&Vector3::from(initial.euler_zyx_rad)),
-        omega_body_rad_s: Vector3::from(initial.omega_body_rad_s),
-    };
-    let (position_m, velocity_m_s, world_from_body_wxyz, omega_body_rad_s) = body.to_wire_arrays();
-    State {
-        seq: 0,
-        sample_time_vehicle,
-        position_m,
-        velocity_m_s,
-        world_from_body_wxyz,
-        omega_body_rad_s,
-        motor_speeds_rad_s: [0.0; 4],
-        mode: if config.armed_at_start { VehicleMode::Idle } else { VehicleMode::Disarmed },
-        acting_cmd_seq: 0,
-        acting_since_vehicle: Time::ZERO,
-        arrival_cmd_seq: 0,
-        arrival_vehicle: Time::ZERO,
-        lease_ground_id: 0,
-    }
+/// Decodes a packet off a lockstep link as its direction's message. The
+/// links carry only what this runtime encoded, so a packet that does not
+/// decode, or of another direction, cannot occur; it would be dropped as a
+/// real link drops a corrupt packet, and the receiver's counters (the
+/// packets received against those sent) show it.
+fn decoded_as<T: TryFrom<Message>>(bytes: &[u8]) -> Option<T> {
+    T::try_from(decode(bytes, None).ok()?.envelope.message).ok()
 }

@@ -8,9 +8,8 @@ use crate::metrics::{
 };
 use nalgebra::Vector3;
 use std::collections::VecDeque;
-use teleop_ground::station::{GroundVehicleStats, StationCore};
-use teleop_protocol::Time;
-use teleop_vehicle::motor_loop::VehicleStats;
+use teleop_ground::station::StationCore;
+use teleop_protocol::{GroundCounters, Time, VehicleCounters};
 
 /// Scores one vehicle of a run.
 #[derive(Debug, Clone)]
@@ -36,7 +35,7 @@ pub struct VehicleRecorder {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct LinkReport {
     /// The ground's counters for the vehicle.
-    pub ground: GroundVehicleStats,
+    pub ground: GroundCounters,
     /// Commands still on the forward link (not lost).
     pub cmd_in_flight: u64,
     /// States still on the backward link (not lost).
@@ -140,7 +139,7 @@ impl VehicleRecorder {
 
     /// The vehicle's metrics, with the vehicle's own counters and what the
     /// runtime knows of the link; packets still in flight are not lost.
-    pub fn finish(&self, stats: &VehicleStats, link: &LinkReport) -> VehicleMetrics {
+    pub fn finish(&self, stats: &VehicleCounters, link: &LinkReport) -> VehicleMetrics {
         let mut packets = self.packets;
         packets.cmd_applied = stats.cmd_applied;
         packets.cmd_late = stats.cmd_late;
@@ -220,7 +219,7 @@ mod tests {
             r.on_truth(Time::from_millis(ms), x, &Vector3::new(x, 0.0, 0.0), &reference, 10.0);
         }
         assert!((r.last_prediction_error_m().unwrap() - 1e-3).abs() < 1e-12);
-        let m = r.finish(&VehicleStats::default(), &LinkReport::default());
+        let m = r.finish(&VehicleCounters::default(), &LinkReport::default());
         // RMS of (0, 1 mm) is 1/sqrt(2) mm.
         assert!((m.prediction_error_rms_m - 1e-3 / 2f64.sqrt()).abs() < 1e-12);
     }

@@ -1,11 +1,11 @@
 //! `teleop bench`: timing measurements of the live system on this machine
 //! (issue 7), reported against the deadline they must meet.
 
-use crate::live::run::{run_live, LiveOptions};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use std::path::Path;
 use std::process::ExitCode;
+use teleop_live::run::{run_live, LiveOptions};
 use teleop_scenarios::Scenario;
 
 #[derive(Debug, Args)]
@@ -76,8 +76,7 @@ fn percentile(sorted: &[u32], p: f64) -> u32 {
 }
 
 fn fleet(args: FleetArgs) -> Result<ExitCode> {
-    let runtime =
-        tokio::runtime::Builder::new_multi_thread().enable_all().build().context("tokio runtime")?;
+    let runtime = teleop_live::runtime()?;
     let period_us = 1e6 / args.rate_hz;
     println!(
         "ground loop at {} Hz per vehicle: deadline {:.0} us per control period; runs of {} s on {} cores",
@@ -126,7 +125,7 @@ async fn round_trips(
     respond: impl Fn(&[u8]) -> Option<Vec<u8>> + Send + Sync + 'static,
     accept: impl Fn(&[u8]) -> bool,
 ) -> Result<Vec<u32>> {
-    use crate::live::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
+    use teleop_live::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
     let endpoint = loopback_endpoint(free_loopback_port()?);
     let ground = open_session_with(&SessionConfig::listening(&endpoint)).await?;
     let vehicle = open_session_with(&SessionConfig::connecting(&endpoint)).await?;
@@ -165,11 +164,10 @@ async fn round_trips(
 }
 
 fn roundtrip(args: RoundtripArgs) -> Result<ExitCode> {
-    use crate::live::auth::{random_key, LinkAuth, GROUND_LINK_ID, VEHICLE_LINK_ID};
     use std::sync::Mutex;
+    use teleop_live::auth::{random_key, LinkAuth, GROUND_LINK_ID, VEHICLE_LINK_ID};
     use teleop_protocol::{Command, CommandMode, Message, State, Time, VehicleMode};
-    let runtime =
-        tokio::runtime::Builder::new_multi_thread().enable_all().build().context("tokio runtime")?;
+    let runtime = teleop_live::runtime()?;
     let key = random_key()?;
     let command = |seq: u64| Command {
         seq,

@@ -3,6 +3,7 @@
 
 pub mod bench;
 mod certify;
+pub mod certs;
 mod keygen;
 pub mod netsim;
 pub mod node;
@@ -24,6 +25,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Sweep(args) => sweep::sweep(args),
         Command::Certify(args) => certify::certify(args),
         Command::Keygen(args) => keygen::keygen(args),
+        Command::Certs(args) => certs::certs(args),
         Command::Report(args) => report::report(args),
         Command::Netsim(args) => netsim::netsim(*args),
         Command::Vehicle(args) => node::vehicle(*args),

@@ -2,14 +2,14 @@
 //! between the ground network and the vehicle network, until Ctrl-C (or,
 //! with `--stop-on-stdin-close`, until its orchestrator goes).
 
-use crate::live::orchestrator::{never_gone, orchestrator_gone, watch_stdin_close};
-use crate::live::session::{open_session_with, NodeRole, SessionConfig, SessionMode};
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
-use teleop_netsim::relay::{load_netsim_config, DirectionStats, Relay, RelayConfig};
+use teleop_live::orchestrator::{never_gone, orchestrator_gone, watch_stdin_close};
+use teleop_live::relay::{load_netsim_config, DirectionStats, Relay, RelayConfig};
+use teleop_live::session::{open_session_with, NodeRole, SessionConfig, SessionMode, TlsSource};
 use teleop_netsim::{
     parse_duration_s, parse_probability, parse_rate_bytes_per_s, Distribution, LinkConfig, LossConfig,
     LossModel, NetsimConfig,
@@ -176,6 +176,15 @@ pub struct NetsimArgs {
     pub ground: GroundSessionArgs,
     #[command(flatten)]
     pub vehicle: VehicleSessionArgs,
+
+    /// TLS with mutual authentication on both sides, from a `teleop certs`
+    /// directory: the default endpoints become tls/..., and only nodes
+    /// holding a certificate of the same CA can join either network.
+    #[arg(long, value_name = "DIR", help_heading = "Both sessions")]
+    pub tls_dir: Option<PathBuf>,
+    /// The relay's certificate in --tls-dir. Default: relay.
+    #[arg(long, value_name = "NAME", requires = "tls_dir", help_heading = "Both sessions")]
+    pub tls_name: Option<String>,
 }
 
 /// The relay's ground-side session (the `SessionArgs` flags, prefixed).
@@ -229,6 +238,7 @@ fn session_config(
     connect: &[String],
     zenoh_config: &Option<PathBuf>,
     multicast: bool,
+    tls: Option<TlsSource>,
     role: NodeRole,
 ) -> SessionConfig {
     SessionConfig {
@@ -237,31 +247,34 @@ fn session_config(
         connect: connect.to_vec(),
         zenoh_config: zenoh_config.clone(),
         multicast,
+        tls,
     }
     .or_role_default(role)
 }
 
 impl GroundSessionArgs {
-    pub fn to_config(&self) -> SessionConfig {
+    pub fn to_config(&self, tls: Option<TlsSource>) -> SessionConfig {
         session_config(
             self.mode,
             &self.listen,
             &self.connect,
             &self.zenoh_config,
             self.multicast,
+            tls,
             NodeRole::NetsimGroundSide,
         )
     }
 }
 
 impl VehicleSessionArgs {
-    pub fn to_config(&self) -> SessionConfig {
+    pub fn to_config(&self, tls: Option<TlsSource>) -> SessionConfig {
         session_config(
             self.mode,
             &self.listen,
             &self.connect,
             &self.zenoh_config,
             self.multicast,
+            tls,
             NodeRole::NetsimVehicleSide,
         )
     }
@@ -337,13 +350,11 @@ impl NetsimArgs {
 pub fn netsim(args: NetsimArgs) -> Result<ExitCode> {
     let netsim = args.netsim_config()?;
     let relay_config = args.relay_config()?;
-    let ground = args.ground.to_config();
-    let vehicle = args.vehicle.to_config();
+    let tls = args.tls_dir.clone().map(|dir| TlsSource { dir, name: args.tls_name.clone() });
+    let ground = args.ground.to_config(tls.clone());
+    let vehicle = args.vehicle.to_config(tls);
     let stop_on_stdin_close = args.stop_on_stdin_close;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the tokio runtime")?;
+    let runtime = teleop_live::runtime()?;
     runtime.block_on(async move {
         let ground_session = open_session_with(&ground).await.context("ground-side session")?;
         let vehicle_session = open_session_with(&vehicle).await.context("vehicle-side session")?;
@@ -445,10 +456,10 @@ mod tests {
     #[test]
     fn sessions_default_to_the_two_hub_ports() {
         let args = parse(&[]);
-        assert_eq!(args.ground.to_config().listen, vec!["tcp/127.0.0.1:7450"]);
-        assert_eq!(args.vehicle.to_config().listen, vec!["tcp/127.0.0.1:7451"]);
+        assert_eq!(args.ground.to_config(None).listen, vec!["tcp/127.0.0.1:7450"]);
+        assert_eq!(args.vehicle.to_config(None).listen, vec!["tcp/127.0.0.1:7451"]);
         let args = parse(&["--ground-connect", "tcp/10.0.0.1:7447", "--ground-mode", "client"]);
-        let ground = args.ground.to_config();
+        let ground = args.ground.to_config(None);
         assert_eq!((ground.mode, ground.listen.len()), (Some(SessionMode::Client), 0));
         assert_eq!(ground.connect, vec!["tcp/10.0.0.1:7447"]);
     }

@@ -4,12 +4,6 @@
 
 use super::parse_overrides;
 use crate::cli::RerunArgs;
-use crate::live::auth::{AuthArgs, GROUND_LINK_ID};
-use crate::live::clock::{instant_at_unix, LiveClock};
-use crate::live::ground_node::{GroundNode, GroundShared, KnownVehicle};
-use crate::live::orchestrator::{never_gone, orchestrator_gone, watch_stdin};
-use crate::live::session::{open_session_with, NodeRole, SessionArgs, SessionMode};
-use crate::live::vehicle_node::VehicleNode;
 use crate::viz::{RerunLog, RerunTarget};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -18,9 +12,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+use teleop_live::auth::{AuthArgs, GROUND_LINK_ID};
+use teleop_live::clock::{instant_at_unix, LiveClock};
+use teleop_live::ground_node::{GroundNode, GroundShared, KnownVehicle};
+use teleop_live::orchestrator::{never_gone, orchestrator_gone, watch_stdin};
+use teleop_live::session::{open_session_with, NodeRole, SessionArgs, SessionMode};
+use teleop_live::vehicle_node::VehicleNode;
 use teleop_protocol::KeyRing;
 use teleop_protocol::{keys, Message, Time};
-use teleop_scenarios::lockstep::initial_state_packet;
+use teleop_scenarios::pipeline::initial_state_packet;
 use teleop_scenarios::scenario::{derive_seed, FleetMember, STREAM_VEHICLE};
 use teleop_scenarios::RunObserver;
 use teleop_scenarios::Scenario;
@@ -174,8 +174,35 @@ fn positive_hz(text: &str) -> Result<f64, String> {
     }
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the tokio runtime")
+/// Runs a node's task until it ends by itself (its error then ends the
+/// process at once: a node whose loop died must not linger silently), or
+/// until Ctrl-C, the orchestrator's stdin closing, or `until`; then cancels
+/// it and returns its last state.
+async fn run_node<T>(
+    mut task: tokio::task::JoinHandle<teleop_live::Result<T>>,
+    cancel: watch::Sender<bool>,
+    gone: watch::Receiver<bool>,
+    until: impl std::future::Future<Output = ()>,
+    what: &str,
+) -> Result<T> {
+    let finished = tokio::select! {
+        _ = until => None,
+        signal = tokio::signal::ctrl_c() => {
+            signal.context("waiting for Ctrl-C")?;
+            None
+        }
+        _ = orchestrator_gone(gone) => {
+            tracing::info!("stdin closed: stopping");
+            None
+        }
+        result = &mut task => Some(result),
+    };
+    let _ = cancel.send(true);
+    let result = match finished {
+        Some(result) => result,
+        None => task.await,
+    };
+    Ok(result.with_context(|| format!("the {what} node panicked"))??)
 }
 
 /// `teleop vehicle`: one simulated vehicle node.
@@ -217,30 +244,12 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
     let session_config = args.session.to_config().or_role_default(NodeRole::Vehicle);
     let telemetry_hz = args.telemetry_hz;
     let start = args.start;
-    runtime()?.block_on(async move {
+    teleop_live::runtime()?.block_on(async move {
         let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
-        let mut task = tokio::spawn(node.run_with_telemetry(session, clock, None, telemetry_hz, cancel));
-        // The node's own end (an error) ends the process at once, with the
-        // error: a node whose loop died must not linger silently.
-        let finished = tokio::select! {
-            signal = tokio::signal::ctrl_c() => {
-                signal.context("waiting for Ctrl-C")?;
-                None
-            }
-            _ = orchestrator_gone(gone) => {
-                tracing::info!("stdin closed: stopping");
-                None
-            }
-            result = &mut task => Some(result),
-        };
-        let _ = cancel_tx.send(true);
-        let last = match finished {
-            Some(result) => result,
-            None => task.await,
-        }
-        .context("the vehicle node panicked")??;
+        let task = tokio::spawn(node.run_with_telemetry(session, clock, None, telemetry_hz, cancel));
+        let last = run_node(task, cancel_tx, gone, std::future::pending::<()>(), "vehicle").await?;
         let s = last.stats;
         println!(
             "vehicle {}: commands received {} applied {} late {} rejected {}; failsafe events {}",
@@ -272,12 +281,12 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
     let start = args.start;
     let target = args.rerun.rerun.clone().unwrap_or(RerunTarget::Off);
     let rerun = RerunLog::open(&target, &format!("{} (ground)", scenario.name), args.rerun.rerun_rate)?;
-    runtime()?.block_on(async move {
+    teleop_live::runtime()?.block_on(async move {
         let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
         let shared = rerun.is_some().then(|| Arc::new(Mutex::new(GroundShared::default())));
-        let mut task = tokio::spawn(node.run_with_telemetry(
+        let task = tokio::spawn(node.run_with_telemetry(
             session.clone(),
             clock.clone(),
             shared.clone(),
@@ -302,26 +311,7 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
                 None => std::future::pending().await,
             }
         };
-        // The node's own end (an error) ends the process at once, with the
-        // error: a station whose loop died must not linger silently.
-        let finished = tokio::select! {
-            _ = elapsed => None,
-            signal = tokio::signal::ctrl_c() => {
-                signal.context("waiting for Ctrl-C")?;
-                None
-            }
-            _ = orchestrator_gone(gone) => {
-                tracing::info!("stdin closed: stopping");
-                None
-            }
-            result = &mut task => Some(result),
-        };
-        let _ = cancel_tx.send(true);
-        let last = match finished {
-            Some(result) => result,
-            None => task.await,
-        }
-        .context("the ground node panicked")??;
+        let last = run_node(task, cancel_tx, gone, elapsed, "ground").await?;
         if let Some(logger) = logger {
             logger.await.context("the Rerun logger panicked")??;
         }
@@ -423,7 +413,7 @@ pub fn router(args: RouterArgs) -> Result<ExitCode> {
         zenoh_config: args.zenoh_config,
         ..SessionArgs::default()
     };
-    runtime()?.block_on(async move {
+    teleop_live::runtime()?.block_on(async move {
         let config = session_args.to_config();
         let _session = open_session_with(&config).await?;
         println!("zenoh router listening on {:?}; Ctrl-C to stop", config.listen);

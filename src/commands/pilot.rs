@@ -4,13 +4,13 @@
 //! delay. The ground station takes the setpoints on `teleop/v/{id}/setpoint`
 //! and flies the vehicle there with its predictor and controller.
 
-use crate::live::auth::{AuthArgs, LinkAuth};
-use crate::live::session::{open_session_with, NodeRole, SessionArgs};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::io::Write;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
+use teleop_live::auth::{AuthArgs, LinkAuth};
+use teleop_live::session::{open_session_with, NodeRole, SessionArgs};
 use teleop_protocol::keys::{self, Topic};
 use teleop_protocol::{decode, Message, PilotRequest, Setpoint, StatsSource, VehicleMode};
 
@@ -159,8 +159,13 @@ fn first_seq() -> u64 {
 pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
     let key = args.auth.key()?;
     let once = args.once.as_deref().map(parse_once).transpose()?;
-    let session_config = args.session.to_config().or_role_default(NodeRole::Ground);
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let mut session_config = args.session.to_config();
+    // On the ground's network, with the pilot's own certificate.
+    if let Some(tls) = session_config.tls.as_mut() {
+        tls.name.get_or_insert_with(|| "pilot".to_string());
+    }
+    let session_config = session_config.or_role_default(NodeRole::Ground);
+    let runtime = teleop_live::runtime()?;
     runtime.block_on(async move {
         let session = open_session_with(&session_config).await?;
         let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");

@@ -8,7 +8,8 @@ use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use teleop_vehicle::pixhawk::{MavSigningKey, MavTransport, Px4Emulator, UdpTransport};
+use teleop_live::mavlink_link::UdpTransport;
+use teleop_vehicle::pixhawk::{MavSigningKey, MavTransport, Px4Emulator};
 use teleop_vehicle::{Preset, VehicleConfig};
 
 #[derive(Debug, Args)]

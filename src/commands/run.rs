@@ -4,12 +4,12 @@
 
 use super::{parse_overrides, write_file};
 use crate::cli::{RerunArgs, RunArgs};
-use crate::live::run::{run_live, LiveOptions};
-use crate::live::spawn::{run_spawned, SpawnOptions};
 use crate::viz::{default_rrd_path, RerunLog, RerunTarget};
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::process::ExitCode;
+use teleop_live::run::{run_live, LiveOptions};
+use teleop_live::spawn::{run_spawned, SpawnOptions};
 use teleop_scenarios::{run_lockstep_observed, Override, RunObserver, RunOptions, Scenario};
 
 pub fn run(args: RunArgs) -> Result<ExitCode> {
@@ -28,7 +28,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     let output = if args.lockstep {
         run_lockstep_observed(&scenario, RunOptions { trace }, &mut progress, observer)?
     } else if args.spawn {
-        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+        let runtime = teleop_live::runtime()?;
         let mut set = args.overrides.set.clone();
         if args.force {
             set.push("ground.require_certified_gains=false".into());
@@ -37,7 +37,7 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
             SpawnOptions { scenario_path: args.scenario.clone(), set, trace, insecure: args.insecure };
         runtime.block_on(run_spawned(&scenario, &options, &mut progress, observer))?
     } else {
-        let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+        let runtime = teleop_live::runtime()?;
         let options = LiveOptions { trace, insecure: args.insecure };
         runtime.block_on(run_live(&scenario, options, &mut progress, observer))?.output
     };

@@ -22,7 +22,7 @@ impl Node {
         let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
             .args(args)
             .current_dir(dir)
-            .env("RUST_LOG", "info,teleop::live::ground_node=debug")
+            .env("RUST_LOG", "info,teleop_live::ground_node=debug")
             .stdout(Stdio::from(log.try_clone().expect("log file")))
             .stderr(Stdio::from(log))
             .spawn()

@@ -22,6 +22,12 @@ impl SimClock {
         check::within(&format!("{path}.drift_ppm"), self.drift_ppm, -1e4, 1e4)
     }
 
+    /// Vehicle-clock seconds per true second (`1 + drift`): the one
+    /// statement of the drift model's rate.
+    pub fn rate(&self) -> f64 {
+        1.0 + self.drift_ppm * 1e-6
+    }
+
     /// The vehicle clock's reading at true time `t`.
     pub fn vehicle_from_true(&self, t: Time) -> Time {
         let drift_ns = (t.as_nanos() as f64 * self.drift_ppm * 1e-6).round() as i64;
@@ -36,7 +42,7 @@ impl SimClock {
     /// [`SimClock::vehicle_from_true`] to within a nanosecond).
     pub fn true_from_vehicle(&self, v: Time) -> Time {
         let shifted = v.as_nanos().saturating_sub(Time::from_secs_f64(self.offset_s).as_nanos());
-        let scale = 1.0 + self.drift_ppm * 1e-6;
+        let scale = self.rate();
         // shifted = t + t d  =>  t = shifted - shifted d / (1 + d), keeping the
         // large term exact in integers.
         let correction = (shifted as f64 * (self.drift_ppm * 1e-6) / scale).round() as i64;

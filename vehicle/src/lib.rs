@@ -1,17 +1,18 @@
-//! The vehicle side (SPEC sections 1, 3, 4): frames, the simulated plant, the
+//! The vehicle side (SPEC sections 1, 3, 4): the simulated plant, the
 //! motor-level loop with its jitter buffer and failsafe, and plant backends.
+//! The model it simulates (frames, state, parameters, dynamics) is
+//! `teleop_model`'s, re-exported here under its old paths.
 
 pub mod backend;
 pub mod clock;
 pub mod config;
 pub mod error;
-pub mod frames;
 pub mod jitter_buffer;
 pub mod motor_loop;
-pub mod params;
 pub mod pixhawk;
 pub mod plant;
-pub mod state;
+
+pub use teleop_model::{frames, params, state};
 
 pub use backend::{ActuationReport, BackendInfo, PlantBackend, PlantInput};
 pub use clock::SimClock;
@@ -20,10 +21,11 @@ pub use config::{
 };
 pub use error::ConfigError;
 pub use jitter_buffer::{JitterBuffer, JitterCounters};
-pub use motor_loop::{VehicleCore, VehicleStats};
+pub use motor_loop::VehicleCore;
 pub use params::{ParamOverrides, Preset, VehicleParams};
 pub use plant::disturbance::DisturbanceProfile;
 pub use plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel, RotationModel, TranslationModel};
 pub use plant::sensor::SensorConfig;
 pub use plant::sim::SimulatedPlant;
 pub use state::{RigidBodyState, Wrench};
+pub use teleop_protocol::VehicleCounters;

@@ -25,100 +25,9 @@ use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::Vector3;
 use teleop_protocol::{
-    Command, CommandMode, Geofence, GroundId, Ping, Pong, State, Time, VehicleId, VehicleInfo, VehicleMode,
+    Command, CommandMode, Geofence, GroundId, GroundToVehicle, Ping, Pong, State, Time, VehicleCounters,
+    VehicleId, VehicleInfo, VehicleMode,
 };
-
-/// Counters of the command stream, the failsafe and the actuation (the
-/// command fields are protocol `VehicleCounters`' own).
-///
-/// Accounting invariant: every received command ends in exactly one of
-/// `cmd_applied`, `cmd_superseded`, `cmd_late_dropped`, `cmd_duplicate`,
-/// `cmd_stale`, `cmd_invalid`, `cmd_disarmed`, `cmd_not_in_control`, or is
-/// still in the buffer (waiting for its
-/// apply time, or the one due command held during failsafe):
-/// `cmd_received == cmd_settled() + VehicleCore::commands_in_buffer()`.
-/// `cmd_late` and `cmd_reordered` are informative overlays, `cmd_missing`
-/// counts sequence numbers, not packets.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-pub struct VehicleStats {
-    /// Every command handed to [`VehicleCore::on_command`].
-    pub cmd_received: u64,
-    /// Commands that acted on the plant (became the acting command).
-    pub cmd_applied: u64,
-    /// Applied commands that had arrived after their apply time (they acted
-    /// from the next step): a part of `cmd_applied`.
-    pub cmd_late: u64,
-    /// Dropped: arrived after its apply time while a command with a later
-    /// apply time was already acting or due.
-    pub cmd_late_dropped: u64,
-    /// Dropped: same sequence as a command already received in this stream.
-    pub cmd_duplicate: u64,
-    /// First arrivals below the highest sequence already received: kept
-    /// (they wait for their apply time like any other), counted to show the
-    /// link reorders.
-    pub cmd_reordered: u64,
-    /// Dropped: sequence more than the 1024-value window below the highest
-    /// received, too old to tell from a duplicate.
-    pub cmd_stale: u64,
-    /// Refused: non-finite values, an apply time beyond `failsafe.max_apply_lead_s`,
-    /// or a sequence more than `teleop_protocol::SEQ_MAX_STEP` above the highest.
-    pub cmd_invalid: u64,
-    /// Sequence numbers never received in the stream (gaps; a reordered
-    /// arrival that fills one takes it back; stale arrivals do not).
-    pub cmd_missing: u64,
-    /// Passed the sequence window but never acted: another came due in the
-    /// same step with a later apply time, or it came due ordered before the
-    /// acting one, or it was replaced while held during failsafe, cleared by
-    /// a disarm or a new stream, numbered before a disarm, or dropped from a
-    /// full jitter buffer.
-    pub cmd_superseded: u64,
-    /// Received (and counted in `cmd_received`) from a later command's
-    /// repeats of the earlier ones ([`Command::earlier`]), their own packet
-    /// lost or not yet arrived.
-    pub cmd_recovered: u64,
-    /// Refused: a Fly command while the motors are off (no Arm yet, or
-    /// after a disarm or a touchdown).
-    pub cmd_disarmed: u64,
-    /// Refused: from a ground that does not hold the control lease.
-    pub cmd_not_in_control: u64,
-    /// Fly commands clamped to the envelope's thrust or torque limit (they
-    /// still act, clamped): an overlay, not a fate.
-    pub cmd_clamped: u64,
-    /// Arm commands that armed the motors.
-    pub arms: u64,
-    /// Control leases taken over by another ground's Takeover.
-    pub lease_takeovers: u64,
-    /// Failsafe landings started by leaving the geofence or tilting past
-    /// the envelope's limit.
-    pub envelope_exits: u64,
-    /// Entries into failsafe.
-    pub failsafe_events: u64,
-    /// Failsafe landings that disarmed the motors.
-    pub touchdowns: u64,
-    /// Plant time during which the actuation could not meet the request, s.
-    pub saturation_time_s: f64,
-    /// Largest `|requested - allocated|` collective thrust over the run, N.
-    pub saturation_max_thrust_shortfall_n: f64,
-    /// Largest `|requested - allocated|` body torque (Euclidean norm) over the run, N m.
-    pub saturation_max_torque_shortfall_nm: f64,
-    /// State samples taken.
-    pub state_samples: u64,
-}
-
-impl VehicleStats {
-    /// Received commands whose fate is settled (all but those still in the
-    /// jitter buffer): see the accounting invariant above.
-    pub fn cmd_settled(&self) -> u64 {
-        self.cmd_applied
-            + self.cmd_superseded
-            + self.cmd_late_dropped
-            + self.cmd_duplicate
-            + self.cmd_stale
-            + self.cmd_invalid
-            + self.cmd_disarmed
-            + self.cmd_not_in_control
-    }
-}
 
 /// Why the motors are off.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -181,7 +90,7 @@ pub struct VehicleCore {
     heading_hold_rad: f64,
     last_sensed: RigidBodyState,
     input: PlantInput,
-    stats: VehicleStats,
+    stats: VehicleCounters,
 }
 
 impl VehicleCore {
@@ -245,7 +154,7 @@ impl VehicleCore {
             heading_hold_rad: 0.0,
             last_sensed,
             input: PlantInput::MotorsOff,
-            stats: VehicleStats::default(),
+            stats: VehicleCounters::default(),
         })
     }
 
@@ -258,6 +167,19 @@ impl VehicleCore {
             state_rate_hz: self.state_rate_hz,
             plant_step: self.step,
             geofence: self.geofence,
+        }
+    }
+
+    /// Everything the ground sends, handled in one place (both runtimes call
+    /// this): a command goes to [`VehicleCore::on_command`], a ping is
+    /// answered with the pong to send back.
+    pub fn on_message(&mut self, now_vehicle: Time, message: &GroundToVehicle) -> Option<Pong> {
+        match message {
+            GroundToVehicle::Command(cmd) => {
+                self.on_command(now_vehicle, cmd);
+                None
+            }
+            GroundToVehicle::Ping(ping) => Some(self.on_ping(now_vehicle, ping)),
         }
     }
 
@@ -497,9 +419,9 @@ impl VehicleCore {
         self.mode
     }
 
-    pub fn stats(&self) -> VehicleStats {
+    pub fn stats(&self) -> VehicleCounters {
         let b = self.buffer.counters();
-        VehicleStats {
+        VehicleCounters {
             cmd_late_dropped: b.late_dropped,
             cmd_duplicate: b.duplicate,
             cmd_reordered: b.reordered,

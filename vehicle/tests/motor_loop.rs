@@ -55,7 +55,7 @@ fn hover() -> f64 {
     MASS * GRAVITY_M_S2
 }
 
-/// The accounting invariant of `VehicleStats`: every received command is
+/// The accounting invariant of `VehicleCounters`: every received command is
 /// settled exactly once or still in the buffer.
 fn assert_accounted(core: &VehicleCore) {
     let s = core.stats();
@@ -702,7 +702,7 @@ fn still_core() -> VehicleCore {
 #[test]
 fn every_received_command_is_accounted_for_under_random_arrivals() {
     const END_MS: i64 = 9_000;
-    let mut totals = teleop_vehicle::VehicleStats::default();
+    let mut totals = teleop_vehicle::VehicleCounters::default();
     for seed in 0..4u64 {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut core = still_core();

@@ -11,10 +11,10 @@ use super::geometric_common::{
 use super::{Controller, ModelEstimate, ReferenceSample};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
+use teleop_model::dynamics::{RigidBodyModel, RotationModel, TranslationModel};
+use teleop_model::frames::{e3, hat, GRAVITY_M_S2};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::{e3, hat, GRAVITY_M_S2};
-use teleop_vehicle::plant::dynamics::{RigidBodyModel, RotationModel, TranslationModel};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains and initial estimates of the chapter 4 controller; defaults are
 /// table 4.1 and section 4.4 (scenario I bounds).

@@ -6,13 +6,13 @@ use super::{Controller, ReferenceSample};
 use crate::error::{positive, within, ConfigError};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::{
+use teleop_model::dynamics::euler_rate_transport;
+use teleop_model::frames::{
     body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
     world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
 };
-use teleop_vehicle::plant::dynamics::euler_rate_transport;
-use teleop_vehicle::{RigidBodyState, Wrench};
+use teleop_model::{RigidBodyState, Wrench};
+use teleop_protocol::{NominalParams, Time};
 
 /// Gains and guards of [`BacksteppingController`] (`[ground.controller]
 /// kind = "backstepping"`).

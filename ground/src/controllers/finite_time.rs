@@ -10,9 +10,9 @@ use super::geometric_common::{
 use super::{Controller, ReferenceSample};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
+use teleop_model::frames::{e3, hat, GRAVITY_M_S2};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::{e3, hat, GRAVITY_M_S2};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains of the chapter 7 controller; defaults are table 7.1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -9,9 +9,9 @@ use super::geometric_common::{
 use super::{Controller, ReferenceSample};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
+use teleop_model::frames::{e3, GRAVITY_M_S2};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::{e3, GRAVITY_M_S2};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains of the chapter 3 controller; defaults are table 3.1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -339,7 +339,7 @@ impl Controller for GeometricController {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use teleop_vehicle::frames::rotation_about;
+    use teleop_model::frames::rotation_about;
 
     fn nominal(m: f64, i: [f64; 3]) -> NominalParams {
         NominalParams {

@@ -4,8 +4,8 @@
 //! supplies `Omega_d` and `Omega_d'`.
 
 use nalgebra::{Matrix3, Vector3};
+use teleop_model::frames::vee;
 use teleop_protocol::Time;
-use teleop_vehicle::frames::vee;
 
 pub use crate::error::ConfigError;
 
@@ -226,7 +226,7 @@ pub(crate) fn finite_or_zero(v: Vector3<f64>) -> Vector3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use teleop_vehicle::frames::rotation_about;
+    use teleop_model::frames::rotation_about;
 
     #[test]
     fn attitude_error_is_zero_at_the_target_and_psi_matches_the_angle() {

@@ -5,9 +5,9 @@
 pub mod backstepping;
 
 use nalgebra::Vector3;
+use teleop_model::dynamics::RigidBodyModel;
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::Time;
-use teleop_vehicle::plant::dynamics::RigidBodyModel;
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// What a controller has learnt about the vehicle (issue 18): its current
 /// mass, inertia and CG estimates (the chapter-4 adaptive law). A

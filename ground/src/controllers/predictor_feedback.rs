@@ -10,9 +10,9 @@ use super::geometric_common::{attitude_error, check_positive, diag, finite_or_ze
 use super::{Controller, ReferenceSample};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
+use teleop_model::frames::{e3, rotation_about, GRAVITY_M_S2};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::{e3, rotation_about, GRAVITY_M_S2};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Gains of the chapter 6 law. The thesis writes `k_R = 1` and never states
 /// `k_Omega`; SPEC section 6 explains why its comparison needs Lee et al.'s

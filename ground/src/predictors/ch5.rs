@@ -21,13 +21,13 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::f64::consts::E;
-use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::{
+use teleop_model::dynamics::{euler_accel_rigid_body, euler_accel_thesis};
+use teleop_model::frames::{
     body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
     world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
 };
-use teleop_vehicle::plant::dynamics::{euler_accel_rigid_body, euler_accel_thesis};
-use teleop_vehicle::{RigidBodyState, Wrench};
+use teleop_model::{RigidBodyState, Wrench};
+use teleop_protocol::{NominalParams, Time};
 
 /// Predictor gains `k_1 .. k_12`, in the order of (5.6): `phi, q_phi, theta,
 /// q_theta, psi, q_psi, x, q_x, y, q_y, z, q_z`.

@@ -16,8 +16,8 @@ pub use replay::{ReplayPredictor, ReplayPredictorConfig};
 use crate::controllers::ModelEstimate;
 use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// A state predictor, stepped by the station once per control period:
 /// `predict(now, apply_at)` then, with the controller's output,
@@ -95,7 +95,7 @@ impl EstimateFilter {
                 let w = -(-(now - last).max(Time::ZERO).as_secs_f64() / t_const).exp_m1();
                 let (a, b) = (&old.model, &estimate.model);
                 ModelEstimate {
-                    model: teleop_vehicle::RigidBodyModel {
+                    model: teleop_model::RigidBodyModel {
                         mass_kg: a.mass_kg + w * (b.mass_kg - a.mass_kg),
                         // A convex combination of positive definite
                         // matrices is positive definite.
@@ -167,7 +167,7 @@ pub fn build_predictor(
 mod tests {
     use super::*;
     use nalgebra::{Matrix3, Vector3};
-    use teleop_vehicle::RigidBodyModel;
+    use teleop_model::RigidBodyModel;
 
     fn estimate(mass_kg: f64, cg_x_m: f64) -> ModelEstimate {
         ModelEstimate {

@@ -2,8 +2,8 @@
 //! it arrived, however old.
 
 use super::Predictor;
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::Time;
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// Returns the newest measurement unchanged.
 #[derive(Debug, Clone, Default)]

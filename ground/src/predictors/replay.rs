@@ -18,10 +18,10 @@ use crate::controllers::ModelEstimate;
 use crate::error::{positive, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
+use teleop_model::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
+use teleop_model::frames::GRAVITY_M_S2;
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::frames::GRAVITY_M_S2;
-use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// `[ground.predictor] kind = "replay"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -8,10 +8,10 @@
 use nalgebra::Vector3;
 use std::collections::VecDeque;
 use teleop_ground::station::{GroundConfig, Outgoing, StationCore};
+use teleop_model::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
+use teleop_model::frames::world_from_body_from_euler_zyx;
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{Capabilities, Command, NominalParams, State, Time, VehicleInfo, VehicleMode};
-use teleop_vehicle::frames::world_from_body_from_euler_zyx;
-use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 /// SPEC section 4 preset `thesis-ch5`.
 pub fn thesis_ch5() -> NominalParams {

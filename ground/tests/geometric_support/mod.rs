@@ -5,9 +5,9 @@
 
 use nalgebra::Vector3;
 use teleop_ground::controllers::{Controller, ReferenceSample};
+use teleop_model::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
+use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
-use teleop_vehicle::plant::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
-use teleop_vehicle::{RigidBodyState, Wrench};
 
 pub const LEE_INERTIA: [f64; 3] = [0.082, 0.0845, 0.1377];
 pub const F450_INERTIA: [f64; 3] = [0.006, 0.008, 0.015];

@@ -181,6 +181,10 @@ pub fn ground_record() -> GroundRecord {
             setpoints_applied: 2,
             rejected: 7,
             playout_cap_events: 1,
+            setpoints_refused: 4,
+            requests_sent: 3,
+            states_not_in_control: 5,
+            forward_delay_samples: 990,
         },
     }
 }

@@ -10,6 +10,7 @@
 
 use crate::params::VehicleParams;
 use crate::pixhawk::frames::{flu_from_frd_vector, frd_from_flu_vector};
+use crate::plant::actuation::Mixer;
 use crate::state::Wrench;
 use nalgebra::Vector3;
 
@@ -57,12 +58,21 @@ impl NormalizedControls {
 }
 
 impl ActuatorLimits {
+    /// From the mixer's forward model (the one statement of the "+"
+    /// layout): all four rotors at `w_max` for thrust; for roll (pitch) the
+    /// rotor that rolls (pitches) positive alone at `w_max`; for yaw the
+    /// positive-yaw spin pair at `w_max`.
     pub fn from_params(p: &VehicleParams) -> ActuatorLimits {
-        let w2 = p.motor_speed_max_rad_s * p.motor_speed_max_rad_s;
-        let xy = p.arm_m * p.thrust_coeff_n_s2 * w2;
+        let mixer = Mixer::from_params(p);
+        let w = p.motor_speed_max_rad_s;
+        let at = |speeds: [f64; 4]| mixer.wrench_from_speeds(&speeds);
         ActuatorLimits {
-            max_thrust_n: 4.0 * p.thrust_coeff_n_s2 * w2,
-            max_torque_nm: Vector3::new(xy, xy, 2.0 * p.drag_coeff_nm_s2 * w2),
+            max_thrust_n: at([w; 4]).thrust_n,
+            max_torque_nm: Vector3::new(
+                at([0.0, w, 0.0, 0.0]).torque_body_nm.x,
+                at([0.0, 0.0, w, 0.0]).torque_body_nm.y,
+                at([0.0, w, 0.0, w]).torque_body_nm.z,
+            ),
         }
     }
 
@@ -108,9 +118,13 @@ mod tests {
         let p = Preset::F4501kg.params();
         let l = ActuatorLimits::from_params(&p);
         let w2 = p.motor_speed_max_rad_s.powi(2);
-        assert_eq!(l.max_thrust_n, 4.0 * p.thrust_coeff_n_s2 * w2);
-        assert_eq!(l.max_torque_nm.x, p.arm_m * p.thrust_coeff_n_s2 * w2);
-        assert_eq!(l.max_torque_nm.z, 2.0 * p.drag_coeff_nm_s2 * w2);
+        // The closed forms of the "+" layout, to rounding (the mixer sums
+        // four squared speeds: a few ulps, 1e-14 relative is ample).
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-14 * b.abs();
+        assert!(close(l.max_thrust_n, 4.0 * p.thrust_coeff_n_s2 * w2), "{l:?}");
+        assert!(close(l.max_torque_nm.x, p.arm_m * p.thrust_coeff_n_s2 * w2), "{l:?}");
+        assert!(close(l.max_torque_nm.y, p.arm_m * p.thrust_coeff_n_s2 * w2), "{l:?}");
+        assert!(close(l.max_torque_nm.z, 2.0 * p.drag_coeff_nm_s2 * w2), "{l:?}");
         // F450: about 31.8 N at full throttle (thrust-to-weight 3.2).
         assert!((l.max_thrust_n - 31.8).abs() < 0.1, "{}", l.max_thrust_n);
         let w = Wrench { thrust_n: 9.81, torque_body_nm: Vector3::new(0.3, -0.2, 0.05) };

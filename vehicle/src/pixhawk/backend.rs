@@ -26,7 +26,7 @@ use crate::pixhawk::frames::{
     enu_from_ned_vector, flu_from_frd_vector, frd_from_flu_vector, world_from_body_from_px4_wxyz,
 };
 use crate::pixhawk::offboard::{OffboardCore, Setpoint};
-use crate::pixhawk::transport::{memory_pair, open_transport, MavTransport, MemoryTransport};
+use crate::pixhawk::transport::{memory_pair, MavTransport, MemoryTransport};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use mavlink::dialects::common::MavMessage;
@@ -406,33 +406,6 @@ pub fn lockstep_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn Plant
                 "`pixhawk` (a real autopilot link) needs the live runtime; use `px4-emu` in lockstep",
                 "pixhawk",
             ))
-        }
-    })
-}
-
-/// Why a live plant could not be set up.
-#[derive(Debug, thiserror::Error)]
-pub enum LivePlantError {
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    #[error("pixhawk.connection {connection}: {source}")]
-    Connection { connection: String, source: std::io::Error },
-}
-
-/// The plant a live vehicle drives for `config.plant`: as
-/// [`lockstep_plant`] for `sim` and `px4-emu` (the emulator then runs in
-/// the vehicle's own steps), and for `pixhawk` the backend on the link
-/// `config.pixhawk.connection` names (UDP, TCP or serial: [`open_transport`]).
-pub fn live_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBackend>, LivePlantError> {
-    Ok(match config.plant {
-        PlantKind::Sim | PlantKind::Px4Emu => lockstep_plant(config, seed)?,
-        PlantKind::Pixhawk => {
-            config.validate()?;
-            let key = load_signing_key(&config.pixhawk)?;
-            let link = open_transport(&config.pixhawk.connection, key.as_ref()).map_err(|source| {
-                LivePlantError::Connection { connection: config.pixhawk.connection.clone(), source }
-            })?;
-            Box::new(PixhawkBackend::new(config, link)?)
         }
     })
 }

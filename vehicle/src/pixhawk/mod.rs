@@ -2,7 +2,8 @@
 //! simulated rigid body or a Pixhawk over MAVLink"), and a PX4 emulator to
 //! test it. Sans-I/O first: the offboard protocol ([`offboard`]) and the
 //! emulator ([`emulator`]) are plain structs fed bytes and time; the
-//! backend ([`backend`]) sits on a non-blocking byte [`transport`].
+//! backend ([`backend`]) sits on a non-blocking byte [`transport`]; the
+//! socket and serial links under it are `teleop_live::mavlink_link`'s.
 //! PX4's NED/FRD frames appear only in [`frames`] and past it.
 
 pub mod actuators;
@@ -16,16 +17,10 @@ pub mod peer_lock;
 pub mod transport;
 
 pub use actuators::{ActuatorLimits, NormalizedControls};
-pub use backend::{
-    live_plant, load_signing_key, lockstep_plant, EmulatedPixhawk, LivePlantError, PixhawkBackend,
-    PixhawkStats,
-};
+pub use backend::{load_signing_key, lockstep_plant, EmulatedPixhawk, PixhawkBackend, PixhawkStats};
 pub use codec::{MavSigningKey, SigningKeyError};
 pub use config::{CommandPath, EmulatorConfig, OffboardLossAction, PixhawkConfig, PlantKind};
 pub use emulator::{EmulatorMode, Px4Emulator};
 pub use offboard::{OffboardCore, OffboardError, OffboardPhase, Setpoint};
 pub use peer_lock::{Admission, PeerLock, PeerLockStats, Refusal};
-pub use transport::{
-    memory_pair, open_transport, Endpoint, EndpointError, MavTransport, MemoryTransport, SerialTransport,
-    StreamStats, TcpTransport, UdpTransport,
-};
+pub use transport::{memory_pair, Endpoint, EndpointError, MavTransport, MemoryTransport};

@@ -101,7 +101,7 @@ impl SimulatedPlant {
                 .map(|m| Mixer::from_params(&p).wrench_from_speeds(&m.speeds_rad_s))
                 .unwrap_or_default(),
             info: BackendInfo { nominal: config.nominal(), capabilities: Capabilities(caps) },
-            true_per_vehicle: 1.0 / (1.0 + config.clock.drift_ppm * 1e-6),
+            true_per_vehicle: 1.0 / config.clock.rate(),
         })
     }
 

@@ -14,7 +14,7 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
-use teleop_netsim::relay::{Relay, RelayConfig};
+use teleop_live::relay::{Relay, RelayConfig};
 use teleop_netsim::{LinkConfig, NetsimConfig};
 use teleop_protocol::keys::{vehicle_key, Topic};
 use tokio::runtime::Runtime;

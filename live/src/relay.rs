@@ -37,15 +37,13 @@
 //! would round every sleep up to its 1 ms tick) plus the zenoh hops; see
 //! `benches/relay.rs` for the figures.
 
-use crate::config::{ConfigError, NetsimConfig};
-use crate::delay_line::DelayLine;
-use crate::stats::LinkStatsReport;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering as AtomicOrdering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+use teleop_netsim::{ConfigError, DelayLine, LinkStatsReport, NetsimConfig};
 use teleop_protocol::keys::{self, Direction};
 use teleop_protocol::{encode, Envelope, LinkStats, Message, StatsSource, Time};
 use tokio::sync::watch;

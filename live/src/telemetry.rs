@@ -9,13 +9,13 @@
 
 use nalgebra::Vector3;
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
-use teleop_ground::station::{GroundVehicleStats, TickRecord};
+use teleop_ground::station::TickRecord;
 use teleop_ground::ReferenceSample;
 use teleop_protocol::keys::Direction;
 use teleop_protocol::{
     DelaySummary, GroundCounters, GroundRecord, Time, Truth, VehicleCounters, VehicleMode,
 };
-use teleop_vehicle::{RigidBodyState, VehicleStats, Wrench};
+use teleop_vehicle::{RigidBodyState, Wrench};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Session;
@@ -57,14 +57,13 @@ pub struct VehicleSample<'a> {
     pub applied: &'a Wrench,
     pub motor_speeds_rad_s: [f64; 4],
     pub mode: VehicleMode,
-    pub stats: &'a VehicleStats,
+    pub stats: &'a VehicleCounters,
     /// Packets the node's authentication refused.
     pub rejected: u64,
 }
 
 pub fn truth_message(sample: &VehicleSample<'_>) -> Truth {
     let (position_m, velocity_m_s, world_from_body_wxyz, omega_body_rad_s) = sample.truth.to_wire_arrays();
-    let s = sample.stats;
     Truth {
         sample_time_unix: sample.sample_time_unix,
         position_m,
@@ -75,32 +74,7 @@ pub fn truth_message(sample: &VehicleSample<'_>) -> Truth {
         torque_body_nm: sample.applied.torque_body_nm.into(),
         motor_speeds_rad_s: sample.motor_speeds_rad_s,
         mode: sample.mode,
-        counters: VehicleCounters {
-            cmd_received: s.cmd_received,
-            cmd_applied: s.cmd_applied,
-            cmd_late: s.cmd_late,
-            cmd_late_dropped: s.cmd_late_dropped,
-            cmd_duplicate: s.cmd_duplicate,
-            cmd_reordered: s.cmd_reordered,
-            cmd_stale: s.cmd_stale,
-            cmd_invalid: s.cmd_invalid,
-            cmd_missing: s.cmd_missing,
-            cmd_superseded: s.cmd_superseded,
-            cmd_recovered: s.cmd_recovered,
-            cmd_disarmed: s.cmd_disarmed,
-            cmd_not_in_control: s.cmd_not_in_control,
-            cmd_clamped: s.cmd_clamped,
-            arms: s.arms,
-            lease_takeovers: s.lease_takeovers,
-            envelope_exits: s.envelope_exits,
-            failsafe_events: s.failsafe_events,
-            touchdowns: s.touchdowns,
-            state_samples: s.state_samples,
-            saturation_time_s: s.saturation_time_s,
-            saturation_max_thrust_shortfall_n: s.saturation_max_thrust_shortfall_n,
-            saturation_max_torque_shortfall_nm: s.saturation_max_torque_shortfall_nm,
-            rejected: sample.rejected,
-        },
+        counters: VehicleCounters { rejected: sample.rejected, ..*sample.stats },
     }
 }
 
@@ -128,41 +102,12 @@ pub fn truth_wrench(truth: &Truth) -> Wrench {
     Wrench { thrust_n: truth.thrust_n, torque_body_nm: Vector3::from(truth.torque_body_nm) }
 }
 
-/// The vehicle's counters of a [`Truth`].
-pub fn vehicle_stats(counters: &VehicleCounters) -> VehicleStats {
-    VehicleStats {
-        cmd_received: counters.cmd_received,
-        cmd_applied: counters.cmd_applied,
-        cmd_late: counters.cmd_late,
-        cmd_late_dropped: counters.cmd_late_dropped,
-        cmd_duplicate: counters.cmd_duplicate,
-        cmd_reordered: counters.cmd_reordered,
-        cmd_stale: counters.cmd_stale,
-        cmd_invalid: counters.cmd_invalid,
-        cmd_missing: counters.cmd_missing,
-        cmd_superseded: counters.cmd_superseded,
-        cmd_recovered: counters.cmd_recovered,
-        cmd_disarmed: counters.cmd_disarmed,
-        cmd_not_in_control: counters.cmd_not_in_control,
-        cmd_clamped: counters.cmd_clamped,
-        arms: counters.arms,
-        lease_takeovers: counters.lease_takeovers,
-        envelope_exits: counters.envelope_exits,
-        failsafe_events: counters.failsafe_events,
-        touchdowns: counters.touchdowns,
-        saturation_time_s: counters.saturation_time_s,
-        saturation_max_thrust_shortfall_n: counters.saturation_max_thrust_shortfall_n,
-        saturation_max_torque_shortfall_nm: counters.saturation_max_torque_shortfall_nm,
-        state_samples: counters.state_samples,
-    }
-}
-
 /// The record of `record`'s tick; `delays`: the ground's forward and
 /// backward delay percentiles.
 pub fn ground_record_message(
     ground_start_unix: Time,
     record: &TickRecord,
-    stats: &GroundVehicleStats,
+    stats: &GroundCounters,
     rejected: u64,
     delays: (DelaySummary, DelaySummary),
 ) -> GroundRecord {
@@ -187,21 +132,7 @@ pub fn ground_record_message(
         playout_capped: record.playout_capped,
         forward_delay: delays.0,
         backward_delay: delays.1,
-        counters: GroundCounters {
-            states_received: stats.states_received,
-            states_reordered: stats.states_reordered,
-            states_duplicate: stats.states_duplicate,
-            states_rejected: stats.states_rejected,
-            commands_sent: stats.commands_sent,
-            pings_sent: stats.pings_sent,
-            pongs_received: stats.pongs_received,
-            pongs_rejected: stats.pongs_rejected,
-            ticks_without_command: stats.ticks_without_command,
-            controller_fallbacks: stats.controller_fallbacks,
-            setpoints_applied: stats.setpoints_applied,
-            rejected,
-            playout_cap_events: stats.playout_cap_events,
-        },
+        counters: GroundCounters { rejected, ..*stats },
     }
 }
 
@@ -243,29 +174,6 @@ pub fn reference_sample(record: &GroundRecord) -> ReferenceSample {
     ReferenceSample::hover(Vector3::from(record.reference_position_m), record.reference_yaw_rad)
 }
 
-/// The ground's counters of a [`GroundRecord`].
-pub fn ground_stats(counters: &GroundCounters) -> GroundVehicleStats {
-    GroundVehicleStats {
-        states_received: counters.states_received,
-        states_reordered: counters.states_reordered,
-        states_duplicate: counters.states_duplicate,
-        states_rejected: counters.states_rejected,
-        commands_sent: counters.commands_sent,
-        pings_sent: counters.pings_sent,
-        pongs_received: counters.pongs_received,
-        pongs_rejected: counters.pongs_rejected,
-        ticks_without_command: counters.ticks_without_command,
-        controller_fallbacks: counters.controller_fallbacks,
-        setpoints_applied: counters.setpoints_applied,
-        // Not carried by the record (ground-side only).
-        forward_delay_samples: 0,
-        playout_cap_events: counters.playout_cap_events,
-        setpoints_refused: 0,
-        requests_sent: 0,
-        states_not_in_control: 0,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -287,7 +195,7 @@ mod tests {
         };
         let applied = Wrench { thrust_n: 4.5, torque_body_nm: Vector3::new(0.01, 0.0, -0.02) };
         let stats =
-            VehicleStats { cmd_received: 9, cmd_late: 2, saturation_time_s: 0.25, ..Default::default() };
+            VehicleCounters { cmd_received: 9, cmd_late: 2, saturation_time_s: 0.25, ..Default::default() };
         let sample = VehicleSample {
             sample_time_unix: Time::from_millis(1_700_000_000_000),
             truth: &truth,
@@ -306,8 +214,7 @@ mod tests {
         // The rotation goes through a quaternion: exact up to rounding.
         assert!((back.world_from_body - truth.world_from_body).norm() < 1e-12);
         assert_eq!(truth_wrench(&wire), applied);
-        assert_eq!(vehicle_stats(&wire.counters), stats);
-        assert_eq!(wire.counters.rejected, 3);
+        assert_eq!(wire.counters, VehicleCounters { rejected: 3, ..stats });
         assert_eq!(wire.sample_time_unix, sample.sample_time_unix);
     }
 
@@ -329,10 +236,15 @@ mod tests {
             lease_ground_id: 7,
         };
         let record = tick_record_fixture(measurement);
-        let stats = GroundVehicleStats {
+        // The ground-only counters too: a spawned run reports them now.
+        let stats = GroundCounters {
             commands_sent: 11,
             states_received: 20,
             playout_cap_events: 3,
+            setpoints_refused: 4,
+            requests_sent: 5,
+            states_not_in_control: 6,
+            forward_delay_samples: 7,
             ..Default::default()
         };
         let start = Time::from_millis(1_700_000_000_000);
@@ -362,8 +274,7 @@ mod tests {
             (record.now_ground, record.apply_at_ground, record.apply_at_vehicle, record.command_seq)
         );
         assert_eq!(back.measurement_sample_time_ground, record.measurement_sample_time_ground);
-        assert_eq!(ground_stats(&wire.counters), stats);
-        assert_eq!(wire.counters.rejected, 2);
+        assert_eq!(wire.counters, GroundCounters { rejected: 2, ..stats });
         assert_eq!((wire.forward_delay, wire.backward_delay), (forward, backward));
         assert_eq!((back.playout_capped, back.playout_cap_events), (true, 3));
     }

@@ -2,12 +2,12 @@
 //! default; `--insecure` turns it off with a warning. The protocol crate
 //! signs and verifies; this module loads keys and counts rejections.
 
-use anyhow::{Context, Result};
+use crate::error::{Context, Result};
 use std::path::{Path, PathBuf};
 use teleop_protocol::auth::SIGNING_EPOCH_UNIX_S;
 use teleop_protocol::{
     decode, encode_into, DecodeError, Decoded, EncodeError, Envelope, Key, KeyRing, Message, ReplayReason,
-    Signer, Time, Verifier,
+    Signer, Time, VehicleId, Verifier, WrongDirection,
 };
 
 /// Link id the ground signs with (MAVLink's "link id": one per sender).
@@ -63,6 +63,9 @@ pub struct RejectionCounts {
     pub replayed: u64,
     pub replay_reasons: ReplayCounts,
     pub malformed: u64,
+    /// Authentic, but of a kind that does not travel to this receiver (a
+    /// state on a command key, say): [`LinkAuth::decode_as`].
+    pub wrong_direction: u64,
 }
 
 /// The replay refusals by rule (their sum is [`RejectionCounts::replayed`]).
@@ -96,7 +99,7 @@ impl ReplayCounts {
 
 impl RejectionCounts {
     pub fn total(&self) -> u64 {
-        self.unsigned + self.bad_signature + self.replayed + self.malformed
+        self.unsigned + self.bad_signature + self.replayed + self.malformed + self.wrong_direction
     }
 }
 
@@ -174,6 +177,28 @@ impl LinkAuth {
     }
 }
 
+impl LinkAuth {
+    /// [`LinkAuth::decode`] for a receiver of one direction (`T`:
+    /// `GroundToVehicle`, `VehicleToGround`, ...): the envelope's vehicle id
+    /// and the message as that direction's enum, for an exhaustive match. A
+    /// message of another direction is refused and counted
+    /// (`wrong_direction`), never dropped unseen.
+    pub fn decode_as<T: TryFrom<Message, Error = WrongDirection>>(
+        &mut self,
+        bytes: &[u8],
+    ) -> Option<(VehicleId, T)> {
+        let decoded = self.decode(bytes)?;
+        match T::try_from(decoded.envelope.message) {
+            Ok(message) => Some((decoded.envelope.vehicle_id, message)),
+            Err(error) => {
+                self.rejected.wrong_direction += 1;
+                tracing::debug!(%error, "packet refused");
+                None
+            }
+        }
+    }
+}
+
 /// The wall clock since the signing epoch (the one clock read of signing).
 fn signing_time() -> Time {
     let since_unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
@@ -220,8 +245,44 @@ mod tests {
                 replayed: 1,
                 replay_reasons: ReplayCounts { duplicate: 1, ..ReplayCounts::default() },
                 malformed: 0,
+                wrong_direction: 0,
             }
         );
+    }
+
+    /// A genuine packet of the wrong direction (a pong sent to a vehicle)
+    /// is refused by `decode_as` and counted, not handed on.
+    #[test]
+    fn a_message_of_the_wrong_direction_is_refused_and_counted() {
+        use teleop_protocol::{GroundToVehicle, Pong, VehicleToGround};
+        let key = random_key().unwrap();
+        let mut ground = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);
+        let mut vehicle_side = LinkAuth::new(Some(key.clone()), VEHICLE_LINK_ID);
+        let ping = Message::Ping(Ping { seq: 1, sent_ground: Time::from_millis(5) });
+        let bytes = ground.encode(7, ping).unwrap().to_vec();
+        let (id, message) =
+            vehicle_side.decode_as::<GroundToVehicle>(&bytes).expect("a ping travels to vehicles");
+        assert_eq!((id, Message::from(message)), (7, ping));
+        // A vehicle's genuine pong, handed to a receiver of ground-to-vehicle
+        // traffic, and to one of vehicle-to-ground traffic (both started
+        // before it was signed: streams signed before a start are refused).
+        let mut wrong_receiver = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);
+        let mut right_receiver = LinkAuth::new(Some(key.clone()), GROUND_LINK_ID);
+        let mut sender = LinkAuth::new(Some(key), VEHICLE_LINK_ID);
+        let pong = Message::Pong(Pong {
+            seq: 1,
+            sent_ground: Time::from_millis(5),
+            received_vehicle: Time::from_millis(6),
+            sent_vehicle: Time::from_millis(7),
+        });
+        let bytes = sender.encode(7, pong).unwrap().to_vec();
+        assert!(wrong_receiver.decode_as::<GroundToVehicle>(&bytes).is_none());
+        assert_eq!(wrong_receiver.rejected.wrong_direction, 1);
+        assert_eq!(wrong_receiver.rejected.total(), 1);
+        let (_, message) =
+            right_receiver.decode_as::<VehicleToGround>(&bytes).expect("pongs travel to grounds");
+        assert_eq!(Message::from(message), pong);
+        assert_eq!(right_receiver.rejected.total(), 0);
     }
 
     #[test]

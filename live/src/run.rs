@@ -5,21 +5,20 @@
 //! vehicle connect to their network's hub. Scored by the same recorder as
 //! the lockstep runtime, on the wall clock.
 
-use super::auth::{random_key, GROUND_LINK_ID};
-use super::clock::LiveClock;
-use super::ground_node::{GroundNode, GroundShared, KnownVehicle};
-use super::score::{LiveScorer, TruthSample};
-use super::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
-use super::vehicle_node::{VehicleNode, VehicleSnapshot};
-use anyhow::{bail, Context, Result};
+use crate::auth::{random_key, GROUND_LINK_ID};
+use crate::clock::LiveClock;
+use crate::error::{Context, LiveError, Result};
+use crate::ground_node::{GroundNode, GroundShared, KnownVehicle};
+use crate::relay::{Relay, RelayConfig};
+use crate::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
+use crate::vehicle_node::{VehicleNode, VehicleSnapshot};
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use teleop_netsim::relay::{Relay, RelayConfig};
 use teleop_protocol::KeyRing;
 use teleop_protocol::{keys, StatsSource, Time, VehicleMode};
-use teleop_scenarios::lockstep::initial_state_packet;
-use teleop_scenarios::metrics::RunMetrics;
+use teleop_scenarios::pipeline::initial_state_packet;
+use teleop_scenarios::pipeline::{RunScorer, TruthSample, VehicleFinal};
 use teleop_scenarios::recorder::LinkReport;
 use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY, STREAM_VEHICLE};
 use teleop_scenarios::trace::{RunObserver, VehicleView};
@@ -119,7 +118,7 @@ pub async fn run_live(
             .liveliness()
             .get(keys::all_vehicles_alive_key())
             .await
-            .map_err(|e| anyhow::anyhow!("liveliness query: {e}"))?;
+            .context("liveliness query")?;
         let mut seen = 0;
         while let Ok(reply) = replies.recv_async().await {
             seen += reply.result().is_ok() as usize;
@@ -128,15 +127,18 @@ pub async fn run_live(
             break;
         }
         if tokio::time::Instant::now() > deadline {
-            bail!("only {seen} of {} vehicles were discovered within {DISCOVERY_TIMEOUT:?}", members.len());
+            return Err(LiveError::refused(format!(
+                "only {seen} of {} vehicles were discovered within {DISCOVERY_TIMEOUT:?}",
+                members.len()
+            )));
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let start = starter.start();
 
-    let mut scorer = LiveScorer::new(scenario, options.trace, observer);
+    let mut scorer = RunScorer::new(scenario, options.trace, observer);
     let end = Time::from_secs_f64(scenario.duration_s);
-    let ticker = crate::live::clock::Ticker::new(SAMPLE_PERIOD);
+    let ticker = crate::clock::Ticker::new(SAMPLE_PERIOD);
     let mut next_progress = 0.0;
     let mut diverged = false;
     let mut now = Time::ZERO;
@@ -149,7 +151,9 @@ pub async fn run_live(
             ground_loop_us.append(&mut g.loop_times_us);
             (predictions, g.records.clone())
         });
-        let Ok((predictions, records)) = ground_view else { bail!("the ground node's state is poisoned") };
+        let Ok((predictions, records)) = ground_view else {
+            return Err(LiveError::refused("the ground node's state is poisoned"));
+        };
         for (&id, predictions) in &predictions {
             for prediction in predictions {
                 scorer.on_prediction(
@@ -182,14 +186,17 @@ pub async fn run_live(
             (truth, records.get(&id).copied())
         });
         if let Some(id) = poisoned {
-            bail!("vehicle {id}'s state is poisoned");
+            return Err(LiveError::refused(format!("vehicle {id}'s state is poisoned")));
         }
         if scorer.link_stats_due(now) {
             let stats = relay.stats();
             scorer.on_link_stats(
                 now,
-                &stats.forward.link.to_wire(StatsSource::NetsimForward),
-                &stats.backward.link.to_wire(StatsSource::NetsimBackward),
+                &[(
+                    None,
+                    stats.forward.link.to_wire(StatsSource::NetsimForward),
+                    stats.backward.link.to_wire(StatsSource::NetsimBackward),
+                )],
             );
         }
         let fraction = now.as_secs_f64() / scenario.duration_s;
@@ -206,45 +213,25 @@ pub async fn run_live(
     }
     let ground_final = ground_task.await.context("the ground node panicked")??;
     let relay_stats = relay.stop().await;
-    let in_flight = |l: &teleop_netsim::LinkStatsReport| {
-        (l.packets_in + l.duplicated).saturating_sub(l.packets_out + l.lost + l.queue_drops + l.outage_drops)
-    };
-    let cmd_in_flight = in_flight(&relay_stats.forward.link);
-    let state_in_flight = in_flight(&relay_stats.backward.link);
-
-    let (mut recorders, trace) = scorer.finish();
-    let mut stable = !diverged;
-    let mut vehicles = Vec::new();
-    for ((recorder, vehicle), member) in recorders.iter_mut().zip(&finals).zip(&members) {
-        let ground_stats = ground_final.stats.get(&member.id).cloned().unwrap_or_default();
-        recorder.packets.cmd_sent = ground_stats.commands_sent;
-        recorder.packets.state_received = ground_stats.states_received;
-        recorder.packets.state_sent = vehicle.stats.state_samples;
-        if vehicle.stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
-            stable = false;
-        }
-        // The relay counts every vehicle's traffic together: its packets
-        // in flight are shared out evenly.
-        let fleet = members.len().max(1) as u64;
+    let cmd_in_flight = relay_stats.forward.link.in_flight();
+    let state_in_flight = relay_stats.backward.link.in_flight();
+    // The relay counts every vehicle's traffic together: its packets in
+    // flight, and the ground's refusals (not kept per vehicle), are shared
+    // out evenly.
+    let fleet = members.len().max(1) as u64;
+    let output = scorer.finish("live", scenario, now.min(end).as_secs_f64(), |id| {
+        let Some(vehicle) = members.iter().position(|m| m.id == id).and_then(|i| finals.get(i)) else {
+            return VehicleFinal::counted_by_the_nodes(Default::default(), LinkReport::default());
+        };
         let link = LinkReport {
-            ground: ground_stats,
+            ground: ground_final.stats.get(&id).cloned().unwrap_or_default(),
             cmd_in_flight: cmd_in_flight / fleet,
             state_in_flight: state_in_flight / fleet,
             cmd_rejected: vehicle.rejected.total(),
-            // The ground's refusals are not kept per vehicle: shared out too.
             state_rejected: ground_final.rejected.total() / fleet,
-            ..ground_final.links.get(&member.id).copied().unwrap_or_default()
+            ..ground_final.links.get(&id).copied().unwrap_or_default()
         };
-        vehicles.push(recorder.finish(&vehicle.stats, &link));
-    }
-    let mut metrics = RunMetrics {
-        scenario: scenario.name.clone(),
-        runtime: "live".into(),
-        duration_s: now.min(end).as_secs_f64(),
-        stable,
-        settled: false,
-        vehicles,
-    };
-    metrics.conclude();
-    Ok(LiveRun { output: RunOutput { metrics, trace }, ground_loop_us })
+        VehicleFinal::counted_by_the_nodes(vehicle.stats, link)
+    });
+    Ok(LiveRun { output, ground_loop_us })
 }

@@ -2,17 +2,17 @@
 //! clock over zenoh. Subscribes to its command and ping keys, publishes its
 //! state, pongs and info, and announces itself with a liveliness token.
 
-use super::auth::{LinkAuth, RejectionCounts, VEHICLE_LINK_ID};
-use super::telemetry::{declare_telemetry_publisher, truth_message, unix_time_of, VehicleSample};
-use super::LiveClock;
-use anyhow::{anyhow, Result};
+use crate::auth::{LinkAuth, RejectionCounts, VEHICLE_LINK_ID};
+use crate::error::{LiveError, Result};
+use crate::mavlink_link::live_plant;
+use crate::relay::declare_link_publisher;
+use crate::telemetry::{declare_telemetry_publisher, truth_message, unix_time_of, VehicleSample};
+use crate::LiveClock;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use teleop_netsim::relay::declare_link_publisher;
 use teleop_protocol::keys::{self, Direction, Topic};
-use teleop_protocol::{KeyRing, Message, Time, VehicleMode};
-use teleop_vehicle::pixhawk::live_plant;
-use teleop_vehicle::{RigidBodyState, VehicleConfig, VehicleCore, VehicleStats, Wrench};
+use teleop_protocol::{GroundToVehicle, KeyRing, Message, Time, VehicleCounters, VehicleMode};
+use teleop_vehicle::{RigidBodyState, VehicleConfig, VehicleCore, Wrench};
 use tokio::sync::watch;
 use zenoh::Session;
 
@@ -34,7 +34,7 @@ pub struct VehicleSnapshot {
     pub applied: Wrench,
     pub motor_speeds_rad_s: [f64; 4],
     pub mode: Option<VehicleMode>,
-    pub stats: VehicleStats,
+    pub stats: VehicleCounters,
     pub rejected: RejectionCounts,
 }
 
@@ -79,7 +79,7 @@ impl VehicleNode {
         let mut core = VehicleCore::new(id, &self.config, plant)?;
         let sim_clock = self.config.clock;
         let mut auth = LinkAuth::new(self.key, VEHICLE_LINK_ID);
-        let zerr = |what: &str, e: zenoh::Error| anyhow!("vehicle {id}: {what}: {e}");
+        let zerr = |what: &str, e: zenoh::Error| LiveError::refused(format!("vehicle {id}: {what}: {e}"));
         let cmd_sub = session
             .declare_subscriber(keys::vehicle_key(id, Topic::Cmd))
             .await
@@ -120,7 +120,7 @@ impl VehicleNode {
         let start = clock.started().await;
         let start_unix = unix_time_of(start);
         let mut next_truth = Time::ZERO;
-        let ticker = crate::live::clock::Ticker::new(LOOP_PERIOD);
+        let ticker = crate::clock::Ticker::new(LOOP_PERIOD);
         let mut next_info = Time::ZERO;
         let mut last_mode = None;
         let mut latest = VehicleSnapshot::default();
@@ -134,25 +134,28 @@ impl VehicleNode {
             }
             let now = LiveClock::since(start);
             let now_vehicle = sim_clock.vehicle_from_true(now);
-            for sample in cmd_sub.drain().take(MAX_PACKETS_PER_LOOP) {
-                if let Some(decoded) = auth.decode(&sample.payload().to_bytes()) {
-                    match decoded.envelope.message {
-                        Message::Command(cmd) if decoded.envelope.vehicle_id == id => {
-                            core.on_command(now_vehicle, &cmd)
-                        }
-                        _ => auth.rejected.malformed += 1,
-                    }
-                }
-            }
-            for sample in ping_sub.drain().take(MAX_PACKETS_PER_LOOP) {
-                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
-                let Message::Ping(ping) = decoded.envelope.message else {
-                    auth.rejected.malformed += 1;
+            // Commands and pings, each subscriber's share bounded per loop,
+            // handled by the core in one exhaustive match (`on_message`).
+            let samples =
+                cmd_sub.drain().take(MAX_PACKETS_PER_LOOP).chain(ping_sub.drain().take(MAX_PACKETS_PER_LOOP));
+            for sample in samples {
+                let Some((to, message)) = auth.decode_as::<GroundToVehicle>(&sample.payload().to_bytes())
+                else {
                     continue;
                 };
-                let pong = core.on_ping(sim_clock.vehicle_from_true(LiveClock::since(start)), &ping);
-                if let Ok(bytes) = auth.encode(id, Message::Pong(pong)) {
-                    publish(&pong_pub, bytes, id, "pong").await;
+                if to != id {
+                    auth.rejected.malformed += 1;
+                    continue;
+                }
+                // A ping's receive stamp is taken as late as possible.
+                let now_vehicle = match message {
+                    GroundToVehicle::Command(_) => now_vehicle,
+                    GroundToVehicle::Ping(_) => sim_clock.vehicle_from_true(LiveClock::since(start)),
+                };
+                if let Some(pong) = core.on_message(now_vehicle, &message) {
+                    if let Ok(bytes) = auth.encode(id, Message::Pong(pong)) {
+                        publish(&pong_pub, bytes, id, "pong").await;
+                    }
                 }
             }
             for state in core.tick(now_vehicle) {

@@ -15,23 +15,23 @@
 //! bypass the relay). Wall-clock times become run time with t = 0 at the
 //! ground's clock start; the recorders are the in-process run's.
 
-use super::auth::{random_key, LinkAuth, GROUND_LINK_ID};
-use super::score::{LiveScorer, TruthSample};
-use super::session::{
+use crate::auth::{random_key, LinkAuth, GROUND_LINK_ID};
+use crate::error::{Context, LiveError, Result};
+use crate::relay::netsim_config_to_toml;
+use crate::session::{
     free_loopback_port, loopback_endpoint, open_session_with, SessionConfig, EPHEMERAL_LOOPBACK,
 };
-use super::telemetry::{ground_stats, tick_record, truth_state, truth_wrench, unix_time_of, vehicle_stats};
-use anyhow::{anyhow, bail, Context, Result};
+use crate::telemetry::{tick_record, truth_state, truth_wrench, unix_time_of};
 use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
-use teleop_netsim::relay::netsim_config_to_toml;
 use teleop_protocol::keys::{self, Topic};
 use teleop_protocol::KeyRing;
 use teleop_protocol::{GroundRecord, LinkStats, Message, StatsSource, Time, Truth};
-use teleop_scenarios::metrics::{DelayPercentiles, RunMetrics};
+use teleop_scenarios::metrics::DelayPercentiles;
+use teleop_scenarios::pipeline::{RunScorer, TruthSample, VehicleFinal};
 use teleop_scenarios::recorder::LinkReport;
 use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY};
 use teleop_scenarios::trace::{RunObserver, VehicleView};
@@ -138,7 +138,7 @@ pub async fn run_spawned(
     // The observer's two sessions, one per network.
     let vehicle_session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
     let ground_session = open_session_with(&SessionConfig::connecting(&ground_endpoint)).await?;
-    let zerr = |what: &str, e: zenoh::Error| anyhow!("{what}: {e}");
+    let zerr = |what: &str, e: zenoh::Error| LiveError::refused(format!("{what}: {e}"));
     let truth_sub = vehicle_session
         .declare_subscriber(keys::all_vehicles_key(Topic::Truth))
         .await
@@ -223,13 +223,13 @@ pub async fn run_spawned(
             break;
         }
         if Instant::now() > deadline {
-            bail!(
+            return Err(LiveError::refused(format!(
                 "the nodes did not find each other within {DISCOVERY_TIMEOUT:?}: {crossed} of {} vehicles \
                  across the relay, {seen} on the vehicle network, ground {}; logs in {}",
                 members.len(),
                 if ground_up { "up" } else { "not seen" },
                 dir.path.display()
-            );
+            )));
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
@@ -241,12 +241,12 @@ pub async fn run_spawned(
     tracing::info!(start_unix_ns = start_unix.as_nanos(), dir = %dir.path.display(), "spawned run started");
 
     let mut auth = LinkAuth::new(key, GROUND_LINK_ID);
-    let mut scorer = LiveScorer::new(scenario, options.trace, observer);
+    let mut scorer = RunScorer::new(scenario, options.trace, observer);
     let mut latest: BTreeMap<u32, Latest> = BTreeMap::new();
     let mut link: (Option<LinkStats>, Option<LinkStats>) = (None, None);
     let mut ground_start_unix = start_unix;
     let end = Time::from_secs_f64(scenario.duration_s);
-    let ticker = crate::live::clock::Ticker::new(SAMPLE_PERIOD);
+    let ticker = crate::clock::Ticker::new(SAMPLE_PERIOD);
     let mut next_progress = 0.0;
     let mut next_check = Time::ZERO;
     let mut diverged = false;
@@ -256,7 +256,7 @@ pub async fn run_spawned(
     while now < end && !diverged {
         tokio::select! {
             _ = ticker.tick() => {}
-            _ = &mut ctrl_c => bail!("interrupted"),
+            _ = &mut ctrl_c => return Err(LiveError::refused("interrupted")),
         }
         now = Time::from_nanos(i64::try_from(start.elapsed().as_nanos()).unwrap_or(i64::MAX));
         if now >= next_check {
@@ -307,7 +307,7 @@ pub async fn run_spawned(
             (truth, vehicle.record.as_ref().map(tick_record))
         });
         if let (true, (Some(forward), Some(backward))) = (scorer.link_stats_due(now), &link) {
-            scorer.on_link_stats(now, forward, backward);
+            scorer.on_link_stats(now, &[(None, *forward, *backward)]);
         }
         let fraction = now.as_secs_f64() / scenario.duration_s;
         if fraction >= next_progress {
@@ -320,35 +320,33 @@ pub async fn run_spawned(
     // Final counts: the last telemetry of each node.
     let forward_delay =
         Time::from_secs_f64(scenario.ground.forward_delay_nominal_s + scenario.live_transport_margin_s);
-    let (mut recorders, trace) = scorer.finish();
-    let mut stable = !diverged;
-    let mut vehicles = Vec::new();
-    for (recorder, member) in recorders.iter_mut().zip(&members) {
-        let vehicle = latest.remove(&member.id).unwrap_or_default();
-        let Some((truth_at, truth)) = vehicle.truth else {
-            bail!(
+    // Every vehicle must have reported its truth: a run scored without it
+    // would hide the whole vehicle.
+    for member in &members {
+        if latest.get(&member.id).is_none_or(|v| v.truth.is_none()) {
+            return Err(LiveError::refused(format!(
                 "no truth telemetry from vehicle {} during the run; logs in {}",
                 member.id,
                 dir.path.display()
-            )
-        };
-        let stats = vehicle_stats(&truth.counters);
-        let ground = vehicle.record.map(|r| ground_stats(&r.counters)).unwrap_or_default();
-        recorder.packets.cmd_sent = ground.commands_sent;
-        recorder.packets.state_received = ground.states_received;
-        recorder.packets.state_sent = stats.state_samples;
-        if stats.failsafe_events > 0 && !scenario.metrics.expect_failsafe {
-            stable = false;
+            )));
         }
+    }
+    let output = scorer.finish("live-spawn", scenario, now.min(end).as_secs_f64(), |id| {
+        let vehicle = latest.remove(&id).unwrap_or_default();
+        let Some((truth_at, truth)) = vehicle.truth else {
+            return VehicleFinal::counted_by_the_nodes(Default::default(), LinkReport::default());
+        };
         // Commands sent within one nominal forward delay of the vehicle's
-        // last sample may still be on the link: not lost.
+        // last sample may still be on the link: not lost. (The relay's
+        // statistics, which the in-process runtime reads at the end, reach
+        // this process only once a second.)
         let cmd_in_flight =
             vehicle.sent_ground.iter().filter(|&&sent| sent + forward_delay > truth_at).count() as u64;
         // States and refusals in flight are not known across processes.
         // The delay percentiles are the ground's last record's (refreshed
         // at most every 100 ms).
         let link = LinkReport {
-            ground,
+            ground: vehicle.record.map(|r| r.counters).unwrap_or_default(),
             cmd_in_flight,
             cmd_rejected: truth.counters.rejected,
             state_rejected: vehicle.record.map_or(0, |r| r.counters.rejected),
@@ -356,20 +354,11 @@ pub async fn run_spawned(
             backward_delay: vehicle.record.and_then(|r| DelayPercentiles::from_summary(&r.backward_delay)),
             ..LinkReport::default()
         };
-        vehicles.push(recorder.finish(&stats, &link));
-    }
-    let mut metrics = RunMetrics {
-        scenario: scenario.name.clone(),
-        runtime: "live-spawn".into(),
-        duration_s: now.min(end).as_secs_f64(),
-        stable,
-        settled: false,
-        vehicles,
-    };
-    metrics.conclude();
+        VehicleFinal::counted_by_the_nodes(truth.counters, link)
+    });
     drop(children);
     dir.remove();
-    Ok(RunOutput { metrics, trace })
+    Ok(output)
 }
 
 /// One vehicle's newest telemetry.
@@ -416,11 +405,8 @@ fn this_executable() -> Result<PathBuf> {
 
 /// How many vehicle liveliness tokens `session` sees.
 async fn count_vehicles_alive(session: &zenoh::Session) -> Result<usize> {
-    let replies = session
-        .liveliness()
-        .get(keys::all_vehicles_alive_key())
-        .await
-        .map_err(|e| anyhow!("liveliness query: {e}"))?;
+    let replies =
+        session.liveliness().get(keys::all_vehicles_alive_key()).await.context("liveliness query")?;
     let mut seen = 0;
     while let Ok(reply) = replies.recv_async().await {
         seen += reply.result().is_ok() as usize;
@@ -506,7 +492,12 @@ impl Children {
         for spawned in &mut self.list {
             let status = spawned.child.try_wait().with_context(|| format!("waiting for {}", spawned.name))?;
             if let Some(status) = status {
-                bail!("{} exited early ({}){}", spawned.name, describe(status), tail(spawned.log.as_deref()));
+                return Err(LiveError::refused(format!(
+                    "{} exited early ({}){}",
+                    spawned.name,
+                    describe(status),
+                    tail(spawned.log.as_deref())
+                )));
             }
         }
         Ok(())

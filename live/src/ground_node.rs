@@ -3,19 +3,21 @@
 //! messages, feeds their state and pongs to the station, and publishes its
 //! commands and pings; one station serves every vehicle.
 
-use super::auth::{LinkAuth, RejectionCounts};
-use super::telemetry::{declare_telemetry_publisher, ground_record_message, unix_time_of};
-use super::LiveClock;
-use anyhow::{anyhow, Context, Result};
+use crate::auth::{LinkAuth, RejectionCounts};
+use crate::error::{Context, LiveError, Result};
+use crate::relay::declare_link_publisher;
+use crate::telemetry::{declare_telemetry_publisher, ground_record_message, unix_time_of};
+use crate::LiveClock;
 use nalgebra::Vector3;
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use teleop_ground::reference::ReferenceConfig;
-use teleop_ground::station::{GroundConfig, GroundVehicleStats, Outgoing, StationCore, TickRecord};
-use teleop_netsim::relay::declare_link_publisher;
+use teleop_ground::station::{GroundConfig, GroundCounters, Outgoing, StationCore, TickRecord};
 use teleop_protocol::keys::{self, Direction, Topic};
-use teleop_protocol::{DelaySummary, KeyRing, Message, State, Time, VehicleInfo};
+use teleop_protocol::{
+    DelaySummary, KeyRing, Message, PilotToGround, State, Time, VehicleInfo, VehicleToGround,
+};
 use teleop_scenarios::recorder::LinkReport;
 use tokio::sync::watch;
 use zenoh::pubsub::Publisher;
@@ -46,7 +48,7 @@ pub struct GroundShared {
     /// Predictions made since the observer last took them, one per command.
     pub predictions: BTreeMap<u32, Vec<SentPrediction>>,
     pub records: BTreeMap<u32, TickRecord>,
-    pub stats: BTreeMap<u32, GroundVehicleStats>,
+    pub stats: BTreeMap<u32, GroundCounters>,
     pub attached: BTreeSet<u32>,
     /// Arm length of each vehicle attached so far (from its info), m.
     pub arms_m: BTreeMap<u32, f64>,
@@ -106,7 +108,7 @@ impl GroundNode {
         telemetry: bool,
         mut cancel: watch::Receiver<bool>,
     ) -> Result<GroundShared> {
-        let zerr = |what: &str, e: zenoh::Error| anyhow!("ground: {what}: {e}");
+        let zerr = |what: &str, e: zenoh::Error| LiveError::refused(format!("ground: {what}: {e}"));
         let mut config = self.config.clone();
         if config.identity == 0 {
             // A fresh identity per start: two stations never share one by
@@ -117,6 +119,9 @@ impl GroundNode {
             config.identity = random.max(1);
         }
         let mut station = StationCore::new(&config, Time::ZERO)?;
+        for (id, reference) in &self.references {
+            station.set_reference(*id, reference.clone());
+        }
         tracing::info!(
             ground = station.ground_id(),
             arm = config.arm,
@@ -166,7 +171,7 @@ impl GroundNode {
             }
             tracing::info!(vehicle = known.info.id, "vehicle attached (known at start)");
         }
-        let ticker = crate::live::clock::Ticker::new(LOOP_PERIOD);
+        let ticker = crate::clock::Ticker::new(LOOP_PERIOD);
         loop {
             tokio::select! {
                 _ = ticker.tick() => {}
@@ -197,64 +202,70 @@ impl GroundNode {
                     }
                 }
             }
-            for sample in info_sub.drain().take(MAX_PACKETS_PER_LOOP) {
-                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
-                let Message::Info(info) = decoded.envelope.message else { continue };
-                if info.id != decoded.envelope.vehicle_id || station.vehicle_ids().contains(&info.id) {
+            // Infos, states and pongs, each subscriber's share bounded per
+            // loop, handled by the core in one exhaustive match
+            // (`StationCore::on_message`); then this node's own part.
+            let samples = info_sub
+                .drain()
+                .take(MAX_PACKETS_PER_LOOP)
+                .chain(state_sub.drain().take(MAX_PACKETS_PER_LOOP))
+                .chain(pong_sub.drain().take(MAX_PACKETS_PER_LOOP));
+            for sample in samples {
+                let Some((id, message)) = auth.decode_as::<VehicleToGround>(&sample.payload().to_bytes())
+                else {
                     continue;
-                }
-                let reference =
-                    self.references.get(&info.id).cloned().unwrap_or_else(|| self.config.reference.clone());
-                for topic in [Topic::Ping, Topic::Cmd] {
-                    link_publisher(&session, &mut publishers, info.id, topic).await?;
-                }
-                station.attach_with_reference(now, &info, reference);
-                view.arms_m.insert(info.id, info.nominal.arm_m);
-                tracing::info!(
-                    vehicle = info.id,
-                    t_s = now.as_secs_f64(),
-                    alive = alive.contains(&info.id),
-                    "vehicle attached"
-                );
-            }
-            for sample in state_sub.drain().take(MAX_PACKETS_PER_LOOP) {
-                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
-                if let Message::State(state) = decoded.envelope.message {
-                    let id = decoded.envelope.vehicle_id;
-                    station.on_state(now, id, &state);
-                    last_state.insert(id, now);
-                    if degraded.remove(&id) {
-                        tracing::info!(vehicle = id, t_s = now.as_secs_f64(), "link recovered");
+                };
+                let attached = station.on_message(now, id, &message);
+                match message {
+                    VehicleToGround::Info(info) => {
+                        if attached {
+                            for topic in [Topic::Ping, Topic::Cmd] {
+                                link_publisher(&session, &mut publishers, id, topic).await?;
+                            }
+                            view.arms_m.insert(id, info.nominal.arm_m);
+                            tracing::info!(
+                                vehicle = id,
+                                t_s = now.as_secs_f64(),
+                                alive = alive.contains(&id),
+                                "vehicle attached"
+                            );
+                        }
                     }
-                }
-            }
-            for sample in pong_sub.drain().take(MAX_PACKETS_PER_LOOP) {
-                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
-                if let Message::Pong(pong) = decoded.envelope.message {
-                    let id = decoded.envelope.vehicle_id;
-                    station.on_pong(now, id, &pong);
-                    if let Some(clock) = station.clock(id) {
-                        // Saturating: the stamps come off the network.
-                        let rtt = now
-                            .saturating_sub(pong.sent_ground)
-                            .saturating_sub(pong.sent_vehicle.saturating_sub(pong.received_vehicle));
-                        tracing::debug!(
-                            vehicle = id,
-                            seq = pong.seq,
-                            t_s = now.as_secs_f64(),
-                            rtt_ms = rtt.as_secs_f64() * 1e3,
-                            offset_s = clock.offset_at(now).as_secs_f64(),
-                            drift_ppm = clock.drift() * 1e6,
-                            "pong"
-                        );
+                    VehicleToGround::State(_) => {
+                        last_state.insert(id, now);
+                        if degraded.remove(&id) {
+                            tracing::info!(vehicle = id, t_s = now.as_secs_f64(), "link recovered");
+                        }
+                    }
+                    VehicleToGround::Pong(pong) => {
+                        if let Some(clock) = station.clock(id) {
+                            // Saturating: the stamps come off the network.
+                            let rtt = now
+                                .saturating_sub(pong.sent_ground)
+                                .saturating_sub(pong.sent_vehicle.saturating_sub(pong.received_vehicle));
+                            tracing::debug!(
+                                vehicle = id,
+                                seq = pong.seq,
+                                t_s = now.as_secs_f64(),
+                                rtt_ms = rtt.as_secs_f64() * 1e3,
+                                offset_s = clock.offset_at(now).as_secs_f64(),
+                                drift_ppm = clock.drift() * 1e6,
+                                "pong"
+                            );
+                        }
                     }
                 }
             }
             for sample in setpoint_sub.drain().take(MAX_PACKETS_PER_LOOP) {
-                let Some(decoded) = auth.decode(&sample.payload().to_bytes()) else { continue };
-                if let Message::Setpoint(setpoint) = decoded.envelope.message {
-                    if let Err(refused) = station.set_setpoint(decoded.envelope.vehicle_id, &setpoint) {
-                        tracing::warn!(vehicle = decoded.envelope.vehicle_id, %refused, "setpoint refused");
+                let Some((id, message)) = auth.decode_as::<PilotToGround>(&sample.payload().to_bytes())
+                else {
+                    continue;
+                };
+                match message {
+                    PilotToGround::Setpoint(setpoint) => {
+                        if let Err(refused) = station.set_setpoint(id, &setpoint) {
+                            tracing::warn!(vehicle = id, %refused, "setpoint refused");
+                        }
                     }
                 }
             }
@@ -393,7 +404,7 @@ async fn link_publisher<'a>(
         std::collections::btree_map::Entry::Vacant(entry) => Ok(entry.insert(
             declare_link_publisher(session, keys::vehicle_key(id, topic), Direction::Forward)
                 .await
-                .map_err(|e| anyhow!("ground: declaring the {topic:?} publisher of vehicle {id}: {e}"))?,
+                .with_context(|| format!("ground: declaring the {topic:?} publisher of vehicle {id}"))?,
         )),
     }
 }

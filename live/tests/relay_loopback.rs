@@ -5,7 +5,7 @@
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
-use teleop_netsim::relay::{Relay, RelayConfig};
+use teleop_live::relay::{Relay, RelayConfig};
 use teleop_netsim::{LinkConfig, LossConfig, LossModel, NetsimConfig};
 use teleop_protocol::keys::{self, Topic};
 use teleop_protocol::{decode, Message, StatsSource};

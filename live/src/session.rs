@@ -17,16 +17,18 @@
 //! vehicle network: `--listen tcp/127.0.0.1:7451`.
 //!
 //! Several machines: the same nodes with explicit `--listen`/`--connect`
-//! endpoints, or `--mode client --connect` to a `zenohd` router; anything
-//! else (TLS, ACLs, router settings) goes in a zenoh JSON5 file given with
-//! `--zenoh-config`.
+//! endpoints, or `--mode client --connect` to a `zenohd` router. Mutual
+//! TLS (over QUIC) from a `teleop certs` directory with `--tls-dir`
+//! ([`SessionConfig::tls`]); anything else (ACLs, user/password, router
+//! settings) goes in a zenoh JSON5 file given with `--zenoh-config`.
 //!
 //! Precedence: the file (or zenoh's defaults) is the base; `--mode`, a
 //! non-empty `--listen` and a non-empty `--connect` replace its values;
 //! multicast scouting is set by `--multicast` alone (off unless given, even
 //! over a file), so a default node never answers a stranger's scout.
 
-use anyhow::{Context, Result};
+use crate::error::{Context, LiveError, Result};
+use crate::tls::{unix_now_s, TlsFiles};
 use std::path::PathBuf;
 
 /// Ground network hub port (the netsim relay's ground side listens on it).
@@ -87,6 +89,15 @@ pub struct SessionArgs {
     /// find each other through --listen/--connect only.
     #[arg(long)]
     pub multicast: bool,
+    /// TLS with mutual authentication, from a `teleop certs` directory:
+    /// every endpoint is then tls/..., only peers holding a certificate of
+    /// the same CA can open a session, and plain TCP is refused.
+    #[arg(long, value_name = "DIR")]
+    pub tls_dir: Option<PathBuf>,
+    /// This node's certificate in --tls-dir (NAME.pem, NAME.key). Default:
+    /// the node's role: relay, ground or vehicle.
+    #[arg(long, value_name = "NAME", requires = "tls_dir")]
+    pub tls_name: Option<String>,
 }
 
 impl SessionArgs {
@@ -99,8 +110,17 @@ impl SessionArgs {
             connect: self.connect.clone(),
             zenoh_config: self.zenoh_config.clone(),
             multicast: self.multicast,
+            tls: self.tls_dir.clone().map(|dir| TlsSource { dir, name: self.tls_name.clone() }),
         }
     }
+}
+
+/// Where a session's TLS files are: a `teleop certs` directory and the
+/// node's name in it (`None`: the role's, see [`NodeRole::tls_name`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsSource {
+    pub dir: PathBuf,
+    pub name: Option<String>,
 }
 
 /// Session settings for code that opens sessions itself (the in-process
@@ -118,6 +138,8 @@ pub struct SessionConfig {
     pub zenoh_config: Option<PathBuf>,
     /// Multicast scouting on (default off).
     pub multicast: bool,
+    /// TLS with mutual authentication (`None`: plain TCP).
+    pub tls: Option<TlsSource>,
 }
 
 /// Who a node is on its network, for the default endpoints (module docs).
@@ -133,6 +155,17 @@ pub enum NodeRole {
     /// A vehicle: connects to 7451.
     #[allow(dead_code)]
     Vehicle,
+}
+
+impl NodeRole {
+    /// The certificate a node of this role presents unless told otherwise.
+    pub fn tls_name(self) -> &'static str {
+        match self {
+            NodeRole::NetsimGroundSide | NodeRole::NetsimVehicleSide => "relay",
+            NodeRole::Ground => "ground",
+            NodeRole::Vehicle => "vehicle",
+        }
+    }
 }
 
 impl SessionConfig {
@@ -153,7 +186,10 @@ impl SessionConfig {
 
     /// This configuration, or `role`'s default endpoints (module docs) if it
     /// names no endpoint and no file.
-    pub fn or_role_default(self, role: NodeRole) -> SessionConfig {
+    pub fn or_role_default(mut self, role: NodeRole) -> SessionConfig {
+        if let Some(tls) = self.tls.as_mut() {
+            tls.name.get_or_insert_with(|| role.tls_name().to_string());
+        }
         if !self.listen.is_empty() || !self.connect.is_empty() || self.zenoh_config.is_some() {
             return self;
         }
@@ -163,14 +199,21 @@ impl SessionConfig {
             NodeRole::Ground => SessionConfig::connecting(loopback_endpoint(GROUND_NETWORK_PORT)),
             NodeRole::Vehicle => SessionConfig::connecting(loopback_endpoint(VEHICLE_NETWORK_PORT)),
         };
-        SessionConfig { listen: defaults.listen, connect: defaults.connect, ..self }
+        // With TLS the same hosts and ports, over QUIC (TLS 1.3 inside;
+        // see `apply_tls` for why not TLS over TCP).
+        let scheme = |endpoints: Vec<String>| -> Vec<String> {
+            match &self.tls {
+                Some(_) => endpoints.into_iter().map(|e| e.replacen("tcp/", "quic/", 1)).collect(),
+                None => endpoints,
+            }
+        };
+        SessionConfig { listen: scheme(defaults.listen), connect: scheme(defaults.connect), ..self }
     }
 
     /// The zenoh configuration (precedence in the module docs).
     pub fn to_zenoh_config(&self) -> Result<zenoh::Config> {
         let mut config = match &self.zenoh_config {
             Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("{e}"))
                 .with_context(|| format!("reading zenoh configuration {}", path.display()))?,
             None => zenoh::Config::default(),
         };
@@ -180,13 +223,13 @@ impl SessionConfig {
             (None, Some(_)) => None,
         };
         if let Some(mode) = mode {
-            insert(&mut config, "mode", &serde_json::to_string(mode.as_str())?)?;
+            insert(&mut config, "mode", &json(mode.as_str())?)?;
         }
         if !self.listen.is_empty() {
-            insert(&mut config, "listen/endpoints", &serde_json::to_string(&self.listen)?)?;
+            insert(&mut config, "listen/endpoints", &json(&self.listen)?)?;
         }
         if !self.connect.is_empty() {
-            insert(&mut config, "connect/endpoints", &serde_json::to_string(&self.connect)?)?;
+            insert(&mut config, "connect/endpoints", &json(&self.connect)?)?;
         }
         insert(&mut config, "scouting/multicast/enabled", if self.multicast { "true" } else { "false" })?;
         // Control traffic is express (one batch per message) and dropped
@@ -200,6 +243,9 @@ impl SessionConfig {
                 insert(&mut config, &key, CONTROL_QUEUE_SIZE)?;
             }
         }
+        if let Some(tls) = &self.tls {
+            self.apply_tls(&mut config, tls)?;
+        }
         // Input bound, again only where the file left zenoh's default.
         let key = "transport/link/rx/max_message_size";
         if config.get_json(key).ok().as_deref() == Some(ZENOH_DEFAULT_MAX_MESSAGE_SIZE) {
@@ -209,7 +255,53 @@ impl SessionConfig {
     }
 }
 
-/// The priority queues of link traffic (`teleop_netsim::relay::data_priority`:
+impl SessionConfig {
+    /// TLS with mutual authentication on every link, and nothing else: the
+    /// files checked first (missing, expired, mismatched: refused here with
+    /// the reason), every endpoint `quic/` or `tls/`, the other protocols
+    /// refused. QUIC is the default: zenoh 1.10's TLS-over-TCP link reads
+    /// and writes one rustls stream from two tasks at once (zenoh issue
+    /// #2557), and under teleop's traffic both ways it drops the link every
+    /// second or two (measured: the vehicle's liveliness flapped and it fell
+    /// into its failsafe); over QUIC the same flight held. `tls/` endpoints
+    /// are still accepted, with a warning.
+    fn apply_tls(&self, config: &mut zenoh::Config, tls: &TlsSource) -> Result<()> {
+        let Some(name) = tls.name.as_deref() else {
+            return Err(LiveError::refused(format!(
+                "--tls-dir {} needs --tls-name: which node's certificate to present",
+                tls.dir.display()
+            )));
+        };
+        let files = TlsFiles::in_dir(&tls.dir, name);
+        files.check(unix_now_s())?;
+        let secure = |e: &&String| e.starts_with("tls/") || e.starts_with("quic/");
+        if let Some(plain) = self.listen.iter().chain(&self.connect).find(|e| !secure(e)) {
+            return Err(LiveError::refused(format!(
+                "endpoint {plain} is not TLS: with --tls-dir every endpoint is quic/HOST:PORT (or tls/HOST:PORT)"
+            )));
+        }
+        if let Some(tcp) = self.listen.iter().chain(&self.connect).find(|e| e.starts_with("tls/")) {
+            tracing::warn!(
+                endpoint = %tcp,
+                "TLS over TCP drops its link under traffic both ways in zenoh 1.10 (zenoh issue #2557); use quic/"
+            );
+        }
+        if self.listen.is_empty() && self.zenoh_config.is_none() {
+            // Not zenoh's default plain-TCP listener.
+            insert(config, "listen/endpoints", "[]")?;
+        }
+        let path = |p: &std::path::Path| json(p.to_string_lossy());
+        insert(config, "transport/link/tls/root_ca_certificate", &path(&files.ca)?)?;
+        insert(config, "transport/link/tls/listen_certificate", &path(&files.cert)?)?;
+        insert(config, "transport/link/tls/listen_private_key", &path(&files.key)?)?;
+        insert(config, "transport/link/tls/connect_certificate", &path(&files.cert)?)?;
+        insert(config, "transport/link/tls/connect_private_key", &path(&files.key)?)?;
+        insert(config, "transport/link/tls/enable_mtls", "true")?;
+        insert(config, "transport/link/protocols", "[\"quic\", \"tls\"]")
+    }
+}
+
+/// The priority queues of link traffic (`crate::relay::data_priority`:
 /// commands and pings real-time, states and pongs interactive-high).
 const CONTROL_QUEUES: [&str; 2] = ["real_time", "interactive_high"];
 const ZENOH_DEFAULT_QUEUE_SIZE: &str = "2";
@@ -222,11 +314,13 @@ const ZENOH_DEFAULT_MAX_MESSAGE_SIZE: &str = "1073741824";
 /// session's transport instead of being buffered.
 const MAX_MESSAGE_SIZE: &str = "65536";
 
+/// `value` as the JSON text zenoh's configuration takes.
+fn json(value: impl serde::Serialize) -> Result<String> {
+    serde_json::to_string(&value).context("writing a zenoh configuration value")
+}
+
 fn insert(config: &mut zenoh::Config, key: &str, value: &str) -> Result<()> {
-    config
-        .insert_json5(key, value)
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("zenoh configuration {key} = {value}"))
+    config.insert_json5(key, value).with_context(|| format!("zenoh configuration {key} = {value}"))
 }
 
 /// Opens the session the flags describe (no role defaults applied: call
@@ -242,7 +336,7 @@ pub async fn open_session(args: &SessionArgs) -> Result<zenoh::Session> {
 /// retries in the background), a client's does.
 pub async fn open_session_with(config: &SessionConfig) -> Result<zenoh::Session> {
     let zenoh_config = config.to_zenoh_config()?;
-    zenoh::open(zenoh_config).await.map_err(|e| anyhow::anyhow!("{e}")).with_context(|| {
+    zenoh::open(zenoh_config).await.with_context(|| {
         format!("opening the zenoh session (listen {:?}, connect {:?})", config.listen, config.connect)
     })
 }
@@ -254,7 +348,7 @@ pub async fn open_session_with(config: &SessionConfig) -> Result<zenoh::Session>
 #[allow(dead_code)] // for the live nodes (ground, vehicle, in-process runtime)
 pub fn free_loopback_port() -> Result<u16> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").context("binding a loopback port")?;
-    Ok(listener.local_addr()?.port())
+    Ok(listener.local_addr().context("reading a loopback port")?.port())
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! owner can read them at any moment, never through a symbolic link and never
 //! over an existing file unless asked; checked for loose permissions when read.
 
-use anyhow::{bail, Context, Result};
+use crate::error::{Context, LiveError, Result};
 use std::fs::{File, OpenOptions};
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
@@ -25,16 +25,18 @@ const TEMP_NAME_ATTEMPTS: u32 = 100;
 /// writing through it would put the key where the link points.
 pub fn write_key_file(path: &Path, contents: &[u8], overwrite: bool) -> Result<()> {
     match std::fs::symlink_metadata(path) {
-        Ok(meta) if meta.file_type().is_symlink() => bail!(
+        Ok(meta) if meta.file_type().is_symlink() => return Err(LiveError::refused(format!(
             "{} is a symbolic link; refusing to write a key through it (remove the link or name the real file)",
             path.display()
-        ),
-        Ok(_) if !overwrite => bail!("{} exists; pass --force to overwrite it", path.display()),
+        ))),
+        Ok(_) if !overwrite => return Err(LiveError::refused(format!("{} exists; pass --force to overwrite it", path.display()))),
         Ok(_) => {}
         Err(e) if e.kind() == io::ErrorKind::NotFound => {}
         Err(e) => return Err(e).with_context(|| format!("cannot inspect {}", path.display())),
     }
-    let Some(name) = path.file_name() else { bail!("{} does not name a file", path.display()) };
+    let Some(name) = path.file_name() else {
+        return Err(LiveError::refused(format!("{} does not name a file", path.display())));
+    };
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -124,7 +126,7 @@ fn create_temp_beside(dir: &Path, name: &str) -> Result<(PathBuf, File)> {
             }
         }
     }
-    bail!("cannot find a free temporary file name in {}", dir.display())
+    Err(LiveError::refused(format!("cannot find a free temporary file name in {}", dir.display())))
 }
 
 fn write_synced(file: &mut File, contents: &[u8]) -> io::Result<()> {
@@ -141,7 +143,7 @@ fn put_in_place(temp_path: &Path, path: &Path, contents: &[u8], overwrite: bool)
     match std::fs::hard_link(temp_path, path) {
         Ok(()) => Ok(()),
         Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {
-            bail!("{} exists; pass --force to overwrite it", path.display())
+            Err(LiveError::refused(format!("{} exists; pass --force to overwrite it", path.display())))
         }
         Err(link_error) => {
             // A filesystem without hard links (FAT, some network mounts):
@@ -150,13 +152,16 @@ fn put_in_place(temp_path: &Path, path: &Path, contents: &[u8], overwrite: bool)
             let mut file = match create_private(path) {
                 Ok(file) => file,
                 Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {
-                    bail!("{} exists; pass --force to overwrite it", path.display())
+                    return Err(LiveError::refused(format!(
+                        "{} exists; pass --force to overwrite it",
+                        path.display()
+                    )))
                 }
                 Err(e) => return Err(e).with_context(|| format!("cannot create {}", path.display())),
             };
             write_synced(&mut file, contents).map_err(|e| {
                 let _ = std::fs::remove_file(path);
-                anyhow::Error::new(e).context(format!("cannot write {}", path.display()))
+                LiveError::Failed { what: format!("cannot write {}", path.display()), source: e.into() }
             })
         }
     }

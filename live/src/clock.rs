@@ -72,7 +72,7 @@ impl ClockStarter {
 /// so that processes given the same wall-clock time start together.
 pub fn instant_at_unix(at_unix: Time) -> Instant {
     let now = Instant::now();
-    let now_unix = super::telemetry::unix_time_of(now);
+    let now_unix = crate::telemetry::unix_time_of(now);
     let ahead = at_unix.saturating_sub(now_unix).as_nanos();
     let offset = std::time::Duration::from_nanos(ahead.unsigned_abs());
     if ahead >= 0 {

@@ -1,0 +1,88 @@
+//! Ground to vehicle (forward link): thrust/torque [`Command`]s with the
+//! earlier commands they repeat, and the clock-offset [`Ping`].
+
+use super::*;
+use crate::time::Time;
+use serde::{Deserialize, Serialize};
+
+/// What the vehicle is told to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum CommandMode {
+    /// Apply thrust and torque (from its apply time, armed vehicles only).
+    Fly,
+    /// Stop the motors now.
+    Disarm,
+    /// Arm now (motors to idle), when disarmed; claims the control lease if
+    /// no ground holds it. Thrust and torque are ignored.
+    Arm,
+    /// Take the control lease from whichever ground holds it, now (an
+    /// operator's explicit hand-over). Thrust and torque are ignored.
+    Takeover,
+}
+
+/// A thrust/torque command (SPEC sections 3 and 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Strictly increasing per vehicle, in issue order. The vehicle orders
+    /// commands by apply time, whatever order they arrive in; a repeated
+    /// sequence is a duplicate and dropped.
+    pub seq: u64,
+    /// When the ground issued it, ground clock.
+    pub issue_time_ground: Time,
+    /// The issuing ground, for the control lease.
+    pub ground_id: GroundId,
+    /// When it must act on the plant, vehicle clock.
+    pub apply_at_vehicle: Time,
+    /// Collective thrust along `+b3`.
+    pub thrust_n: f64,
+    /// Body torque about the geometric centre.
+    pub torque_body_nm: [f64; 3],
+    pub mode: CommandMode,
+    /// Forward error correction: the Fly commands issued just before this
+    /// one (newest first; sequence 0: none). A burst of up to
+    /// [`EARLIER_COMMANDS`] lost packets then costs nothing when a later
+    /// packet arrives before their apply times, as it does whenever the
+    /// playout delay covers the jitter (under jitter a packet issued several
+    /// periods later often arrives first, so a long list helps even past
+    /// the next packet).
+    pub earlier: [EarlierCommand; EARLIER_COMMANDS],
+}
+
+/// How many earlier commands each command repeats: 12 (576 bytes).
+///
+/// Gilbert-Elliott bursts with r = 0.3 last 1 / r = 3.3 packets on average
+/// and longer than k with probability 0.7^k: longer than 4 in 24 % of
+/// bursts, longer than 12 in 1.4 %. With 4 repeats, a lost burst of 7
+/// commands that held a torque pulse flew the waypoint flight at 1.0 s each
+/// way with 50 ms jitter 2.3 m off its reference (seed 12), and one with
+/// 30 ms jitter diverged (seed 8); with 12 both hold within 0.04 m.
+pub const EARLIER_COMMANDS: usize = 12;
+
+/// An earlier command, repeated in a later one ([`Command::earlier`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct EarlierCommand {
+    /// Its sequence; 0: no command in this slot.
+    pub seq: u64,
+    pub apply_at_vehicle: Time,
+    pub thrust_n: f64,
+    pub torque_body_nm: [f64; 3],
+}
+
+/// Clock-offset probe, ground to vehicle (NTP-style, SPEC section 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ping {
+    pub seq: u64,
+    /// When the ground sent it, ground clock.
+    pub sent_ground: Time,
+}
+
+/// Everything a ground may send a vehicle: what the vehicle's core handles
+/// (`VehicleCore::on_message`).
+// Plain data like `Message`, moved once per packet: boxing the large
+// variant would allocate for every command.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GroundToVehicle {
+    Command(Command),
+    Ping(Ping),
+}
