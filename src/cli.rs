@@ -30,6 +30,10 @@ pub enum Command {
     Keygen(KeygenArgs),
     /// Make a private CA and a TLS certificate and key for each node (mutual TLS).
     Certs(crate::commands::certs::CertsArgs),
+    /// List the vehicles, grounds and relays alive on a network (from liveliness).
+    List(crate::commands::tools::ListArgs),
+    /// Print every packet on a key expression, decoded (verified with --key).
+    Echo(crate::commands::tools::EchoArgs),
     /// Run the thesis's simulations (chapters 3, 4, 6, 7) and write docs/reproduction.md with plots.
     Report(crate::commands::report::ReportArgs),
     /// Run the netsim relay between a ground-side and a vehicle-side zenoh network.

@@ -200,7 +200,7 @@ impl LinkAuth {
 }
 
 /// The wall clock since the signing epoch (the one clock read of signing).
-fn signing_time() -> Time {
+pub fn signing_time() -> Time {
     let since_unix = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
     let since_epoch = since_unix.saturating_sub(std::time::Duration::from_secs(SIGNING_EPOCH_UNIX_S));
     Time::from_nanos(i64::try_from(since_epoch.as_nanos()).unwrap_or(i64::MAX))

@@ -139,6 +139,12 @@ impl GroundNode {
         let info_sub = subscribe(Topic::Info).await.map_err(|e| zerr("subscribing to infos", e))?;
         let setpoint_sub =
             subscribe(Topic::Setpoint).await.map_err(|e| zerr("subscribing to setpoints", e))?;
+        // This station's own token (`teleop list`), held while it runs.
+        let _alive_token = session
+            .liveliness()
+            .declare_token(keys::ground_alive_key(&station.ground_id().to_string()))
+            .await
+            .map_err(|e| zerr("declaring the ground's liveliness token", e))?;
         let alive_sub = session
             .liveliness()
             .declare_subscriber(keys::all_vehicles_alive_key())

@@ -23,7 +23,8 @@
 //! undeclares it when the original goes (or when the relay stops). Tokens
 //! are presence, not data: they cross immediately, outside the delay line
 //! and its impairments (a lost link is seen by the ground through missing
-//! state, not through liveliness). Ground tokens do not cross.
+//! state, not through liveliness). Ground tokens do not cross. The relay
+//! declares its own token, `teleop/alive/netsim/{name}`, on both sides.
 //!
 //! Statistics: every `stats_interval_s` each direction's
 //! [`LinkStatsReport`] is logged with `tracing` fields and published, as
@@ -292,6 +293,9 @@ pub struct Relay {
     stats_publishers: Arc<Vec<Publisher<'static>>>,
     name: String,
     start: Instant,
+    /// The relay's own liveliness tokens, one per side (`teleop list`),
+    /// undeclared when the relay is dropped.
+    _alive: [LivelinessToken; 2],
     /// Held so the sessions outlive the tasks (the final report is
     /// published after they end; a session closes with its last handle).
     _sessions: [Session; 2],
@@ -386,6 +390,18 @@ impl Relay {
             )),
         ];
         tracing::info!(name = %config.name, seed = config.seed, "netsim relay started");
+        let own_token = |session: &Session| {
+            let session = session.clone();
+            let key = keys::netsim_alive_key(&config.name);
+            async move {
+                session
+                    .liveliness()
+                    .declare_token(key)
+                    .await
+                    .map_err(|e| zenoh_error("declare the relay's liveliness token", e))
+            }
+        };
+        let alive = [own_token(&ground).await?, own_token(&vehicle).await?];
         Ok(Relay {
             forward,
             backward,
@@ -397,6 +413,7 @@ impl Relay {
             stats_publishers,
             name: config.name.clone(),
             start,
+            _alive: alive,
             _sessions: [ground, vehicle],
         })
     }

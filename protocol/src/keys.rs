@@ -134,6 +134,38 @@ pub fn ground_alive_key(name: &str) -> String {
     format!("{ROOT}/alive/ground/{name}")
 }
 
+/// Liveliness token of a netsim relay, on both its sides:
+/// `teleop/alive/netsim/{name}`.
+pub fn netsim_alive_key(name: &str) -> String {
+    format!("{ROOT}/alive/netsim/{name}")
+}
+
+/// Every liveliness token teleop declares (vehicles, grounds, relays).
+pub fn all_alive_key() -> String {
+    format!("{ROOT}/alive/**")
+}
+
+/// Who a liveliness token stands for.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Alive {
+    Vehicle(VehicleId),
+    Ground(String),
+    Relay(String),
+}
+
+/// The node a liveliness key names, if it is one of teleop's.
+pub fn parse_alive_key(key: &str) -> Option<Alive> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix("/alive/")?;
+    let chunk = |name: &str| (!name.is_empty() && !name.contains('/')).then(|| name.to_string());
+    if let Some(id) = rest.strip_prefix("v/") {
+        return parse_id(id).map(Alive::Vehicle);
+    }
+    if let Some(name) = rest.strip_prefix("ground/") {
+        return chunk(name).map(Alive::Ground);
+    }
+    chunk(rest.strip_prefix("netsim/")?).map(Alive::Relay)
+}
+
 /// Statistics published by a netsim relay: `teleop/netsim/{name}/stats`.
 pub fn netsim_stats_key(name: &str) -> String {
     format!("{ROOT}/netsim/{name}/stats")
@@ -153,6 +185,22 @@ fn parse_id(text: &str) -> Option<VehicleId> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn alive_keys_name_their_node_and_nothing_else_parses() {
+        assert_eq!(parse_alive_key(&vehicle_alive_key(7)), Some(Alive::Vehicle(7)));
+        assert_eq!(parse_alive_key(&ground_alive_key("42")), Some(Alive::Ground("42".into())));
+        assert_eq!(parse_alive_key(&netsim_alive_key("netsim")), Some(Alive::Relay("netsim".into())));
+        for bad in [
+            "teleop/alive/v/07",
+            "teleop/alive/ground/",
+            "teleop/alive/netsim/a/b",
+            "other/alive/v/1",
+            "teleop/alive/x/1",
+        ] {
+            assert_eq!(parse_alive_key(bad), None, "{bad}");
+        }
+    }
 
     #[test]
     fn every_vehicle_key_parses_back() {

@@ -554,6 +554,30 @@ fn the_protocol_document_matches_the_codec() {
     }
 }
 
+/// The document's worked example decodes to what it says: its first line
+/// of hex (up to the annotations) is a whole Ping packet.
+#[test]
+fn the_protocol_documents_golden_ping_decodes_to_what_it_says() {
+    let doc = include_str!("../../docs/protocol.md");
+    let section = doc.split("## Golden vectors").nth(1).expect("a golden vectors section");
+    let block = section.split("```").nth(1).expect("a code block");
+    let hex_line = block.lines().find(|l| !l.trim().is_empty()).expect("a line of hex");
+    let hex: String = hex_line.split_whitespace().collect();
+    let bytes: Vec<u8> = (0..hex.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).expect("hex digits"))
+        .collect();
+    let decoded = decode(&bytes, None).expect("the documented packet decodes");
+    assert_eq!(bytes[0], FORMAT_VERSION, "the documented version is this build's");
+    assert_eq!(decoded.envelope.vehicle_id, 3);
+    assert!(decoded.signature.is_none(), "documented as unsigned");
+    assert_eq!(
+        decoded.envelope.message,
+        Message::Ping(Ping { seq: 9, sent_ground: Time::from_nanos(123_456_789) }),
+        "the documented fields"
+    );
+}
+
 /// The layout section of a kind: its payload struct's name.
 fn section_name(kind: MessageKind) -> &'static str {
     match kind {

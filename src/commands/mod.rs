@@ -12,6 +12,7 @@ pub mod px4_emu;
 pub mod report;
 mod run;
 mod sweep;
+pub mod tools;
 
 use crate::cli::Command;
 use anyhow::{Context, Result};
@@ -26,6 +27,8 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Certify(args) => certify::certify(args),
         Command::Keygen(args) => keygen::keygen(args),
         Command::Certs(args) => certs::certs(args),
+        Command::List(args) => tools::list(args),
+        Command::Echo(args) => tools::echo(args),
         Command::Report(args) => report::report(args),
         Command::Netsim(args) => netsim::netsim(*args),
         Command::Vehicle(args) => node::vehicle(*args),
