@@ -124,6 +124,21 @@ impl Ticker {
     pub async fn tick(&self) {
         self.notify.notified().await;
     }
+
+    /// Waits for the next tick, or for `cancel` to turn true (or its sender
+    /// to go, which also ends the run); false once cancelled. Every node's
+    /// loop is `while ticker.tick_unless_cancelled(&mut cancel).await { .. }`.
+    pub async fn tick_unless_cancelled(&self, cancel: &mut tokio::sync::watch::Receiver<bool>) -> bool {
+        tokio::select! {
+            _ = self.tick() => {}
+            changed = cancel.changed() => {
+                if changed.is_err() {
+                    return false;
+                }
+            }
+        }
+        !*cancel.borrow()
+    }
 }
 
 impl Drop for Ticker {

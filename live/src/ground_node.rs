@@ -178,14 +178,7 @@ impl GroundNode {
             tracing::info!(vehicle = known.info.id, "vehicle attached (known at start)");
         }
         let ticker = crate::clock::Ticker::new(LOOP_PERIOD);
-        loop {
-            tokio::select! {
-                _ = ticker.tick() => {}
-                _ = cancel.changed() => {}
-            }
-            if *cancel.borrow() {
-                break;
-            }
+        while ticker.tick_unless_cancelled(&mut cancel).await {
             let now = LiveClock::since(start);
             let loop_start = std::time::Instant::now();
             let mut ticked = false;

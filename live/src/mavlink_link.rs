@@ -12,11 +12,9 @@ use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use teleop_vehicle::pixhawk::codec::{MavSigning, MavSigningKey};
-use teleop_vehicle::pixhawk::peer_lock::{PeerLock, PeerLockStats};
-use teleop_vehicle::pixhawk::{
-    load_signing_key, lockstep_plant, Endpoint, MavTransport, PixhawkBackend, PlantKind,
-};
+use teleop_pixhawk::codec::{MavSigning, MavSigningKey};
+use teleop_pixhawk::peer_lock::{PeerLock, PeerLockStats};
+use teleop_pixhawk::{load_signing_key, lockstep_plant, Endpoint, MavTransport, PixhawkBackend, PlantKind};
 use teleop_vehicle::{ConfigError, PlantBackend, VehicleConfig};
 
 /// Opens the link `connection` names (see [`Endpoint`]): the live Pixhawk
@@ -590,7 +588,7 @@ mod tests {
     #[test]
     fn udpin_locks_to_the_first_valid_sender_and_ignores_a_second() {
         use mavlink::dialects::common::{MavMessage, SYSTEM_TIME_DATA};
-        use teleop_vehicle::pixhawk::codec::encode_into;
+        use teleop_pixhawk::codec::encode_into;
         let mut link = UdpTransport::open("udpin:127.0.0.1:0", None).unwrap();
         let to = link.local_addr().unwrap();
         let first = UdpSocket::bind("127.0.0.1:0").unwrap();

@@ -124,14 +124,7 @@ impl VehicleNode {
         let mut next_info = Time::ZERO;
         let mut last_mode = None;
         let mut latest = VehicleSnapshot::default();
-        loop {
-            tokio::select! {
-                _ = ticker.tick() => {}
-                _ = cancel.changed() => {}
-            }
-            if *cancel.borrow() {
-                break;
-            }
+        while ticker.tick_unless_cancelled(&mut cancel).await {
             let now = LiveClock::since(start);
             let now_vehicle = sim_clock.vehicle_from_true(now);
             // Commands and pings, each subscriber's share bounded per loop,

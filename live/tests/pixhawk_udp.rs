@@ -4,7 +4,7 @@
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
 use teleop_live::mavlink_link::*;
-use teleop_vehicle::pixhawk::*;
+use teleop_pixhawk::*;
 use teleop_vehicle::{PlantBackend, PlantInput, Preset, VehicleConfig, Wrench};
 
 #[test]

@@ -17,13 +17,25 @@ use teleop_netsim::DelayLine;
 use teleop_protocol::{
     decode, Envelope, GroundToVehicle, Message, StatsSource, Time, VehicleId, VehicleToGround,
 };
-use teleop_vehicle::{SimClock, VehicleCore};
+use teleop_vehicle::{PlantFactory, SimClock, VehicleCore};
 
-/// What a run may be asked to produce besides its metrics.
-#[derive(Debug, Clone, Copy, Default)]
+/// What a run may be asked to produce besides its metrics, and what builds
+/// its plants.
+#[derive(Debug, Clone, Copy)]
 pub struct RunOptions {
     /// Keep a trace (CSV time series) at the scenario's trace rate.
     pub trace: bool,
+    /// Builds each vehicle's plant for `vehicle.plant`: the simulated rigid
+    /// body by default ([`teleop_vehicle::sim_plant`]); the `teleop` binary
+    /// passes `teleop_pixhawk::lockstep_plant`, which adds `px4-emu`, so this
+    /// crate builds without MAVLink.
+    pub plant: PlantFactory,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions { trace: false, plant: teleop_vehicle::sim_plant }
+    }
 }
 
 /// A finished run.
@@ -78,12 +90,12 @@ pub fn run_lockstep_observed(
     for member in scenario.members() {
         let id = member.id;
         let config = scenario.vehicle_config(&member);
-        // `vehicle.plant` picks the simulated plant or the Pixhawk backend
-        // against the PX4 emulator (in-memory MAVLink link, deterministic).
-        let core =
-            teleop_vehicle::pixhawk::lockstep_plant(&config, derive_seed(scenario.seed, id, STREAM_VEHICLE))
-                .and_then(|plant| VehicleCore::new(id, &config, plant))
-                .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
+        // `vehicle.plant` picks the simulated plant or (through the factory)
+        // the Pixhawk backend against the PX4 emulator (in-memory MAVLink
+        // link, deterministic).
+        let core = (options.plant)(&config, derive_seed(scenario.seed, id, STREAM_VEHICLE))
+            .and_then(|plant| VehicleCore::new(id, &config, plant))
+            .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
         let line = |cfg, stream| {
             DelayLine::new(cfg, derive_seed(scenario.seed, id, stream))
                 .map_err(|e| RunError::Netsim(e.to_string()))

@@ -284,7 +284,7 @@ pub fn run_variant(dir: &Path, file: &str, overrides: &[String]) -> RunSummary {
         Ok(s) => s,
         Err(e) => return failed(e.to_string()),
     };
-    match run_lockstep(&scenario, RunOptions { trace: true }, &mut |_| {}) {
+    match run_lockstep(&scenario, RunOptions { trace: true, ..RunOptions::default() }, &mut |_| {}) {
         Ok(out) => {
             let trace = out.trace.unwrap_or_default();
             let rows = || trace.rows.iter().filter(|r| r.id == 1);

@@ -15,6 +15,7 @@ use crate::scenario::{parse_value, Override, Scenario, ScenarioError};
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+use teleop_vehicle::PlantFactory;
 
 /// One swept (or fixed) field, or several linked fields set to the same value.
 #[derive(Debug, Clone, PartialEq)]
@@ -128,18 +129,20 @@ pub fn grid(axes: &[Axis]) -> Vec<Vec<(String, String)>> {
 
 /// Runs every grid point on `jobs` threads. A point whose overrides are
 /// refused, or whose run fails, is recorded with its error; the others go on.
-/// `progress(done, total)` is called after each point.
+/// `progress(done, total)` is called after each point; `plant` builds the
+/// plants (see [`RunOptions::plant`]).
 pub fn run_sweep(
     file: &Path,
     axes: &[Axis],
     extra: &[Override],
     jobs: usize,
+    plant: PlantFactory,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Vec<SweepPoint> {
     let points = grid(axes);
     parallel_map(&points, jobs, progress, |settings| SweepPoint {
         settings: settings.clone(),
-        outcome: run_point(file, settings, extra),
+        outcome: run_point(file, settings, extra, plant),
     })
 }
 
@@ -190,11 +193,18 @@ pub fn point_overrides(settings: &[(String, String)]) -> Vec<Override> {
     overrides
 }
 
-fn run_point(file: &Path, settings: &[(String, String)], extra: &[Override]) -> Result<RunMetrics, String> {
+fn run_point(
+    file: &Path,
+    settings: &[(String, String)],
+    extra: &[Override],
+    plant: PlantFactory,
+) -> Result<RunMetrics, String> {
     let mut overrides = extra.to_vec();
     overrides.extend(point_overrides(settings));
     let scenario = Scenario::load(file, &overrides).map_err(|e| e.to_string())?;
-    run_lockstep(&scenario, RunOptions::default(), &mut |_| {}).map(|o| o.metrics).map_err(|e| e.to_string())
+    run_lockstep(&scenario, RunOptions { plant, ..RunOptions::default() }, &mut |_| {})
+        .map(|o| o.metrics)
+        .map_err(|e| e.to_string())
 }
 
 /// A CSV cell: quoted (with doubled quotes) when it holds a comma or a quote.

@@ -14,7 +14,7 @@ fn load(name: &str, sets: &[&str]) -> Scenario {
 }
 
 fn run(scenario: &Scenario, trace: bool) -> RunOutput {
-    run_lockstep(scenario, RunOptions { trace }, &mut |_| {}).unwrap()
+    run_lockstep(scenario, RunOptions { trace, ..RunOptions::default() }, &mut |_| {}).unwrap()
 }
 
 /// Largest settling time over the axes; `None` if an axis never settles.
@@ -144,7 +144,7 @@ fn an_observer_sees_the_trace_rows_at_its_rate_and_changes_nothing() {
     let mut same_rate = Collect { rate_hz: scenario.metrics.trace_rate_hz, ..Collect::default() };
     let observed = teleop_scenarios::run_lockstep_observed(
         &scenario,
-        RunOptions { trace: true },
+        RunOptions { trace: true, ..RunOptions::default() },
         &mut |_| {},
         Some(&mut same_rate),
     )

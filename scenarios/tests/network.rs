@@ -215,7 +215,7 @@ fn fixed_ch5_gains_cap_the_playout_delay_and_every_report_shows_it() {
     ];
     let overrides: Vec<Override> = overrides.iter().map(|s| s.parse().unwrap()).collect();
     let scenario = Scenario::load(&file("ch5-regulation.toml"), &overrides).unwrap();
-    let options = RunOptions { trace: true };
+    let options = RunOptions { trace: true, ..RunOptions::default() };
     let out = run_lockstep(&scenario, options, &mut |_| {}).unwrap();
     let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
     let playout = v.playout_delay.expect("commands were issued");

@@ -23,7 +23,12 @@ fn run(file: &str, overrides: &[&str]) -> VehicleMetrics {
 
 /// Runs with a trace and scores the attitude; also whether it stayed stable.
 fn run_attitude(file: &str, overrides: &[&str]) -> (bool, AttitudeScore) {
-    let out = run_lockstep(&load(file, overrides), RunOptions { trace: true }, &mut |_| {}).unwrap();
+    let out = run_lockstep(
+        &load(file, overrides),
+        RunOptions { trace: true, ..RunOptions::default() },
+        &mut |_| {},
+    )
+    .unwrap();
     (out.metrics.stable, attitude_score(out.trace.as_ref().unwrap()))
 }
 

@@ -359,18 +359,10 @@ async fn log_ground(
     let start = clock.started().await;
     // At most one pass per millisecond (the ground loop's own period).
     let period = Duration::try_from_secs_f64(1.0 / log.rows_per_s()).unwrap_or(Duration::from_secs(1));
-    let mut ticker = tokio::time::interval(period.max(Duration::from_millis(1)));
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let ticker = teleop_live::clock::Ticker::new(period.max(Duration::from_millis(1)));
     let mut logged: BTreeMap<u32, Time> = BTreeMap::new();
     let mut arms_known = BTreeSet::new();
-    loop {
-        tokio::select! {
-            _ = ticker.tick() => {}
-            _ = cancel.changed() => {}
-        }
-        if *cancel.borrow() {
-            break;
-        }
+    while ticker.tick_unless_cancelled(&mut cancel).await {
         let now_s = LiveClock::since(start).as_secs_f64();
         let Ok((records, arms, loop_times_us)) = shared
             .lock()

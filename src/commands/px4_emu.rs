@@ -1,4 +1,4 @@
-//! `teleop px4-emu`: the PX4 emulator (`teleop_vehicle::pixhawk::Px4Emulator`)
+//! `teleop px4-emu`: the PX4 emulator (`teleop_pixhawk::Px4Emulator`)
 //! on a UDP port in real time, stepping at 1 kHz against the wall clock, so
 //! a Pixhawk backend (or any MAVLink offboard client) can be tried without
 //! hardware.
@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 use teleop_live::mavlink_link::UdpTransport;
-use teleop_vehicle::pixhawk::{MavSigningKey, MavTransport, Px4Emulator};
+use teleop_pixhawk::{MavSigningKey, MavTransport, Px4Emulator};
 use teleop_vehicle::{Preset, VehicleConfig};
 
 #[derive(Debug, Args)]

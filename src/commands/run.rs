@@ -26,7 +26,12 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     let trace = args.trace.is_some();
     let observer = rerun.as_mut().map(|log| log as &mut dyn RunObserver);
     let output = if args.lockstep {
-        run_lockstep_observed(&scenario, RunOptions { trace }, &mut progress, observer)?
+        run_lockstep_observed(
+            &scenario,
+            RunOptions { trace, plant: teleop_pixhawk::lockstep_plant },
+            &mut progress,
+            observer,
+        )?
     } else if args.spawn {
         let runtime = teleop_live::runtime()?;
         let mut set = args.overrides.set.clone();

@@ -28,7 +28,10 @@ pub fn sweep(args: SweepArgs) -> Result<ExitCode> {
         ProgressStyle::with_template("sweep [{bar:40}] {pos}/{len} runs ({elapsed}, eta {eta})")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let points = run_sweep(&args.scenario, &axes, &extra, jobs, &|done, _| bar.set_position(done as u64));
+    let points =
+        run_sweep(&args.scenario, &axes, &extra, jobs, teleop_pixhawk::lockstep_plant, &|done, _| {
+            bar.set_position(done as u64)
+        });
     bar.finish_and_clear();
     write_file(&csv_path, to_csv(&axes, &points).as_bytes())?;
     // The plot beside the CSV; a plot that cannot be drawn (an unwritable path) is

@@ -3,6 +3,10 @@
 //! itself; the backend sends the wrench and reads the state back) implements
 //! the same trait, so [`crate::VehicleCore`] does not change.
 
+use crate::config::VehicleConfig;
+use crate::error::ConfigError;
+use crate::pixhawk_config::PlantKind;
+use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use teleop_protocol::{Capabilities, NominalParams};
 
@@ -64,4 +68,24 @@ pub trait PlantBackend: Send {
     fn motor_speeds_rad_s(&self) -> [f64; 4];
     /// The wrench acting on the plant now (after mixing, saturation and lag).
     fn applied_wrench(&self) -> Wrench;
+}
+
+/// Builds one lockstep vehicle's plant from its settings and seed. The
+/// lockstep runtime takes one (`teleop_scenarios::RunOptions::plant`) so that
+/// it builds without MAVLink: [`sim_plant`] by default, and
+/// `teleop_pixhawk::lockstep_plant` (which adds `px4-emu`) from the binary.
+pub type PlantFactory = fn(&VehicleConfig, u64) -> Result<Box<dyn PlantBackend>, ConfigError>;
+
+/// The plant this crate has: the simulated rigid body (`vehicle.plant =
+/// "sim"`). Any other plant is refused with where to find it.
+pub fn sim_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBackend>, ConfigError> {
+    match config.plant {
+        PlantKind::Sim => Ok(Box::new(SimulatedPlant::new(config, seed)?)),
+        other => Err(ConfigError::invalid(
+            "plant",
+            "the Pixhawk plants are teleop_pixhawk's: run through `teleop`, or pass \
+             teleop_pixhawk::lockstep_plant as RunOptions::plant",
+            other,
+        )),
+    }
 }

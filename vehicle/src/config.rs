@@ -3,7 +3,7 @@
 use crate::clock::SimClock;
 use crate::error::{check, ConfigError};
 use crate::params::{ParamOverrides, Preset, VehicleParams};
-use crate::pixhawk::config::{PixhawkConfig, PlantKind};
+use crate::pixhawk_config::{PixhawkConfig, PlantKind};
 use crate::plant::disturbance::DisturbanceProfile;
 use crate::plant::dynamics::{RotationModel, TranslationModel};
 use crate::plant::sensor::SensorConfig;

@@ -1,5 +1,7 @@
 //! The vehicle side (SPEC sections 1, 3, 4): the simulated plant, the
-//! motor-level loop with its jitter buffer and failsafe, and plant backends.
+//! motor-level loop with its jitter buffer and failsafe, and the plant
+//! backend trait (the Pixhawk backend is `teleop_pixhawk`'s; its settings
+//! are here, in [`pixhawk_config`]).
 //! The model it simulates (frames, state, parameters, dynamics) is
 //! `teleop_model`'s, re-exported here under its old paths.
 
@@ -9,12 +11,12 @@ pub mod config;
 pub mod error;
 pub mod jitter_buffer;
 pub mod motor_loop;
-pub mod pixhawk;
+pub mod pixhawk_config;
 pub mod plant;
 
 pub use teleop_model::{frames, params, state};
 
-pub use backend::{ActuationReport, BackendInfo, PlantBackend, PlantInput};
+pub use backend::{sim_plant, ActuationReport, BackendInfo, PlantBackend, PlantFactory, PlantInput};
 pub use clock::SimClock;
 pub use config::{
     ActuationConfig, ActuationKind, DisturbanceConfig, FailsafeConfig, InitialStateConfig, VehicleConfig,

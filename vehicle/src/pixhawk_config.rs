@@ -181,7 +181,7 @@ impl Default for PixhawkConfig {
 impl PixhawkConfig {
     pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
         let f = |name: &str| format!("{path}.{name}");
-        crate::pixhawk::transport::Endpoint::parse(&self.connection)
+        Endpoint::parse(&self.connection)
             .map_err(|e| ConfigError::invalid(f("connection"), e.to_string(), &self.connection))?;
         if self.system_id == 0 {
             return Err(ConfigError::invalid(f("system_id"), "must be within [1, 255]", self.system_id));
@@ -227,5 +227,116 @@ impl PixhawkConfig {
         check::within(&f("emulator.default_attitude_rate_hz"), e.default_attitude_rate_hz, 1.0, 1000.0)?;
         check::within(&f("emulator.default_position_rate_hz"), e.default_position_rate_hz, 1.0, 1000.0)?;
         Ok(())
+    }
+}
+
+/// Where a live link goes: one parser for every connection string.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Endpoint {
+    /// `udpin:HOST:PORT` (or `udp:`): bind here; answer the first sender of a
+    /// valid frame and ignore everyone else ([`PeerLock`]).
+    UdpIn(String),
+    /// `udpout:HOST:PORT`: bind an ephemeral port, send here.
+    UdpOut(String),
+    /// `tcpout:HOST:PORT`: connect here (and again after a loss).
+    TcpOut(String),
+    /// `serial:PATH:BAUD`: a serial device at `baud` bit/s, 8N1, no flow control.
+    Serial { path: String, baud: u32 },
+}
+
+/// Why a connection string was refused; each names the part that is wrong.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EndpointError {
+    #[error("`{0}` has no scheme: expected udpin:HOST:PORT, udpout:HOST:PORT, tcpout:HOST:PORT or serial:PATH:BAUD")]
+    NoScheme(String),
+    #[error("unknown scheme `{0}`: expected udpin, udp, udpout, tcpout or serial")]
+    Scheme(String),
+    #[error("`{0}` is not HOST:PORT (port an integer in [0, 65535])")]
+    Address(String),
+    #[error("tcpout needs a port in [1, 65535], got 0")]
+    TcpPortZero,
+    #[error("`{0}` is not PATH:BAUD")]
+    SerialSpec(String),
+    #[error("serial device path is empty in `{0}`")]
+    SerialPath(String),
+    #[error("serial baud rate `{0}` is not an integer in [1, 4000000]")]
+    SerialBaud(String),
+}
+
+/// Highest baud rate accepted (well above the Pixhawk's 921600 and 3 Mbit/s USB-serial bridges).
+const MAX_BAUD: u32 = 4_000_000;
+
+impl Endpoint {
+    pub fn parse(text: &str) -> Result<Endpoint, EndpointError> {
+        let (scheme, rest) = text.split_once(':').ok_or_else(|| EndpointError::NoScheme(text.to_string()))?;
+        let host_port = |addr: &str| -> Result<u16, EndpointError> {
+            match addr.rsplit_once(':') {
+                Some((h, p)) if !h.is_empty() => {
+                    p.parse::<u16>().map_err(|_| EndpointError::Address(addr.to_string()))
+                }
+                _ => Err(EndpointError::Address(addr.to_string())),
+            }
+        };
+        match scheme {
+            "udpin" | "udp" => host_port(rest).map(|_| Endpoint::UdpIn(rest.to_string())),
+            "udpout" => host_port(rest).map(|_| Endpoint::UdpOut(rest.to_string())),
+            "tcpout" | "tcp" => match host_port(rest)? {
+                0 => Err(EndpointError::TcpPortZero),
+                _ => Ok(Endpoint::TcpOut(rest.to_string())),
+            },
+            "serial" => {
+                // The path may itself hold colons; the baud rate is after the last.
+                let (path, baud) =
+                    rest.rsplit_once(':').ok_or_else(|| EndpointError::SerialSpec(rest.to_string()))?;
+                if path.is_empty() {
+                    return Err(EndpointError::SerialPath(rest.to_string()));
+                }
+                match baud.parse::<u32>() {
+                    Ok(b) if (1..=MAX_BAUD).contains(&b) => {
+                        Ok(Endpoint::Serial { path: path.to_string(), baud: b })
+                    }
+                    _ => Err(EndpointError::SerialBaud(baud.to_string())),
+                }
+            }
+            other => Err(EndpointError::Scheme(other.to_string())),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints_parse_and_bad_parts_are_named() {
+        assert_eq!(Endpoint::parse("udpin:0.0.0.0:14540").unwrap(), Endpoint::UdpIn("0.0.0.0:14540".into()));
+        assert_eq!(Endpoint::parse("udp:127.0.0.1:0").unwrap(), Endpoint::UdpIn("127.0.0.1:0".into()));
+        assert_eq!(
+            Endpoint::parse("udpout:127.0.0.1:14540").unwrap(),
+            Endpoint::UdpOut("127.0.0.1:14540".into())
+        );
+        assert_eq!(
+            Endpoint::parse("tcpout:127.0.0.1:5760").unwrap(),
+            Endpoint::TcpOut("127.0.0.1:5760".into())
+        );
+        assert_eq!(
+            Endpoint::parse("serial:/dev/ttyACM0:921600").unwrap(),
+            Endpoint::Serial { path: "/dev/ttyACM0".into(), baud: 921600 }
+        );
+        // A path with colons keeps them; the baud rate is after the last one.
+        assert_eq!(
+            Endpoint::parse("serial:/dev/serial/by-id/usb-PX4:if00:57600").unwrap(),
+            Endpoint::Serial { path: "/dev/serial/by-id/usb-PX4:if00".into(), baud: 57600 }
+        );
+        let err = |s: &str| Endpoint::parse(s).unwrap_err().to_string();
+        assert!(err("udpin:nohost").contains("`nohost` is not HOST:PORT"), "{}", err("udpin:nohost"));
+        assert!(err("tcpout:host:99999").contains("`host:99999`"));
+        assert!(err("tcpout:127.0.0.1:0").contains("port in [1, 65535]"));
+        assert!(err("ftp:host:1").contains("unknown scheme `ftp`"));
+        assert!(err("/dev/ttyACM0").contains("no scheme"));
+        assert!(err("serial:/dev/ttyACM0").contains("`/dev/ttyACM0` is not PATH:BAUD"));
+        assert!(err("serial::57600").contains("path is empty"));
+        assert!(err("serial:/dev/ttyACM0:fast").contains("baud rate `fast`"));
+        assert!(err("serial:/dev/ttyACM0:0").contains("baud rate `0`"));
     }
 }

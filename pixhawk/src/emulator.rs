@@ -12,26 +12,26 @@
 //! disarm on touchdown) or `hold` (hover in place), both flown by a small
 //! onboard position/attitude loop.
 
-use crate::backend::{PlantBackend, PlantInput};
-use crate::config::VehicleConfig;
-use crate::error::ConfigError;
-use crate::frames::{e3, euler_zyx_from_world_from_body, rotation_about, vee, GRAVITY_M_S2};
-use crate::pixhawk::actuators::{ActuatorLimits, NormalizedControls};
-use crate::pixhawk::codec::{encode_maybe_signed, Framer, MavSigning, MavSigningKey};
-use crate::pixhawk::config::{EmulatorConfig, OffboardLossAction};
-use crate::pixhawk::frames::{
+use crate::actuators::{ActuatorLimits, NormalizedControls};
+use crate::codec::{encode_maybe_signed, Framer, MavSigning, MavSigningKey};
+use crate::frames::{
     flu_from_frd_vector, frd_from_flu_vector, ned_from_enu_vector, px4_wxyz_from_world_from_body,
 };
-use crate::pixhawk::offboard::{
+use crate::offboard::{
     px4_main_mode, PX4_AUTO_SUB_MODE_LAND, PX4_AUTO_SUB_MODE_LOITER, PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_MANUAL, PX4_MAIN_MODE_OFFBOARD,
 };
-use crate::plant::sim::SimulatedPlant;
-use crate::state::{RigidBodyState, Wrench};
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MessageData};
 use nalgebra::{Matrix3, Vector3};
+use teleop_model::error::ConfigError;
+use teleop_model::frames::{e3, euler_zyx_from_world_from_body, rotation_about, vee, GRAVITY_M_S2};
+use teleop_model::state::{RigidBodyState, Wrench};
 use teleop_protocol::Time;
+use teleop_vehicle::backend::{PlantBackend, PlantInput};
+use teleop_vehicle::config::VehicleConfig;
+use teleop_vehicle::pixhawk_config::{EmulatorConfig, OffboardLossAction};
+use teleop_vehicle::plant::sim::SimulatedPlant;
 
 /// The emulator's own MAVLink address (PX4's defaults).
 pub const EMULATOR_SYSTEM_ID: u8 = 1;
@@ -204,7 +204,7 @@ impl Px4Emulator {
     }
 
     /// What the emulator's MAVLink framer saw (bad CRCs, skipped bytes).
-    pub fn framer_stats(&self) -> crate::pixhawk::codec::FramerStats {
+    pub fn framer_stats(&self) -> crate::codec::FramerStats {
         self.framer.stats()
     }
 

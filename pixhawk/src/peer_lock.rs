@@ -10,7 +10,7 @@
 //! Each datagram is checked on its own (MAVLink over UDP carries whole
 //! frames per datagram); the lock lasts as long as the link.
 
-use crate::pixhawk::codec::{Framer, MavSigning};
+use crate::codec::{Framer, MavSigning};
 use std::collections::HashSet;
 use std::net::SocketAddr;
 
@@ -188,7 +188,7 @@ impl PeerLock {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pixhawk::codec::{encode_into, encode_signed_into, MavSigningKey};
+    use crate::codec::{encode_into, encode_signed_into, MavSigningKey};
     use mavlink::dialects::common::*;
     use mavlink::MavHeader;
 

@@ -15,23 +15,22 @@
 //! [`EmulatedPixhawk`] is the backend wired to a [`Px4Emulator`] through an
 //! in-memory byte link, stepped together: the lockstep `px4-emu` plant.
 
-use crate::backend::{ActuationReport, BackendInfo, PlantBackend, PlantInput};
-use crate::config::VehicleConfig;
-use crate::error::ConfigError;
-use crate::pixhawk::actuators::ActuatorLimits;
-use crate::pixhawk::codec::{encode_maybe_signed, Framer, MavSigning, MavSigningKey};
-use crate::pixhawk::config::{CommandPath, PixhawkConfig, PlantKind};
-use crate::pixhawk::emulator::Px4Emulator;
-use crate::pixhawk::frames::{
+use crate::actuators::ActuatorLimits;
+use crate::codec::{encode_maybe_signed, Framer, MavSigning, MavSigningKey};
+use crate::emulator::Px4Emulator;
+use crate::frames::{
     enu_from_ned_vector, flu_from_frd_vector, frd_from_flu_vector, world_from_body_from_px4_wxyz,
 };
-use crate::pixhawk::offboard::{OffboardCore, Setpoint};
-use crate::pixhawk::transport::{memory_pair, MavTransport, MemoryTransport};
-use crate::plant::sim::SimulatedPlant;
-use crate::state::{RigidBodyState, Wrench};
+use crate::offboard::{OffboardCore, Setpoint};
+use crate::transport::{memory_pair, MavTransport, MemoryTransport};
 use mavlink::dialects::common::MavMessage;
 use nalgebra::{Matrix3, Vector3};
+use teleop_model::error::ConfigError;
+use teleop_model::state::{RigidBodyState, Wrench};
 use teleop_protocol::{Capabilities, Time};
+use teleop_vehicle::backend::{ActuationReport, BackendInfo, PlantBackend, PlantInput};
+use teleop_vehicle::config::VehicleConfig;
+use teleop_vehicle::pixhawk_config::{CommandPath, PixhawkConfig, PlantKind};
 
 /// Counters of the backend's link.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -48,7 +47,7 @@ pub struct PixhawkStats {
     /// Steps whose request was clamped by the normalisation.
     pub saturated_steps: u64,
     /// Datagrams a listening (`udpin:`) link ignored for coming from an
-    /// address other than its locked peer ([`crate::pixhawk::PeerLock`]).
+    /// address other than its locked peer ([`crate::PeerLock`]).
     pub foreign_datagrams: u64,
     /// Datagrams a listening link ignored, before it locked, for holding no
     /// valid (CRC-checked and, with a key, signed) frame.
@@ -96,7 +95,9 @@ impl<T: MavTransport> PixhawkBackend<T> {
         let latest = RigidBodyState {
             position_m: Vector3::from(i.position_m),
             velocity_m_s: Vector3::from(i.velocity_m_s),
-            world_from_body: crate::frames::world_from_body_from_euler_zyx(&Vector3::from(i.euler_zyx_rad)),
+            world_from_body: teleop_model::frames::world_from_body_from_euler_zyx(&Vector3::from(
+                i.euler_zyx_rad,
+            )),
             omega_body_rad_s: Vector3::from(i.omega_body_rad_s),
         };
         let key = load_signing_key(&config.pixhawk)?;
@@ -138,7 +139,7 @@ impl<T: MavTransport> PixhawkBackend<T> {
     }
 
     /// What the link's framer refused or skipped (bad CRCs, unsigned or badly signed frames).
-    pub fn framer_stats(&self) -> crate::pixhawk::codec::FramerStats {
+    pub fn framer_stats(&self) -> crate::codec::FramerStats {
         self.framer.stats()
     }
 
@@ -166,7 +167,7 @@ impl<T: MavTransport> PixhawkBackend<T> {
 
     /// Reads the link and handles what arrived, within the per-step bounds.
     pub fn pump(&mut self) {
-        let room = crate::pixhawk::codec::MAX_BUFFERED_BYTES.saturating_sub(self.framer.buffered());
+        let room = crate::codec::MAX_BUFFERED_BYTES.saturating_sub(self.framer.buffered());
         let max = (self.config.max_bytes_per_step as usize).min(room);
         self.rx.clear();
         if max > 0 && self.transport.recv(&mut self.rx, max).is_err() {
@@ -396,9 +397,10 @@ impl PlantBackend for EmulatedPixhawk {
 
 /// The plant a lockstep run drives for `config.plant`: the simulated plant,
 /// or the Pixhawk backend against the PX4 emulator on an in-memory link.
+/// A [`teleop_vehicle::PlantFactory`].
 pub fn lockstep_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn PlantBackend>, ConfigError> {
     Ok(match config.plant {
-        PlantKind::Sim => Box::new(SimulatedPlant::new(config, seed)?),
+        PlantKind::Sim => return teleop_vehicle::sim_plant(config, seed),
         PlantKind::Px4Emu => Box::new(EmulatedPixhawk::new(config, seed)?),
         PlantKind::Pixhawk => {
             return Err(ConfigError::invalid(
@@ -413,10 +415,10 @@ pub fn lockstep_plant(config: &VehicleConfig, seed: u64) -> Result<Box<dyn Plant
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frames::GRAVITY_M_S2;
-    use crate::params::Preset;
-    use crate::pixhawk::emulator::EmulatorMode;
-    use crate::pixhawk::offboard::OffboardPhase;
+    use crate::emulator::EmulatorMode;
+    use crate::offboard::OffboardPhase;
+    use teleop_model::frames::GRAVITY_M_S2;
+    use teleop_model::params::Preset;
 
     /// The backend half of "a disarmed vehicle never arms the autopilot":
     /// a minute of `MotorsOff` (all a disarmed motor loop gives its backend)

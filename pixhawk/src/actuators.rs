@@ -8,11 +8,11 @@
 //! linear and the emulator's inverse matches the backend's forward map.
 //! `w_min` is not modelled here (PX4's idle output plays its part).
 
-use crate::params::VehicleParams;
-use crate::pixhawk::frames::{flu_from_frd_vector, frd_from_flu_vector};
-use crate::plant::actuation::Mixer;
-use crate::state::Wrench;
+use crate::frames::{flu_from_frd_vector, frd_from_flu_vector};
 use nalgebra::Vector3;
+use teleop_model::actuation::Mixer;
+use teleop_model::params::VehicleParams;
+use teleop_model::state::Wrench;
 
 /// What the actuators of one vehicle can give at most.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -111,7 +111,7 @@ impl ActuatorLimits {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::params::Preset;
+    use teleop_model::params::Preset;
 
     #[test]
     fn limits_follow_the_rotor_constants_and_normalisation_inverts() {

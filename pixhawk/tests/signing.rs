@@ -4,7 +4,7 @@
 
 use nalgebra::Vector3;
 use std::path::PathBuf;
-use teleop_vehicle::pixhawk::*;
+use teleop_pixhawk::*;
 use teleop_vehicle::{PlantBackend, PlantInput, Preset, VehicleConfig, Wrench};
 
 const KEY_A: &str = "# test key\n00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff\n";

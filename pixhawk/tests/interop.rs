@@ -1,15 +1,15 @@
 //! What the backend sends, decoded by an independent MAVLink
 //! implementation: pymavlink (pinned in `tests/python-requirements.txt`,
 //! from the tests' own environment, teleop-testkit) through
-//! `vehicle/tests/interop/decode.py`, compared field for field.
+//! `pixhawk/tests/interop/decode.py`, compared field for field.
 
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
+use teleop_pixhawk::codec::{encode_into, Framer};
+use teleop_pixhawk::offboard::setpoint_message;
+use teleop_pixhawk::*;
 use teleop_protocol::Time;
-use teleop_vehicle::pixhawk::codec::{encode_into, Framer};
-use teleop_vehicle::pixhawk::offboard::setpoint_message;
-use teleop_vehicle::pixhawk::*;
 use teleop_vehicle::{PlantBackend, PlantInput, Preset, VehicleConfig, Wrench};
 
 fn pymavlink_decode(bytes: &[u8]) -> Vec<serde_json::Value> {

@@ -4,9 +4,9 @@
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
+use teleop_pixhawk::codec::encode_into;
+use teleop_pixhawk::*;
 use teleop_protocol::{Command, CommandMode, Time};
-use teleop_vehicle::pixhawk::codec::encode_into;
-use teleop_vehicle::pixhawk::*;
 use teleop_vehicle::{PlantBackend, PlantInput, Preset, VehicleConfig, VehicleCore, Wrench};
 
 const MS: i64 = 1_000_000;

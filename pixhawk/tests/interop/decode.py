@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Decodes a file of MAVLink 2 frames with pymavlink (an independent MAVLink
 implementation) and prints one JSON list: each message's fields plus its
-header (_sysid, _compid, _seq) and _crc_ok. Used by vehicle/tests/pixhawk_interop.rs."""
+header (_sysid, _compid, _seq) and _crc_ok. Used by pixhawk/tests/interop.rs."""
 import json
 import os
 import sys

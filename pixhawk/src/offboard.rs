@@ -10,11 +10,11 @@
 //! core gives up and reports why. TIMESYNC probes estimate the autopilot's
 //! clock offset. Traffic from other systems is ignored.
 
-use crate::pixhawk::actuators::NormalizedControls;
-use crate::pixhawk::config::PixhawkConfig;
+use crate::actuators::NormalizedControls;
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MessageData};
 use teleop_protocol::Time;
+use teleop_vehicle::pixhawk_config::PixhawkConfig;
 
 /// PX4 main mode OFFBOARD (`PX4_CUSTOM_MAIN_MODE_OFFBOARD`), in bits 16-23 of `custom_mode`.
 pub const PX4_MAIN_MODE_OFFBOARD: u32 = 6;

@@ -4,8 +4,8 @@
 //! (project x is east, y north). Body: `x_frd = x_flu`, `y_frd = -y_flu`,
 //! `z_frd = -z_flu`. Both maps are their own inverses.
 
-use crate::frames::{world_from_body_from_wxyz, wxyz_from_world_from_body};
 use nalgebra::{Matrix3, Vector3};
+use teleop_model::frames::{world_from_body_from_wxyz, wxyz_from_world_from_body};
 
 /// `T_w`: ENU vector to NED vector (symmetric, its own inverse).
 fn ned_from_enu() -> Matrix3<f64> {
@@ -60,7 +60,7 @@ pub fn world_from_body_from_px4_wxyz(q_wxyz: &[f64; 4]) -> Matrix3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frames::{euler_zyx_from_world_from_body, world_from_body_from_euler_zyx};
+    use teleop_model::frames::{euler_zyx_from_world_from_body, world_from_body_from_euler_zyx};
 
     #[test]
     fn vectors_and_attitudes_round_trip() {

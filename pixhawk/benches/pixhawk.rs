@@ -7,9 +7,9 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use std::hint::black_box;
-use teleop_vehicle::pixhawk::codec::common::{MavMessage, SET_ACTUATOR_CONTROL_TARGET_DATA};
-use teleop_vehicle::pixhawk::codec::encode_into;
-use teleop_vehicle::pixhawk::*;
+use teleop_pixhawk::codec::common::{MavMessage, SET_ACTUATOR_CONTROL_TARGET_DATA};
+use teleop_pixhawk::codec::encode_into;
+use teleop_pixhawk::*;
 use teleop_vehicle::{PlantBackend, PlantInput, Preset, VehicleConfig, Wrench};
 
 fn config() -> VehicleConfig {

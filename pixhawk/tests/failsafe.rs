@@ -4,8 +4,8 @@
 //! failsafe (`COM_OF_LOSS_T`, here the emulator's 1 s default) acts too.
 
 use std::sync::{Arc, Mutex};
+use teleop_pixhawk::*;
 use teleop_protocol::{Command, CommandMode, Time};
-use teleop_vehicle::pixhawk::*;
 use teleop_vehicle::{
     ActuationReport, BackendInfo, PlantBackend, PlantInput, Preset, RigidBodyState, VehicleConfig,
     VehicleCore, Wrench,

@@ -9,7 +9,12 @@ fn fly(sets: &[&str]) -> VehicleMetrics {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/ch3-flight-pixhawk.toml");
     let overrides: Vec<Override> = sets.iter().map(|s| s.parse().unwrap()).collect();
     let scenario = Scenario::load(&path, &overrides).unwrap();
-    let out = run_lockstep(&scenario, RunOptions::default(), &mut |_| {}).unwrap();
+    let out = run_lockstep(
+        &scenario,
+        RunOptions { plant: teleop_pixhawk::lockstep_plant, ..RunOptions::default() },
+        &mut |_| {},
+    )
+    .unwrap();
     assert!(out.metrics.stable, "{sets:?}: diverged or failed safe: {:?}", out.metrics);
     assert!((out.metrics.duration_s - 110.0).abs() < 1e-6);
     out.metrics.vehicles[0].clone()
@@ -59,4 +64,16 @@ fn ch3_flight_plan_on_the_attitude_target_path_tracks_too() {
         assert!((att.rms_position_m[axis] - act.rms_position_m[axis]).abs() < 0.05, "axis {axis}");
     }
     assert_eq!(att.failsafe_events, 0);
+}
+
+/// The lockstep runtime builds without MAVLink, so its default plant factory
+/// has only the simulated plant: a `px4-emu` scenario run without this
+/// crate's factory is refused, saying where the plant is, not run on the
+/// simulated plant in its place.
+#[test]
+fn the_default_plant_factory_refuses_px4_emu_and_names_the_pixhawk_crate() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/ch3-flight-pixhawk.toml");
+    let scenario = Scenario::load(&path, &[]).unwrap();
+    let error = run_lockstep(&scenario, RunOptions::default(), &mut |_| {}).unwrap_err().to_string();
+    assert!(error.contains("plant") && error.contains("teleop_pixhawk::lockstep_plant"), "{error}");
 }
