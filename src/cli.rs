@@ -30,6 +30,8 @@ pub enum Command {
     Keygen(KeygenArgs),
     /// Make a private CA and a TLS certificate and key for each node (mutual TLS).
     Certs(crate::commands::certs::CertsArgs),
+    /// Print the zenoh access control a node started with --tls-dir applies, for the fleet in a certs directory.
+    Acl(crate::commands::certs::AclArgs),
     /// List the vehicles, grounds and relays alive on a network (from liveliness).
     List(crate::commands::tools::ListArgs),
     /// Print every packet on a key expression, decoded (verified with --key).

@@ -19,26 +19,6 @@ fn teleop(dir: &std::path::Path, args: &[&str]) -> std::process::Output {
     out
 }
 
-/// A log file's text without its terminal colour codes (`ESC [ ... m`),
-/// so fields read `to=Remote`.
-fn plain_log(path: &std::path::Path) -> String {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut out = String::with_capacity(text.len());
-    let mut chars = text.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for d in chars.by_ref() {
-                if d == 'm' {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
 fn quic(port: u16) -> String {
     format!("quic/127.0.0.1:{port}")
 }
@@ -51,7 +31,7 @@ fn a_vehicle_flies_through_the_relay_over_mutual_tls_and_a_foreign_one_is_kept_o
     teleop(&dir, &["keygen", "--vehicle", "2", "--fleet-key", "k.key", "v2.key"]);
     teleop(&dir, &["certs", "certs"]);
     // Another fleet's CA and vehicle certificate.
-    teleop(&dir, &["certs", "other", "--node", "vehicle"]);
+    teleop(&dir, &["certs", "other", "--node", "vehicle-2"]);
     let (ground_ep, vehicle_ep) = (quic(free_port()), quic(free_port()));
     let _relay = Node::spawn(
         "netsim",

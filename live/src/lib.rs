@@ -16,6 +16,7 @@
 //! - [`auth`], [`key_file`]: keys on disk and per-link authentication;
 //! - [`tls`]: certificates for TLS and mutual TLS on every session.
 
+pub mod acl;
 pub mod auth;
 pub mod clock;
 pub mod error;

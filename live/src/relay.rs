@@ -85,6 +85,13 @@ pub struct RelayConfig {
     /// [`teleop_protocol::codec::MAX_PACKET_LEN`] (1,056: the largest
     /// packet teleop sends, a signed command).
     pub max_payload_bytes: usize,
+    /// Most vehicle liveliness tokens mirrored on the ground side at once
+    /// (issue 14): further ones are refused and counted
+    /// (`RelayStats::mirror_refused`), so a flood of tokens on the vehicle
+    /// side cannot grow the relay or the ground's view. Only keys of the
+    /// form `teleop/alive/v/{id}` are mirrored at all. At least 1. Default
+    /// 1,024.
+    pub max_mirrored_tokens: usize,
 }
 
 impl Default for RelayConfig {
@@ -94,6 +101,7 @@ impl Default for RelayConfig {
             seed: 0,
             stats_interval_s: 1.0,
             max_payload_bytes: teleop_protocol::codec::MAX_PACKET_LEN,
+            max_mirrored_tokens: 1024,
         }
     }
 }
@@ -115,6 +123,9 @@ impl RelayConfig {
         }
         if self.max_payload_bytes == 0 {
             return Err(ConfigError::invalid("max_payload_bytes", "must be at least 1, got 0"));
+        }
+        if self.max_mirrored_tokens == 0 {
+            return Err(ConfigError::invalid("max_mirrored_tokens", "must be at least 1, got 0"));
         }
         Ok(())
     }
@@ -179,6 +190,9 @@ pub struct RelayStats {
     pub backward: DirectionStats,
     /// Vehicle liveliness tokens currently mirrored on the ground side.
     pub mirrored_tokens: usize,
+    /// Vehicle-side tokens not mirrored: over `max_mirrored_tokens`, or
+    /// not a vehicle's key.
+    pub mirror_refused: u64,
 }
 
 /// What travels through a delay line: the sample as received.
@@ -286,6 +300,7 @@ pub struct Relay {
     forward: Arc<Lane>,
     backward: Arc<Lane>,
     mirrored_tokens: Arc<AtomicUsize>,
+    mirror_refused: Arc<AtomicU64>,
     cancel: watch::Sender<bool>,
     tasks: Vec<JoinHandle<()>>,
     threads: Vec<std::thread::JoinHandle<()>>,
@@ -362,6 +377,7 @@ impl Relay {
 
         let stats_publishers = Arc::new(stats_publishers);
         let mirrored_tokens = Arc::new(AtomicUsize::new(0));
+        let mirror_refused = Arc::new(AtomicU64::new(0));
         let mut threads = Vec::new();
         for (lane, out, direction) in
             [(&forward, &vehicle, Direction::Forward), (&backward, &ground, Direction::Backward)]
@@ -377,7 +393,11 @@ impl Relay {
             tokio::spawn(mirror_liveliness(
                 alive,
                 ground.clone(),
-                mirrored_tokens.clone(),
+                MirrorCounts {
+                    mirrored: mirrored_tokens.clone(),
+                    refused: mirror_refused.clone(),
+                    max: config.max_mirrored_tokens,
+                },
                 cancel_rx.clone(),
             )),
             tokio::spawn(report_stats(
@@ -406,6 +426,7 @@ impl Relay {
             forward,
             backward,
             mirrored_tokens,
+            mirror_refused,
             cancel,
             tasks,
             threads,
@@ -424,6 +445,7 @@ impl Relay {
             forward: self.forward.stats(),
             backward: self.backward.stats(),
             mirrored_tokens: self.mirrored_tokens.load(AtomicOrdering::Relaxed),
+            mirror_refused: self.mirror_refused.load(AtomicOrdering::Relaxed),
         }
     }
 
@@ -583,13 +605,22 @@ fn publish(
     }
 }
 
-/// Mirrors vehicle liveliness tokens onto the ground side (module docs).
+/// The mirror's bound and counters, shared with [`Relay::stats`].
+struct MirrorCounts {
+    mirrored: Arc<AtomicUsize>,
+    refused: Arc<AtomicU64>,
+    max: usize,
+}
+
+/// Mirrors vehicle liveliness tokens onto the ground side (module docs),
+/// at most `counts.max` at once.
 async fn mirror_liveliness(
     alive: Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>,
     ground: Session,
-    mirrored: Arc<AtomicUsize>,
+    counts: MirrorCounts,
     mut cancel: watch::Receiver<bool>,
 ) {
+    let MirrorCounts { mirrored, refused, max } = counts;
     let mut tokens: HashMap<String, LivelinessToken> = HashMap::new();
     loop {
         let sample = tokio::select! {
@@ -603,6 +634,13 @@ async fn mirror_liveliness(
         match sample.kind() {
             SampleKind::Put => {
                 if tokens.contains_key(&key) {
+                    continue;
+                }
+                if keys::parse_vehicle_alive_key(&key).is_none() || tokens.len() >= max {
+                    let n = refused.fetch_add(1, AtomicOrdering::Relaxed) + 1;
+                    if n.is_power_of_two() {
+                        tracing::warn!(key = %key, refused = n, max, "netsim relay: token not mirrored");
+                    }
                     continue;
                 }
                 match ground.liveliness().declare_token(key.clone()).await {

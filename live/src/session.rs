@@ -110,17 +110,20 @@ impl SessionArgs {
             connect: self.connect.clone(),
             zenoh_config: self.zenoh_config.clone(),
             multicast: self.multicast,
-            tls: self.tls_dir.clone().map(|dir| TlsSource { dir, name: self.tls_name.clone() }),
+            tls: self.tls_dir.clone().map(|dir| TlsSource { dir, name: self.tls_name.clone(), role: None }),
         }
     }
 }
 
 /// Where a session's TLS files are: a `teleop certs` directory and the
-/// node's name in it (`None`: the role's, see [`NodeRole::tls_name`]).
+/// node's name in it (`None`: the role's, see [`NodeRole::tls_name`]),
+/// and the role whose access control the session applies (set by
+/// [`SessionConfig::or_role_default`]; `None`: no access control).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TlsSource {
     pub dir: PathBuf,
     pub name: Option<String>,
+    pub role: Option<NodeRole>,
 }
 
 /// Session settings for code that opens sessions itself (the in-process
@@ -142,28 +145,34 @@ pub struct SessionConfig {
     pub tls: Option<TlsSource>,
 }
 
-/// Who a node is on its network, for the default endpoints (module docs).
+/// Who a node is on its network: its default endpoints (module docs), the
+/// certificate it presents and the access control it applies
+/// ([`crate::acl`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeRole {
     /// The netsim relay's ground-side session: listens on 7450.
     NetsimGroundSide,
     /// The netsim relay's vehicle-side session: listens on 7451.
     NetsimVehicleSide,
-    /// A node on the ground network (station, pilot): connects to 7450.
-    #[allow(dead_code)]
+    /// A ground station: connects to 7450.
     Ground,
-    /// A vehicle: connects to 7451.
-    #[allow(dead_code)]
-    Vehicle,
+    /// A pilot (`teleop pilot`): connects to 7450.
+    Pilot,
+    /// A reader (`teleop list`, `teleop echo`): connects to 7450 unless told.
+    Observer,
+    /// Vehicle `id`: connects to 7451.
+    Vehicle(teleop_protocol::VehicleId),
 }
 
 impl NodeRole {
     /// The certificate a node of this role presents unless told otherwise.
-    pub fn tls_name(self) -> &'static str {
+    pub fn tls_name(self) -> String {
         match self {
-            NodeRole::NetsimGroundSide | NodeRole::NetsimVehicleSide => "relay",
-            NodeRole::Ground => "ground",
-            NodeRole::Vehicle => "vehicle",
+            NodeRole::NetsimGroundSide | NodeRole::NetsimVehicleSide => "relay".into(),
+            NodeRole::Ground => "ground".into(),
+            NodeRole::Pilot => "pilot".into(),
+            NodeRole::Observer => "observer".into(),
+            NodeRole::Vehicle(id) => crate::acl::vehicle_common_name(id),
         }
     }
 }
@@ -188,7 +197,8 @@ impl SessionConfig {
     /// names no endpoint and no file.
     pub fn or_role_default(mut self, role: NodeRole) -> SessionConfig {
         if let Some(tls) = self.tls.as_mut() {
-            tls.name.get_or_insert_with(|| role.tls_name().to_string());
+            tls.name.get_or_insert_with(|| role.tls_name());
+            tls.role = Some(role);
         }
         if !self.listen.is_empty() || !self.connect.is_empty() || self.zenoh_config.is_some() {
             return self;
@@ -196,8 +206,10 @@ impl SessionConfig {
         let defaults = match role {
             NodeRole::NetsimGroundSide => SessionConfig::listening(loopback_endpoint(GROUND_NETWORK_PORT)),
             NodeRole::NetsimVehicleSide => SessionConfig::listening(loopback_endpoint(VEHICLE_NETWORK_PORT)),
-            NodeRole::Ground => SessionConfig::connecting(loopback_endpoint(GROUND_NETWORK_PORT)),
-            NodeRole::Vehicle => SessionConfig::connecting(loopback_endpoint(VEHICLE_NETWORK_PORT)),
+            NodeRole::Ground | NodeRole::Pilot | NodeRole::Observer => {
+                SessionConfig::connecting(loopback_endpoint(GROUND_NETWORK_PORT))
+            }
+            NodeRole::Vehicle(_) => SessionConfig::connecting(loopback_endpoint(VEHICLE_NETWORK_PORT)),
         };
         // With TLS the same hosts and ports, over QUIC (TLS 1.3 inside;
         // see `apply_tls` for why not TLS over TCP).
@@ -297,7 +309,23 @@ impl SessionConfig {
         insert(config, "transport/link/tls/connect_certificate", &path(&files.cert)?)?;
         insert(config, "transport/link/tls/connect_private_key", &path(&files.key)?)?;
         insert(config, "transport/link/tls/enable_mtls", "true")?;
-        insert(config, "transport/link/protocols", "[\"quic\", \"tls\"]")
+        insert(config, "transport/link/protocols", "[\"quic\", \"tls\"]")?;
+        // The fleet's access control (crate::acl), unless the file has its own.
+        let file_has_acl = config.get_json("access_control/enabled").ok().as_deref() == Some("true");
+        match tls.role {
+            Some(role) if !file_has_acl => {
+                let fleet = crate::acl::Fleet::in_dir(&tls.dir)?;
+                if !fleet.unknown.is_empty() {
+                    tracing::warn!(
+                        names = ?fleet.unknown,
+                        "access control: certificates whose names have no rights (see `teleop acl`)"
+                    );
+                }
+                let acl = crate::acl::access_control(role, name, &fleet)?;
+                insert(config, "access_control", &acl.to_string())
+            }
+            _ => Ok(()),
+        }
     }
 }
 
@@ -376,10 +404,10 @@ mod tests {
         let station = SessionConfig::default().or_role_default(NodeRole::Ground);
         assert_eq!(hub.listen, vec!["tcp/127.0.0.1:7450"]);
         assert_eq!(station.connect, hub.listen);
-        let vehicle = SessionConfig::default().or_role_default(NodeRole::Vehicle);
+        let vehicle = SessionConfig::default().or_role_default(NodeRole::Vehicle(1));
         assert_eq!(vehicle.connect, vec!["tcp/127.0.0.1:7451"]);
         // Explicit endpoints win.
-        let explicit = SessionConfig::listening("tcp/0.0.0.0:9000").or_role_default(NodeRole::Vehicle);
+        let explicit = SessionConfig::listening("tcp/0.0.0.0:9000").or_role_default(NodeRole::Vehicle(1));
         assert_eq!(explicit.listen, vec!["tcp/0.0.0.0:9000"]);
         assert!(explicit.connect.is_empty());
     }

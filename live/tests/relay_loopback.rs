@@ -414,3 +414,35 @@ async fn vehicle_liveliness_is_mirrored_on_the_ground_side() {
     let sample = tokio::time::timeout(Duration::from_secs(5), alive.recv_async()).await.unwrap().unwrap();
     assert_eq!(sample.kind(), SampleKind::Delete);
 }
+
+/// Issue 14: a flood of tokens on the vehicle side cannot grow the relay's
+/// mirror past its bound; the excess and keys that are not a vehicle's are
+/// refused and counted, and a token that leaves makes room again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_liveliness_mirror_is_bounded_and_counts_what_it_refuses() {
+    let n = networks().await;
+    let config = RelayConfig { max_mirrored_tokens: 8, ..RelayConfig::default() };
+    let relay = start_relay(&n, &NetsimConfig::default(), &config).await;
+    let mut tokens = Vec::new();
+    for id in 1..=20u32 {
+        tokens.push(n.vehicle.liveliness().declare_token(keys::vehicle_alive_key(id)).await.unwrap());
+    }
+    // Not a vehicle's key (a leading zero), though under teleop/alive/v/*.
+    let _odd = n.vehicle.liveliness().declare_token("teleop/alive/v/007").await.unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while relay.stats().mirror_refused < 13 {
+        assert!(Instant::now() < deadline, "refused {} of 13", relay.stats().mirror_refused);
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let stats = relay.stats();
+    assert_eq!((stats.mirrored_tokens, stats.mirror_refused), (8, 13), "{stats:?}");
+    // The ground side holds exactly the eight.
+    let replies = n.ground.liveliness().get(keys::all_vehicles_alive_key()).await.unwrap();
+    let mut seen = 0;
+    while let Ok(reply) = tokio::time::timeout(Duration::from_secs(2), replies.recv_async()).await {
+        let Ok(reply) = reply else { break };
+        seen += usize::from(reply.result().is_ok());
+    }
+    assert_eq!(seen, 8);
+    relay.stop().await;
+}

@@ -19,7 +19,7 @@ fn names(list: &[&str]) -> Vec<String> {
 }
 
 fn tls(dir: &Path, name: &str) -> Option<TlsSource> {
-    Some(TlsSource { dir: dir.to_path_buf(), name: Some(name.to_string()) })
+    Some(TlsSource { dir: dir.to_path_buf(), name: Some(name.to_string()), role: None })
 }
 
 #[test]
@@ -92,13 +92,15 @@ fn missing_expired_early_foreign_and_mismatched_files_are_refused_with_the_reaso
 #[test]
 fn role_defaults_go_over_tls_with_the_roles_certificate() {
     let dir = PathBuf::from("certs");
-    let config =
-        SessionConfig { tls: Some(TlsSource { dir: dir.clone(), name: None }), ..Default::default() }
-            .or_role_default(NodeRole::Ground);
+    let config = SessionConfig {
+        tls: Some(TlsSource { dir: dir.clone(), name: None, role: None }),
+        ..Default::default()
+    }
+    .or_role_default(NodeRole::Ground);
     assert_eq!(config.connect, vec!["quic/127.0.0.1:7450"]);
     assert_eq!(config.listen, vec!["quic/127.0.0.1:0"]);
     assert_eq!(config.tls.unwrap().name.as_deref(), Some("ground"));
-    let relay = SessionConfig { tls: Some(TlsSource { dir, name: None }), ..Default::default() }
+    let relay = SessionConfig { tls: Some(TlsSource { dir, name: None, role: None }), ..Default::default() }
         .or_role_default(NodeRole::NetsimVehicleSide);
     assert_eq!(relay.listen, vec!["quic/127.0.0.1:7451"]);
     assert_eq!(relay.tls.unwrap().name.as_deref(), Some("relay"));

@@ -110,7 +110,7 @@ pub fn parse_vehicle_key(key: &str) -> Option<(VehicleId, Topic)> {
     if root != ROOT || v != "v" || parts.next().is_some() {
         return None;
     }
-    Some((parse_id(id)?, Topic::from_segment(topic)?))
+    Some((parse_vehicle_id(id)?, Topic::from_segment(topic)?))
 }
 
 /// Liveliness token of a vehicle: `teleop/alive/v/{id}`.
@@ -126,7 +126,7 @@ pub fn all_vehicles_alive_key() -> String {
 /// The id of a vehicle liveliness key.
 pub fn parse_vehicle_alive_key(key: &str) -> Option<VehicleId> {
     let rest = key.strip_prefix(ROOT)?.strip_prefix("/alive/v/")?;
-    parse_id(rest)
+    parse_vehicle_id(rest)
 }
 
 /// Liveliness token of a ground station: `teleop/alive/ground/{name}`.
@@ -158,7 +158,7 @@ pub fn parse_alive_key(key: &str) -> Option<Alive> {
     let rest = key.strip_prefix(ROOT)?.strip_prefix("/alive/")?;
     let chunk = |name: &str| (!name.is_empty() && !name.contains('/')).then(|| name.to_string());
     if let Some(id) = rest.strip_prefix("v/") {
-        return parse_id(id).map(Alive::Vehicle);
+        return parse_vehicle_id(id).map(Alive::Vehicle);
     }
     if let Some(name) = rest.strip_prefix("ground/") {
         return chunk(name).map(Alive::Ground);
@@ -171,8 +171,9 @@ pub fn netsim_stats_key(name: &str) -> String {
     format!("{ROOT}/netsim/{name}/stats")
 }
 
-/// Decimal ids only, no sign, no leading zeros (so each id has one key).
-fn parse_id(text: &str) -> Option<VehicleId> {
+/// A vehicle id as keys and names write it: decimal only, no sign, no
+/// leading zeros (so each id has one key).
+pub fn parse_vehicle_id(text: &str) -> Option<VehicleId> {
     if text.is_empty()
         || (text.len() > 1 && text.starts_with('0'))
         || !text.bytes().all(|b| b.is_ascii_digit())

@@ -27,6 +27,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Certify(args) => certify::certify(args),
         Command::Keygen(args) => keygen::keygen(args),
         Command::Certs(args) => certs::certs(args),
+        Command::Acl(args) => certs::acl(args),
         Command::List(args) => tools::list(args),
         Command::Echo(args) => tools::echo(args),
         Command::Report(args) => report::report(args),

@@ -99,6 +99,10 @@ pub struct NetsimArgs {
     /// largest packet teleop sends (1056).
     #[arg(long, value_name = "BYTES")]
     pub max_payload: Option<usize>,
+    /// Most vehicle liveliness tokens mirrored to the ground side at once;
+    /// further ones are refused and counted. Default 1024.
+    #[arg(long, value_name = "N")]
+    pub max_mirrored_tokens: Option<usize>,
     /// Also stop when stdin closes (for an orchestrator: `teleop run
     /// --spawn` keeps it open while it lives).
     #[arg(long)]
@@ -340,6 +344,7 @@ impl NetsimArgs {
             seed: self.seed,
             stats_interval_s: self.stats_interval,
             max_payload_bytes: self.max_payload.unwrap_or(defaults.max_payload_bytes),
+            max_mirrored_tokens: self.max_mirrored_tokens.unwrap_or(defaults.max_mirrored_tokens),
         };
         config.validate().context("relay configuration")?;
         Ok(config)
@@ -350,7 +355,7 @@ impl NetsimArgs {
 pub fn netsim(args: NetsimArgs) -> Result<ExitCode> {
     let netsim = args.netsim_config()?;
     let relay_config = args.relay_config()?;
-    let tls = args.tls_dir.clone().map(|dir| TlsSource { dir, name: args.tls_name.clone() });
+    let tls = args.tls_dir.clone().map(|dir| TlsSource { dir, name: args.tls_name.clone(), role: None });
     let ground = args.ground.to_config(tls.clone());
     let vehicle = args.vehicle.to_config(tls);
     let stop_on_stdin_close = args.stop_on_stdin_close;

@@ -241,7 +241,7 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
         seed: derive_seed(scenario.seed, args.id, STREAM_VEHICLE),
         key,
     };
-    let session_config = args.session.to_config().or_role_default(NodeRole::Vehicle);
+    let session_config = args.session.to_config().or_role_default(NodeRole::Vehicle(args.id));
     let telemetry_hz = args.telemetry_hz;
     let start = args.start;
     teleop_live::runtime()?.block_on(async move {

@@ -159,12 +159,8 @@ fn first_seq() -> u64 {
 pub fn pilot(args: PilotArgs) -> Result<ExitCode> {
     let key = args.auth.key()?;
     let once = args.once.as_deref().map(parse_once).transpose()?;
-    let mut session_config = args.session.to_config();
     // On the ground's network, with the pilot's own certificate.
-    if let Some(tls) = session_config.tls.as_mut() {
-        tls.name.get_or_insert_with(|| "pilot".to_string());
-    }
-    let session_config = session_config.or_role_default(NodeRole::Ground);
+    let session_config = args.session.to_config().or_role_default(NodeRole::Pilot);
     let runtime = teleop_live::runtime()?;
     runtime.block_on(async move {
         let session = open_session_with(&session_config).await?;

@@ -64,7 +64,7 @@ async fn sleep_s(seconds: Option<f64>) {
 /// `teleop list`: the vehicles, grounds and relays whose liveliness tokens
 /// this network sees (a relay mirrors its vehicles' to the ground side).
 pub fn list(args: ListArgs) -> Result<ExitCode> {
-    let config = args.session.to_config().or_role_default(NodeRole::Ground);
+    let config = args.session.to_config().or_role_default(NodeRole::Observer);
     let wait = Duration::try_from_secs_f64(args.wait.max(0.0)).context("--wait")?;
     let alive = teleop_live::runtime()?.block_on(async move {
         let session = open_session_with(&config).await?;
@@ -127,7 +127,7 @@ pub fn list(args: ListArgs) -> Result<ExitCode> {
 
 /// `teleop echo KEY_EXPR`: every packet on the key expression, decoded.
 pub fn echo(args: EchoArgs) -> Result<ExitCode> {
-    let config = args.session.to_config().or_role_default(NodeRole::Ground);
+    let config = args.session.to_config().or_role_default(NodeRole::Observer);
     // Streams already running when echo starts are heard mid-stream: no
     // "signed before start" rule here, only the tag, the clock and replays.
     let mut verifier = match &args.key {

@@ -35,6 +35,32 @@ impl Node {
         self.child.try_wait().ok().flatten()
     }
 
+    /// Stops the process as Ctrl-C would (SIGINT: it prints its summary and
+    /// exits) and waits up to `timeout` for it; killed if it has not.
+    pub fn interrupt(mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(status) = self.exited() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
+    }
+
+    /// Waits up to `timeout` for the process to exit by itself.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(status) = self.exited() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
+    }
+
     /// Kills the process at once (SIGKILL: a crash, not a clean stop).
     pub fn kill(mut self) {
         let _ = self.child.kill();
@@ -386,4 +412,24 @@ pub fn assert_runs_agree(lockstep: &serde_json::Value, live: &serde_json::Value)
         let sb = b["settling_time_s"][axis].as_f64().unwrap_or(f64::INFINITY);
         assert!((sa - sb).abs() <= 1.5, "axis {axis}: settling lockstep {sa} s vs live {sb} s");
     }
+}
+
+/// A log file's text without its terminal colour codes (`ESC [ ... m`),
+/// so fields read `to=Remote`.
+pub fn plain_log(path: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut out = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for d in chars.by_ref() {
+                if d == 'm' {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
