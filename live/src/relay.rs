@@ -309,8 +309,11 @@ pub struct Relay {
     name: String,
     start: Instant,
     /// The relay's own liveliness tokens, one per side (`teleop list`),
-    /// undeclared when the relay is dropped.
-    _alive: [LivelinessToken; 2],
+    /// undeclared when the relay is dropped; and the ground side's probe
+    /// token ([`Relay::networks_joined`]).
+    _alive: [LivelinessToken; 3],
+    /// Turns true when the vehicle side sees the ground side's probe.
+    joined: watch::Receiver<bool>,
     /// Held so the sessions outlive the tasks (the final report is
     /// published after they end; a session closes with its last handle).
     _sessions: [Session; 2],
@@ -421,7 +424,49 @@ impl Relay {
                     .map_err(|e| zenoh_error("declare the relay's liveliness token", e))
             }
         };
-        let alive = [own_token(&ground).await?, own_token(&vehicle).await?];
+        // The probe: a token only the ground side declares, watched for on
+        // the vehicle side. Seeing it there means the two sessions reach
+        // each other (one network, through a router or a direct link), and
+        // every relayed packet would come round again undelayed.
+        let nonce = {
+            use rand::TryRngCore;
+            rand::rngs::OsRng.try_next_u64().map_err(|e| RelayError::Thread(format!("random source: {e}")))?
+        };
+        let probe_key = format!("{}/netsim/{}/probe/{nonce:016x}", keys::ROOT, config.name);
+        let probe_watch = vehicle
+            .liveliness()
+            .declare_subscriber(format!("{}/netsim/{}/probe/*", keys::ROOT, config.name))
+            .await
+            .map_err(|e| zenoh_error("declare the probe subscriber", e))?;
+        let probe = ground
+            .liveliness()
+            .declare_token(probe_key.clone())
+            .await
+            .map_err(|e| zenoh_error("declare the probe token", e))?;
+        let (joined_tx, joined) = watch::channel(false);
+        let mut probe_cancel = cancel.subscribe();
+        let mut tasks = tasks;
+        tasks.push(tokio::spawn(async move {
+            loop {
+                let sample = tokio::select! {
+                    sample = probe_watch.recv_async() => match sample {
+                        Ok(sample) => sample,
+                        Err(_) => break,
+                    },
+                    _ = probe_cancel.changed() => break,
+                };
+                if sample.kind() == SampleKind::Put && sample.key_expr().as_str() == probe_key {
+                    tracing::error!(
+                        probe = %probe_key,
+                        "netsim relay: the ground-side and vehicle-side sessions reach each other (one network): \
+                         every packet would loop undelayed"
+                    );
+                    let _ = joined_tx.send(true);
+                    break;
+                }
+            }
+        }));
+        let alive = [own_token(&ground).await?, own_token(&vehicle).await?, probe];
         Ok(Relay {
             forward,
             backward,
@@ -435,8 +480,23 @@ impl Relay {
             name: config.name.clone(),
             start,
             _alive: alive,
+            joined,
             _sessions: [ground, vehicle],
         })
+    }
+
+    /// Resolves if the relay's two sessions turn out to reach each other
+    /// (one network: a router both sides use, or one side connected to the
+    /// other's listener), the moment the vehicle side sees the ground
+    /// side's probe token; `teleop netsim` then stops with the reason.
+    /// Pending forever while the networks stay apart.
+    pub fn networks_joined(&self) -> impl std::future::Future<Output = ()> + Send + 'static {
+        let mut joined = self.joined.clone();
+        async move {
+            if joined.wait_for(|j| *j).await.is_err() {
+                std::future::pending::<()>().await;
+            }
+        }
     }
 
     /// Current statistics of both directions.

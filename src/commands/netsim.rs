@@ -378,11 +378,25 @@ pub fn netsim(args: NetsimArgs) -> Result<ExitCode> {
             netsim.backward.delay_s
         );
         let gone = if stop_on_stdin_close { watch_stdin_close() } else { never_gone() };
+        let mut joined = false;
         tokio::select! {
             signal = tokio::signal::ctrl_c() => signal.context("waiting for Ctrl-C")?,
             _ = orchestrator_gone(gone) => tracing::info!("stdin closed: stopping"),
+            _ = relay.networks_joined() => joined = true,
         }
         let stats = relay.stop().await;
+        if joined {
+            for session in [ground_session, vehicle_session] {
+                let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+            }
+            anyhow::bail!(
+                "refusing to relay: the ground-side and vehicle-side sessions reach each other, so the two \
+                 networks are one and every packet would come round again without its delay (both sides on \
+                 one zenoh router, or one side connected to the other's listener). Give each side its own \
+                 network: the ground's nodes connect only to --ground-listen, the vehicles only to \
+                 --vehicle-listen, and no router joins them"
+            );
+        }
         println!("final statistics:");
         print_direction("forward", &stats.forward);
         print_direction("backward", &stats.backward);

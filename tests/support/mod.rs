@@ -18,8 +18,20 @@ pub struct Node {
 
 impl Node {
     pub fn spawn(name: &str, args: &[&str], dir: &Path) -> Node {
+        Node::spawn_command(name, Command::new(env!("CARGO_BIN_EXE_teleop")), args, dir)
+    }
+
+    /// [`Node::spawn`] in the Linux network namespace `netns` (`ip netns
+    /// exec`, which execs the node: the child is the node itself).
+    pub fn spawn_in(netns: &str, name: &str, args: &[&str], dir: &Path) -> Node {
+        let mut command = Command::new("ip");
+        command.args(["netns", "exec", netns, env!("CARGO_BIN_EXE_teleop")]);
+        Node::spawn_command(name, command, args, dir)
+    }
+
+    fn spawn_command(name: &str, mut command: Command, args: &[&str], dir: &Path) -> Node {
         let log = std::fs::File::create(dir.join(format!("{name}.log"))).expect("log file");
-        let child = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        let child = command
             .args(args)
             .current_dir(dir)
             .env("RUST_LOG", "info,teleop_live::ground_node=debug")
