@@ -19,8 +19,11 @@
 //! Several machines: the same nodes with explicit `--listen`/`--connect`
 //! endpoints, or `--mode client --connect` to a `zenohd` router. Mutual
 //! TLS (over QUIC) from a `teleop certs` directory with `--tls-dir`
-//! ([`SessionConfig::tls`]); anything else (ACLs, user/password, router
-//! settings) goes in a zenoh JSON5 file given with `--zenoh-config`.
+//! ([`SessionConfig::tls`]), with the fleet's access control
+//! ([`crate::acl`]); zenoh user/password authentication with `--auth-user`,
+//! `--auth-password-file` and `--auth-dictionary` ([`UserPassword`]);
+//! anything else (router settings, ...) goes in a zenoh JSON5 file given
+//! with `--zenoh-config`.
 //!
 //! Precedence: the file (or zenoh's defaults) is the base; `--mode`, a
 //! non-empty `--listen` and a non-empty `--connect` replace its values;
@@ -98,6 +101,97 @@ pub struct SessionArgs {
     /// the node's role: relay, ground or vehicle.
     #[arg(long, value_name = "NAME", requires = "tls_dir")]
     pub tls_name: Option<String>,
+    #[command(flatten)]
+    pub user_password: UserPasswordArgs,
+}
+
+/// zenoh user/password authentication, as flags (`transport/auth/usrpwd`).
+#[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
+pub struct UserPasswordArgs {
+    /// User name this node presents to the listeners it connects to
+    /// (zenoh user/password authentication; with --auth-password-file).
+    #[arg(long, value_name = "NAME", requires = "auth_password_file")]
+    pub auth_user: Option<String>,
+    /// File holding this node's password (one line; keep it mode 0600).
+    #[arg(long, value_name = "PATH", requires = "auth_user")]
+    pub auth_password_file: Option<PathBuf>,
+    /// File of `user:password` lines: only peers presenting one of them may
+    /// open a session on this node's listeners.
+    #[arg(long, value_name = "PATH")]
+    pub auth_dictionary: Option<PathBuf>,
+}
+
+impl UserPasswordArgs {
+    /// The plain configuration these flags describe (`None`: none given).
+    pub fn to_config(&self) -> Option<UserPassword> {
+        let user = self.auth_user.clone().zip(self.auth_password_file.clone());
+        (user.is_some() || self.auth_dictionary.is_some())
+            .then(|| UserPassword { user, dictionary: self.auth_dictionary.clone() })
+    }
+}
+
+/// zenoh user/password authentication of a session (issue 14): the user
+/// name and password file this node presents, and the dictionary of those
+/// it accepts on its listeners. Checked before zenoh sees them: a missing
+/// or empty password file, a user name with a `:`, and a dictionary line
+/// that is not `user:password` are refused with the file and line.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct UserPassword {
+    pub user: Option<(String, PathBuf)>,
+    pub dictionary: Option<PathBuf>,
+}
+
+impl UserPassword {
+    fn apply(&self, config: &mut zenoh::Config) -> Result<()> {
+        if let Some((user, password_file)) = &self.user {
+            if user.is_empty() || user.contains(':') || user.contains(char::is_whitespace) {
+                return Err(LiveError::refused(format!(
+                    "--auth-user {user:?}: a user name is not empty and has no `:` or white space"
+                )));
+            }
+            let text = crate::key_file::read_key_file(password_file).with_context(|| {
+                format!("user/password: cannot read the password file {}", password_file.display())
+            })?;
+            let password = text.trim_end_matches(['\n', '\r']);
+            if password.is_empty() || password.contains('\n') {
+                return Err(LiveError::refused(format!(
+                    "user/password: {} must hold one non-empty line, the password",
+                    password_file.display()
+                )));
+            }
+            insert(config, "transport/auth/usrpwd/user", &json(user)?)?;
+            insert(config, "transport/auth/usrpwd/password", &json(password)?)?;
+        }
+        if let Some(dictionary) = &self.dictionary {
+            let text = crate::key_file::read_key_file(dictionary).with_context(|| {
+                format!("user/password: cannot read the dictionary {}", dictionary.display())
+            })?;
+            let mut users = 0;
+            for (n, line) in text.lines().enumerate() {
+                if line.trim().is_empty() {
+                    continue;
+                }
+                match line.split_once(':') {
+                    Some((user, password)) if !user.is_empty() && !password.is_empty() => users += 1,
+                    _ => {
+                        return Err(LiveError::refused(format!(
+                            "user/password: {} line {}: expected user:password",
+                            dictionary.display(),
+                            n + 1
+                        )))
+                    }
+                }
+            }
+            if users == 0 {
+                return Err(LiveError::refused(format!(
+                    "user/password: {} names no user: no peer could connect",
+                    dictionary.display()
+                )));
+            }
+            insert(config, "transport/auth/usrpwd/dictionary_file", &json(dictionary.to_string_lossy())?)?;
+        }
+        Ok(())
+    }
 }
 
 impl SessionArgs {
@@ -111,6 +205,7 @@ impl SessionArgs {
             zenoh_config: self.zenoh_config.clone(),
             multicast: self.multicast,
             tls: self.tls_dir.clone().map(|dir| TlsSource { dir, name: self.tls_name.clone(), role: None }),
+            user_password: self.user_password.to_config(),
         }
     }
 }
@@ -143,6 +238,8 @@ pub struct SessionConfig {
     pub multicast: bool,
     /// TLS with mutual authentication (`None`: plain TCP).
     pub tls: Option<TlsSource>,
+    /// zenoh user/password authentication (`None`: none, or the file's).
+    pub user_password: Option<UserPassword>,
 }
 
 /// Who a node is on its network: its default endpoints (module docs), the
@@ -257,6 +354,9 @@ impl SessionConfig {
         }
         if let Some(tls) = &self.tls {
             self.apply_tls(&mut config, tls)?;
+        }
+        if let Some(user_password) = &self.user_password {
+            user_password.apply(&mut config)?;
         }
         // Input bound, again only where the file left zenoh's default.
         let key = "transport/link/rx/max_message_size";

@@ -9,7 +9,9 @@ use std::process::ExitCode;
 use std::time::Duration;
 use teleop_live::orchestrator::{never_gone, orchestrator_gone, watch_stdin_close};
 use teleop_live::relay::{load_netsim_config, DirectionStats, Relay, RelayConfig};
-use teleop_live::session::{open_session_with, NodeRole, SessionConfig, SessionMode, TlsSource};
+use teleop_live::session::{
+    open_session_with, NodeRole, SessionConfig, SessionMode, TlsSource, UserPassword, UserPasswordArgs,
+};
 use teleop_netsim::{
     parse_duration_s, parse_probability, parse_rate_bytes_per_s, Distribution, LinkConfig, LossConfig,
     LossModel, NetsimConfig,
@@ -189,6 +191,9 @@ pub struct NetsimArgs {
     /// The relay's certificate in --tls-dir. Default: relay.
     #[arg(long, value_name = "NAME", requires = "tls_dir", help_heading = "Both sessions")]
     pub tls_name: Option<String>,
+    /// zenoh user/password authentication on both sessions.
+    #[command(flatten, next_help_heading = "Both sessions")]
+    pub user_password: UserPasswordArgs,
 }
 
 /// The relay's ground-side session (the `SessionArgs` flags, prefixed).
@@ -236,51 +241,30 @@ pub struct VehicleSessionArgs {
 }
 
 /// The one conversion of either prefixed group into a [`SessionConfig`].
-fn session_config(
-    mode: Option<SessionMode>,
-    listen: &[String],
-    connect: &[String],
-    zenoh_config: &Option<PathBuf>,
-    multicast: bool,
-    tls: Option<TlsSource>,
-    role: NodeRole,
-) -> SessionConfig {
-    SessionConfig {
-        mode,
-        listen: listen.to_vec(),
-        connect: connect.to_vec(),
-        zenoh_config: zenoh_config.clone(),
-        multicast,
-        tls,
-    }
-    .or_role_default(role)
+macro_rules! side_config {
+    ($side:expr, $tls:expr, $user_password:expr, $role:expr) => {
+        SessionConfig {
+            mode: $side.mode,
+            listen: $side.listen.clone(),
+            connect: $side.connect.clone(),
+            zenoh_config: $side.zenoh_config.clone(),
+            multicast: $side.multicast,
+            tls: $tls,
+            user_password: $user_password,
+        }
+        .or_role_default($role)
+    };
 }
 
 impl GroundSessionArgs {
-    pub fn to_config(&self, tls: Option<TlsSource>) -> SessionConfig {
-        session_config(
-            self.mode,
-            &self.listen,
-            &self.connect,
-            &self.zenoh_config,
-            self.multicast,
-            tls,
-            NodeRole::NetsimGroundSide,
-        )
+    pub fn to_config(&self, tls: Option<TlsSource>, user_password: Option<UserPassword>) -> SessionConfig {
+        side_config!(self, tls, user_password, NodeRole::NetsimGroundSide)
     }
 }
 
 impl VehicleSessionArgs {
-    pub fn to_config(&self, tls: Option<TlsSource>) -> SessionConfig {
-        session_config(
-            self.mode,
-            &self.listen,
-            &self.connect,
-            &self.zenoh_config,
-            self.multicast,
-            tls,
-            NodeRole::NetsimVehicleSide,
-        )
+    pub fn to_config(&self, tls: Option<TlsSource>, user_password: Option<UserPassword>) -> SessionConfig {
+        side_config!(self, tls, user_password, NodeRole::NetsimVehicleSide)
     }
 }
 
@@ -356,8 +340,9 @@ pub fn netsim(args: NetsimArgs) -> Result<ExitCode> {
     let netsim = args.netsim_config()?;
     let relay_config = args.relay_config()?;
     let tls = args.tls_dir.clone().map(|dir| TlsSource { dir, name: args.tls_name.clone(), role: None });
-    let ground = args.ground.to_config(tls.clone());
-    let vehicle = args.vehicle.to_config(tls);
+    let user_password = args.user_password.to_config();
+    let ground = args.ground.to_config(tls.clone(), user_password.clone());
+    let vehicle = args.vehicle.to_config(tls, user_password);
     let stop_on_stdin_close = args.stop_on_stdin_close;
     let runtime = teleop_live::runtime()?;
     runtime.block_on(async move {
@@ -475,10 +460,10 @@ mod tests {
     #[test]
     fn sessions_default_to_the_two_hub_ports() {
         let args = parse(&[]);
-        assert_eq!(args.ground.to_config(None).listen, vec!["tcp/127.0.0.1:7450"]);
-        assert_eq!(args.vehicle.to_config(None).listen, vec!["tcp/127.0.0.1:7451"]);
+        assert_eq!(args.ground.to_config(None, None).listen, vec!["tcp/127.0.0.1:7450"]);
+        assert_eq!(args.vehicle.to_config(None, None).listen, vec!["tcp/127.0.0.1:7451"]);
         let args = parse(&["--ground-connect", "tcp/10.0.0.1:7447", "--ground-mode", "client"]);
-        let ground = args.ground.to_config(None);
+        let ground = args.ground.to_config(None, None);
         assert_eq!((ground.mode, ground.listen.len()), (Some(SessionMode::Client), 0));
         assert_eq!(ground.connect, vec!["tcp/10.0.0.1:7447"]);
     }
