@@ -51,14 +51,7 @@ impl Node {
     /// exits) and waits up to `timeout` for it; killed if it has not.
     pub fn interrupt(mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
         let _ = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status();
-        let deadline = Instant::now() + timeout;
-        while Instant::now() < deadline {
-            if let Some(status) = self.exited() {
-                return Some(status);
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        None
+        self.wait_exit(timeout)
     }
 
     /// Waits up to `timeout` for the process to exit by itself.
