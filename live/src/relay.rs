@@ -162,6 +162,9 @@ pub enum RelayError {
     /// The operating system refused a delivery thread.
     #[error("could not start a delivery thread: {0}")]
     Thread(String),
+    /// The operating system's random source failed (the probe's nonce).
+    #[error("the operating system's random source failed: {0}")]
+    Random(String),
 }
 
 fn zenoh_error(what: impl Into<String>, error: zenoh::Error) -> RelayError {
@@ -430,7 +433,7 @@ impl Relay {
         // every relayed packet would come round again undelayed.
         let nonce = {
             use rand::TryRngCore;
-            rand::rngs::OsRng.try_next_u64().map_err(|e| RelayError::Thread(format!("random source: {e}")))?
+            rand::rngs::OsRng.try_next_u64().map_err(|e| RelayError::Random(e.to_string()))?
         };
         let probe_key = format!("{}/netsim/{}/probe/{nonce:016x}", keys::ROOT, config.name);
         let probe_watch = vehicle

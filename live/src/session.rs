@@ -93,12 +93,14 @@ pub struct SessionArgs {
     #[arg(long)]
     pub multicast: bool,
     /// TLS with mutual authentication, from a `teleop certs` directory:
-    /// every endpoint is then tls/..., only peers holding a certificate of
-    /// the same CA can open a session, and plain TCP is refused.
+    /// every endpoint is then quic/... (or tls/...), only peers holding a
+    /// certificate of the same CA can open a session, plain TCP is refused,
+    /// and the fleet's access control applies (`teleop acl`).
     #[arg(long, value_name = "DIR")]
     pub tls_dir: Option<PathBuf>,
-    /// This node's certificate in --tls-dir (NAME.pem, NAME.key). Default:
-    /// the node's role: relay, ground or vehicle.
+    /// This node's certificate in --tls-dir (NAME.pem, NAME.key), and its
+    /// identity in the fleet's access control. Default: the node's role:
+    /// relay, ground, pilot, observer (list, echo) or vehicle-ID.
     #[arg(long, value_name = "NAME", requires = "tls_dir")]
     pub tls_name: Option<String>,
     #[command(flatten)]

@@ -184,8 +184,9 @@ pub struct NetsimArgs {
     pub vehicle: VehicleSessionArgs,
 
     /// TLS with mutual authentication on both sides, from a `teleop certs`
-    /// directory: the default endpoints become tls/..., and only nodes
-    /// holding a certificate of the same CA can join either network.
+    /// directory: the default endpoints become quic/..., only nodes holding
+    /// a certificate of the same CA can join either network, and each side
+    /// applies the fleet's access control (`teleop acl`).
     #[arg(long, value_name = "DIR", help_heading = "Both sessions")]
     pub tls_dir: Option<PathBuf>,
     /// The relay's certificate in --tls-dir. Default: relay.
