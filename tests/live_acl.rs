@@ -2,7 +2,7 @@
 //! input bounds against a stranger that holds a valid certificate of the
 //! fleet's CA under another vehicle's name (`vehicle-2`), while vehicle 1
 //! flies through the relay (mutual TLS over QUIC, 30 ms each way with 10 ms
-//! normal jitter).
+//! uniform jitter, which reorders).
 //!
 //! The stranger connects to every node it can reach directly, not only to
 //! the relay: the relay's two listeners, vehicle 1's and the ground's. On
