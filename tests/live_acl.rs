@@ -350,8 +350,9 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
     assert!(summary.contains(" rejected 0;"), "a stranger's packet reached the vehicle: {summary}");
     assert!(summary.ends_with("failsafe events 0"), "{summary}");
     assert!(vehicle_log.contains("to=Remote") && !vehicle_log.contains("to=Failsafe"), "{vehicle_log}");
-    assert!(
-        ground_log.contains("packets refused: 0"),
+    assert_eq!(
+        strangers_refused_by_the_ground(&ground_log),
+        0,
         "a stranger's packet reached the ground: {ground_log}"
     );
     let mirrored: Vec<&str> = relay_log.lines().filter(|l| l.contains("vehicle alive, mirrored")).collect();

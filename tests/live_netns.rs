@@ -197,7 +197,7 @@ fn a_vehicle_on_another_host_flies_through_the_relay_at_the_boundary_over_mutual
     // (sessions, clock sync, arming: about 3 s): far more than these.
     assert!(count("states received ") > 1000, "{line}\n{vehicle_log}");
     assert!(count("commands sent ") > 1200, "{line}\n{vehicle_log}");
-    assert!(ground_log.contains("packets refused: 0"), "{ground_log}");
+    assert_eq!(strangers_refused_by_the_ground(&ground_log), 0, "{ground_log}");
     assert!(vehicle_log.contains("to=Remote"), "never flew: {vehicle_log}");
     let summary =
         vehicle_log.lines().find(|l| l.starts_with("vehicle 1:")).unwrap_or_else(|| panic!("{vehicle_log}"));

@@ -321,7 +321,22 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
                 s.states_received, s.commands_sent, s.pongs_received
             );
         }
-        println!("packets refused: {}", last.rejected.total());
+        let r = &last.rejected;
+        println!(
+            "packets refused: {} (unsigned {} bad signature {} malformed {} wrong direction {} replayed {}: \
+             duplicate {} below window {} signed before start {} from the future {} first too far {})",
+            r.total(),
+            r.unsigned,
+            r.bad_signature,
+            r.malformed,
+            r.wrong_direction,
+            r.replayed,
+            r.replay_reasons.duplicate,
+            r.replay_reasons.below_window,
+            r.replay_reasons.signed_before_start,
+            r.replay_reasons.from_the_future,
+            r.replay_reasons.first_packet_too_far
+        );
         Ok(ExitCode::SUCCESS)
     })
 }

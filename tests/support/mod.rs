@@ -438,3 +438,22 @@ pub fn plain_log(path: &std::path::Path) -> String {
     }
     out
 }
+
+/// The ground's refusals of what no vehicle of the fleet sends: unsigned,
+/// badly signed, malformed or wrong-direction packets (a stranger's would
+/// be these). Replay refusals are left out: a state signed just before
+/// the ground started, in flight when it did, is refused as "signed before
+/// start", and that is the vehicle's own packet, not a stranger's.
+pub fn strangers_refused_by_the_ground(ground_log: &str) -> u64 {
+    let line = ground_log
+        .lines()
+        .find(|l| l.starts_with("packets refused: "))
+        .unwrap_or_else(|| panic!("{ground_log}"));
+    ["unsigned ", "bad signature ", "malformed ", "wrong direction "]
+        .iter()
+        .map(|word| {
+            let rest = line.split(word).nth(1).unwrap_or_else(|| panic!("{line}"));
+            rest.split_whitespace().next().unwrap().parse::<u64>().unwrap()
+        })
+        .sum()
+}
