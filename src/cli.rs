@@ -3,6 +3,7 @@
 
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
+use teleop_live::sched::LoopPriority;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -98,6 +99,26 @@ pub struct RunArgs {
     pub rerun: RerunArgs,
     #[command(flatten)]
     pub overrides: Overrides,
+    #[command(flatten)]
+    pub scheduling: LoopArgs,
+}
+
+/// How a live node's control loop is scheduled (`run`, `ground`, `vehicle`).
+#[derive(Debug, Clone, Copy, Args)]
+pub struct LoopArgs {
+    /// Live runs: real-time (FIFO) priority of the control loop's thread,
+    /// 1 to 99, so that a flood of network work cannot delay its ticks; 0
+    /// for normal scheduling. Needs CAP_SYS_NICE (root has it) or an rtprio
+    /// limit; refused, the loop runs at normal priority and logs a warning.
+    #[arg(long, value_name = "LEVEL", default_value_t = LoopPriority::DEFAULT_LEVEL,
+          value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub loop_priority: u8,
+}
+
+impl LoopArgs {
+    pub fn priority(self) -> LoopPriority {
+        LoopPriority::from_level(self.loop_priority)
+    }
 }
 
 /// Rerun logging flags shared by `run` and `ground`.

@@ -16,11 +16,13 @@
 //! vehicle 1 and the ground never see one of its packets (their refusal
 //! counters stay at zero: a forged packet that got through would be
 //! refused and counted there); the relay mirrors no token but vehicle 1's;
-//! vehicle 1 never enters its failsafe; and the commands reaching the
-//! vehicle network during the flood keep at least 95 % of their rate
-//! before the stranger came (90 % while its tokens are being declared),
-//! measured by an observer (`teleop echo` with the certificate
-//! `observer`) on the vehicle network.
+//! vehicle 1 never enters its failsafe; and the commands vehicle 1 applies,
+//! while the tokens are declared and during the flood, keep at least 95 %
+//! of their rate before the stranger came, read from its telemetry by an
+//! observer (`teleop echo` with the certificate `observer`) on the vehicle
+//! network. The nodes' control loops run at real-time priority (their
+//! default; the tests run as root): at normal priority the ground's loop
+//! lost 5 to 10 % of its ticks to its own zenoh's work on the tokens.
 
 mod support;
 
@@ -85,9 +87,24 @@ fn lower_this_threads_priority() {
     assert!(status.status.success(), "renice: {}", String::from_utf8_lossy(&status.stderr));
 }
 
-/// Commands seen in `[from, to)`.
-fn count_between(stamps: &Mutex<Vec<Instant>>, from: Instant, to: Instant) -> usize {
-    stamps.lock().unwrap().iter().filter(|t| **t >= from && **t < to).count()
+/// Commands vehicle 1 applied in `[from, to)`, from its cumulative count
+/// `(arrival, count)` interpolated linearly between the samples around each
+/// end (at 50 Hz, at most 20 ms apart: 10 commands at 500 Hz, 0.25 % of a
+/// 4 s window at either end).
+fn applied_between(samples: &Mutex<Vec<(Instant, u64)>>, from: Instant, to: Instant) -> usize {
+    let samples = samples.lock().unwrap();
+    let at = |t: Instant| -> f64 {
+        let after = samples.partition_point(|(s, _)| *s <= t);
+        match (after.checked_sub(1).map(|i| samples[i]), samples.get(after)) {
+            (Some((t0, c0)), Some(&(t1, c1))) => {
+                let f = (t - t0).as_secs_f64() / (t1 - t0).as_secs_f64().max(1e-9);
+                c0 as f64 + f * (c1 as f64 - c0 as f64)
+            }
+            (Some((_, c)), None) => c as f64,
+            (None, _) => 0.0,
+        }
+    };
+    (at(to) - at(from)).max(0.0).round() as usize
 }
 
 #[test]
@@ -135,6 +152,8 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
             &vehicle_listen,
             "--set",
             "vehicle.ground_plane=true",
+            "--telemetry-hz",
+            "50",
         ],
         &dir,
     );
@@ -153,7 +172,7 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
             &ground_listen,
             "--arm",
             "--duration",
-            "90",
+            "600",
             "--set",
             "ground.reference.kind=\"hover\"",
             "--set",
@@ -167,15 +186,21 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
     );
 
     // The observer on the vehicle network, in its own process (`teleop
-    // echo` with the `observer` certificate): a time stamp per command.
+    // echo` with the `observer` certificate): vehicle 1's count of commands
+    // applied, from its telemetry at 50 Hz, with when it arrived. The count
+    // is cumulative, so a telemetry sample the observer misses costs no
+    // command: the rate is the vehicle's own, not the observer's.
     let mut echo = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
         .args([
             "echo",
-            "teleop/v/1/cmd",
+            "teleop/v/1/truth",
+            "--json",
             "--tls-dir",
             "certs",
+            // Straight to the vehicle: zenoh peers do not route between
+            // other peers, and the truth stays on the vehicle network.
             "--connect",
-            &relay_vehicle,
+            &vehicle_listen,
             "--duration",
             "120",
         ])
@@ -184,15 +209,16 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let stamps = Arc::new(Mutex::new(Vec::new()));
+    let applied = Arc::new(Mutex::new(Vec::new()));
     let reader = {
-        let (stdout, sink) = (echo.stdout.take().unwrap(), stamps.clone());
+        let (stdout, sink) = (echo.stdout.take().unwrap(), applied.clone());
         std::thread::spawn(move || {
             use std::io::BufRead;
             for line in std::io::BufReader::new(stdout).lines() {
                 let Ok(line) = line else { break };
-                if line.contains("command") || line.contains("Command") {
-                    sink.lock().unwrap().push(Instant::now());
+                let Ok(json) = serde_json::from_str::<serde_json::Value>(&line) else { continue };
+                if let Some(count) = json["message"]["counters"]["cmd_applied"].as_u64() {
+                    sink.lock().unwrap().push((Instant::now(), count));
                 }
             }
         })
@@ -202,7 +228,7 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
         let now = Instant::now();
-        if count_between(&stamps, now - Duration::from_secs(2), now) > 400 {
+        if applied_between(&applied, now - Duration::from_secs(2), now) > 400 {
             break;
         }
         assert!(now < deadline, "vehicle 1 never flew (or echo heard nothing); logs in {}", dir.display());
@@ -211,7 +237,7 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
     let window = Duration::from_secs(4);
     let quiet_start = Instant::now();
     std::thread::sleep(window);
-    let before = count_between(&stamps, quiet_start, quiet_start + window);
+    let before = applied_between(&applied, quiet_start, quiet_start + window);
 
     // The stranger, as vehicle-2, everywhere it can reach: readers and
     // writers in separate sessions (a session hears its own puts). It runs
@@ -306,9 +332,9 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
     flooder.join().unwrap();
     let flood_rate = sent.load(Ordering::Relaxed) as f64 / flood_start.elapsed().as_secs_f64();
     let flood_end = flood_start + window;
-    let during = count_between(&stamps, flood_start, flood_end);
+    let during = applied_between(&applied, flood_start, flood_end);
     let rate =
-        |from: Instant, to: Instant| count_between(&stamps, from, to) as f64 / (to - from).as_secs_f64();
+        |from: Instant, to: Instant| applied_between(&applied, from, to) as f64 / (to - from).as_secs_f64();
     let (forging_rate, tokens_rate) = (rate(stranger_start, tokens_start), rate(tokens_start, flood_start));
     let (forging_s, tokens_s) =
         ((tokens_start - stranger_start).as_secs_f64(), (flood_start - tokens_start).as_secs_f64());
@@ -365,12 +391,10 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
         during as f64 >= 0.95 * before as f64,
         "the flood slowed control: {during} commands during it against {before} before"
     );
-    // While the 20,000 declarations arrive (about 450 a second: the relay's
-    // and the ground's zenoh each spend a third of a core on them here),
-    // measured 94 to 96 % of the rate before: bounded at 90 % (issue 14
-    // asks 95 %; see its closing note).
+    // While the 20,000 declarations arrive (the relay's and the ground's
+    // zenoh each spend a third of a core on them here).
     assert!(
-        tokens_rate >= 0.90 * per_s(before),
+        tokens_rate >= 0.95 * per_s(before),
         "the tokens slowed control: {tokens_rate:.1} commands/s against {:.1}",
         per_s(before)
     );

@@ -1,7 +1,9 @@
 //! End to end with spawned `teleop` processes on loopback (issue 7): a
 //! vehicle reaches and holds its target through 100 ms each way with
 //! jitter; killing the ground puts it in failsafe; a restarted ground takes
-//! it back; a second ground with the wrong key cannot move it.
+//! it back; a second ground with the wrong key cannot move it. The nodes'
+//! control loops run at real-time priority, and at normal priority, with a
+//! warning, where the system refuses it.
 
 mod support;
 
@@ -243,4 +245,73 @@ fn nodes_in_client_mode_reach_each_other_through_the_router_only() {
         monitor.describe_latest(5),
         dir.display()
     );
+}
+
+/// `(scheduling policy, real-time priority)` of each thread of process
+/// `pid`, from /proc (policy 1 is SCHED_FIFO).
+fn thread_policies(pid: u32) -> Vec<(u32, u32)> {
+    let mut out = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap().flatten() {
+        let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else { continue };
+        // Fields after the command name (which may hold spaces), from field 3.
+        let Some((_, rest)) = stat.rsplit_once(')') else { continue };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let (Some(rt_priority), Some(policy)) = (fields.get(37), fields.get(38)) else { continue };
+        out.push((policy.parse().unwrap(), rt_priority.parse().unwrap()));
+    }
+    out
+}
+
+#[test]
+fn control_loops_run_at_real_time_priority_and_a_node_refused_it_still_flies_at_normal_priority() {
+    let _serial = exclusive();
+    let dir = workdir("priority");
+    let relay = spawn_relay(&dir, "20ms", "5ms");
+    let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
+    let vehicle = Node::spawn(
+        "vehicle",
+        &vehicle_args(
+            "3",
+            "k.key",
+            vehicle_ep,
+            &["--set", "vehicle.initial.position_m=[0.0,0.0,1.0]", "--set", "vehicle.armed_at_start=true"],
+        ),
+        &dir,
+    );
+    let monitor = Monitor::connect(vehicle_ep);
+    // The ground without CAP_SYS_NICE (and the default rtprio limit of 0):
+    // the system refuses it real-time scheduling.
+    let ground = Node::spawn_under(
+        &["setpriv", "--bounding-set=-sys_nice", "--inh-caps=-sys_nice"],
+        "ground",
+        &ground_args(ground_ep, "k.key", &[]),
+        &dir,
+    );
+    let remote = monitor.wait_for(3, Duration::from_secs(20), |s| s.mode == VehicleMode::Remote);
+    assert!(
+        remote.is_some(),
+        "the ground never flew the vehicle ({}); logs in {}",
+        monitor.describe_latest(3),
+        dir.display()
+    );
+
+    // The vehicle's loop thread (and its ticker's) at FIFO priority 10, the
+    // default; every thread of the refused ground at normal priority.
+    let fifo =
+        |pid: u32| thread_policies(pid).into_iter().filter(|&(policy, _)| policy == 1).collect::<Vec<_>>();
+    let vehicle_fifo = fifo(vehicle.pid());
+    assert!(vehicle_fifo.len() >= 2, "the vehicle's threads: {:?}", thread_policies(vehicle.pid()));
+    assert!(vehicle_fifo.iter().all(|&(_, priority)| priority == 10), "{vehicle_fifo:?}");
+    assert_eq!(fifo(ground.pid()), Vec::new(), "the refused ground has real-time threads");
+    // Not every thread: zenoh's own stay at normal priority.
+    assert!(thread_policies(vehicle.pid()).iter().any(|&(policy, _)| policy == 0));
+
+    assert!(ground.interrupt(Duration::from_secs(10)).is_some(), "the ground did not stop");
+    let ground_log = plain_log(&dir.join("ground.log"));
+    assert!(
+        ground_log.contains("control loop left at normal priority"),
+        "no warning from the refused ground: {ground_log}"
+    );
+    let vehicle_log = plain_log(&dir.join("vehicle.log"));
+    assert!(vehicle_log.contains("control loop scheduled"), "{vehicle_log}");
 }

@@ -253,15 +253,22 @@ pub fn access_control(role: NodeRole, own_name: &str, fleet: &Fleet) -> Result<V
     let mut acl = Builder::default();
     acl.grant("relay", &list(&fleet.relays), trusted());
     acl.grant("observer", &list(&fleet.observers), reader());
-    match role {
-        NodeRole::NetsimVehicleSide => {
-            for id in &fleet.vehicles {
-                acl.grant(&format!("vehicle_{id}"), &[vehicle_common_name(*id)], vehicle_rights(*id));
-            }
+    let ground_network = |acl: &mut Builder| {
+        acl.grant("ground", &list(&fleet.grounds), ground_rights());
+        acl.grant("pilot", &list(&fleet.pilots), pilot_rights());
+    };
+    let vehicle_network = |acl: &mut Builder| {
+        for id in &fleet.vehicles {
+            acl.grant(&format!("vehicle_{id}"), &[vehicle_common_name(*id)], vehicle_rights(*id));
         }
-        NodeRole::NetsimGroundSide | NodeRole::Ground | NodeRole::Observer => {
-            acl.grant("ground", &list(&fleet.grounds), ground_rights());
-            acl.grant("pilot", &list(&fleet.pilots), pilot_rights());
+    };
+    match role {
+        NodeRole::NetsimVehicleSide => vehicle_network(&mut acl),
+        NodeRole::NetsimGroundSide | NodeRole::Ground => ground_network(&mut acl),
+        // `teleop echo` and `list` may join either network.
+        NodeRole::Observer => {
+            ground_network(&mut acl);
+            vehicle_network(&mut acl);
         }
         NodeRole::Pilot => {
             acl.grant("ground", &list(&fleet.grounds), trusted());

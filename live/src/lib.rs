@@ -26,6 +26,7 @@ pub mod mavlink_link;
 pub mod orchestrator;
 pub mod relay;
 pub mod run;
+pub mod sched;
 pub mod session;
 pub mod spawn;
 pub mod telemetry;

@@ -10,6 +10,7 @@ use crate::clock::LiveClock;
 use crate::error::{Context, LiveError, Result};
 use crate::ground_node::{GroundNode, GroundShared, KnownVehicle};
 use crate::relay::{Relay, RelayConfig};
+use crate::sched::{spawn_control_loop, LoopPriority};
 use crate::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
 use crate::vehicle_node::{VehicleNode, VehicleSnapshot};
 use std::collections::BTreeMap;
@@ -32,11 +33,23 @@ const DISCOVERY_TIMEOUT: Duration = Duration::from_secs(10);
 const SAMPLE_PERIOD: Duration = Duration::from_millis(1);
 
 /// Live-run choices besides the scenario.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 pub struct LiveOptions {
     pub trace: bool,
     /// Unsigned packets (no authentication).
     pub insecure: bool,
+    /// The ground loop's scheduling (it runs on a thread of its own).
+    pub loop_priority: LoopPriority,
+}
+
+impl Default for LiveOptions {
+    fn default() -> LiveOptions {
+        LiveOptions {
+            trace: false,
+            insecure: false,
+            loop_priority: LoopPriority::from_level(LoopPriority::DEFAULT_LEVEL),
+        }
+    }
 }
 
 /// A finished live run.
@@ -107,8 +120,11 @@ pub async fn run_live(
         references: Default::default(),
         known,
     };
-    let ground_task =
-        tokio::spawn(ground.run(ground_session.clone(), clock.clone(), Some(shared.clone()), cancel));
+    let ground_task = spawn_control_loop(
+        "ground",
+        options.loop_priority,
+        ground.run(ground_session.clone(), clock.clone(), Some(shared.clone()), cancel),
+    )?;
 
     // Start when every vehicle's liveliness token has crossed to the ground
     // network: the paths are up both ways.

@@ -3,7 +3,7 @@
 //! ground, `--duration`), then prints what it counted.
 
 use super::parse_overrides;
-use crate::cli::RerunArgs;
+use crate::cli::{LoopArgs, RerunArgs};
 use crate::viz::{RerunLog, RerunTarget};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -16,6 +16,7 @@ use teleop_live::auth::{AuthArgs, GROUND_LINK_ID};
 use teleop_live::clock::{instant_at_unix, LiveClock};
 use teleop_live::ground_node::{GroundNode, GroundShared, KnownVehicle};
 use teleop_live::orchestrator::{never_gone, orchestrator_gone, watch_stdin};
+use teleop_live::sched::spawn_control_loop;
 use teleop_live::session::{open_session_with, NodeRole, SessionArgs, SessionMode};
 use teleop_live::vehicle_node::VehicleNode;
 use teleop_protocol::KeyRing;
@@ -79,6 +80,8 @@ pub struct VehicleArgs {
     #[command(flatten)]
     pub start: StartArgs,
     #[command(flatten)]
+    pub scheduling: LoopArgs,
+    #[command(flatten)]
     pub session: SessionArgs,
     #[command(flatten)]
     pub auth: AuthArgs,
@@ -114,6 +117,8 @@ pub struct GroundArgs {
     pub takeover: bool,
     #[command(flatten)]
     pub start: StartArgs,
+    #[command(flatten)]
+    pub scheduling: LoopArgs,
     #[command(flatten)]
     pub rerun: RerunArgs,
     #[command(flatten)]
@@ -244,11 +249,16 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
     let session_config = args.session.to_config().or_role_default(NodeRole::Vehicle(args.id));
     let telemetry_hz = args.telemetry_hz;
     let start = args.start;
+    let priority = args.scheduling.priority();
     teleop_live::runtime()?.block_on(async move {
         let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
-        let task = tokio::spawn(node.run_with_telemetry(session, clock, None, telemetry_hz, cancel));
+        let task = spawn_control_loop(
+            "vehicle",
+            priority,
+            node.run_with_telemetry(session, clock, None, telemetry_hz, cancel),
+        )?;
         let last = run_node(task, cancel_tx, gone, std::future::pending::<()>(), "vehicle").await?;
         let s = last.stats;
         println!(
@@ -279,6 +289,7 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
     let duration = args.duration;
     let telemetry = args.telemetry;
     let start = args.start;
+    let priority = args.scheduling.priority();
     let target = args.rerun.rerun.clone().unwrap_or(RerunTarget::Off);
     let rerun = RerunLog::open(&target, &format!("{} (ground)", scenario.name), args.rerun.rerun_rate)?;
     teleop_live::runtime()?.block_on(async move {
@@ -286,13 +297,17 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
         let shared = rerun.is_some().then(|| Arc::new(Mutex::new(GroundShared::default())));
-        let task = tokio::spawn(node.run_with_telemetry(
-            session.clone(),
-            clock.clone(),
-            shared.clone(),
-            telemetry,
-            cancel.clone(),
-        ));
+        let task = spawn_control_loop(
+            "ground",
+            priority,
+            node.run_with_telemetry(
+                session.clone(),
+                clock.clone(),
+                shared.clone(),
+                telemetry,
+                cancel.clone(),
+            ),
+        )?;
         let logger = match (rerun, shared) {
             (Some(log), Some(shared)) => {
                 Some(tokio::spawn(log_ground(log, session, clock.clone(), shared, cancel.clone())))

@@ -29,6 +29,18 @@ impl Node {
         Node::spawn_command(name, command, args, dir)
     }
 
+    /// [`Node::spawn`] under a program that execs it (`prefix`, e.g.
+    /// `setpriv` with its options): the child is the node itself.
+    pub fn spawn_under(prefix: &[&str], name: &str, args: &[&str], dir: &Path) -> Node {
+        let mut command = Command::new(prefix[0]);
+        command.args(&prefix[1..]).arg(env!("CARGO_BIN_EXE_teleop"));
+        Node::spawn_command(name, command, args, dir)
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     fn spawn_command(name: &str, mut command: Command, args: &[&str], dir: &Path) -> Node {
         let log = std::fs::File::create(dir.join(format!("{name}.log"))).expect("log file");
         let child = command
@@ -160,51 +172,55 @@ pub fn workdir(name: &str) -> PathBuf {
     dir
 }
 
-type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
-
 /// Watches state packets on a network (parsed, not verified), records the
 /// command packets seen there (as bytes, for replay), and publishes
 /// whatever a test forges.
 pub struct Monitor {
     runtime: tokio::runtime::Runtime,
     session: zenoh::Session,
-    states: Subscriber,
+    _states: zenoh::pubsub::Subscriber<()>,
     _commands: zenoh::pubsub::Subscriber<()>,
-    /// Recorded by a callback, not a bounded channel: a full channel
-    /// would stall the session's delivery of the states too.
-    captured: std::sync::Arc<std::sync::Mutex<Vec<Vec<u8>>>>,
+    /// States and commands are recorded by callbacks, not bounded
+    /// channels: a full channel blocks the zenoh thread delivering to it,
+    /// and with it every session of this process (a test's own stranger
+    /// among them, which then stops reading its sockets).
+    states: Sink,
+    captured: Sink,
 }
 
-/// Most command packets a monitor records.
+type Sink = std::sync::Arc<std::sync::Mutex<Vec<Vec<u8>>>>;
+
+/// Most packets a monitor records of each kind between drains.
 const MAX_CAPTURED: usize = 100_000;
+
+/// A subscriber callback recording payloads into `sink`, up to `MAX_CAPTURED`.
+fn record_into(sink: Sink) -> impl Fn(zenoh::sample::Sample) + Send + Sync + 'static {
+    move |sample| {
+        let mut sink = sink.lock().unwrap();
+        if sink.len() < MAX_CAPTURED {
+            sink.push(sample.payload().to_bytes().to_vec());
+        }
+    }
+}
 
 impl Monitor {
     pub fn connect(endpoint: &str) -> Monitor {
         let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
-        let (session, states) = runtime.block_on(async {
+        let (states, captured) = (Sink::default(), Sink::default());
+        let (session, state_sub, command_sub) = runtime.block_on(async {
             let mut config = zenoh::Config::default();
             config.insert_json5("mode", "\"peer\"").unwrap();
             config.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
             config.insert_json5("scouting/multicast/enabled", "false").unwrap();
             let session = zenoh::open(config).await.unwrap();
-            let states = session.declare_subscriber(keys::all_vehicles_key(Topic::State)).await.unwrap();
-            (session, states)
+            let subscribe = |topic: Topic, sink: &Sink| {
+                session.declare_subscriber(keys::all_vehicles_key(topic)).callback(record_into(sink.clone()))
+            };
+            let state_sub = subscribe(Topic::State, &states).await.unwrap();
+            let command_sub = subscribe(Topic::Cmd, &captured).await.unwrap();
+            (session, state_sub, command_sub)
         });
-        let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let sink = captured.clone();
-        let commands = runtime.block_on(async {
-            session
-                .declare_subscriber(keys::all_vehicles_key(Topic::Cmd))
-                .callback(move |sample| {
-                    let mut sink = sink.lock().unwrap();
-                    if sink.len() < MAX_CAPTURED {
-                        sink.push(sample.payload().to_bytes().to_vec());
-                    }
-                })
-                .await
-                .unwrap()
-        });
-        Monitor { runtime, session, states, _commands: commands, captured }
+        Monitor { runtime, session, _states: state_sub, _commands: command_sub, states, captured }
     }
 
     /// Every command packet seen so far, as it was on the wire.
@@ -219,11 +235,10 @@ impl Monitor {
 
     /// Every state received so far: (vehicle id, state).
     pub fn drain(&self) -> Vec<(u32, State)> {
-        let _guard = self.runtime.enter();
-        self.states
-            .drain()
-            .filter_map(|s| {
-                let envelope = decode(&s.payload().to_bytes(), None).ok()?.envelope;
+        std::mem::take(&mut *self.states.lock().unwrap())
+            .into_iter()
+            .filter_map(|bytes| {
+                let envelope = decode(&bytes, None).ok()?.envelope;
                 match envelope.message {
                     Message::State(state) => Some((envelope.vehicle_id, state)),
                     _ => None,
