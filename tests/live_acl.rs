@@ -78,15 +78,6 @@ fn wait_peers(runtime: &tokio::runtime::Runtime, session: &zenoh::Session, peers
     }
 }
 
-/// Nice 19 for the calling thread and every thread it starts from now on
-/// (Linux priorities are per thread; the nodes, started before, keep theirs).
-fn lower_this_threads_priority() {
-    let thread = std::fs::read_link("/proc/thread-self").unwrap();
-    let tid = thread.file_name().unwrap().to_str().unwrap().to_string();
-    let status = std::process::Command::new("renice").args(["-n", "19", "-p", &tid]).output().unwrap();
-    assert!(status.status.success(), "renice: {}", String::from_utf8_lossy(&status.stderr));
-}
-
 /// Commands vehicle 1 applied in `[from, to)`, from its cumulative count
 /// `(arrival, count)` interpolated linearly between the samples around each
 /// end (at 50 Hz, at most 20 ms apart: 10 commands at 500 Hz, 0.25 % of a
@@ -241,11 +232,9 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
 
     // The stranger, as vehicle-2, everywhere it can reach: readers and
     // writers in separate sessions (a session hears its own puts). It runs
-    // in this thread and the threads it starts, at the lowest priority:
-    // an attacker has its own machine, and on this one its own zenoh work
-    // (about 1.6 ms of CPU per token declared, the 20,000 tokens take half
-    // a minute) would otherwise take a whole core from the nodes it attacks.
-    lower_this_threads_priority();
+    // in this process at normal priority, so its own zenoh work (about
+    // 1.6 ms of CPU per token declared) competes with the nodes for this
+    // machine's two cores, as a co-located attacker's would.
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let vehicle_side = [relay_vehicle.clone(), vehicle_listen.clone()];
     let ground_side = [relay_ground.clone(), ground_listen.clone()];

@@ -198,13 +198,13 @@ fn a_strangers_peer_that_never_reads_but_stays_alive_does_not_stop_the_flight() 
         .spawn()
         .unwrap();
     monitor.drain();
-    std::thread::sleep(Duration::from_secs(15));
+    std::thread::sleep(Duration::from_secs(10));
     let during = monitor.drain();
     let alive = stranger.try_wait().unwrap().is_none();
     let _ = stranger.kill();
     let _ = stranger.wait();
     assert!(alive, "the stranger exited: the test did not test");
-    assert!(during.len() > 500, "{} states in 15 s", during.len());
+    assert!(during.len() > 500, "{} states in 10 s", during.len());
     let modes: Vec<VehicleMode> = during.iter().map(|(_, s)| s.mode).collect();
     assert!(
         modes.iter().all(|m| *m == VehicleMode::Remote),

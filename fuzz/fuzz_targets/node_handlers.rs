@@ -1,7 +1,8 @@
 //! Each node's packet handler: packets (2-byte length prefix each) decoded
 //! as the nodes decode them and handed to the vehicle core's and the
 //! station core's exhaustive `on_message` for their direction, with both
-//! cores ticking in between, as an insecure link (`--insecure`) would
+//! cores ticking after each packet that decodes and at the end of each
+//! input, as an insecure link (`--insecure`) would
 //! deliver anything that decodes. Never a panic, whatever arrives. The
 //! cores live across inputs, as a node's do across packets (building them
 //! costs 50 times a packet), and are rebuilt every 4,096 inputs; a crash
@@ -55,19 +56,28 @@ fuzz_target!(|data: &[u8]| {
         let len = usize::from(u16::from_le_bytes([rest[0], rest[1]])).min(rest.len() - 2);
         let (packet, tail) = rest[2..].split_at(len);
         rest = tail;
-        *now = *now + Time::from_secs_f64(0.001);
+        // 0.1 ms a packet (the plant steps at 1 kHz, once every ten
+        // packets), so executions go to the handlers, not to the physics.
+        *now = *now + Time::from_secs_f64(0.000_1);
         let now = *now;
-        if let Ok(decoded) = decode(packet, None) {
-            let id = decoded.envelope.vehicle_id;
-            let message = decoded.envelope.message;
-            if let Ok(to_vehicle) = GroundToVehicle::try_from(message.clone()) {
-                let _ = vehicle.on_message(now, &to_vehicle);
-            }
-            if let Ok(to_ground) = VehicleToGround::try_from(message) {
-                let _ = station.on_message(now, id, &to_ground);
-            }
+        // Most mutated packets do not decode: those cost no tick, so the
+        // executions go to the handlers rather than to idle control periods.
+        let Ok(decoded) = decode(packet, None) else { continue };
+        let id = decoded.envelope.vehicle_id;
+        let message = decoded.envelope.message;
+        if let Ok(to_vehicle) = GroundToVehicle::try_from(message.clone()) {
+            let _ = vehicle.on_message(now, &to_vehicle);
+        }
+        if let Ok(to_ground) = VehicleToGround::try_from(message) {
+            let _ = station.on_message(now, id, &to_ground);
         }
         let _ = vehicle.tick(now);
         let _ = station.tick(now);
     }
+    // And one ground control period (2 ms) per input: a core's 4,096
+    // inputs run more than 8 s of simulated time, past the failsafe's 0.5 s
+    // timeout and the control lease's 2 s.
+    *now = *now + Time::from_secs_f64(0.002);
+    let _ = vehicle.tick(*now);
+    let _ = station.tick(*now);
 });
