@@ -83,6 +83,12 @@ pub struct RunArgs {
     /// with a fresh key shared by the nodes of this process).
     #[arg(long)]
     pub insecure: bool,
+    /// Live runs in this process: every session over QUIC with mutual TLS
+    /// and the fleet's access control, as nodes started with --tls-dir
+    /// are, from a CA and certificates made for this run (in a private
+    /// temporary directory, removed after it). Default: plain TCP.
+    #[arg(long, conflicts_with_all = ["lockstep", "spawn"])]
+    pub tls: bool,
     /// Write the metrics JSON here.
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,

@@ -286,3 +286,67 @@ fn a_deaf_strangers_peer_holding_the_vehicles_token_does_not_stop_the_flight() {
     assert!(vehicle.interrupt(Duration::from_secs(10)).is_some());
     assert!(ground.interrupt(Duration::from_secs(10)).is_some());
 }
+
+/// Without TLS a stranger can declare any number of vehicle tokens on the
+/// ground network: the ground tracks at most 1,024 (vehicle 3's among
+/// them, from the relay's mirror), ignores the rest and counts them, and
+/// flies on.
+#[test]
+fn the_ground_tracks_a_bounded_number_of_liveliness_tokens_and_counts_the_rest() {
+    let _serial = exclusive();
+    let dir = workdir("many-tokens");
+    let relay = spawn_relay(&dir, "20ms", "5ms");
+    let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
+    let _vehicle = Node::spawn(
+        "vehicle",
+        &vehicle_args(
+            "3",
+            "k.key",
+            vehicle_ep,
+            &["--set", "vehicle.initial.position_m=[0.0,0.0,1.2]", "--set", "vehicle.armed_at_start=true"],
+        ),
+        &dir,
+    );
+    let monitor = Monitor::connect(vehicle_ep);
+    let ground = Node::spawn(
+        "ground",
+        &hover_ground_args(ground_ep, "k.key", &["--set", "ground.reference.position_m=[0.0,0.0,1.2]"]),
+        &dir,
+    );
+    let remote = monitor.wait_for(3, Duration::from_secs(20), |s| s.mode == VehicleMode::Remote);
+    assert!(remote.is_some(), "the ground never took control; logs in {}", dir.display());
+
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().unwrap();
+    const STRANGER_TOKENS: u32 = 1_500;
+    let (stranger, tokens) = runtime.block_on(async {
+        let mut config = zenoh::Config::default();
+        config.insert_json5("mode", "\"peer\"").unwrap();
+        config.insert_json5("connect/endpoints", &format!("[\"{ground_ep}\"]")).unwrap();
+        config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+        let stranger = zenoh::open(config).await.unwrap();
+        let mut tokens = Vec::new();
+        for n in 0..STRANGER_TOKENS {
+            tokens
+                .push(stranger.liveliness().declare_token(keys::vehicle_alive_key(1_000 + n)).await.unwrap());
+        }
+        (stranger, tokens)
+    });
+    monitor.drain();
+    std::thread::sleep(Duration::from_secs(2));
+    let after = monitor.drain();
+    assert!(after.len() > 100, "{} states in 2 s", after.len());
+    assert!(
+        after.iter().all(|(_, s)| s.mode == VehicleMode::Remote),
+        "left Remote; logs in {}",
+        dir.display()
+    );
+    assert!(ground.interrupt(Duration::from_secs(10)).is_some(), "the ground did not stop");
+    drop(tokens);
+    runtime.block_on(async { stranger.close().await.unwrap() });
+    let log = plain_log(&dir.join("ground.log"));
+    let down = log.lines().find(|l| l.contains("ground node down")).unwrap_or_else(|| panic!("{log}"));
+    // 1,024 tracked: vehicle 3's and the stranger's first 1,023.
+    let expected = STRANGER_TOKENS - 1_023;
+    assert!(down.contains(&format!("tokens_ignored={expected}")), "{down}");
+    assert!(log.contains("liveliness tokens past the bound are ignored"), "{log}");
+}

@@ -26,6 +26,11 @@ use zenoh::Session;
 
 const LOOP_PERIOD: Duration = Duration::from_millis(1);
 const MAX_PACKETS_PER_LOOP: usize = 1024;
+/// Most vehicle liveliness tokens the ground tracks (issue 14: a stranger
+/// without TLS can declare any number). Past it, a new token is ignored
+/// and counted; a vehicle already attached is still detached when its
+/// token goes, whether tracked or not. As the relay's mirror bound.
+const MAX_TRACKED_TOKENS: usize = 1024;
 /// No state from a vehicle for this long is logged as a degraded link.
 const DEGRADED_AFTER: Time = Time::from_millis(500);
 /// How often a record's delay percentiles are recomputed (each costs a
@@ -153,6 +158,7 @@ impl GroundNode {
             .map_err(|e| zerr("subscribing to vehicle liveliness", e))?;
         let mut publishers: BTreeMap<(u32, Topic), Publisher<'static>> = BTreeMap::new();
         let mut alive: BTreeSet<u32> = BTreeSet::new();
+        let mut tokens_ignored: u64 = 0;
         let mut last_state: BTreeMap<u32, Time> = BTreeMap::new();
         let mut degraded: BTreeSet<u32> = BTreeSet::new();
         let mut view = GroundShared::default();
@@ -185,8 +191,18 @@ impl GroundNode {
             for sample in alive_sub.drain().take(MAX_PACKETS_PER_LOOP) {
                 let Some(id) = keys::parse_vehicle_alive_key(sample.key_expr().as_str()) else { continue };
                 match sample.kind() {
-                    SampleKind::Put => {
+                    SampleKind::Put if alive.len() < MAX_TRACKED_TOKENS || alive.contains(&id) => {
                         alive.insert(id);
+                    }
+                    SampleKind::Put => {
+                        if tokens_ignored == 0 {
+                            tracing::warn!(
+                                vehicle = id,
+                                tracked = MAX_TRACKED_TOKENS,
+                                "liveliness tokens past the bound are ignored (counted)"
+                            );
+                        }
+                        tokens_ignored += 1;
                     }
                     SampleKind::Delete => {
                         alive.remove(&id);
@@ -383,7 +399,7 @@ impl GroundNode {
             }
             view.links.insert(id, link);
         }
-        tracing::info!(rejected = auth.rejected.total(), "ground node down");
+        tracing::info!(rejected = auth.rejected.total(), tokens_ignored, "ground node down");
         Ok(view)
     }
 }

@@ -11,7 +11,10 @@ use crate::error::{Context, LiveError, Result};
 use crate::ground_node::{GroundNode, GroundShared, KnownVehicle};
 use crate::relay::{Relay, RelayConfig};
 use crate::sched::{spawn_control_loop, LoopPriority};
-use crate::session::{free_loopback_port, loopback_endpoint, open_session_with, SessionConfig};
+use crate::session::{
+    free_loopback_port, loopback_endpoint, open_session_with, NodeRole, SessionConfig, TlsSource,
+};
+use crate::tls::RunCerts;
 use crate::vehicle_node::{VehicleNode, VehicleSnapshot};
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -40,6 +43,10 @@ pub struct LiveOptions {
     pub insecure: bool,
     /// The ground loop's scheduling (it runs on a thread of its own).
     pub loop_priority: LoopPriority,
+    /// Every session over QUIC with mutual TLS and the fleet's access
+    /// control, as separate nodes run with `--tls-dir`: from a CA and
+    /// certificates made for this run (removed after it).
+    pub tls: bool,
 }
 
 impl Default for LiveOptions {
@@ -48,8 +55,32 @@ impl Default for LiveOptions {
             trace: false,
             insecure: false,
             loop_priority: LoopPriority::from_level(LoopPriority::DEFAULT_LEVEL),
+            tls: false,
         }
     }
+}
+
+/// The session of a node of `role` on loopback `port`: the relay's sides
+/// listen there, the others connect. Plain TCP (a connector also listening
+/// on an ephemeral port, so gossip can mesh it with the others); with
+/// `certs`, QUIC with mutual TLS and the fleet's access control, and
+/// connectors without a listener of their own.
+fn node_session(role: NodeRole, port: u16, certs: Option<&RunCerts>) -> SessionConfig {
+    let listens = matches!(role, NodeRole::NetsimGroundSide | NodeRole::NetsimVehicleSide);
+    let Some(certs) = certs else {
+        let endpoint = loopback_endpoint(port);
+        return match listens {
+            true => SessionConfig::listening(endpoint),
+            false => SessionConfig::connecting(endpoint),
+        };
+    };
+    let endpoint = vec![format!("quic/127.0.0.1:{port}")];
+    let (listen, connect) = match listens {
+        true => (endpoint, Vec::new()),
+        false => (Vec::new(), endpoint),
+    };
+    let tls = TlsSource { dir: certs.dir.clone(), name: None, role: None };
+    SessionConfig { listen, connect, tls: Some(tls), ..SessionConfig::default() }.or_role_default(role)
 }
 
 /// A finished live run.
@@ -75,20 +106,28 @@ pub async fn run_live(
     } else {
         Some(random_key()?)
     };
-    let ground_endpoint = loopback_endpoint(free_loopback_port()?);
-    let vehicle_endpoint = loopback_endpoint(free_loopback_port()?);
-    let relay_ground = open_session_with(&SessionConfig::listening(&ground_endpoint)).await?;
-    let relay_vehicle = open_session_with(&SessionConfig::listening(&vehicle_endpoint)).await?;
+    let members = scenario.members();
+    let certs = match options.tls {
+        true => {
+            let mut names = vec![NodeRole::NetsimGroundSide.tls_name(), NodeRole::Ground.tls_name()];
+            names.extend(members.iter().map(|m| NodeRole::Vehicle(m.id).tls_name()));
+            Some(RunCerts::make(&names)?)
+        }
+        false => None,
+    };
+    let (ground_port, vehicle_port) = (free_loopback_port()?, free_loopback_port()?);
+    let session = |role: NodeRole, port: u16| node_session(role, port, certs.as_ref());
+    let relay_ground = open_session_with(&session(NodeRole::NetsimGroundSide, ground_port)).await?;
+    let relay_vehicle = open_session_with(&session(NodeRole::NetsimVehicleSide, vehicle_port)).await?;
     let relay_config =
         RelayConfig { seed: derive_seed(scenario.seed, 0, STREAM_RELAY), ..RelayConfig::default() };
     let relay = Relay::start(relay_ground, relay_vehicle, &scenario.netsim, &relay_config)
         .await
         .context("starting the netsim relay")?;
-    let ground_session = open_session_with(&SessionConfig::connecting(&ground_endpoint)).await?;
+    let ground_session = open_session_with(&session(NodeRole::Ground, ground_port)).await?;
 
     let (starter, clock) = LiveClock::pending();
     let (cancel_tx, cancel) = watch::channel(false);
-    let members = scenario.members();
     let mut known = Vec::new();
     let mut vehicle_tasks = Vec::new();
     let mut snapshots = BTreeMap::new();
@@ -100,7 +139,7 @@ pub async fn run_live(
             .ground_knows_initial_state
             .then(|| initial_state_packet(&config, config.clock.vehicle_from_true(Time::ZERO)));
         known.push(KnownVehicle { info, reference: scenario.reference(member), prior });
-        let session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
+        let session = open_session_with(&session(NodeRole::Vehicle(member.id), vehicle_port)).await?;
         let snapshot = Arc::new(Mutex::new(VehicleSnapshot::default()));
         snapshots.insert(member.id, snapshot.clone());
         // Each vehicle holds only its own key, derived from the fleet's.

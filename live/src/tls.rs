@@ -248,3 +248,35 @@ pub fn unix_now_s() -> i64 {
         .map(|d| i64::try_from(d.as_secs()).unwrap_or(i64::MAX))
         .unwrap_or(0)
 }
+
+/// A fleet's CA and certificates made for one run in a fresh private
+/// directory (`teleop run --tls`), removed with this value.
+#[derive(Debug)]
+pub struct RunCerts {
+    pub dir: PathBuf,
+}
+
+impl RunCerts {
+    /// A new CA and a certificate for each of `names` (valid one day), in
+    /// a new directory under the system's temporary directory, readable by
+    /// this user only.
+    pub fn make(names: &[String]) -> Result<RunCerts> {
+        use rand::TryRngCore;
+        let nonce =
+            rand::rngs::OsRng.try_next_u64().context("the operating system's random source failed")?;
+        let dir = std::env::temp_dir().join(format!("teleop-run-certs-{}-{nonce:016x}", std::process::id()));
+        let mut builder = std::fs::DirBuilder::new();
+        #[cfg(unix)]
+        std::os::unix::fs::DirBuilderExt::mode(&mut builder, 0o700);
+        builder.create(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let certs = RunCerts { dir };
+        make_certs(&certs.dir, names, &[], 1, unix_now_s(), false)?;
+        Ok(certs)
+    }
+}
+
+impl Drop for RunCerts {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}

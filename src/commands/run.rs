@@ -43,8 +43,12 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
         runtime.block_on(run_spawned(&scenario, &options, &mut progress, observer))?
     } else {
         let runtime = teleop_live::runtime()?;
-        let options =
-            LiveOptions { trace, insecure: args.insecure, loop_priority: args.scheduling.priority() };
+        let options = LiveOptions {
+            trace,
+            insecure: args.insecure,
+            loop_priority: args.scheduling.priority(),
+            tls: args.tls,
+        };
         runtime.block_on(run_live(&scenario, options, &mut progress, observer))?.output
     };
     bar.finish_and_clear();
