@@ -112,6 +112,11 @@ pub struct GroundConfig {
     /// Take control of every vehicle from whichever ground holds it, once
     /// per attach. Default false.
     pub takeover: bool,
+    /// Most vehicles attached at once. Past it an info naming a new
+    /// vehicle is refused and counted ([`StationCore::attaches_refused`]),
+    /// at the cost of a lookup: a flood of infos (with `--insecure`, from
+    /// anyone) cannot grow the station without bound. Default 1024.
+    pub max_vehicles: usize,
 }
 
 impl Default for GroundConfig {
@@ -134,6 +139,7 @@ impl Default for GroundConfig {
             identity: 0,
             arm: false,
             takeover: false,
+            max_vehicles: 1024,
         }
     }
 }
@@ -153,6 +159,9 @@ impl GroundConfig {
         self.controller.validate().map_err(|e| e.within("controller"))?;
         self.reference.validate().map_err(|e| e.within("reference"))?;
         self.clock_sync.validate().map_err(|e| e.within("clock_sync"))?;
+        if self.max_vehicles == 0 {
+            return Err(ConfigError::invalid("max_vehicles", "must be at least 1".to_string()));
+        }
         self.playout.validate().map_err(|e| e.within("playout"))
     }
 
@@ -314,6 +323,8 @@ pub struct StationCore {
     /// ([`StationCore::set_reference`]); others fly `config.reference`.
     references: BTreeMap<VehicleId, ReferenceConfig>,
     rejected_infos: u64,
+    /// New vehicles refused with `max_vehicles` attached.
+    attaches_refused: u64,
     ground_id: GroundId,
 }
 
@@ -375,6 +386,7 @@ impl StationCore {
             vehicles: BTreeMap::new(),
             references: BTreeMap::new(),
             rejected_infos: 0,
+            attaches_refused: 0,
             ground_id: if config.identity == 0 { LOCKSTEP_GROUND_ID } else { config.identity },
         })
     }
@@ -437,6 +449,9 @@ impl StationCore {
                 slot.reference = reference;
                 return;
             }
+        } else if self.vehicles.len() >= self.config.max_vehicles {
+            self.attaches_refused += 1;
+            return;
         }
         let cfg = &self.config;
         let (tau_f, tau_b) = (cfg.forward_delay_nominal_s, cfg.backward_delay_nominal_s);
@@ -493,6 +508,12 @@ impl StationCore {
     /// Infos refused by `attach` since start.
     pub fn rejected_infos(&self) -> u64 {
         self.rejected_infos
+    }
+
+    /// Infos naming a new vehicle refused since start because
+    /// `max_vehicles` were attached.
+    pub fn attaches_refused(&self) -> u64 {
+        self.attaches_refused
     }
 
     /// The reference vehicle `id` flies when an info attaches it

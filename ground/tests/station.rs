@@ -222,6 +222,27 @@ fn unusable_vehicle_info_is_refused() {
 }
 
 #[test]
+fn past_max_vehicles_a_new_vehicle_is_refused_and_counted_and_the_attached_keep_flying() {
+    let config = GroundConfig { max_vehicles: 2, ..GroundConfig::default() };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    for id in [1, 2, 3, 4] {
+        station.attach(Time::ZERO, &info(id));
+    }
+    assert_eq!(station.vehicle_ids(), vec![1, 2]);
+    assert_eq!(station.attaches_refused(), 2);
+    // An attached vehicle's info again changes nothing and is not refused.
+    station.attach(Time::ZERO, &info(2));
+    assert_eq!(station.attaches_refused(), 2);
+    // Once one detaches, a new one fits.
+    station.detach(1);
+    station.attach(Time::ZERO, &info(3));
+    assert_eq!(station.vehicle_ids(), vec![2, 3]);
+    assert_eq!(station.attaches_refused(), 2);
+    let zero = GroundConfig { max_vehicles: 0, ..GroundConfig::default() };
+    assert!(zero.validate().unwrap_err().to_string().contains("max_vehicles"));
+}
+
+#[test]
 fn no_command_flies_before_the_playout_delay_has_its_samples() {
     // Default policy: a measurement and pongs every 20 ms (50 ms each way,
     // the vehicle's clock equal to the ground's). Commands start once 20

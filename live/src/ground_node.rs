@@ -399,7 +399,12 @@ impl GroundNode {
             }
             view.links.insert(id, link);
         }
-        tracing::info!(rejected = auth.rejected.total(), tokens_ignored, "ground node down");
+        tracing::info!(
+            rejected = auth.rejected.total(),
+            tokens_ignored,
+            attaches_refused = station.attaches_refused(),
+            "ground node down"
+        );
         Ok(view)
     }
 }
