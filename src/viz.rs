@@ -6,6 +6,7 @@
 //! - `world/v{id}/{true,measured,predicted,reference}`: 3D transforms
 //!   (`world_from_body`) carrying a "+" quadrotor shape (front arm, rotor 1
 //!   on +x, drawn red); the reference carries its position and heading.
+//!   The predicted pose is logged at the apply time it estimates.
 //! - `world/v{id}/paths/{true,measured,predicted,reference}`: the last
 //!   [`TRAIL_S`] seconds of each, as line strips.
 //! - `plots/v{id}/...`: position error (x, y, z, norm), prediction error,
@@ -124,6 +125,8 @@ pub struct RerunLog {
     /// The first logging error, reported once at [`RerunLog::finish`]: a
     /// viewer that goes away must not stop the flight.
     first_error: Option<String>,
+    /// Scalar series whose name and colour are logged (once each, static).
+    styled: BTreeSet<String>,
 }
 
 impl RerunLog {
@@ -149,7 +152,13 @@ impl RerunLog {
                 .connect_grpc_opts(url.clone())
                 .with_context(|| format!("connecting to the Rerun viewer at {url}"))?,
         };
-        let log = RerunLog { stream, rows_per_s, vehicles: BTreeMap::new(), first_error: None };
+        let log = RerunLog {
+            stream,
+            rows_per_s,
+            vehicles: BTreeMap::new(),
+            first_error: None,
+            styled: BTreeSet::new(),
+        };
         log.check(log.stream.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
         Ok(Some(log))
     }
@@ -206,10 +215,20 @@ impl RerunLog {
         }
     }
 
+    /// One value of the series at `path`; the first time, its name in
+    /// words with its unit and its colour ([`series_style`]), static.
     fn scalar(&mut self, path: String, value: f64) {
-        if value.is_finite() {
-            self.log(path, &rerun::Scalars::single(value));
+        if !value.is_finite() {
+            return;
         }
+        if self.styled.insert(path.clone()) {
+            let (name, [r, g, b]) = series_style(&path);
+            let style = rerun::SeriesLines::new().with_names([name]).with_colors([[r, g, b]]);
+            if let Err(error) = self.stream.log_static(path.as_str(), &style) {
+                self.first_error.get_or_insert(error.to_string());
+            }
+        }
+        self.log(path, &rerun::Scalars::single(value));
     }
 
     /// One pose of one vehicle at the current time; its shape the first time.
@@ -298,6 +317,23 @@ impl RerunLog {
         }
     }
 
+    /// The prediction made at `t_s` is the estimate of the pose at the
+    /// command's apply time `apply_s`: logged at `apply_s`, where it lies
+    /// on the true pose when right (logged at `t_s`, it would run a playout
+    /// delay ahead of it and look like prediction error).
+    fn predicted_pose(
+        &mut self,
+        t_s: f64,
+        apply_s: f64,
+        id: u32,
+        position_m: &Vector3<f64>,
+        euler_zyx_rad: &Vector3<f64>,
+    ) {
+        self.set_time(apply_s);
+        self.pose(id, PoseKind::Predicted, apply_s, position_m, euler_zyx_rad);
+        self.set_time(t_s);
+    }
+
     fn set_time(&self, t_s: f64) {
         self.stream.set_duration_secs(TIMELINE, t_s);
     }
@@ -309,7 +345,8 @@ impl RerunLog {
         let measured = RigidBodyState::from_wire(&record.measurement);
         let euler = |r: &RigidBodyState| euler_zyx_from_world_from_body(&r.world_from_body);
         self.pose(id, PoseKind::Measured, t_s, &measured.position_m, &euler(&measured));
-        self.pose(id, PoseKind::Predicted, t_s, &record.predicted.position_m, &euler(&record.predicted));
+        let apply_s = t_s + record.apply_at_ground.saturating_sub(record.now_ground).as_secs_f64();
+        self.predicted_pose(t_s, apply_s, id, &record.predicted.position_m, &euler(&record.predicted));
         let reference = &record.reference;
         self.pose(
             id,
@@ -365,6 +402,48 @@ impl RerunLog {
     }
 }
 
+/// A scalar series' name in words with its unit, and its colour, from its
+/// entity path (`plots/v1/position_error_m/x`: "position error x (m)",
+/// red): x, y and z red, green and blue as in the 3D view's axes, a norm
+/// black, the rest from the plots' colour-blind-safe palette by name.
+pub fn series_style(path: &str) -> (String, [u8; 3]) {
+    let segments: Vec<&str> = path.split('/').collect();
+    let leaf = segments.last().copied().unwrap_or(path);
+    let group = segments.len().checked_sub(2).map(|i| segments[i]).unwrap_or("");
+    // `links/forward/...`: the direction names the series.
+    let direction = segments.get(1).copied().filter(|_| segments.first() == Some(&"links")).unwrap_or("");
+    let (axis_name, axis) = match leaf.rsplit_once('_') {
+        Some((kind, axis @ ("x" | "y" | "z"))) => (format!("{axis} {kind}"), Some(axis)),
+        _ => (leaf.to_string(), ["x", "y", "z", "norm"].contains(&leaf).then_some(leaf)),
+    };
+    let name = match group {
+        "position_error_m" => format!("position error {leaf} (m)"),
+        "torque_nm" => format!("torque {axis_name} (N m)"),
+        "thrust_n" => format!("thrust {leaf} (N)"),
+        "motor_rad_s" => format!("motor {leaf} (rad/s)"),
+        "delay_s" => format!("{direction} delay {leaf} (s)"),
+        "packets" => format!("{direction} packets {leaf}"),
+        _ => match leaf {
+            "prediction_error_m" => "prediction error (m)".to_string(),
+            "measurement_age_s" => "measurement age (s)".to_string(),
+            "playout_delay_s" => "playout delay (s)".to_string(),
+            "playout_capped" => "playout capped (1: capped)".to_string(),
+            "loop_us" => "ground loop time (us)".to_string(),
+            other => other.replace('_', " "),
+        },
+    };
+    const PALETTE: [[u8; 3]; 6] =
+        [[0, 114, 178], [213, 94, 0], [0, 158, 115], [204, 121, 167], [86, 180, 233], [230, 159, 0]];
+    let colour = match axis {
+        Some("x") => [220, 50, 50],
+        Some("y") => [40, 160, 60],
+        Some("z") => [50, 90, 220],
+        Some(_) => [30, 30, 30],
+        None => PALETTE[leaf.bytes().map(usize::from).sum::<usize>() % PALETTE.len()],
+    };
+    (name, colour)
+}
+
 impl RunObserver for RerunLog {
     fn rows_per_s(&self) -> f64 {
         self.rows_per_s
@@ -378,7 +457,7 @@ impl RunObserver for RerunLog {
             self.pose(id, PoseKind::Measured, t_s, &p, &e);
         }
         if let (Some(p), Some(e)) = (row.predicted_position_m, row.predicted_euler_zyx_rad) {
-            self.pose(id, PoseKind::Predicted, t_s, &p, &e);
+            self.predicted_pose(t_s, t_s + row.playout_delay_s.unwrap_or(0.0), id, &p, &e);
         }
         if let (Some(p), Some(yaw)) = (row.reference_position_m, row.reference_yaw_rad) {
             self.pose(id, PoseKind::Reference, t_s, &p, &Vector3::new(0.0, 0.0, yaw));
@@ -479,6 +558,33 @@ fn quadrotor_shape(arm_m: f32, kind: PoseKind) -> (Vec<Vec<[f32; 3]>>, Vec<rerun
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn series_are_named_in_words_with_units_and_axes_coloured_as_in_3d() {
+        let cases = [
+            ("plots/v1/position_error_m/x", "position error x (m)", Some([220, 50, 50])),
+            ("plots/v1/position_error_m/norm", "position error norm (m)", Some([30, 30, 30])),
+            ("plots/v2/torque_nm/commanded_z", "torque z commanded (N m)", Some([50, 90, 220])),
+            ("plots/v1/thrust_n/applied", "thrust applied (N)", None),
+            ("plots/v1/motor_rad_s/3", "motor 3 (rad/s)", None),
+            ("plots/v1/prediction_error_m", "prediction error (m)", None),
+            ("links/forward/delay_s/p99", "forward delay p99 (s)", None),
+            ("links/backward/v1/packets/lost", "backward packets lost", None),
+            ("plots/ground/loop_us", "ground loop time (us)", None),
+        ];
+        for (path, name, colour) in cases {
+            let (got, got_colour) = series_style(path);
+            assert_eq!(got, name, "{path}");
+            if let Some(colour) = colour {
+                assert_eq!(got_colour, colour, "{path}");
+            }
+        }
+        // Different series of one plot get different colours.
+        assert_ne!(
+            series_style("plots/v1/thrust_n/applied").1,
+            series_style("plots/v1/thrust_n/commanded").1
+        );
+    }
 
     #[test]
     fn every_entry_into_the_playout_cap_is_an_event_even_between_logged_rows() {

@@ -315,3 +315,68 @@ fn control_loops_run_at_real_time_priority_and_a_node_refused_it_still_flies_at_
     let vehicle_log = plain_log(&dir.join("vehicle.log"));
     assert!(vehicle_log.contains("control loop scheduled"), "{vehicle_log}");
 }
+
+/// The shell commands of the README's "Running the nodes separately" (its
+/// `sh` block after "By hand:"), one per command, continuation lines joined.
+fn readme_by_hand_commands() -> Vec<String> {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let section = readme.split("## Running the nodes separately").nth(1).expect("the README has the section");
+    let block = section.split("By hand:").nth(1).expect("a by-hand recipe");
+    let block = block.split("```sh").nth(1).and_then(|b| b.split("```").next()).expect("an sh block");
+    let mut commands = Vec::new();
+    let mut current = String::new();
+    for line in block.lines() {
+        let line = line.trim_end();
+        if let Some(head) = line.strip_suffix('\\') {
+            current.push_str(head);
+            current.push(' ');
+            continue;
+        }
+        current.push_str(line);
+        if !current.trim().is_empty() {
+            commands.push(current.trim().to_string());
+        }
+        current.clear();
+    }
+    commands
+}
+
+/// Issue 17: the README's by-hand commands work as written, on the
+/// default ports: the keys, the relay, a vehicle disarmed on the ground and
+/// a ground that arms it and flies it to its reference [1, 0, 1.5].
+#[test]
+fn the_readmes_by_hand_commands_fly_the_vehicle_to_its_reference() {
+    let _serial = exclusive();
+    let dir = workdir("readme");
+    let commands = readme_by_hand_commands();
+    let names: Vec<&str> = commands.iter().map(|c| c.split_whitespace().nth(1).unwrap_or("")).collect();
+    assert_eq!(names, ["keygen", "keygen", "netsim", "vehicle", "ground"], "{commands:#?}");
+    let mut nodes = Vec::new();
+    for (command, name) in commands.iter().zip(&names) {
+        if *name == "keygen" {
+            // `workdir` made a k.key; the README's own names are new here.
+            let mut node = Node::spawn_shell("keygen", command, &dir);
+            let status = node.wait_exit(Duration::from_secs(10)).expect("keygen finished");
+            assert!(status.success(), "{command}: {}", plain_log(&dir.join("keygen.log")));
+        } else {
+            nodes.push(Node::spawn_shell(name, command, &dir));
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+    let monitor = Monitor::connect("tcp/127.0.0.1:7451");
+    let target = [1.0, 0.0, 1.5];
+    let settled = monitor.wait_settled(1, target, 0.05, Duration::from_secs(2), Duration::from_secs(45));
+    assert!(
+        settled.is_some(),
+        "the README's vehicle never held its reference ({}); logs in {}",
+        monitor.describe_latest(1),
+        dir.display()
+    );
+    for node in nodes.iter_mut() {
+        assert!(node.exited().is_none(), "{} exited; logs in {}", node.name, dir.display());
+    }
+    let vehicle_log = plain_log(&dir.join("vehicle.log"));
+    // It started disarmed on its ground plane and the ground armed it.
+    assert!(vehicle_log.contains("from=None to=Disarmed"), "{vehicle_log}");
+    assert!(vehicle_log.contains("motor_loop: armed"), "{vehicle_log}");
+}

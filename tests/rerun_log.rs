@@ -51,6 +51,8 @@ fn assert_run_entities(entities: &Entities) {
     ] {
         let path = format!("/plots/v1/{plot}");
         assert!(has(entities, &path, "Scalars"), "{path} missing");
+        // Named and coloured (issue 17): its style logged with it.
+        assert!(has(entities, &path, "SeriesLines:names"), "{path} has no series name");
     }
     assert!(has(entities, "/events/v1", "TextLog"), "mode events missing");
 }
@@ -269,4 +271,49 @@ fn a_viewer_that_never_answers_loses_the_log_not_the_run() {
         "{stderr}"
     );
     drop(silent);
+}
+
+/// Issue 17: the predicted pose is the estimate of the pose at the
+/// command's apply time, and is logged at that time, so where the
+/// prediction is right it lies on the true pose. From the pi/4 start, with
+/// 0.1 s each way, the true pose moves up to about 1 m/s in the first
+/// seconds: logged at its issue time instead, the prediction would run a
+/// playout delay (0.1 s) ahead of the true pose, up to 0.1 m. The true
+/// pose is interpolated between its rows at each predicted row's time; the
+/// median gap allows 1 cm (the prediction error itself is millimetres).
+#[test]
+fn the_predicted_pose_is_logged_at_its_apply_time_where_it_meets_the_true_pose() {
+    let dir = workdir("rerun-apply-time");
+    let rrd = dir.join("run.rrd");
+    run_scenario(&dir, &rrd, &["--lockstep"]);
+    let truth = support::translations(&rrd, "/world/v1/true");
+    let predicted = support::translations(&rrd, "/world/v1/predicted");
+    assert!(
+        truth.len() > 40 && predicted.len() > 40,
+        "{} true, {} predicted rows",
+        truth.len(),
+        predicted.len()
+    );
+    let true_at = |t: f64| -> Option<[f64; 3]> {
+        let i = truth.partition_point(|(s, _)| *s <= t);
+        let ((t0, a), (t1, b)) = (truth.get(i.checked_sub(1)?)?, truth.get(i)?);
+        let f = (t - t0) / (t1 - t0);
+        Some([0, 1, 2].map(|k| a[k] + f * (b[k] - a[k])))
+    };
+    let gap = |shift_s: f64| -> f64 {
+        let mut gaps: Vec<f64> = predicted
+            .iter()
+            .filter(|(t, _)| (0.3..2.5).contains(t))
+            .filter_map(|(t, p)| true_at(t - shift_s).map(|q| support::distance(*p, q)))
+            .collect();
+        assert!(gaps.len() > 20, "{} comparable rows", gaps.len());
+        gaps.sort_by(f64::total_cmp);
+        gaps[gaps.len() / 2]
+    };
+    let at_apply_time = gap(0.0);
+    let at_issue_time = gap(0.1);
+    println!("median gap to the true pose: {at_apply_time:.4} m at the apply time, {at_issue_time:.4} m a playout delay earlier");
+    assert!(at_apply_time < 0.01, "predicted vs true at the same time: median {at_apply_time} m");
+    // And the test can tell: a playout delay off is far worse here.
+    assert!(at_issue_time > 3.0 * at_apply_time, "{at_issue_time} m against {at_apply_time} m");
 }

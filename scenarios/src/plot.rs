@@ -268,9 +268,9 @@ pub fn sweep_plot(scenario: &str, axes: &[Axis], points: &[SweepPoint]) -> LineP
         let label = if p.settings.len() > 1 {
             p.settings[1..]
                 .iter()
-                .map(|(path, v)| format!("{}={v}", short_path(path)))
+                .map(|(path, v)| format!("{}: {}", setting_in_words(path), value_in_words(v)))
                 .collect::<Vec<_>>()
-                .join(" ")
+                .join(", ")
         } else {
             "max position error".to_string()
         };
@@ -285,16 +285,21 @@ pub fn sweep_plot(scenario: &str, axes: &[Axis], points: &[SweepPoint]) -> LineP
         }
     }
     let x_label = if numeric {
-        first.path.clone()
+        setting_in_words(&first.path)
     } else {
-        format!("{} (index: {})", first.path, first.values.join(" | "))
+        let values: Vec<String> = first.values.iter().map(|v| value_in_words(v)).collect();
+        format!("{} (0 to {}: {})", setting_in_words(&first.path), values.len() - 1, values.join(", "))
     };
     LinePlot {
         title: format!("{scenario}: sweep"),
         x_label,
-        y_label: format!("max position error, m (log; clipped at {SWEEP_ERROR_CEILING_M:e})"),
+        // The axis's own range: what is outside is drawn at its edge.
+        y_label: format!(
+            "max position error (m, log scale; drawn between {:e} and {:e})",
+            SWEEP_ERROR_FLOOR_M, SWEEP_ERROR_CEILING_M
+        ),
         log_y: true,
-        y_floor: 1e-4,
+        y_floor: SWEEP_ERROR_FLOOR_M,
         y_ceiling: SWEEP_ERROR_CEILING_M,
         flag_label: Some("unstable or refused".into()),
         // Unstable points sit at the top: keep the legend off them.
@@ -308,9 +313,79 @@ fn headline_error_m(m: &RunMetrics) -> f64 {
     m.vehicles.first().map_or(f64::NAN, |v| v.max_position_error_m)
 }
 
-/// The last segment of each `+`-linked dotted path, for legends.
-fn short_path(path: &str) -> String {
-    path.split('+').map(|p| p.rsplit('.').next().unwrap_or(p).trim()).collect::<Vec<_>>().join("+")
+/// Lowest value the sweep plot draws, m (smaller errors are drawn here).
+pub const SWEEP_ERROR_FLOOR_M: f64 = 1e-4;
+
+/// Unit suffixes of field names (the project's naming rule) and how an
+/// axis label writes them, longest first.
+const UNIT_SUFFIXES: [(&str, &str); 12] = [
+    ("_rad_s", "rad/s"),
+    ("_m_s2", "m/s^2"),
+    ("_m_s", "m/s"),
+    ("_per_s", "1/s"),
+    ("_kg_m2", "kg m^2"),
+    ("_ppm", "ppm"),
+    ("_rad", "rad"),
+    ("_hz", "Hz"),
+    ("_kg", "kg"),
+    ("_nm", "N m"),
+    ("_s", "s"),
+    ("_m", "m"),
+];
+
+/// A swept setting in words with its unit, for axis labels and legends:
+/// `netsim.forward.delay_s+netsim.backward.delay_s` is "delay each way
+/// (s)", `ground.predictor.kind` "predictor", `vehicle.clock.drift_ppm`
+/// "clock drift (ppm)". Linked paths that differ only in forward and
+/// backward read "each way"; others are joined with "and".
+pub fn setting_in_words(path: &str) -> String {
+    let paths: Vec<&str> = path.split('+').map(str::trim).collect();
+    if let [a, b] = paths.as_slice() {
+        let (fa, fb) = (a.replacen(".forward.", ".*.", 1), b.replacen(".backward.", ".*.", 1));
+        let (ba, bb) = (a.replacen(".backward.", ".*.", 1), b.replacen(".forward.", ".*.", 1));
+        if (fa == fb && fa.contains(".*.")) || (ba == bb && ba.contains(".*.")) {
+            let field = a.rsplit('.').next().unwrap_or(a);
+            let (name, unit) = name_and_unit(field);
+            return with_unit(&format!("{name} each way"), unit);
+        }
+    }
+    paths.iter().map(|p| one_setting_in_words(p)).collect::<Vec<_>>().join(" and ")
+}
+
+/// One dotted path in words (see [`setting_in_words`]).
+fn one_setting_in_words(path: &str) -> String {
+    let segments: Vec<&str> = path.split('.').collect();
+    let Some((field, parents)) = segments.split_last() else { return path.to_string() };
+    // The section (`ground`, `netsim`, `vehicle`) says nothing an axis needs.
+    let context: Vec<String> = parents.iter().skip(1).map(|s| s.replace('_', " ")).collect();
+    let (name, unit) = name_and_unit(field);
+    let words = match (*field, context.last()) {
+        // `ground.predictor.kind` is the predictor, `ground.controller.kind` the controller.
+        ("kind", Some(parent)) => parent.clone(),
+        _ => context.iter().map(String::as_str).chain([name.as_str()]).collect::<Vec<_>>().join(" "),
+    };
+    with_unit(&words, unit)
+}
+
+fn name_and_unit(field: &str) -> (String, Option<&'static str>) {
+    for (suffix, unit) in UNIT_SUFFIXES {
+        if let Some(name) = field.strip_suffix(suffix).filter(|n| !n.is_empty()) {
+            return (name.replace('_', " "), Some(unit));
+        }
+    }
+    (field.replace('_', " "), None)
+}
+
+fn with_unit(words: &str, unit: Option<&str>) -> String {
+    match unit {
+        Some(unit) => format!("{words} ({unit})"),
+        None => words.to_string(),
+    }
+}
+
+/// An override value as a reader writes it: a TOML string without quotes.
+pub fn value_in_words(value: &str) -> String {
+    value.trim().trim_matches('"').trim_matches('\'').to_string()
 }
 
 #[cfg(test)]
@@ -353,12 +428,66 @@ mod tests {
             .collect();
         let plot = sweep_plot("s", &axes, &points);
         assert_eq!(plot.series.len(), 2);
-        assert_eq!(plot.series[0].label, "kind=none");
+        assert_eq!(plot.series[0].label, "predictor: none");
         let none: Vec<_> = plot.series[0].points.iter().map(|p| (p.x, p.flagged)).collect();
         assert_eq!(none, vec![(0.0, false), (0.5, true)]);
         // The refused point is drawn at the ceiling, flagged.
         let refused = plot.series[1].points[1];
         assert_eq!((refused.x, refused.y, refused.flagged), (0.5, SWEEP_ERROR_CEILING_M, true));
+    }
+
+    #[test]
+    fn swept_settings_read_as_words_with_their_units() {
+        let cases = [
+            ("netsim.forward.delay_s+netsim.backward.delay_s", "delay each way (s)"),
+            ("netsim.backward.jitter_s+netsim.forward.jitter_s", "jitter each way (s)"),
+            ("netsim.forward.delay_s", "forward delay (s)"),
+            ("ground.predictor.kind", "predictor"),
+            ("ground.controller.kind", "controller"),
+            ("vehicle.clock.drift_ppm", "clock drift (ppm)"),
+            ("ground.forward_delay_nominal_s", "forward delay nominal (s)"),
+            ("ground.control_rate_hz", "control rate (Hz)"),
+            ("ground.predictor.disturbance_rate_per_s", "predictor disturbance rate (1/s)"),
+            ("seed", "seed"),
+            (
+                "netsim.forward.delay_s+ground.forward_delay_nominal_s",
+                "forward delay (s) and forward delay nominal (s)",
+            ),
+        ];
+        for (path, words) in cases {
+            assert_eq!(setting_in_words(path), words, "{path}");
+        }
+        assert_eq!(value_in_words("\"replay\""), "replay");
+        assert_eq!(value_in_words(" 0.25 "), "0.25");
+    }
+
+    #[test]
+    fn the_sweep_plot_says_its_axes_in_words_and_its_clipping_as_drawn() {
+        let axes = vec![
+            Axis {
+                path: "netsim.forward.delay_s+netsim.backward.delay_s".into(),
+                values: vec!["0.1".into()],
+            },
+            Axis { path: "ground.predictor.kind".into(), values: vec!["\"ch5\"".into()] },
+        ];
+        let points = vec![SweepPoint {
+            settings: crate::sweep::grid(&axes).remove(0),
+            outcome: Ok(metrics(0.01, true)),
+        }];
+        let plot = sweep_plot("s", &axes, &points);
+        assert_eq!(plot.x_label, "delay each way (s)");
+        assert_eq!(plot.series[0].label, "predictor: ch5");
+        assert!(plot.y_label.contains(&format!("{:e}", plot.y_floor)), "{}", plot.y_label);
+        assert!(plot.y_label.contains(&format!("{:e}", plot.y_ceiling)), "{}", plot.y_label);
+        let by_name = vec![Axis {
+            path: "ground.predictor.kind".into(),
+            values: vec!["\"none\"".into(), "\"replay\"".into()],
+        }];
+        let points = vec![SweepPoint {
+            settings: crate::sweep::grid(&by_name).remove(0),
+            outcome: Ok(metrics(0.01, true)),
+        }];
+        assert_eq!(sweep_plot("s", &by_name, &points).x_label, "predictor (0 to 1: none, replay)");
     }
 
     #[test]

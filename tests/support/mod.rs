@@ -37,6 +37,19 @@ impl Node {
         Node::spawn_command(name, command, args, dir)
     }
 
+    /// A shell command line (`sh -c`, which execs its last command: the
+    /// child is the node itself), with a leading `teleop` meaning this
+    /// build's binary.
+    pub fn spawn_shell(name: &str, line: &str, dir: &Path) -> Node {
+        let line = line
+            .trim_start()
+            .strip_prefix("teleop ")
+            .map_or(line.to_string(), |rest| format!("exec '{}' {rest}", env!("CARGO_BIN_EXE_teleop")));
+        let mut command = Command::new("sh");
+        command.args(["-c", &line]);
+        Node::spawn_command(name, command, &[], dir)
+    }
+
     pub fn pid(&self) -> u32 {
         self.child.id()
     }
@@ -323,7 +336,8 @@ pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
 // rerun-sdk Python package (0.36.3, the SDK's version), run as
 // `python -m rerun` from the tests' own environment (teleop-testkit).
 
-/// Entity path -> (data columns, rows), from `rerun rrd print`.
+/// Entity path -> (data columns, rows), from `rerun rrd print`; the rows
+/// leave out a series' static style (`SeriesLines`).
 pub type Entities = BTreeMap<String, (Vec<String>, u64)>;
 
 /// `rerun rrd verify` passes, and `rerun rrd print` lists every chunk:
@@ -370,10 +384,19 @@ pub fn read(rrd: &Path, verify: bool) -> Entities {
             .next()
             .and_then(|c| c.strip_prefix("data columns: ["))
             .and_then(|c| c.strip_suffix(']'))
-            .map(|c| c.split(", ").map(str::to_string).collect::<Vec<_>>())
+            .map(|c| {
+                c.split(|ch: char| ch == ',' || ch.is_whitespace())
+                    .filter(|s| !s.is_empty())
+                    .map(str::to_string)
+                    .collect::<Vec<_>>()
+            })
             .unwrap_or_default();
         let entry = entities.entry(path).or_default();
-        entry.1 += rows;
+        // A series' static style (its name and colour) is not a data row.
+        let style_only = !columns.is_empty() && columns.iter().all(|c| c.starts_with("SeriesLines:"));
+        if !style_only {
+            entry.1 += rows;
+        }
         for column in columns {
             if !entry.0.contains(&column) {
                 entry.0.push(column);
@@ -381,6 +404,78 @@ pub fn read(rrd: &Path, verify: bool) -> Entities {
         }
     }
     entities
+}
+
+/// `(run_time s, translation)` of every `Transform3D` row of `entity`
+/// (e.g. `/world/v1/true`) in `rrd`, in time order, from the tables of
+/// `rerun rrd print -vvv` (run times as ISO 8601 durations, `PT1.25S`).
+pub fn translations(rrd: &Path, entity: &str) -> Vec<(f64, [f64; 3])> {
+    let print = teleop_testkit::python_module("rerun")
+        .args(["rrd", "print", "-vvv", rrd.to_str().unwrap()])
+        .output()
+        .expect("the `rerun` CLI of the test environment runs");
+    assert!(print.status.success(), "rerun rrd print failed: {}", String::from_utf8_lossy(&print.stderr));
+    let text = String::from_utf8_lossy(&print.stdout);
+    let mut rows = Vec::new();
+    let mut inside = false;
+    let mut columns: Vec<String> = Vec::new();
+    for line in text.lines() {
+        if line.starts_with("Chunk(") {
+            inside = line.contains(&format!(" - {entity} - "));
+            columns.clear();
+            continue;
+        }
+        if !inside {
+            continue;
+        }
+        let cells: Vec<String> = line
+            .split('┆')
+            .map(|c| c.trim_matches(|ch: char| ch == '│' || ch.is_whitespace()).to_string())
+            .collect();
+        if cells.len() < 2 {
+            continue;
+        }
+        if cells[0] == "RowId" {
+            columns = cells;
+            continue;
+        }
+        if !cells[0].starts_with("row_") {
+            continue;
+        }
+        let cell = |name: &str| columns.iter().position(|c| c == name).map(|i| cells[i].as_str());
+        let (Some(time), Some(translation)) = (cell("run_time"), cell("Transform3D:translation")) else {
+            continue;
+        };
+        let Some(t_s) = iso_duration_s(time) else { continue };
+        let numbers: Vec<f64> = translation
+            .trim_matches(|c| c == '[' || c == ']')
+            .split(',')
+            .filter_map(|v| v.trim().parse().ok())
+            .collect();
+        if let [x, y, z] = numbers[..] {
+            rows.push((t_s, [x, y, z]));
+        }
+    }
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    rows
+}
+
+/// `P0D`, `PT0.034S`, `PT1M2.5S` as seconds.
+fn iso_duration_s(text: &str) -> Option<f64> {
+    if text == "P0D" {
+        return Some(0.0);
+    }
+    let rest = text.strip_prefix("PT")?;
+    let (minutes, rest) = match rest.split_once('M') {
+        Some((m, r)) => (m.parse::<f64>().ok()?, r),
+        None => (0.0, rest),
+    };
+    let seconds = match rest.strip_suffix('S') {
+        Some(s) => s.parse::<f64>().ok()?,
+        None if rest.is_empty() => 0.0,
+        None => return None,
+    };
+    Some(minutes * 60.0 + seconds)
 }
 
 pub fn has(entities: &Entities, path: &str, archetype: &str) -> bool {
