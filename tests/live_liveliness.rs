@@ -27,13 +27,9 @@ use teleop_protocol::VehicleMode;
 
 const TARGET: [f64; 3] = [0.0, 0.0, 1.2];
 
-#[test]
-fn a_strangers_peer_on_the_ground_network_does_not_stop_the_flight() {
-    let _serial = exclusive();
-    let dir = workdir("liveliness");
-    let relay = spawn_relay(&dir, "50ms", "0ms");
-    let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
-    let _vehicle = Node::spawn(
+/// Vehicle 3, armed at start at `TARGET`, on the relay's vehicle side.
+fn spawn_vehicle_3(dir: &std::path::Path, vehicle_ep: &str) -> Node {
+    Node::spawn(
         "vehicle",
         &vehicle_args(
             "3",
@@ -41,18 +37,35 @@ fn a_strangers_peer_on_the_ground_network_does_not_stop_the_flight() {
             vehicle_ep,
             &["--set", "vehicle.initial.position_m=[0.0,0.0,1.2]", "--set", "vehicle.armed_at_start=true"],
         ),
-        &dir,
-    );
-    let monitor = Monitor::connect(vehicle_ep);
-    let _ground = Node::spawn(
-        "ground",
-        &hover_ground_args(ground_ep, "k.key", &["--set", "ground.reference.position_m=[0.0,0.0,1.2]"]),
-        &dir,
-    );
+        dir,
+    )
+}
+
+/// A ground holding every vehicle at `TARGET`, with `extra` arguments.
+fn spawn_hover_ground(dir: &std::path::Path, ground_ep: &str, extra: &[&str]) -> Node {
+    let mut args = extra.to_vec();
+    args.extend(["--set", "ground.reference.position_m=[0.0,0.0,1.2]"]);
+    Node::spawn("ground", &hover_ground_args(ground_ep, "k.key", &args), dir)
+}
+
+/// Vehicle 3 has held `TARGET` within 5 cm for 1 s and is in Remote.
+fn wait_flying(monitor: &Monitor, dir: &std::path::Path) {
     let settled = monitor.wait_settled(3, TARGET, 0.05, Duration::from_secs(1), Duration::from_secs(30));
     assert!(settled.is_some(), "never held ({}); logs in {}", monitor.describe_latest(3), dir.display());
     let remote = monitor.wait_for(3, Duration::from_secs(10), |s| s.mode == VehicleMode::Remote);
     assert!(remote.is_some(), "the ground never took control; logs in {}", dir.display());
+}
+
+#[test]
+fn a_strangers_peer_on_the_ground_network_does_not_stop_the_flight() {
+    let _serial = exclusive();
+    let dir = workdir("liveliness");
+    let relay = spawn_relay(&dir, "50ms", "0ms");
+    let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
+    let _vehicle = spawn_vehicle_3(&dir, vehicle_ep);
+    let monitor = Monitor::connect(vehicle_ep);
+    let _ground = spawn_hover_ground(&dir, ground_ep, &[]);
+    wait_flying(&monitor, &dir);
 
     // The stranger: a default zenoh peer on the ground's network, with a
     // liveliness token for the flying vehicle's id, held 1 s, twice.
@@ -108,30 +121,10 @@ fn a_strangers_peer_that_stops_reading_does_not_stop_the_flight() {
     let dir = workdir("stalled-peer");
     let relay = spawn_relay(&dir, "50ms", "10ms");
     let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
-    let _vehicle = Node::spawn(
-        "vehicle",
-        &vehicle_args(
-            "3",
-            "k.key",
-            vehicle_ep,
-            &["--set", "vehicle.initial.position_m=[0.0,0.0,1.2]", "--set", "vehicle.armed_at_start=true"],
-        ),
-        &dir,
-    );
+    let _vehicle = spawn_vehicle_3(&dir, vehicle_ep);
     let monitor = Monitor::connect(vehicle_ep);
-    let _ground = Node::spawn(
-        "ground",
-        &hover_ground_args(
-            ground_ep,
-            "k.key",
-            &["--telemetry", "--set", "ground.reference.position_m=[0.0,0.0,1.2]"],
-        ),
-        &dir,
-    );
-    let settled = monitor.wait_settled(3, TARGET, 0.05, Duration::from_secs(1), Duration::from_secs(30));
-    assert!(settled.is_some(), "never held ({}); logs in {}", monitor.describe_latest(3), dir.display());
-    let remote = monitor.wait_for(3, Duration::from_secs(10), |s| s.mode == VehicleMode::Remote);
-    assert!(remote.is_some(), "the ground never took control; logs in {}", dir.display());
+    let _ground = spawn_hover_ground(&dir, ground_ep, &["--telemetry"]);
+    wait_flying(&monitor, &dir);
 
     // The stranger: `teleop echo` subscribed to everything, unauthenticated,
     // on the ground network; heard from for 1 s, then stopped for 9 s.
@@ -165,30 +158,10 @@ fn a_strangers_peer_that_never_reads_but_stays_alive_does_not_stop_the_flight() 
     let dir = workdir("deaf-peer");
     let relay = spawn_relay(&dir, "50ms", "10ms");
     let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
-    let _vehicle = Node::spawn(
-        "vehicle",
-        &vehicle_args(
-            "3",
-            "k.key",
-            vehicle_ep,
-            &["--set", "vehicle.initial.position_m=[0.0,0.0,1.2]", "--set", "vehicle.armed_at_start=true"],
-        ),
-        &dir,
-    );
+    let _vehicle = spawn_vehicle_3(&dir, vehicle_ep);
     let monitor = Monitor::connect(vehicle_ep);
-    let _ground = Node::spawn(
-        "ground",
-        &hover_ground_args(
-            ground_ep,
-            "k.key",
-            &["--telemetry", "--set", "ground.reference.position_m=[0.0,0.0,1.2]"],
-        ),
-        &dir,
-    );
-    let settled = monitor.wait_settled(3, TARGET, 0.05, Duration::from_secs(1), Duration::from_secs(30));
-    assert!(settled.is_some(), "never held ({}); logs in {}", monitor.describe_latest(3), dir.display());
-    let remote = monitor.wait_for(3, Duration::from_secs(10), |s| s.mode == VehicleMode::Remote);
-    assert!(remote.is_some(), "the ground never took control; logs in {}", dir.display());
+    let _ground = spawn_hover_ground(&dir, ground_ep, &["--telemetry"]);
+    wait_flying(&monitor, &dir);
 
     let mut stranger = std::process::Command::new(env!("CARGO_BIN_EXE_teleop"))
         .args(["echo", "teleop/**", "--connect", ground_ep])
@@ -227,21 +200,8 @@ fn a_deaf_strangers_peer_holding_the_vehicles_token_does_not_stop_the_flight() {
     let dir = workdir("deaf-token");
     let relay = spawn_relay(&dir, "50ms", "10ms");
     let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
-    let vehicle = Node::spawn(
-        "vehicle",
-        &vehicle_args(
-            "3",
-            "k.key",
-            vehicle_ep,
-            &["--set", "vehicle.initial.position_m=[0.0,0.0,1.2]", "--set", "vehicle.armed_at_start=true"],
-        ),
-        &dir,
-    );
-    let ground = Node::spawn(
-        "ground",
-        &hover_ground_args(ground_ep, "k.key", &["--set", "ground.reference.position_m=[0.0,0.0,1.2]"]),
-        &dir,
-    );
+    let vehicle = spawn_vehicle_3(&dir, vehicle_ep);
+    let ground = spawn_hover_ground(&dir, ground_ep, &[]);
     let deadline = std::time::Instant::now() + Duration::from_secs(20);
     while !plain_log(&dir.join("vehicle.log")).contains("to=Remote") {
         assert!(
@@ -297,22 +257,9 @@ fn the_ground_tracks_a_bounded_number_of_liveliness_tokens_and_counts_the_rest()
     let dir = workdir("many-tokens");
     let relay = spawn_relay(&dir, "20ms", "5ms");
     let (ground_ep, vehicle_ep) = (relay.ground_ep.as_str(), relay.vehicle_ep.as_str());
-    let _vehicle = Node::spawn(
-        "vehicle",
-        &vehicle_args(
-            "3",
-            "k.key",
-            vehicle_ep,
-            &["--set", "vehicle.initial.position_m=[0.0,0.0,1.2]", "--set", "vehicle.armed_at_start=true"],
-        ),
-        &dir,
-    );
+    let _vehicle = spawn_vehicle_3(&dir, vehicle_ep);
     let monitor = Monitor::connect(vehicle_ep);
-    let ground = Node::spawn(
-        "ground",
-        &hover_ground_args(ground_ep, "k.key", &["--set", "ground.reference.position_m=[0.0,0.0,1.2]"]),
-        &dir,
-    );
+    let ground = spawn_hover_ground(&dir, ground_ep, &[]);
     let remote = monitor.wait_for(3, Duration::from_secs(20), |s| s.mode == VehicleMode::Remote);
     assert!(remote.is_some(), "the ground never took control; logs in {}", dir.display());
 
