@@ -36,16 +36,16 @@ use crate::controllers::backstepping::AttitudeModel;
 use crate::controllers::{Controller, ModelEstimate, ReferenceSample};
 use crate::error::{non_negative, positive, ConfigError};
 use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
-use crate::predictors::{build_predictor, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
+use crate::predictors::{build_predictor, Acting, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
 use crate::reference::{HoverReference, ReferenceConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use teleop_model::frames::GRAVITY_M_S2;
-use teleop_model::{RigidBodyState, Wrench};
+use teleop_model::{IdleHold, RigidBodyState, Wrench};
 pub use teleop_protocol::GroundCounters;
 use teleop_protocol::{
-    Command, CommandMode, EarlierCommand, GroundId, NominalParams, PilotRequest, Ping, Pong, SeqWindow,
-    Setpoint, State, Time, VehicleId, VehicleInfo, VehicleMode, VehicleToGround, WindowVerdict,
+    Capabilities, Command, CommandMode, EarlierCommand, GroundId, NominalParams, PilotRequest, Ping, Pong,
+    SeqWindow, Setpoint, State, Time, VehicleId, VehicleInfo, VehicleMode, VehicleToGround, WindowVerdict,
     EARLIER_COMMANDS,
 };
 
@@ -328,6 +328,15 @@ pub struct StationCore {
     ground_id: GroundId,
 }
 
+/// The vehicle's idle law, as its info says.
+fn idle_hold_of(info: &VehicleInfo) -> IdleHold {
+    if info.capabilities.has(Capabilities::IDLE_HOLDS_LEVEL) {
+        IdleHold::HoldLevel
+    } else {
+        IdleHold::HoverWrench
+    }
+}
+
 fn nominal_is_usable(n: &NominalParams) -> bool {
     let pos = |v: f64| v.is_finite() && v > 0.0;
     pos(n.mass_kg) && n.inertia_diag_kg_m2.iter().all(|&i| pos(i)) && pos(n.arm_m)
@@ -465,7 +474,7 @@ impl StationCore {
         let slot = VehicleSlot {
             info: *info,
             reference,
-            predictor: build_predictor(&cfg.predictor, &info.nominal, tau_f, tau_b),
+            predictor: build_predictor(&cfg.predictor, &info.nominal, idle_hold_of(info), tau_f, tau_b),
             controller: build_controller(&cfg.controller, &info.nominal),
             clock: ClockSync::new(&cfg.clock_sync),
             certificate,
@@ -1029,15 +1038,16 @@ impl VehicleSlot {
             // A command of ours acts; one too old to remember (or a sender
             // that does not say, seq 0) leaves the plan as it is.
             VehicleMode::Remote => match self.sent_command(state.acting_cmd_seq) {
-                Some(sent) => Some(sent.wrench),
+                Some(sent) => Acting::Wrench(sent.wrench),
                 None => return,
             },
             // Motors off.
-            VehicleMode::Disarmed => Some(Wrench::default()),
-            // The vehicle's own wrench (idle hover, failsafe descent).
-            VehicleMode::Idle | VehicleMode::Failsafe => None,
+            VehicleMode::Disarmed => Acting::Wrench(Wrench::default()),
+            // The vehicle's own wrench: its idle law, its failsafe descent.
+            VehicleMode::Idle => Acting::Idle,
+            VehicleMode::Failsafe => Acting::Failsafe,
         };
-        self.predictor.on_acting(sample_ground, acting.as_ref());
+        self.predictor.on_acting(sample_ground, &acting);
     }
 
     fn sent_command(&self, seq: u64) -> Option<&SentCommand> {

@@ -20,7 +20,7 @@ use teleop_ground::controllers::{Controller, ReferenceSample};
 use teleop_ground::predictors::{Predictor, ReplayPredictor, ReplayPredictorConfig};
 use teleop_model::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
 use teleop_model::frames::{rotation_about, GRAVITY_M_S2};
-use teleop_model::{RigidBodyState, Wrench};
+use teleop_model::{IdleHold, RigidBodyState, Wrench};
 use teleop_protocol::Time;
 
 const MASS_KG: f64 = 4.34;
@@ -41,7 +41,8 @@ fn run_ch6(delay_s: f64, predictor_horizon_s: Option<f64>, horizon_s: f64) -> Ou
     let nominal = nominal(MASS_KG, LEE_INERTIA);
     let model = RigidBodyModel::centred(MASS_KG, LEE_INERTIA);
     let mut controller = PredictorFeedbackController::new(&PredictorFeedbackConfig::default(), &nominal);
-    let mut predictor = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal);
+    let mut predictor =
+        ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal, IdleHold::HoverWrench);
     let reference = ReferenceSample::hover(Vector3::zeros(), 0.0);
     let mut state = RigidBodyState {
         world_from_body: rotation_about(&Vector3::y(), std::f64::consts::FRAC_PI_2),

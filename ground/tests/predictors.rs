@@ -5,12 +5,12 @@ mod ch5_support;
 use ch5_support::{model, thesis_ch5};
 use nalgebra::Vector3;
 use teleop_ground::predictors::{
-    Ch5Predictor, Ch5PredictorConfig, Ch5State, NoPredictor, Predictor, ReplayPredictor,
+    Acting, Ch5Predictor, Ch5PredictorConfig, Ch5State, NoPredictor, Predictor, ReplayPredictor,
     ReplayPredictorConfig,
 };
 use teleop_model::dynamics::{step_rigid_body, ExternalWrench};
 use teleop_model::frames::{rotation_about, wrap_angle_rad, GRAVITY_M_S2};
-use teleop_model::{RigidBodyState, Wrench};
+use teleop_model::{IdleHold, RigidBodyState, Wrench};
 use teleop_protocol::Time;
 
 fn ms(v: i64) -> Time {
@@ -152,7 +152,7 @@ fn replay_is_exact_when_the_model_is_exact() {
     let tau_f = ms(100);
     let tau_b = ms(80);
     let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
-    let mut p = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal);
+    let mut p = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal, IdleHold::HoverWrench);
     let mut state = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
     let mut acting = hover; // what the replay assumes before the first command
     let mut sent: Vec<(Time, Wrench)> = Vec::new();
@@ -214,7 +214,7 @@ fn replay_is_exact_when_the_model_is_exact() {
 fn replay_bounds_its_cost_with_coarser_steps() {
     let nominal = thesis_ch5();
     let config = ReplayPredictorConfig { step_s: 0.001, max_steps: 200, ..Default::default() };
-    let mut p = ReplayPredictor::new(&config, &nominal);
+    let mut p = ReplayPredictor::new(&config, &nominal, IdleHold::HoverWrench);
     p.on_measurement(ms(0), ms(0), &RigidBodyState::default());
     p.predict(ms(0), ms(2000));
     // 2 s at 1 ms would be 2000 steps; the cap holds it to 200.
@@ -240,7 +240,7 @@ fn replay_follows_what_the_vehicle_reports_acting_not_what_was_planned() {
     // The residual observer off: the measurements below (at rest after a
     // reported free fall) are made up, and it would read a force into them.
     let config = ReplayPredictorConfig { disturbance_rate_per_s: 0.0, ..Default::default() };
-    let mut p = ReplayPredictor::new(&config, &nominal);
+    let mut p = ReplayPredictor::new(&config, &nominal, IdleHold::HoverWrench);
     // Planned: hover from 0 ms, and hover again from 50 ms.
     p.on_command(ms(0), ms(0), &hover);
     p.on_command(ms(0), ms(50), &hover);
@@ -249,7 +249,7 @@ fn replay_follows_what_the_vehicle_reports_acting_not_what_was_planned() {
     assert!(planned.abs() < 1e-9, "hovering as planned: z = {planned}");
     // The vehicle says nothing of the ground's acted at 0 ms (its command
     // was lost: the motors were off, say): free fall until the next one.
-    p.on_acting(ms(0), Some(&Wrench::default()));
+    p.on_acting(ms(0), &Acting::Wrench(Wrench::default()));
     let fell = p.predict(ms(10), ms(50)).expect("measured").position_m.z;
     // -g t^2 / 2 at 50 ms; RK4 on a constant acceleration is exact to rounding.
     assert!((fell + 0.5 * GRAVITY_M_S2 * 0.05f64.powi(2)).abs() < 1e-9, "z = {fell}");
@@ -282,4 +282,100 @@ fn ch5_follows_a_longer_playout_delay_at_once_and_a_clock_shift_exactly() {
     p.on_clock_shift(ms(7));
     let shifted = p.estimate_for(target + ms(7)).expect("history").0;
     assert_eq!(at_target, shifted);
+}
+
+/// The vehicle's idle law at 1 kHz, held over each step as its motor loop
+/// holds it, from `start`, with an `extra` torque the model lacks; states
+/// every ms.
+fn fly_idle(
+    idle: IdleHold,
+    start: RigidBodyState,
+    extra_torque_nm: Vector3<f64>,
+    ms_total: usize,
+) -> Vec<RigidBodyState> {
+    let nominal = thesis_ch5();
+    let inertia = Vector3::from(nominal.inertia_diag_kg_m2);
+    let disturbance = ExternalWrench { torque_body_nm: extra_torque_nm, ..Default::default() };
+    let mut s = start;
+    let mut out = vec![s];
+    for _ in 0..ms_total {
+        let w = idle.wrench(nominal.mass_kg, &inertia, &s);
+        s = step_rigid_body(&model(), &s, &w, &disturbance, 1e-3);
+        out.push(s);
+    }
+    out
+}
+
+fn tilted() -> RigidBodyState {
+    RigidBodyState {
+        position_m: Vector3::new(0.0, 0.0, 2.0),
+        world_from_body: rotation_about(&Vector3::new(1.0, 0.5, 0.0).normalize(), 0.3),
+        omega_body_rad_s: Vector3::new(0.5, -0.2, 0.1),
+        ..Default::default()
+    }
+}
+
+#[test]
+fn replay_flies_the_vehicles_level_hold_before_the_first_command() {
+    let nominal = thesis_ch5();
+    let truth = fly_idle(IdleHold::HoldLevel, tilted(), Vector3::zeros(), 300);
+    let config =
+        ReplayPredictorConfig { disturbance_rate_per_s: 0.0, idle_learning_s: 0.0, ..Default::default() };
+    let predicted = |idle| {
+        let mut p = ReplayPredictor::new(&config, &nominal, idle);
+        p.on_measurement(ms(50), ms(0), &tilted());
+        p.on_acting(ms(0), &Acting::Idle);
+        p.predict(ms(50), ms(300)).expect("a measurement, and nothing to learn first")
+    };
+    let held = predicted(IdleHold::HoldLevel);
+    // The same law on the same 1 ms grid: equal up to rounding (1e-9).
+    assert!((held.world_from_body - truth[300].world_from_body).norm() < 1e-9);
+    assert!((held.position_m - truth[300].position_m).norm() < 1e-9);
+    // Near level by then (0.3 s is about 5 time constants of the hold).
+    assert!(held.world_from_body[(2, 2)] > (0.02f64).cos(), "{:?}", held.world_from_body);
+    // The failure this replaces: assuming the open-loop hover wrench
+    // keeps the 0.3 rad tilt and its rates, far from the held attitude.
+    let open_loop = predicted(IdleHold::HoverWrench);
+    assert!((open_loop.world_from_body - truth[300].world_from_body).norm() > 0.2);
+}
+
+#[test]
+fn a_level_holding_vehicles_first_prediction_waits_for_the_idle_residuals() {
+    let nominal = thesis_ch5();
+    // A torque the model lacks (a CG offset's, say), steady while held.
+    let extra = Vector3::new(0.02, -0.01, 0.0);
+    let truth = fly_idle(IdleHold::HoldLevel, RigidBodyState::default(), extra, 1000);
+    let config =
+        ReplayPredictorConfig { idle_learning_s: 0.5, disturbance_rate_per_s: 10.0, ..Default::default() };
+    let mut p = ReplayPredictor::new(&config, &nominal, IdleHold::HoldLevel);
+    let mut first_prediction = None;
+    // Measurements every ms, 100 ms late; the ground asks for a prediction each ms.
+    for i in 100..1000usize {
+        p.on_measurement(ms(i as i64), ms(i as i64 - 100), &truth[i - 100]);
+        p.on_acting(ms(i as i64 - 100), &Acting::Idle);
+        if p.predict(ms(i as i64), ms(i as i64 + 100)).is_some() && first_prediction.is_none() {
+            first_prediction = Some(i);
+        }
+    }
+    // 0.5 s of residuals: the first is sample 1 ms's (against sample 0),
+    // the 500th sample 500 ms's, arrived at 600 ms.
+    assert_eq!(first_prediction, Some(600));
+    // What it learnt: the missing torque, within 10 % (1 - e^-5 of it
+    // followed, the rest is the hold's own response).
+    let learnt = p.disturbance_estimate().torque_body_nm;
+    assert!((learnt - extra).norm() < 0.1 * extra.norm(), "learnt {learnt:?} of {extra:?}");
+
+    // No waiting for a vehicle that does not hold itself, nor for one that
+    // is not idle (a ground taking over a flying vehicle).
+    let mut open_loop = ReplayPredictor::new(&config, &nominal, IdleHold::HoverWrench);
+    open_loop.on_measurement(ms(100), ms(0), &truth[0]);
+    open_loop.on_acting(ms(0), &Acting::Idle);
+    assert!(open_loop.predict(ms(100), ms(200)).is_some());
+    let mut flying = ReplayPredictor::new(&config, &nominal, IdleHold::HoldLevel);
+    flying.on_measurement(ms(100), ms(0), &truth[0]);
+    flying.on_acting(
+        ms(0),
+        &Acting::Wrench(Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() }),
+    );
+    assert!(flying.predict(ms(100), ms(200)).is_some());
 }

@@ -11,10 +11,12 @@ pub mod actuation;
 pub mod dynamics;
 pub mod error;
 pub mod frames;
+pub mod idle;
 pub mod params;
 pub mod state;
 
 pub use dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel, RotationModel, TranslationModel};
 pub use error::ConfigError;
+pub use idle::IdleHold;
 pub use params::{ParamOverrides, Preset, VehicleParams};
 pub use state::{RigidBodyState, Wrench};

@@ -8,6 +8,7 @@ use crate::plant::disturbance::DisturbanceProfile;
 use crate::plant::dynamics::{RotationModel, TranslationModel};
 use crate::plant::sensor::SensorConfig;
 use serde::{Deserialize, Serialize};
+use teleop_model::IdleHold;
 use teleop_protocol::NominalParams;
 
 /// How the commanded wrench reaches the plant (SPEC section 4).
@@ -189,6 +190,14 @@ pub struct VehicleConfig {
     /// falls). Simulated plants (`sim`, `px4-emu`) only; default false: a vehicle arms only on
     /// an authenticated Arm from the ground in control.
     pub armed_at_start: bool,
+    /// What the vehicle armed at start applies until the ground's first
+    /// command acts (`teleop_model::idle`): `hover_wrench` (default; hover
+    /// thrust and zero torque, open loop, the thesis's initial history) or
+    /// `hold_level` (hover thrust and a PD loop to level on its sensed
+    /// attitude, so a torque the model misses cannot turn it over during the
+    /// link's dead time). The vehicle says which in its info, and the replay
+    /// predictor models it.
+    pub idle_hold: IdleHold,
     /// Limits on commands and state.
     pub envelope: EnvelopeConfig,
     /// Vehicle clock against true time; default exact.
@@ -219,6 +228,7 @@ impl Default for VehicleConfig {
             state_rate_hz: 200.0,
             failsafe: FailsafeConfig::default(),
             armed_at_start: false,
+            idle_hold: IdleHold::HoverWrench,
             envelope: EnvelopeConfig::default(),
             clock: SimClock::default(),
             plant: PlantKind::Sim,
@@ -309,6 +319,14 @@ impl VehicleConfig {
                 "armed_at_start",
                 "is for simulated plants (sim, px4-emu) only: a real autopilot arms on the ground's Arm",
                 1.0,
+            ));
+        }
+        if self.idle_hold == IdleHold::HoldLevel && !self.armed_at_start {
+            return Err(ConfigError::invalid(
+                "idle_hold",
+                "= \"hold_level\" is for a vehicle armed at start in the air (set armed_at_start = true); \
+                 armed by the ground, on the ground, it idles at zero thrust",
+                self.idle_hold,
             ));
         }
         self.pixhawk.validate("pixhawk")?;

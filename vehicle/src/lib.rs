@@ -14,7 +14,7 @@ pub mod motor_loop;
 pub mod pixhawk_config;
 pub mod plant;
 
-pub use teleop_model::{frames, params, state};
+pub use teleop_model::{frames, params, state, IdleHold};
 
 pub use backend::{sim_plant, ActuationReport, BackendInfo, PlantBackend, PlantFactory, PlantInput};
 pub use clock::SimClock;

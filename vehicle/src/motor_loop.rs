@@ -24,9 +24,10 @@ use crate::jitter_buffer::{JitterBuffer, Pending, Verdict};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::Vector3;
+use teleop_model::IdleHold;
 use teleop_protocol::{
-    Command, CommandMode, Geofence, GroundId, GroundToVehicle, Ping, Pong, State, Time, VehicleCounters,
-    VehicleId, VehicleInfo, VehicleMode,
+    Capabilities, Command, CommandMode, Geofence, GroundId, GroundToVehicle, Ping, Pong, State, Time,
+    VehicleCounters, VehicleId, VehicleInfo, VehicleMode,
 };
 
 /// Why the motors are off.
@@ -68,6 +69,8 @@ pub struct VehicleCore {
     /// Idle holds the hover wrench (armed at start in the air) rather than
     /// zero thrust (armed by the ground, on the ground).
     idle_hover: bool,
+    /// The wrench of an idle hover (`teleop_model::idle`).
+    idle_hold: IdleHold,
     /// When the vehicle was last armed (for the idle timeout).
     armed_since: Option<Time>,
     /// The ground holding the control lease and its last command's arrival.
@@ -141,6 +144,7 @@ impl VehicleCore {
             mode: if config.armed_at_start { VehicleMode::Idle } else { VehicleMode::Disarmed },
             disarm_cause: None,
             idle_hover: config.armed_at_start,
+            idle_hold: config.idle_hold,
             armed_since: None,
             lease: None,
             envelope_landing: false,
@@ -163,7 +167,10 @@ impl VehicleCore {
         VehicleInfo {
             id: self.id,
             nominal: b.nominal,
-            capabilities: b.capabilities,
+            capabilities: match self.idle_hold {
+                IdleHold::HoldLevel => Capabilities(b.capabilities.0 | Capabilities::IDLE_HOLDS_LEVEL),
+                IdleHold::HoverWrench => b.capabilities,
+            },
             state_rate_hz: self.state_rate_hz,
             plant_step: self.step,
             geofence: self.geofence,
@@ -610,10 +617,12 @@ impl VehicleCore {
 
     fn compute_input(&mut self) {
         self.input = match self.mode {
-            VehicleMode::Idle => PlantInput::Wrench(Wrench {
-                thrust_n: if self.idle_hover { self.mass_kg * GRAVITY_M_S2 } else { 0.0 },
-                torque_body_nm: Vector3::zeros(),
-            }),
+            VehicleMode::Idle if self.idle_hover => PlantInput::Wrench(self.idle_hold.wrench(
+                self.mass_kg,
+                &self.inertia_diag_kg_m2,
+                &self.last_sensed,
+            )),
+            VehicleMode::Idle => PlantInput::Wrench(Wrench::default()),
             VehicleMode::Remote => match self.acting {
                 Some(c) => PlantInput::Wrench(Wrench {
                     thrust_n: c.thrust_n,

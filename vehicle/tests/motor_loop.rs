@@ -7,12 +7,13 @@ use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
 use teleop_protocol::{
-    Command, CommandMode, EarlierCommand, Ping, State, Time, VehicleMode, EARLIER_COMMANDS,
+    Capabilities, Command, CommandMode, EarlierCommand, Ping, State, Time, VehicleMode, EARLIER_COMMANDS,
 };
 use teleop_vehicle::frames::{euler_zyx_from_world_from_body, GRAVITY_M_S2};
 use teleop_vehicle::{
-    ActuationConfig, ActuationKind, ActuationReport, BackendInfo, InitialStateConfig, PlantBackend,
-    PlantInput, RigidBodyState, SensorConfig, VehicleConfig, VehicleCore, Wrench,
+    ActuationConfig, ActuationKind, ActuationReport, BackendInfo, IdleHold, InitialStateConfig,
+    ParamOverrides, PlantBackend, PlantInput, Preset, RigidBodyState, SensorConfig, VehicleConfig,
+    VehicleCore, Wrench,
 };
 
 const MASS: f64 = 0.468; // thesis-ch5 preset
@@ -1141,4 +1142,47 @@ fn tilting_past_the_envelope_limit_lands_the_vehicle() {
     assert_eq!(core.stats().envelope_exits, 1);
     assert_eq!(core.mode(), VehicleMode::Disarmed);
     assert_eq!(core.truth().unwrap().position_m.z, 0.0);
+}
+
+/// Tilt from level, rad.
+fn tilt_rad(s: &RigidBodyState) -> f64 {
+    s.world_from_body[(2, 2)].clamp(-1.0, 1.0).acos()
+}
+
+#[test]
+fn a_cg_offset_turns_an_open_loop_idle_over_and_the_level_hold_keeps_it_upright() {
+    // Chapter 4's vehicle (1 kg, I_x 0.006 kg m^2) with its 2 cm CG offset,
+    // armed in the air and waiting 0.3 s for a first command, as through
+    // 0.25 s of forward delay: gravity about the CG torques it by
+    // m g r_G = 0.2 N m.
+    let vehicle = |idle_hold| VehicleConfig {
+        preset: Preset::F4501kg,
+        params: ParamOverrides { r_g_body_m: Some([0.02, 0.02, 0.01]), ..Default::default() },
+        idle_hold,
+        ..airborne(2.0)
+    };
+    let tilt_after = |idle_hold| {
+        let mut core = VehicleCore::new_simulated(1, &vehicle(idle_hold), 1).unwrap();
+        run(&mut core, 0, 300);
+        assert!(run(&mut core, 301, 301).iter().all(|s| s.mode == VehicleMode::Idle));
+        (tilt_rad(&core.truth().unwrap()), core.info().capabilities)
+    };
+    let (open_loop, open_caps) = tilt_after(IdleHold::HoverWrench);
+    let (held, held_caps) = tilt_after(IdleHold::HoldLevel);
+    // The failure: zero torque lets it turn past 1 rad in 0.3 s.
+    assert!(open_loop > 1.0, "open-loop idle tilt {open_loop} rad");
+    // The hold: near its steady tilt m g |r_G x e3| / (I w^2) = 0.08 rad
+    // (0.12 allows the overshoot of the 0.9 damping and the unequal axes).
+    assert!(held < 0.12, "held idle tilt {held} rad");
+    // The vehicle tells the ground which law it flies.
+    assert!(held_caps.has(Capabilities::IDLE_HOLDS_LEVEL));
+    assert!(!open_caps.has(Capabilities::IDLE_HOLDS_LEVEL));
+}
+
+#[test]
+fn the_level_hold_is_refused_for_a_vehicle_not_armed_at_start() {
+    let config = VehicleConfig { idle_hold: IdleHold::HoldLevel, ..Default::default() };
+    let err = config.validate().unwrap_err().to_string();
+    assert!(err.contains("idle_hold") && err.contains("armed_at_start"), "{err}");
+    assert!(VehicleConfig { armed_at_start: true, ..config }.validate().is_ok());
 }

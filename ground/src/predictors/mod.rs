@@ -13,10 +13,23 @@ pub use ch5::{
 pub use none::NoPredictor;
 pub use replay::{ReplayPredictor, ReplayPredictorConfig};
 
+/// What acted on the vehicle at a measurement's sample time, by its own
+/// report (SPEC section 3: the acting command's sequence number and mode).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Acting {
+    /// A ground command's wrench (zero: motors off, disarmed).
+    Wrench(Wrench),
+    /// Armed and waiting for its first command: the vehicle's idle law
+    /// ([`IdleHold`], from its info) on its own state.
+    Idle,
+    /// The vehicle's own failsafe descent: not modelled here.
+    Failsafe,
+}
+
 use crate::controllers::ModelEstimate;
 use crate::error::ConfigError;
 use serde::{Deserialize, Serialize};
-use teleop_model::{RigidBodyState, Wrench};
+use teleop_model::{IdleHold, RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
 
 /// A state predictor, stepped by the station once per control period:
@@ -39,11 +52,10 @@ pub trait Predictor: Send {
     fn on_command(&mut self, now_ground: Time, apply_at_ground: Time, wrench: &Wrench);
 
     /// Applied-command feedback (SPEC section 3) of the measurement just
-    /// given to `on_measurement`: the wrench that was really acting at its
-    /// sample time (`None`: no ground command acted, the vehicle was idle
-    /// or in its failsafe). A late or lost command then costs one
-    /// prediction, not the loop. Default: ignored (no model input to fix).
-    fn on_acting(&mut self, _sample_time_ground: Time, _acting: Option<&Wrench>) {}
+    /// given to `on_measurement`: what was really acting at its sample time.
+    /// A late or lost command then costs one prediction, not the loop.
+    /// Default: ignored (no model input to fix).
+    fn on_acting(&mut self, _sample_time_ground: Time, _acting: &Acting) {}
 
     /// The playout delay moved (SPEC section 3): commands are now stamped to
     /// act `forward_delay` after issue; `backward_delay` is the nominal
@@ -148,18 +160,20 @@ impl PredictorConfig {
     }
 }
 
-/// A predictor for a vehicle with the given nominal parameters; the nominal
-/// delays set the chapter-5 predictor's `tau_f`, `tau` and its automatic gains.
+/// A predictor for a vehicle with the given nominal parameters and idle law
+/// (from its info); the nominal delays set the chapter-5 predictor's
+/// `tau_f`, `tau` and its automatic gains.
 pub fn build_predictor(
     config: &PredictorConfig,
     nominal: &NominalParams,
+    idle: IdleHold,
     forward_delay_s: f64,
     backward_delay_s: f64,
 ) -> Box<dyn Predictor> {
     match config {
         PredictorConfig::None => Box::new(NoPredictor::new()),
         PredictorConfig::Ch5(c) => Box::new(Ch5Predictor::new(c, nominal, forward_delay_s, backward_delay_s)),
-        PredictorConfig::Replay(c) => Box::new(ReplayPredictor::new(c, nominal)),
+        PredictorConfig::Replay(c) => Box::new(ReplayPredictor::new(c, nominal, idle)),
     }
 }
 

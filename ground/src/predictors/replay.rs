@@ -12,15 +12,22 @@
 //! controller's disturbance observer (chapter 3's NDOB) runs on the
 //! predictions, so its estimate cannot be fed back: the loop it closes
 //! through the prediction diverged at 1 s each way.
+//!
+//! Before the first command acts, the vehicle applies its idle law
+//! (`teleop_model::IdleHold`, from its info): the replay integrates that
+//! law on the replayed state, step by step, as the vehicle's motor loop
+//! applies it on its sensed state; and the residuals of that phase count,
+//! so a disturbance is learnt during the dead time too.
 
-use super::{EstimateFilter, Predictor};
+use super::{Acting, EstimateFilter, Predictor};
 use crate::controllers::ModelEstimate;
 use crate::error::{positive, ConfigError};
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use teleop_model::dynamics::{step_rigid_body, ExternalWrench, RigidBodyModel};
 use teleop_model::frames::GRAVITY_M_S2;
-use teleop_model::{RigidBodyState, Wrench};
+use teleop_model::{IdleHold, RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
 
 /// `[ground.predictor] kind = "replay"`.
@@ -45,6 +52,14 @@ pub struct ReplayPredictorConfig {
     /// way with 40 ms jitter: 2.5 m worst error with the observer off, 4.4
     /// m at 2 1/s, diverging at 5).
     pub disturbance_rate_per_s: f64,
+    /// With a vehicle that holds level while it waits for its first
+    /// command (`vehicle.idle_hold = "hold_level"`, said in its info), the
+    /// first prediction waits until the residual observer has followed this
+    /// much of the idle phase's residuals [s], so the first commands act on
+    /// a learnt disturbance rather than on none. A vehicle that does not
+    /// hold itself (the open-loop hover wrench) or is not idle is predicted
+    /// at once. 0: never wait. Default 0.5.
+    pub idle_learning_s: f64,
 }
 
 impl Default for ReplayPredictorConfig {
@@ -54,6 +69,7 @@ impl Default for ReplayPredictorConfig {
             max_steps: 500,
             use_controller_model: true,
             disturbance_rate_per_s: 2.0,
+            idle_learning_s: 0.5,
         }
     }
 }
@@ -68,6 +84,14 @@ impl ReplayPredictorConfig {
             return Err(ConfigError::invalid(
                 "disturbance_rate_per_s",
                 format!("must be finite and at least 0, got {}", self.disturbance_rate_per_s),
+            ));
+        }
+        if !(self.idle_learning_s.is_finite()
+            && (0.0..=MAX_HORIZON.as_secs_f64()).contains(&self.idle_learning_s))
+        {
+            return Err(ConfigError::invalid(
+                "idle_learning_s",
+                format!("must be within [0, {}] s, got {}", MAX_HORIZON.as_secs_f64(), self.idle_learning_s),
             ));
         }
         Ok(())
@@ -114,13 +138,22 @@ pub struct ReplayPredictor {
     /// Horizon of the latest replay (target - sample time).
     last_horizon: Time,
     latest: Option<(Time, RigidBodyState)>,
-    /// Applied-command feedback of the latest measurement: the wrench really
-    /// acting at its sample time (`None`: as planned, the command list's).
-    acting_at_latest: Option<Wrench>,
+    /// Applied-command feedback of the latest measurement: what really
+    /// acted at its sample time (`None`: as planned, the command list's).
+    acting_at_latest: Option<Acting>,
     /// Commands by apply time (ground clock), oldest first; the first one is
     /// the one acting at the latest measurement's sample time.
     commands: VecDeque<(Time, Wrench)>,
     hover: Wrench,
+    /// The vehicle's idle law with its nominal mass and inertia (what its
+    /// motor loop uses, whatever model the replay integrates).
+    idle: IdleHold,
+    nominal_mass_kg: f64,
+    nominal_inertia_diag_kg_m2: Vector3<f64>,
+    /// Idle residuals to follow before the first prediction, and those
+    /// followed so far.
+    idle_learning: Time,
+    idle_learnt: Time,
     last_steps: u32,
     /// `(target, state)` of the previous replay from the same measurement:
     /// the next target only extends it (new commands act at or after it).
@@ -128,7 +161,7 @@ pub struct ReplayPredictor {
 }
 
 impl ReplayPredictor {
-    pub fn new(config: &ReplayPredictorConfig, nominal: &NominalParams) -> ReplayPredictor {
+    pub fn new(config: &ReplayPredictorConfig, nominal: &NominalParams, idle: IdleHold) -> ReplayPredictor {
         ReplayPredictor {
             model: RigidBodyModel::centred(nominal.mass_kg, nominal.inertia_diag_kg_m2),
             disturbance: ExternalWrench::default(),
@@ -143,6 +176,11 @@ impl ReplayPredictor {
             acting_at_latest: None,
             commands: VecDeque::new(),
             hover: Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Wrench::default() },
+            idle,
+            nominal_mass_kg: nominal.mass_kg,
+            nominal_inertia_diag_kg_m2: Vector3::from(nominal.inertia_diag_kg_m2),
+            idle_learning: Time::from_secs_f64(config.idle_learning_s),
+            idle_learnt: Time::ZERO,
             last_steps: 0,
             cache: None,
         }
@@ -193,6 +231,27 @@ impl ReplayPredictor {
         Some(state)
     }
 
+    /// What acts at `t` by the plan: the latest command applied by then,
+    /// the vehicle's idle law before the first.
+    fn planned_at(&self, t: Time) -> Acting {
+        let idx = self.commands.partition_point(|(a, _)| *a <= t);
+        if idx == 0 {
+            Acting::Idle
+        } else {
+            Acting::Wrench(self.commands[idx - 1].1)
+        }
+    }
+
+    /// The wrench `acting` applies at `state`: the idle law is state
+    /// feedback; the failsafe's descent is not modelled (hover).
+    fn wrench_of(&self, acting: &Acting, state: &RigidBodyState) -> Wrench {
+        match acting {
+            Acting::Wrench(w) => *w,
+            Acting::Idle => self.idle.wrench(self.nominal_mass_kg, &self.nominal_inertia_diag_kg_m2, state),
+            Acting::Failsafe => self.hover,
+        }
+    }
+
     /// `state` at `from` carried to `to` over the command list, in steps of
     /// at most `step`, with the disturbance estimate held; `acting` (the
     /// vehicle's report at sample time `sample`) replaces the planned
@@ -201,7 +260,7 @@ impl ReplayPredictor {
     fn integrate(
         &self,
         sample: Time,
-        acting: Option<Wrench>,
+        acting: Option<Acting>,
         from: Time,
         mut state: RigidBodyState,
         to: Time,
@@ -212,14 +271,16 @@ impl ReplayPredictor {
             // The command acting at t and when the next one starts; until the
             // first apply time after the sample, what the vehicle reported.
             let idx = self.commands.partition_point(|(a, _)| *a <= t);
-            let planned = if idx == 0 { self.hover } else { self.commands[idx - 1].1 };
+            let planned = self.planned_at(t);
             let before_next_apply = idx == 0 || self.commands[idx - 1].0 <= sample;
-            let wrench = acting.filter(|_| before_next_apply).unwrap_or(planned);
+            let input = acting.filter(|_| before_next_apply).unwrap_or(planned);
             let seg_end = self.commands.get(idx).map_or(to, |(a, _)| (*a).min(to));
             let seg = seg_end - t;
             let n = ceil_div(seg.as_nanos(), step.as_nanos().max(1)).max(1);
             let h = seg.as_secs_f64() / n as f64;
             for _ in 0..n {
+                // Held over the step, as the motor loop holds its input.
+                let wrench = self.wrench_of(&input, &state);
                 state = step_rigid_body(&self.model, &state, &wrench, &self.disturbance, h);
             }
             steps = steps.saturating_add(n as u32);
@@ -256,22 +317,40 @@ impl ReplayPredictor {
     }
 
     /// The residual observer, second half: the vehicle reports `acting` at
-    /// `sample_time`. Only when it is the command the replay planned there
-    /// does the residual measure the model; otherwise (a lost or late
-    /// command, the vehicle's own failsafe) it measures the plan's error and
-    /// is dropped. The estimate then moves toward the residual at
-    /// `disturbance_rate_per_s`.
-    fn confirm_residual(&mut self, sample_time: Time, acting: Option<&Wrench>) {
+    /// `sample_time`. Only when it is what the replay planned there (the
+    /// command, or the idle law before the first) does the residual measure
+    /// the model; otherwise (a lost or late command, the vehicle's own
+    /// failsafe) it measures the plan's error and is dropped. The estimate
+    /// then moves toward the residual at `disturbance_rate_per_s`.
+    fn confirm_residual(&mut self, sample_time: Time, acting: &Acting) {
         let Some(r) = self.pending_residual.take() else { return };
-        let idx = self.commands.partition_point(|(a, _)| *a <= sample_time);
-        let planned = if idx == 0 { None } else { Some(&self.commands[idx - 1].1) };
-        if r.sample_time != sample_time || acting.is_none() || acting != planned {
+        // Idle residuals count with a vehicle that holds level only: with
+        // the open-loop hover wrench they made the NDOB jitter study at
+        // 0.25 s each way slightly worse (y RMS 0.302 m against 0.287 m).
+        let idle_unused = *acting == Acting::Idle && self.idle != IdleHold::HoldLevel;
+        if r.sample_time != sample_time
+            || idle_unused
+            || *acting == Acting::Failsafe
+            || *acting != self.planned_at(sample_time)
+        {
             return;
+        }
+        if *acting == Acting::Idle {
+            self.idle_learnt = self.idle_learnt.saturating_add(Time::from_secs_f64(r.dt_s));
         }
         let gain = -(-self.disturbance_rate_per_s * r.dt_s).exp_m1();
         self.disturbance.force_world_n += gain * r.force;
         self.disturbance.torque_body_nm += gain * r.torque;
         self.cache = None;
+    }
+
+    /// No command yet, the vehicle holding itself level and last seen idle,
+    /// and the observer has not yet followed `idle_learning_s` of it.
+    fn learning_while_idle(&self) -> bool {
+        self.idle == IdleHold::HoldLevel
+            && self.commands.is_empty()
+            && self.acting_at_latest == Some(Acting::Idle)
+            && self.idle_learnt < self.idle_learning
     }
 
     /// The disturbance the residual observer estimates: force (world
@@ -295,16 +374,22 @@ impl Predictor for ReplayPredictor {
 
     /// The vehicle's own report of what acted at the sample: it replaces the
     /// planned command from the sample time to the next apply time.
-    fn on_acting(&mut self, sample_time_ground: Time, acting: Option<&Wrench>) {
+    fn on_acting(&mut self, sample_time_ground: Time, acting: &Acting) {
         if self.latest.is_none_or(|(t, _)| t != sample_time_ground) {
             return;
         }
         self.confirm_residual(sample_time_ground, acting);
-        self.acting_at_latest = Some(acting.filter(|w| w.is_finite()).copied().unwrap_or(self.hover));
+        self.acting_at_latest = Some(match acting {
+            Acting::Wrench(w) if !w.is_finite() => Acting::Failsafe,
+            a => *a,
+        });
         self.cache = None;
     }
 
     fn predict(&mut self, _now_ground: Time, apply_at_ground: Time) -> Option<RigidBodyState> {
+        if self.learning_while_idle() {
+            return None;
+        }
         self.replay_to(apply_at_ground)
     }
 

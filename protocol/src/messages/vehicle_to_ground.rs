@@ -36,6 +36,10 @@ impl Capabilities {
     pub const MAVLINK: u32 = 1 << 2;
     /// Signs its state packets.
     pub const SIGNED: u32 = 1 << 3;
+    /// Armed at start, it holds level until its first command acts
+    /// (`teleop_model::IdleHold::HoldLevel`) rather than the open-loop
+    /// hover wrench: the ground's replay predictor models that law.
+    pub const IDLE_HOLDS_LEVEL: u32 = 1 << 4;
 
     pub fn has(self, flag: u32) -> bool {
         self.0 & flag == flag
