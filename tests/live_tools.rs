@@ -3,7 +3,8 @@
 //! `list` on the ground network names the vehicle (mirrored by the relay),
 //! the ground and the relay; on the vehicle network, the vehicle and the
 //! relay only. `echo` decodes the vehicle's states, verifies them with the
-//! fleet key, and refuses every one with another fleet's key.
+//! fleet key, and refuses every one with another fleet's key. And `teleop
+//! bench lockstep`'s table (issue 15), which needs no network.
 
 mod support;
 
@@ -104,4 +105,42 @@ fn list_names_who_is_alive_and_echo_decodes_and_verifies_what_flies() {
         assert_eq!(r["verified"].as_bool(), Some(false), "{r}");
         assert!(r["error"].as_str().is_some_and(|e| !e.is_empty()), "{r}");
     }
+}
+
+#[test]
+fn bench_lockstep_times_a_scenario_and_a_formation_and_says_where_the_time_goes() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["bench", "lockstep", "--repeat", "1", "--scenario", "scenarios/ch5-regulation.toml"])
+        .args(["--fleet", "3", "--fleet-duration", "0.5"])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    for (case, simulated) in [("ch5-regulation", "15.0"), ("formation of 3", "0.5")] {
+        let row =
+            stdout.lines().find(|l| l.starts_with(case)).unwrap_or_else(|| panic!("no {case} row: {stdout}"));
+        let cols: Vec<&str> = row[20..].split_whitespace().collect();
+        assert_eq!(cols[0], simulated, "{row}");
+        let factor: f64 = cols[2].parse().unwrap();
+        assert!(factor > 0.0, "{row}");
+        // The stage shares add up to 100 % within their rounding (6 x 0.5).
+        let shares: f64 = row
+            .split(", ")
+            .filter_map(|p| p.trim_end_matches(" %").rsplit(' ').next()?.parse::<f64>().ok())
+            .sum();
+        assert!(
+            row.contains("ground (predictor + controller + station)") && (shares - 100.0).abs() <= 3.0,
+            "{shares}: {row}"
+        );
+    }
+    // Bad input: a clear error, no table.
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["bench", "lockstep", "--scenario", "no/such.toml"])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no/such.toml"));
 }

@@ -6,6 +6,7 @@ pub mod clock_sync;
 pub mod controller_config;
 pub mod controllers;
 pub mod error;
+mod order_window;
 pub mod playout;
 pub mod predictors;
 pub mod reference;

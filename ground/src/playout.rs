@@ -10,8 +10,8 @@
 //! percentiles the metrics report.
 
 use crate::error::{positive, within, ConfigError};
+use crate::order_window::OrderWindow;
 use serde::{Deserialize, Serialize};
-use std::collections::VecDeque;
 use teleop_protocol::Time;
 
 /// `[ground.playout]`.
@@ -93,7 +93,8 @@ impl PlayoutConfig {
     }
 }
 
-/// Recompute the quantile after this many new samples (it is an O(n) select).
+/// Recompute the quantile after this many new samples (once an O(n) select;
+/// kept since, so the delays, and every run's numbers, stay as they were).
 const RECOMPUTE_EVERY: usize = 4;
 
 /// One vehicle's playout delay.
@@ -104,14 +105,13 @@ pub struct PlayoutDelay {
     target: Time,
     /// Upper bound imposed from outside (the chapter-5 certificate), if any.
     cap: Option<Time>,
-    samples: VecDeque<Time>,
+    samples: OrderWindow,
     /// `margin_s` plus `repeat_margin_periods` control periods.
     margin: Time,
     since_recompute: usize,
     last_update: Option<Time>,
     start: Time,
     max: Time,
-    scratch: Vec<Time>,
 }
 
 impl PlayoutDelay {
@@ -121,13 +121,12 @@ impl PlayoutDelay {
             current: nominal,
             target: nominal,
             cap: None,
-            samples: VecDeque::with_capacity(config.window_samples.min(1 << 16)),
+            samples: OrderWindow::new(config.window_samples),
             margin: Time::from_secs_f64(config.margin_s),
             since_recompute: 0,
             last_update: None,
             start: nominal,
             max: nominal,
-            scratch: Vec::new(),
         }
     }
 
@@ -145,10 +144,7 @@ impl PlayoutDelay {
         if !self.config.adaptive {
             return;
         }
-        if self.samples.len() == self.config.window_samples {
-            self.samples.pop_front();
-        }
-        self.samples.push_back(delay);
+        self.samples.push(delay);
         self.since_recompute += 1;
         if self.samples.len() < self.config.min_samples {
             // Too few for a quantile: cover the largest delay seen so far
@@ -159,13 +155,10 @@ impl PlayoutDelay {
         }
         if self.samples.len() >= self.config.min_samples && self.since_recompute >= RECOMPUTE_EVERY {
             self.since_recompute = 0;
-            self.scratch.clear();
-            self.scratch.extend(self.samples.iter().copied());
-            let last = self.scratch.len() - 1;
+            let last = self.samples.len() - 1;
             let rank = ((last as f64 * self.config.quantile).ceil() as usize).min(last);
-            let q = *self.scratch.select_nth_unstable(rank).1;
-            // The median lies below the quantile: select within the lower part.
-            let median = *self.scratch[..rank.max(1)].select_nth_unstable(last / 2).1;
+            let Some((q, median)) = self.samples.order_stats(rank, last / 2) else { return };
+            // Zero for a quantile below the median.
             let spread = q.saturating_sub(median).max(Time::ZERO);
             let wanted = q
                 .saturating_add(self.margin)

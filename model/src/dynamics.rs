@@ -5,7 +5,7 @@
 
 use crate::frames::{
     body_rates_from_euler_rates, e3, euler_rates_from_body_rates, euler_zyx_from_world_from_body, hat,
-    project_to_so3, GRAVITY_M_S2,
+    reorthonormalize, GRAVITY_M_S2,
 };
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::{Matrix3, Vector3};
@@ -241,8 +241,11 @@ fn advance(state: &RigidBodyState, d: &RigidBodyDerivative, h: f64) -> RigidBody
 
 /// One fixed RK4 step of the SPEC section 4 equations, with the wrench and the
 /// external disturbance held over the step. `R` is integrated in the
-/// embedding space and re-projected onto SO(3) ([`project_to_so3`]), which
-/// keeps it orthonormal to rounding and does not lower the method's order.
+/// embedding space and re-projected onto SO(3) ([`reorthonormalize`]: the
+/// polar factor, as [`crate::frames::project_to_so3`] gives it, at a tenth
+/// of the cost),
+/// which keeps it orthonormal to rounding and does not lower the method's
+/// order.
 /// With `r_G = 0` this integrates exactly (2.19)-(2.20). A non-positive or
 /// non-finite `dt_s` returns the state unchanged.
 pub fn step_rigid_body(
@@ -275,7 +278,7 @@ pub fn step_rigid_body(
                 + 2.0 * k3.accel_world_m_s2
                 + k4.accel_world_m_s2)
                 * h6,
-        world_from_body: project_to_so3(&r),
+        world_from_body: reorthonormalize(&r),
         omega_body_rad_s: state.omega_body_rad_s
             + (k1.omega_dot_body_rad_s2
                 + 2.0 * k2.omega_dot_body_rad_s2

@@ -12,7 +12,10 @@ pub mod scenario;
 pub mod sweep;
 pub mod trace;
 
-pub use lockstep::{run_lockstep, run_lockstep_observed, RunError, RunOptions, RunOutput};
+pub use lockstep::{
+    run_lockstep, run_lockstep_observed, run_lockstep_timed, RunError, RunOptions, RunOutput, Stage,
+    StageLaps,
+};
 pub use metrics::{PacketCounts, RunMetrics, VehicleMetrics};
 pub use scenario::{Override, Scenario, ScenarioError};
 pub use trace::{RunObserver, Trace};

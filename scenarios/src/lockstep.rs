@@ -55,6 +55,53 @@ pub enum RunError {
     Netsim(String),
 }
 
+/// A stage of the lockstep loop, for timing where a run's time goes
+/// (`teleop bench lockstep`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Encoding and decoding packets.
+    Codec,
+    /// The netsim delay lines: pushing and popping packets.
+    DelayLine,
+    /// The vehicles' motor loops and plants (`VehicleCore`).
+    Vehicle,
+    /// The ground station: predictors, controllers, bookkeeping.
+    Ground,
+    /// Scoring and recording (metrics, trace, observer).
+    Scoring,
+    /// The loop itself: the next instant, progress.
+    Loop,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 6] =
+        [Stage::Codec, Stage::DelayLine, Stage::Vehicle, Stage::Ground, Stage::Scoring, Stage::Loop];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Codec => "codec",
+            Stage::DelayLine => "delay line",
+            Stage::Vehicle => "vehicle (motor loop + plant)",
+            Stage::Ground => "ground (predictor + controller + station)",
+            Stage::Scoring => "scoring and recording",
+            Stage::Loop => "event loop",
+        }
+    }
+}
+
+/// Told each time a stage of the loop ends, so a caller can time it. The
+/// runtime reads no clock; the implementation does.
+pub trait StageLaps {
+    fn lap(&mut self, stage: Stage);
+}
+
+struct NoLaps;
+
+impl StageLaps for NoLaps {
+    #[inline]
+    fn lap(&mut self, _stage: Stage) {}
+}
+
 /// One simulated vehicle and its two links.
 struct SimVehicle {
     id: VehicleId,
@@ -81,6 +128,26 @@ pub fn run_lockstep_observed(
     options: RunOptions,
     progress: &mut dyn FnMut(f64),
     observer: Option<&mut dyn RunObserver>,
+) -> Result<RunOutput, RunError> {
+    run_lockstep_inner(scenario, options, progress, observer, &mut NoLaps)
+}
+
+/// [`run_lockstep`], telling `laps` as each stage of the loop ends (the
+/// same run, the same outputs).
+pub fn run_lockstep_timed(
+    scenario: &Scenario,
+    options: RunOptions,
+    laps: &mut dyn StageLaps,
+) -> Result<RunOutput, RunError> {
+    run_lockstep_inner(scenario, options, &mut |_| {}, None, laps)
+}
+
+fn run_lockstep_inner(
+    scenario: &Scenario,
+    options: RunOptions,
+    progress: &mut dyn FnMut(f64),
+    observer: Option<&mut dyn RunObserver>,
+    laps: &mut dyn StageLaps,
 ) -> Result<RunOutput, RunError> {
     let start = Time::ZERO;
     let end = Time::from_secs_f64(scenario.duration_s);
@@ -117,6 +184,10 @@ pub fn run_lockstep_observed(
         });
     }
 
+    // Each vehicle's place in `vehicles`, so a fleet's outgoing packets and
+    // scores find theirs without a scan.
+    let index_of: std::collections::BTreeMap<VehicleId, usize> =
+        vehicles.iter().enumerate().map(|(i, v)| (v.id, i)).collect();
     let plant_step = Time::from_secs_f64(1.0 / scenario.vehicle.step_hz);
     let mut scorer = RunScorer::new(scenario, options.trace, observer);
     let mut next_plant = start;
@@ -132,40 +203,51 @@ pub fn run_lockstep_observed(
             let now_vehicle = v.clock.vehicle_from_true(now);
             delivered.clear();
             v.forward.pop_ready_into(now, &mut delivered);
+            laps.lap(Stage::DelayLine);
             for bytes in &delivered {
                 let Some(message) = decoded_as::<GroundToVehicle>(bytes) else { continue };
+                laps.lap(Stage::Codec);
                 if let Some(pong) = v.core.on_message(now_vehicle, &message) {
-                    send(&mut v.backward, &mut buffer, now, v.id, Message::Pong(pong));
+                    laps.lap(Stage::Vehicle);
+                    send(&mut v.backward, &mut buffer, now, v.id, Message::Pong(pong), laps);
                 }
+                laps.lap(Stage::Vehicle);
             }
             // 2. The motor loop runs up to now and samples its state.
-            for state in v.core.tick(now_vehicle) {
+            let states = v.core.tick(now_vehicle);
+            laps.lap(Stage::Vehicle);
+            for state in states {
                 if let Some(recorder) = scorer.recorder_mut(v.id) {
                     recorder.packets.state_sent += 1;
                 }
-                send(&mut v.backward, &mut buffer, now, v.id, Message::State(state));
+                send(&mut v.backward, &mut buffer, now, v.id, Message::State(state), laps);
             }
             // 3. States and pongs reach the ground.
             delivered.clear();
             v.backward.pop_ready_into(now, &mut delivered);
+            laps.lap(Stage::DelayLine);
             for bytes in &delivered {
                 let Some(message) = decoded_as::<VehicleToGround>(bytes) else { continue };
+                laps.lap(Stage::Codec);
                 if let (VehicleToGround::State(_), Some(recorder)) = (&message, scorer.recorder_mut(v.id)) {
                     recorder.packets.state_received += 1;
                 }
                 station.on_message(now, v.id, &message);
+                laps.lap(Stage::Ground);
             }
         }
         // 4. The ground runs the vehicles whose control period is due.
         if station.next_tick_time() <= now {
-            for (id, outgoing) in station.tick(now) {
-                let Some(v) = vehicles.iter_mut().find(|v| v.id == id) else { continue };
+            let outgoing_all = station.tick(now);
+            laps.lap(Stage::Ground);
+            for (id, outgoing) in outgoing_all {
+                let Some(v) = index_of.get(&id).map(|&i| &mut vehicles[i]) else { continue };
                 match outgoing {
                     Outgoing::Command(cmd) => {
                         if let Some(recorder) = scorer.recorder_mut(id) {
                             recorder.packets.cmd_sent += 1;
                         }
-                        send(&mut v.forward, &mut buffer, now, id, Message::Command(cmd));
+                        send(&mut v.forward, &mut buffer, now, id, Message::Command(cmd), laps);
                         if let Some(record) = station.last_record(id) {
                             scorer.on_prediction(
                                 id,
@@ -175,15 +257,18 @@ pub fn run_lockstep_observed(
                                 record.predicted.position_m,
                             );
                         }
+                        laps.lap(Stage::Scoring);
                     }
-                    Outgoing::Ping(ping) => send(&mut v.forward, &mut buffer, now, id, Message::Ping(ping)),
+                    Outgoing::Ping(ping) => {
+                        send(&mut v.forward, &mut buffer, now, id, Message::Ping(ping), laps)
+                    }
                 }
             }
         }
         // 5. Score on the plant-step grid.
         if now >= next_plant {
             diverged = scorer.sample(now, |id| {
-                let Some(v) = vehicles.iter().find(|v| v.id == id) else { return (None, None) };
+                let Some(v) = index_of.get(&id).map(|&i| &vehicles[i]) else { return (None, None) };
                 let truth =
                     v.core.truth().map(|truth| TruthSample { now, truth, view: VehicleView::of(&v.core) });
                 (truth, station.last_record(id).copied())
@@ -200,6 +285,7 @@ pub fn run_lockstep_observed(
                 scorer.on_link_stats(now, &links);
             }
             next_plant += plant_step;
+            laps.lap(Stage::Scoring);
         }
         let fraction = (now - start).as_secs_f64() / scenario.duration_s;
         if fraction >= next_progress {
@@ -214,6 +300,7 @@ pub fn run_lockstep_observed(
             }
         }
         now = next.max(now + Time(1));
+        laps.lap(Stage::Loop);
     }
     progress(1.0);
 
@@ -233,11 +320,21 @@ pub fn run_lockstep_observed(
 /// Encodes and pushes one message into a delay line. The runtime only
 /// encodes finite messages from its own cores; one that fails to encode is
 /// dropped, as a real link would drop a packet it cannot send.
-fn send(line: &mut DelayLine<Vec<u8>>, buffer: &mut Vec<u8>, now: Time, id: u32, message: Message) {
+fn send(
+    line: &mut DelayLine<Vec<u8>>,
+    buffer: &mut Vec<u8>,
+    now: Time,
+    id: u32,
+    message: Message,
+    laps: &mut dyn StageLaps,
+) {
     let envelope = Envelope { vehicle_id: id, message };
-    if teleop_protocol::encode_into(buffer, &envelope, None, now).is_ok() {
+    let encoded = teleop_protocol::encode_into(buffer, &envelope, None, now).is_ok();
+    laps.lap(Stage::Codec);
+    if encoded {
         line.push(now, buffer.len(), buffer.clone());
     }
+    laps.lap(Stage::DelayLine);
 }
 
 /// Decodes a packet off a lockstep link as its direction's message. The

@@ -4,7 +4,9 @@
 
 use std::path::{Path, PathBuf};
 use teleop_scenarios::metrics::VehicleMetrics;
-use teleop_scenarios::{run_lockstep, Override, RunOptions, RunOutput, Scenario};
+use teleop_scenarios::{
+    run_lockstep, run_lockstep_timed, Override, RunOptions, RunOutput, Scenario, Stage, StageLaps,
+};
 
 fn file(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
@@ -230,4 +232,30 @@ fn fixed_ch5_gains_cap_the_playout_delay_and_every_report_shows_it() {
     assert!(capped_rows > 0, "no trace row shows the cap");
     let last_entries = rows.iter().filter_map(|r| r.playout_capped).map(|(_, n)| n).max();
     assert_eq!(last_entries, Some(playout.cap_events), "the trace counts every entry");
+}
+
+/// Counts the laps of each stage.
+struct LapCounter([u64; Stage::ALL.len()]);
+
+impl StageLaps for LapCounter {
+    fn lap(&mut self, stage: Stage) {
+        self.0[stage as usize] += 1;
+    }
+}
+
+#[test]
+fn a_run_timed_by_stage_is_the_same_run_and_laps_every_stage() {
+    // Through jitter, so packets are reordered and every path of the loop runs.
+    let scenario =
+        Scenario::load(&file("formation-4.toml"), &["duration_s=2".parse::<Override>().unwrap()]).unwrap();
+    let plain = run_lockstep(&scenario, RunOptions::default(), &mut |_| {}).unwrap();
+    let mut laps = LapCounter([0; Stage::ALL.len()]);
+    let timed = run_lockstep_timed(&scenario, RunOptions::default(), &mut laps).unwrap();
+    assert_eq!(plain.metrics, timed.metrics);
+    for stage in Stage::ALL {
+        assert!(laps.0[stage as usize] > 0, "{} never lapped: {:?}", stage.name(), laps.0);
+    }
+    // The ground ticks at 500 Hz for 4 vehicles and the loop passes each
+    // plant step: at least 2,000 loop laps over 2 s.
+    assert!(laps.0[Stage::Loop as usize] >= 2000, "{:?}", laps.0);
 }

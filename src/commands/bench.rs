@@ -6,7 +6,7 @@ use clap::{Args, Subcommand};
 use std::path::Path;
 use std::process::ExitCode;
 use teleop_live::run::{run_live, LiveOptions};
-use teleop_scenarios::Scenario;
+use teleop_scenarios::{RunOptions, Scenario, Stage, StageLaps};
 
 #[derive(Debug, Args)]
 pub struct BenchArgs {
@@ -25,6 +25,28 @@ pub enum BenchKind {
     /// the teleop protocol (encode + sign, verify + decode at both ends)
     /// against a raw zenoh echo of the same bytes, in the same run.
     Roundtrip(RoundtripArgs),
+    /// Lockstep speed: each scenario's real-time factor (simulated seconds
+    /// per wall second, the median of several whole runs), where its time
+    /// goes by stage, and formations of N vehicles in one lockstep world.
+    Lockstep(LockstepArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct LockstepArgs {
+    /// Scenario files to time (default: the chapters' main scenarios, from
+    /// the repository's scenarios/ folder).
+    #[arg(long = "scenario", value_name = "PATH")]
+    pub scenarios: Vec<std::path::PathBuf>,
+    /// Whole runs per case; the median is reported.
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+    /// Formation sizes to time (vehicles hovering in a line, 0.05 s each
+    /// way, ground at 500 Hz per vehicle, 1 kHz plants); empty for none.
+    #[arg(long, value_delimiter = ',', default_value = "1,10,100")]
+    pub fleet: Vec<u32>,
+    /// Simulated seconds of each formation run.
+    #[arg(long, default_value_t = 10.0)]
+    pub fleet_duration: f64,
 }
 
 #[derive(Debug, Args)]
@@ -51,13 +73,14 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
     match args.which {
         BenchKind::Fleet(a) => fleet(a),
         BenchKind::Roundtrip(a) => roundtrip(a),
+        BenchKind::Lockstep(a) => lockstep(a),
     }
 }
 
 fn fleet_scenario(n: u32, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
     let mut text = format!(
         "name = \"bench-fleet-{n}\"\nduration_s = {duration_s}\nground_knows_initial_state = true\n\
-         [vehicle.initial]\nposition_m = [0.0, 0.0, 1.0]\n\
+         [vehicle]\narmed_at_start = true\n[vehicle.initial]\nposition_m = [0.0, 0.0, 1.0]\n\
          [netsim.forward]\ndelay_s = 0.05\n[netsim.backward]\ndelay_s = 0.05\n\
          [ground]\ncontrol_rate_hz = {rate_hz}\nwait_for_clock_estimate = false\n\
          [ground.reference]\nkind = \"hover\"\nposition_m = [0.0, 0.0, 1.0]\n"
@@ -66,6 +89,87 @@ fn fleet_scenario(n: u32, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
         text.push_str(&format!("[[fleet]]\nid = {id}\noffset_m = [{}.0, 0.0, 0.0]\n", id * 2));
     }
     Ok(Scenario::from_toml_str(&text, Path::new("<bench fleet>"), &[])?)
+}
+
+/// The main scenario of each chapter with a position problem.
+const LOCKSTEP_SCENARIOS: [&str; 4] =
+    ["ch5-regulation.toml", "ch3-ndob-I.toml", "ch4-cg-I.toml", "formation-4.toml"];
+
+/// Wall time of each lockstep stage, from the laps the runtime reports.
+struct StageClock {
+    last: std::time::Instant,
+    totals: [std::time::Duration; Stage::ALL.len()],
+}
+
+impl StageLaps for StageClock {
+    fn lap(&mut self, stage: Stage) {
+        let now = std::time::Instant::now();
+        self.totals[stage as usize] += now - self.last;
+        self.last = now;
+    }
+}
+
+fn lockstep(args: LockstepArgs) -> Result<ExitCode> {
+    if args.repeat == 0 {
+        anyhow::bail!("--repeat must be at least 1");
+    }
+    let files: Vec<std::path::PathBuf> = if args.scenarios.is_empty() {
+        LOCKSTEP_SCENARIOS.iter().map(|f| Path::new("scenarios").join(f)).collect()
+    } else {
+        args.scenarios.clone()
+    };
+    let mut cases = Vec::new();
+    for file in &files {
+        let scenario = Scenario::load(file, &[]).with_context(|| {
+            format!("loading {} (run from the repository, or give --scenario)", file.display())
+        })?;
+        cases.push((scenario.name.clone(), scenario));
+    }
+    for &n in &args.fleet {
+        if n == 0 {
+            anyhow::bail!("--fleet sizes must be at least 1");
+        }
+        let mut scenario = fleet_scenario(n, 500.0, args.fleet_duration)?;
+        scenario.vehicle.step_hz = 1000.0;
+        cases.push((format!("formation of {n}"), scenario));
+    }
+    let options = RunOptions { trace: false, plant: teleop_pixhawk::lockstep_plant };
+    println!(
+        "lockstep runs, median of {} whole runs each (release builds: `cargo run --release -- bench lockstep`)",
+        args.repeat
+    );
+    println!(
+        "{:<20} {:>9} {:>9} {:>11} {:>10}  where the time goes (one more run, timed by stage)",
+        "case", "sim (s)", "wall (s)", "x real time", "us/veh-ms"
+    );
+    for (name, scenario) in &cases {
+        let mut walls = Vec::with_capacity(args.repeat);
+        let mut simulated_s = 0.0;
+        for _ in 0..args.repeat {
+            let t0 = std::time::Instant::now();
+            let out = teleop_scenarios::run_lockstep(scenario, options, &mut |_| {})?;
+            walls.push(t0.elapsed().as_secs_f64());
+            simulated_s = out.metrics.duration_s;
+        }
+        walls.sort_by(f64::total_cmp);
+        let wall = walls[walls.len() / 2];
+        let mut clock =
+            StageClock { last: std::time::Instant::now(), totals: [Default::default(); Stage::ALL.len()] };
+        teleop_scenarios::run_lockstep_timed(scenario, options, &mut clock)?;
+        let total: f64 = clock.totals.iter().map(|d| d.as_secs_f64()).sum::<f64>().max(1e-12);
+        let breakdown: Vec<String> = Stage::ALL
+            .iter()
+            .map(|s| format!("{} {:.0} %", s.name(), 100.0 * clock.totals[*s as usize].as_secs_f64() / total))
+            .collect();
+        let vehicle_ms = simulated_s * 1e3 * scenario.members().len() as f64;
+        println!(
+            "{name:<20} {simulated_s:>9.1} {wall:>9.3} {:>11.0} {:>10.2}  {}",
+            simulated_s / wall.max(1e-12),
+            wall * 1e6 / vehicle_ms.max(1e-12),
+            breakdown.join(", ")
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn percentile(sorted: &[u32], p: f64) -> u32 {
