@@ -6,6 +6,7 @@ pub mod clock_sync;
 pub mod controller_config;
 pub mod controllers;
 pub mod error;
+pub mod gcs_config;
 mod order_window;
 pub mod playout;
 pub mod predictors;

@@ -35,6 +35,7 @@ use crate::controller_config::{build_controller, ControllerConfig};
 use crate::controllers::backstepping::AttitudeModel;
 use crate::controllers::{Controller, ModelEstimate, ReferenceSample};
 use crate::error::{non_negative, positive, ConfigError};
+use crate::gcs_config::GcsConfig;
 use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
 use crate::predictors::{build_predictor, Acting, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
 use crate::reference::{HoverReference, ReferenceConfig};
@@ -117,6 +118,8 @@ pub struct GroundConfig {
     /// at the cost of a lookup: a flood of infos (with `--insecure`, from
     /// anyone) cannot grow the station without bound. Default 1024.
     pub max_vehicles: usize,
+    /// The MAVLink GCS endpoint (QGroundControl); off by default.
+    pub gcs: GcsConfig,
 }
 
 impl Default for GroundConfig {
@@ -140,6 +143,7 @@ impl Default for GroundConfig {
             arm: false,
             takeover: false,
             max_vehicles: 1024,
+            gcs: GcsConfig::default(),
         }
     }
 }
@@ -162,6 +166,7 @@ impl GroundConfig {
         if self.max_vehicles == 0 {
             return Err(ConfigError::invalid("max_vehicles", "must be at least 1".to_string()));
         }
+        self.gcs.validate().map_err(|e| e.within("gcs"))?;
         self.playout.validate().map_err(|e| e.within("playout"))
     }
 
@@ -283,6 +288,8 @@ struct Wants {
     takeover: bool,
     arm: bool,
     disarm: bool,
+    /// Descending to land: disarm once measured at touchdown.
+    land: bool,
 }
 
 impl Wants {
@@ -295,6 +302,7 @@ impl Wants {
     fn disarm(&mut self) {
         self.disarm = true;
         self.arm = false;
+        self.land = false;
     }
 }
 
@@ -327,6 +335,10 @@ pub struct StationCore {
     attaches_refused: u64,
     ground_id: GroundId,
 }
+
+/// Height at or below which a landing vehicle is disarmed [m]: touchdown on
+/// the ground plane (z = 0), with room for the sensor's noise.
+pub const LAND_DISARM_HEIGHT_M: f64 = 0.05;
 
 /// The vehicle's idle law, as its info says.
 fn idle_hold_of(info: &VehicleInfo) -> IdleHold {
@@ -499,7 +511,7 @@ impl StationCore {
             playout_was_capped: false,
             clock_correction: Time::ZERO,
             last_slew: None,
-            wants: Wants { takeover: cfg.takeover, arm: cfg.arm, disarm: false },
+            wants: Wants { takeover: cfg.takeover, arm: cfg.arm, disarm: false, land: false },
             last_request: None,
         };
         self.vehicles.insert(info.id, slot);
@@ -624,6 +636,9 @@ impl StationCore {
         w.takeover &= state.lease_ground_id != ground_id;
         w.arm &= state.mode == VehicleMode::Disarmed;
         w.disarm &= state.mode != VehicleMode::Disarmed;
+        if w.land && state.mode != VehicleMode::Disarmed && state.position_m[2] <= LAND_DISARM_HEIGHT_M {
+            w.disarm();
+        }
         if !wait || slot.clock.has_estimate() {
             slot.feed_latest(now_ground);
         }
@@ -680,6 +695,17 @@ impl StationCore {
         if slot.last_setpoint_seq.is_some_and(|s| setpoint.seq <= s) {
             return Ok(());
         }
+        self.apply_setpoint(id, setpoint)?;
+        if let Some(slot) = self.vehicles.get_mut(&id) {
+            slot.last_setpoint_seq = Some(setpoint.seq);
+        }
+        Ok(())
+    }
+
+    /// [`StationCore::set_setpoint`] without its ordering by `seq`, for a
+    /// source whose requests arrive in order (the MAVLink GCS link).
+    pub fn apply_setpoint(&mut self, id: VehicleId, setpoint: &Setpoint) -> Result<(), SetpointRefused> {
+        let Some(slot) = self.vehicles.get_mut(&id) else { return Err(SetpointRefused::UnknownVehicle(id)) };
         if !setpoint.position_m.iter().all(|v| v.is_finite()) || !setpoint.yaw_rad.is_finite() {
             slot.stats.setpoints_refused += 1;
             return Err(SetpointRefused::NotFinite(setpoint.position_m));
@@ -688,16 +714,19 @@ impl StationCore {
             slot.stats.setpoints_refused += 1;
             return Err(SetpointRefused::OutsideGeofence { id, position_m: setpoint.position_m });
         }
-        slot.last_setpoint_seq = Some(setpoint.seq);
+        let mut position_m = setpoint.position_m;
         match setpoint.request {
-            PilotRequest::None => {}
+            PilotRequest::None => slot.wants.land = false,
             PilotRequest::Arm => slot.wants.arm(),
             PilotRequest::Disarm => slot.wants.disarm(),
+            PilotRequest::Land => {
+                // Straight down from the setpoint's horizontal position to
+                // the ground plane (z = 0), then disarmed at touchdown.
+                position_m[2] = 0.0;
+                slot.wants.land = true;
+            }
         }
-        slot.reference = ReferenceConfig::Hover(HoverReference {
-            position_m: setpoint.position_m,
-            yaw_rad: setpoint.yaw_rad,
-        });
+        slot.reference = ReferenceConfig::Hover(HoverReference { position_m, yaw_rad: setpoint.yaw_rad });
         slot.stats.setpoints_applied += 1;
         Ok(())
     }
@@ -846,6 +875,17 @@ impl StationCore {
     /// vehicle attached).
     pub fn next_tick_time(&self) -> Time {
         self.vehicles.values().map(|s| s.next_tick.min(s.next_ping)).min().unwrap_or(Time::MAX)
+    }
+
+    /// The newest state measured from vehicle `id` and its sample time
+    /// on the ground clock (what a GCS is shown).
+    pub fn latest_state(&self, id: VehicleId) -> Option<(&State, Time)> {
+        self.vehicles.get(&id)?.latest.as_ref().map(|(s, t)| (s, *t))
+    }
+
+    /// Whether vehicle `id` is landing on a pilot's request (it disarms at touchdown).
+    pub fn landing(&self, id: VehicleId) -> bool {
+        self.vehicles.get(&id).is_some_and(|s| s.wants.land)
     }
 
     pub fn last_record(&self, id: VehicleId) -> Option<&TickRecord> {

@@ -5,6 +5,7 @@
 
 use crate::auth::{LinkAuth, RejectionCounts};
 use crate::error::{Context, LiveError, Result};
+use crate::gcs_link::GcsLink;
 use crate::relay::declare_link_publisher;
 use crate::telemetry::{declare_telemetry_publisher, ground_record_message, unix_time_of};
 use crate::LiveClock;
@@ -183,6 +184,7 @@ impl GroundNode {
             }
             tracing::info!(vehicle = known.info.id, "vehicle attached (known at start)");
         }
+        let mut gcs = if config.gcs.enabled() { Some(GcsLink::open(&config.gcs)?) } else { None };
         let ticker = crate::clock::Ticker::new(LOOP_PERIOD);
         while ticker.tick_unless_cancelled(&mut cancel).await {
             let now = LiveClock::since(start);
@@ -283,6 +285,9 @@ impl GroundNode {
                         }
                     }
                 }
+            }
+            if let Some(gcs) = gcs.as_mut() {
+                gcs.step(now, &mut station);
             }
             for id in station.vehicle_ids() {
                 let silent = now - last_state.get(&id).copied().unwrap_or(Time::ZERO);
@@ -405,6 +410,22 @@ impl GroundNode {
             attaches_refused = station.attaches_refused(),
             "ground node down"
         );
+        if let Some(gcs) = &gcs {
+            let s = gcs.stats();
+            tracing::info!(
+                frames = s.frames.messages,
+                bad_frames = s.frames.bad_frames,
+                unsigned_refused = s.frames.unsigned_refused,
+                bad_signatures = s.frames.bad_signatures,
+                requests = s.requests,
+                refused_by_station = gcs.refused,
+                denied = s.denied,
+                unsupported = s.unsupported,
+                not_ours = s.not_ours,
+                unshown_vehicles = s.unshown_vehicles,
+                "GCS endpoint down"
+            );
+        }
         Ok(view)
     }
 }

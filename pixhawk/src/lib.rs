@@ -16,6 +16,7 @@ pub mod backend;
 pub mod codec;
 pub mod emulator;
 pub mod frames;
+pub mod gcs;
 pub mod offboard;
 pub mod peer_lock;
 pub mod transport;

@@ -13,6 +13,10 @@ pub enum PilotRequest {
     Arm,
     /// Disarm the vehicle now.
     Disarm,
+    /// Land: descend from the setpoint's horizontal position to the
+    /// ground plane, and disarm at touchdown (the ground's part, as the
+    /// rest: the vehicle sees Fly commands, then a Disarm).
+    Land,
 }
 
 /// A pilot's setpoint for one vehicle (world frame), read by the ground:
