@@ -539,6 +539,50 @@ fn arm_requests_repeat_until_the_vehicle_reports_armed_and_carry_the_identity() 
     assert_eq!(modes(station.tick(ms(500))), vec![(CommandMode::Disarm, 77)]);
 }
 
+/// A land request: hover straight down to the ground plane, no Disarm
+/// while in the air (the failure: motors off at height), a Disarm once the
+/// state shows touchdown; a new setpoint before then calls the landing off.
+#[test]
+fn a_land_request_descends_and_disarms_only_at_touchdown() {
+    let config = GroundConfig { wait_for_clock_estimate: false, identity: 77, ..Default::default() };
+    let mut station = StationCore::new(&config, Time::ZERO).unwrap();
+    station.attach(Time::ZERO, &info(1));
+    let at = |seq, z: f64| {
+        let mut s = wire_state(seq, ms(seq as i64), &RigidBodyState::default());
+        s.position_m = [1.0, 2.0, z];
+        s.mode = VehicleMode::Remote;
+        s
+    };
+    let disarms = |out: Vec<(u32, Outgoing)>| {
+        out.iter().filter(|(_, o)| matches!(o, Outgoing::Command(c) if c.mode == CommandMode::Disarm)).count()
+    };
+    station.on_state(ms(1), 1, &at(1, 1.5));
+    let land = Setpoint { seq: 1, position_m: [1.0, 2.0, 1.5], yaw_rad: 0.3, request: PilotRequest::Land };
+    station.set_setpoint(1, &land).unwrap();
+    assert!(station.landing(1));
+    match station.reference(1) {
+        Some(ReferenceConfig::Hover(h)) => assert_eq!((h.position_m, h.yaw_rad), ([1.0, 2.0, 0.0], 0.3)),
+        other => panic!("{other:?}"),
+    }
+    // Descending: 0.5 m, then 6 cm up: no Disarm.
+    station.on_state(ms(10), 1, &at(2, 0.5));
+    station.on_state(ms(20), 1, &at(3, 0.06));
+    assert_eq!(disarms(station.tick(ms(30))), 0);
+    // Touchdown (within LAND_DISARM_HEIGHT_M): the Disarm goes.
+    station.on_state(ms(40), 1, &at(4, 0.04));
+    assert_eq!(disarms(station.tick(ms(50))), 1);
+    assert!(!station.landing(1));
+    // A setpoint during a descent calls it off: no Disarm at the ground.
+    let mut station = StationCore::new(&config, Time::ZERO).unwrap();
+    station.attach(Time::ZERO, &info(1));
+    station.set_setpoint(1, &land).unwrap();
+    let hover = Setpoint { seq: 2, position_m: [0.0, 0.0, 1.0], yaw_rad: 0.0, request: PilotRequest::None };
+    station.set_setpoint(1, &hover).unwrap();
+    station.on_state(ms(40), 1, &at(4, 0.04));
+    assert_eq!(disarms(station.tick(ms(50))), 0);
+    assert!(!station.landing(1));
+}
+
 /// The three stamps that break unchecked arithmetic: both ends and zero.
 const EXTREME_STAMPS: [Time; 3] = [Time::MIN, Time::ZERO, Time::MAX];
 

@@ -135,7 +135,7 @@ pub fn reorthonormalize(m: &Matrix3<f64>) -> Matrix3<f64> {
     for _ in 0..4 {
         let err = x.transpose() * x - Matrix3::identity();
         let size = err.amax();
-        if !(size <= 0.1) || x.determinant() <= 0.0 {
+        if size.is_nan() || size > 0.1 || x.determinant() <= 0.0 {
             return project_to_so3(m);
         }
         if size < 1e-15 {

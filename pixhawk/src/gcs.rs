@@ -349,7 +349,7 @@ impl GcsBridge {
         let expected = v.states_received + v.states_lost;
         // In hundredths of a percent (MAVLink's unit), 0 before any state.
         let drop_rate_comm =
-            if expected == 0 { 0 } else { (v.states_lost * 10_000 / expected).min(10_000) as u16 };
+            (v.states_lost * 10_000).checked_div(expected).map_or(0, |r| r.min(10_000) as u16);
         self.send(
             out,
             system_id,
