@@ -92,6 +92,7 @@ fn a_pymavlink_gcs_sees_each_vehicle_and_moves_lands_and_arms_them() {
         assert_eq!(v["drop_rate_comm"], 0, "nothing lost on loopback: {v}");
     }
     assert!(report["goto_reached_s"].as_f64().is_some(), "the position target took effect: {report}");
+    assert!(report["goto_settled_s"].as_f64().is_some(), "and held: {report}");
     assert!(report["land_disarmed_s"].as_f64().is_some(), "landed and disarmed: {report}");
     assert!(report["arm_s"].as_f64().is_some(), "armed: {report}");
     let acks = report["acks"].as_array().unwrap();

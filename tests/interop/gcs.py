@@ -86,6 +86,20 @@ conn.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_L
                                             1.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0, 0)
 reached = until(lambda: near(1, (1.0, 0.0, -1.5), 0.1), 30)
 report["goto_reached_s"] = None if reached is None else reached - t0
+# Settled there (within 5 cm for a second) before landing, so the landing
+# starts from the target rather than from the step's overshoot.
+settled_since = [None]
+
+
+def settled():
+    if not near(1, (1.0, 0.0, -1.5), 0.05):
+        settled_since[0] = None
+        return False
+    settled_since[0] = settled_since[0] or time.time()
+    return time.time() - settled_since[0] >= 1.0
+
+
+report["goto_settled_s"] = None if until(settled, 30) is None else time.time() - t0
 
 # Land it: down to the ground, then disarmed.
 t0 = time.time()
