@@ -2,7 +2,9 @@
 //! station nobody here wrote: `tests/interop/gcs.py`, pymavlink (from the
 //! tests' own environment, teleop-testkit). A relay with 20 ms each way,
 //! vehicle 1 hovering at 1 m and vehicle 2 disarmed on the ground 2 m east,
-//! and a ground with `ground.gcs` sending to the script's port.
+//! and a ground with `ground.gcs` sending to the script's port, MAVLink 2
+//! signed both ways with the fleet key (pymavlink verifies the ground's
+//! frames, the ground the script's).
 
 mod support;
 
@@ -16,6 +18,7 @@ fn a_pymavlink_gcs_sees_each_vehicle_and_moves_lands_and_arms_them() {
     let _serial = exclusive();
     let dir = workdir("gcs");
     let mut gcs = teleop_testkit::python_script(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/interop/gcs.py"))
+        .arg(dir.join("k.key"))
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -47,6 +50,8 @@ fn a_pymavlink_gcs_sees_each_vehicle_and_moves_lands_and_arms_them() {
                 &connection,
                 "--set",
                 "ground.gcs.accept_commands=true",
+                "--set",
+                "ground.gcs.signing_key_path=\"k.key\"",
             ],
         ),
         &dir,

@@ -18,12 +18,13 @@ pub struct GcsConfig {
     pub connection: String,
     /// Requests a GCS may make: `true` accepts arm, disarm, land and
     /// position targets (through the station's geofence and lease, as a
-    /// pilot's), `false` only shows the fleet. Without `signing_key_path`
-    /// anyone who reaches the port may then command: keep the link on a
-    /// trusted host or network. Default false.
+    /// pilot's), `false` only shows the fleet. Needs `signing_key_path`:
+    /// unsigned, anyone who reaches the port could arm or move the fleet.
+    /// Default false.
     pub accept_commands: bool,
-    /// MAVLink 2 signing key file (`teleop keygen` format): the ground signs
-    /// what it sends and accepts only frames signed with it. Empty: unsigned.
+    /// MAVLink 2 signing key file (`teleop keygen` format, loaded into the
+    /// GCS too): the ground signs what it sends and reads only frames signed
+    /// with it. Empty: unsigned (the fleet shown, no command taken).
     pub signing_key_path: String,
     /// Where the world frame's origin is on Earth, for GLOBAL_POSITION_INT:
     /// latitude and longitude in degrees, altitude above mean sea level in
@@ -63,6 +64,13 @@ impl GcsConfig {
                 Err(ConfigError::invalid(field, format!("must be within [{lo}, {hi}], got {v}")))
             }
         };
+        if self.accept_commands && self.signing_key_path.is_empty() {
+            return Err(ConfigError::invalid(
+                "accept_commands",
+                "needs signing_key_path: unsigned, anyone who reaches the GCS port could arm or move the fleet"
+                    .to_string(),
+            ));
+        }
         check("home_lat_deg", self.home_lat_deg, -89.0, 89.0)?;
         check("home_lon_deg", self.home_lon_deg, -180.0, 180.0)?;
         check("home_alt_m", self.home_alt_m, -1000.0, 10_000.0)?;

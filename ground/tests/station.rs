@@ -6,6 +6,7 @@ use ch5_support::{info, wire_state};
 use nalgebra::Vector3;
 use teleop_ground::controller_config::ControllerConfig;
 use teleop_ground::controllers::backstepping::BacksteppingConfig;
+use teleop_ground::gcs_config::GcsConfig;
 use teleop_ground::predictors::{Ch5GainsKeyword, Ch5GainsSetting, PredictorConfig};
 use teleop_ground::reference::ReferenceConfig;
 use teleop_ground::station::{GroundConfig, Outgoing, StationCore};
@@ -79,6 +80,24 @@ fn validation_errors_name_the_field_path() {
     assert!(err.starts_with("controller.c[3] must be"), "{err}");
     let config = GroundConfig { control_rate_hz: 0.0, ..GroundConfig::default() };
     assert!(config.validate().expect_err("zero rate").to_string().starts_with("control_rate_hz"));
+}
+
+/// A GCS may command the fleet only over signed MAVLink: commands without
+/// a key are refused at configuration, with the reason.
+#[test]
+fn gcs_commands_without_a_signing_key_are_refused() {
+    let gcs = GcsConfig {
+        connection: "udpout:127.0.0.1:14550".into(),
+        accept_commands: true,
+        ..Default::default()
+    };
+    let config = GroundConfig { gcs: gcs.clone(), ..GroundConfig::default() };
+    let err = config.validate().expect_err("unsigned commands").to_string();
+    assert!(err.starts_with("gcs.accept_commands") && err.contains("signing_key_path"), "{err}");
+    let signed = GcsConfig { signing_key_path: "fleet.key".into(), ..gcs.clone() };
+    assert!(GroundConfig { gcs: signed, ..GroundConfig::default() }.validate().is_ok());
+    let shown_only = GcsConfig { accept_commands: false, ..gcs };
+    assert!(GroundConfig { gcs: shown_only, ..GroundConfig::default() }.validate().is_ok());
 }
 
 #[test]

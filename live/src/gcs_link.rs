@@ -44,12 +44,6 @@ impl GcsLink {
         };
         let transport = open_transport(&config.connection, key.as_ref())
             .context(format!("ground.gcs.connection: opening the GCS link `{}`", config.connection))?;
-        if config.accept_commands && key.is_none() {
-            tracing::warn!(
-                connection = %config.connection,
-                "GCS commands accepted unsigned: anyone who reaches this port can arm, land or move the fleet"
-            );
-        }
         tracing::info!(connection = %config.connection, signed = key.is_some(), commands = config.accept_commands, "GCS endpoint open");
         Ok(GcsLink {
             transport,

@@ -1,16 +1,27 @@
 """A ground control station written with pymavlink (an implementation
-nobody here wrote), against teleop's GCS endpoint: it listens, prints its
+nobody here wrote), signing with the key file given as its argument, against teleop's GCS endpoint: it listens, prints its
 port, waits to see vehicles 1 and 2 as MAVLink systems with every message
 the endpoint promises, then moves vehicle 1, lands it, and arms vehicle 2.
 Prints one JSON object of what it saw; the Rust test judges it."""
 
 import json
+import os
 import sys
 import time
 
-from pymavlink import mavutil
+# MAVLink 2 from the first frame: pymavlink otherwise starts in MAVLink 1
+# and rebuilds its protocol object when it hears MAVLink 2, dropping the
+# signing set up on it.
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
 
 conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+# MAVLink 2 signing with the fleet key file (`teleop keygen`: 64 hex
+# digits, `#` lines ignored): signs what it sends, and pymavlink drops
+# what is not signed with it.
+with open(sys.argv[1]) as f:
+    key_hex = "".join(line.strip() for line in f if not line.lstrip().startswith("#"))
+conn.setup_signing(bytes.fromhex(key_hex), sign_outgoing=True, link_id=1)
 print(json.dumps({"port": conn.port.getsockname()[1]}), flush=True)
 
 latest = {}
