@@ -14,13 +14,12 @@
 
 use crate::actuators::{ActuatorLimits, NormalizedControls};
 use crate::codec::{encode_maybe_signed, Framer, MavSigning, MavSigningKey};
-use crate::frames::{
-    flu_from_frd_vector, frd_from_flu_vector, ned_from_enu_vector, px4_wxyz_from_world_from_body,
-};
+use crate::frames::{flu_from_frd_vector, frd_from_flu_vector};
 use crate::offboard::{
     px4_main_mode, PX4_AUTO_SUB_MODE_LAND, PX4_AUTO_SUB_MODE_LOITER, PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_MANUAL, PX4_MAIN_MODE_OFFBOARD,
 };
+use crate::state_messages::{attitude_quaternion, local_position_ned};
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MessageData};
 use nalgebra::{Matrix3, Vector3};
@@ -510,34 +509,8 @@ impl Px4Emulator {
         let time_boot_ms = (now.0 / 1_000_000) as u32;
         for id in due {
             let message = match id {
-                ATTITUDE_QUATERNION_DATA::ID => {
-                    let q = px4_wxyz_from_world_from_body(&sensed.world_from_body);
-                    let w = frd_from_flu_vector(&sensed.omega_body_rad_s);
-                    MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                        time_boot_ms,
-                        q1: q[0] as f32,
-                        q2: q[1] as f32,
-                        q3: q[2] as f32,
-                        q4: q[3] as f32,
-                        rollspeed: w.x as f32,
-                        pitchspeed: w.y as f32,
-                        yawspeed: w.z as f32,
-                        repr_offset_q: [0.0; 4],
-                    })
-                }
-                LOCAL_POSITION_NED_DATA::ID => {
-                    let p = ned_from_enu_vector(&sensed.position_m);
-                    let v = ned_from_enu_vector(&sensed.velocity_m_s);
-                    MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                        time_boot_ms,
-                        x: p.x as f32,
-                        y: p.y as f32,
-                        z: p.z as f32,
-                        vx: v.x as f32,
-                        vy: v.y as f32,
-                        vz: v.z as f32,
-                    })
-                }
+                ATTITUDE_QUATERNION_DATA::ID => attitude_quaternion(&sensed, time_boot_ms),
+                LOCAL_POSITION_NED_DATA::ID => local_position_ned(&sensed, time_boot_ms),
                 _ => {
                     let w = frd_from_flu_vector(&sensed.omega_body_rad_s);
                     // Specific force in FRD: thrust over mass along -z_frd (no disturbance model).

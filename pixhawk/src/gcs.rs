@@ -22,7 +22,8 @@
 //! everything sent is signed and only frames signed with it are read.
 
 use crate::codec::{encode_maybe_signed, Framer, FramerStats, MavSigning, MavSigningKey};
-use crate::frames::{frd_from_flu_vector, ned_from_enu_vector, px4_wxyz_from_world_from_body};
+use crate::frames::ned_from_enu_vector;
+use crate::state_messages::{attitude_quaternion, local_position_ned};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
@@ -265,38 +266,10 @@ impl GcsBridge {
             }
             let Some((state, sample_time)) = v.measured.filter(|_| fast) else { continue };
             let t_ms = time_boot_ms(sample_time);
-            let q = px4_wxyz_from_world_from_body(&state.world_from_body);
-            let w = frd_from_flu_vector(&state.omega_body_rad_s);
-            self.send(
-                out,
-                system_id,
-                &MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                    time_boot_ms: t_ms,
-                    q1: q[0] as f32,
-                    q2: q[1] as f32,
-                    q3: q[2] as f32,
-                    q4: q[3] as f32,
-                    rollspeed: w.x as f32,
-                    pitchspeed: w.y as f32,
-                    yawspeed: w.z as f32,
-                    repr_offset_q: [0.0; 4],
-                }),
-            );
+            self.send(out, system_id, &attitude_quaternion(&state, t_ms));
+            self.send(out, system_id, &local_position_ned(&state, t_ms));
             let p = ned_from_enu_vector(&state.position_m);
             let vel = ned_from_enu_vector(&state.velocity_m_s);
-            self.send(
-                out,
-                system_id,
-                &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                    time_boot_ms: t_ms,
-                    x: p.x as f32,
-                    y: p.y as f32,
-                    z: p.z as f32,
-                    vx: vel.x as f32,
-                    vy: vel.y as f32,
-                    vz: vel.z as f32,
-                }),
-            );
             let (lat_deg, lon_deg) = self.lat_lon_deg(&p);
             let yaw_enu = euler_zyx_from_world_from_body(&state.world_from_body).z;
             let heading_deg = (90.0 - yaw_enu.to_degrees()).rem_euclid(360.0);

@@ -19,6 +19,7 @@ pub mod frames;
 pub mod gcs;
 pub mod offboard;
 pub mod peer_lock;
+pub mod state_messages;
 pub mod transport;
 
 pub use actuators::{ActuatorLimits, NormalizedControls};
