@@ -127,6 +127,8 @@ pub struct RerunLog {
     first_error: Option<String>,
     /// Scalar series whose name and colour are logged (once each, static).
     styled: BTreeSet<String>,
+    /// The vehicles the blueprint sent last lays out ([`blueprint`]).
+    laid_out: BTreeSet<u32>,
 }
 
 impl RerunLog {
@@ -158,9 +160,25 @@ impl RerunLog {
             vehicles: BTreeMap::new(),
             first_error: None,
             styled: BTreeSet::new(),
+            laid_out: BTreeSet::new(),
         };
         log.check(log.stream.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()));
         Ok(Some(log))
+    }
+
+    /// Lays the viewer out for `ids` as well as the vehicles already laid
+    /// out: sends the [`blueprint`] again when one is new (a ground node
+    /// learns its fleet as it flies). The viewer shows the latest.
+    pub fn lay_out(&mut self, ids: impl IntoIterator<Item = u32>) {
+        let before = self.laid_out.len();
+        self.laid_out.extend(ids);
+        if self.laid_out.len() == before {
+            return;
+        }
+        let activation = rerun::blueprint::BlueprintActivation { make_active: true, make_default: true };
+        if let Err(error) = blueprint(&self.laid_out).send(&self.stream, activation) {
+            self.first_error.get_or_insert(error.to_string());
+        }
     }
 
     /// The vehicle's arm length, for its drawn shape (else [`DEFAULT_ARM_M`]).
@@ -341,6 +359,7 @@ impl RerunLog {
     /// The ground node's view at `t_s` (ground clock): the measurement, the
     /// prediction and the reference of the command just sent.
     pub fn on_ground_record(&mut self, t_s: f64, id: u32, record: &TickRecord) {
+        self.lay_out([id]);
         self.set_time(t_s);
         let measured = RigidBodyState::from_wire(&record.measurement);
         let euler = |r: &RigidBodyState| euler_zyx_from_world_from_body(&r.world_from_body);
@@ -402,6 +421,71 @@ impl RerunLog {
     }
 }
 
+/// The viewer's layout (issue 17) for the vehicles `ids`: on the left the
+/// 3D world (true, measured, predicted and reference poses with their
+/// paths) over the mode and playout events; on the right a tab per vehicle
+/// (position error, prediction error, measurement age with playout delay,
+/// thrust) and a tab for the links (delay percentiles, packet counts, the
+/// ground loop's time). Entity paths as in the module documentation; a
+/// view whose entities a runtime does not log stays empty (the live relay
+/// logs `links/forward/...`, lockstep `links/forward/v{id}/...`).
+pub fn blueprint(ids: &BTreeSet<u32>) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{
+        Blueprint, ContainerLike, Horizontal, Spatial3DView, Tabs, TextLogView, TimePanel, TimeSeriesView,
+        Vertical,
+    };
+    let world =
+        Spatial3DView::new("world: true (white), measured (orange), predicted (blue), reference (green)")
+            .with_origin("/world");
+    let events = TextLogView::new("events").with_origin("/events");
+    let left = Vertical::new([world.into(), events.into()]).with_row_shares([4.0, 1.0]);
+    let mut tabs: Vec<ContainerLike> = ids
+        .iter()
+        .map(|id| {
+            let plots = format!("/plots/v{id}");
+            let views: [ContainerLike; 4] = [
+                TimeSeriesView::new(format!("vehicle {id}: position error (m)"))
+                    .with_origin(format!("{plots}/position_error_m"))
+                    .into(),
+                TimeSeriesView::new(format!("vehicle {id}: prediction error (m)"))
+                    .with_origin(plots.clone())
+                    .with_contents(["$origin/prediction_error_m"])
+                    .into(),
+                TimeSeriesView::new(format!("vehicle {id}: measurement age and playout delay (s)"))
+                    .with_origin(plots.clone())
+                    .with_contents(["$origin/measurement_age_s", "$origin/playout_delay_s"])
+                    .into(),
+                TimeSeriesView::new(format!("vehicle {id}: thrust (N)"))
+                    .with_origin(format!("{plots}/thrust_n"))
+                    .into(),
+            ];
+            Vertical::new(views).with_name(format!("vehicle {id}")).into()
+        })
+        .collect();
+    let per_direction = |leaf: &str| -> Vec<String> {
+        let mut queries = Vec::new();
+        for direction in ["forward", "backward"] {
+            queries.push(format!("/links/{direction}/{leaf}/**"));
+            queries.extend(ids.iter().map(|id| format!("/links/{direction}/v{id}/{leaf}/**")));
+        }
+        queries
+    };
+    let links: [ContainerLike; 3] = [
+        TimeSeriesView::new("link delay (s)")
+            .with_origin("/links")
+            .with_contents(per_direction("delay_s"))
+            .into(),
+        TimeSeriesView::new("link packets")
+            .with_origin("/links")
+            .with_contents(per_direction("packets"))
+            .into(),
+        TimeSeriesView::new("ground loop time (us)").with_origin("/plots/ground").into(),
+    ];
+    tabs.push(Vertical::new(links).with_name("links").into());
+    let root = Horizontal::new([left.into(), Tabs::new(tabs).into()]).with_column_shares([3.0, 2.0]);
+    Blueprint::new(root).with_time_panel(TimePanel::new().with_timeline(TIMELINE))
+}
+
 /// A scalar series' name in words with its unit, and its colour, from its
 /// entity path (`plots/v1/position_error_m/x`: "position error x (m)",
 /// red): x, y and z red, green and blue as in the 3D view's axes, a norm
@@ -451,6 +535,7 @@ impl RunObserver for RerunLog {
 
     fn on_row(&mut self, row: &TraceRow) {
         let (t_s, id) = (row.t_s, row.id);
+        self.lay_out([id]);
         self.set_time(t_s);
         self.pose(id, PoseKind::True, t_s, &row.true_position_m, &row.true_euler_zyx_rad);
         if let (Some(p), Some(e)) = (row.measured_position_m, row.measured_euler_zyx_rad) {

@@ -57,6 +57,37 @@ fn assert_run_entities(entities: &Entities) {
     assert!(has(entities, "/events/v1", "TextLog"), "mode events missing");
 }
 
+/// The viewer's layout (issue 17) in `rrd`: a viewport, the 3D world and
+/// the events, four time series for each of `vehicles` and three for the
+/// links, named in words (from `rerun rrd print -vvv`'s tables).
+fn assert_blueprint(rrd: &Path, entities: &Entities, vehicles: &[u32]) {
+    assert!(has(entities, "/viewport", "ViewportBlueprint:root_container"), "no blueprint: {entities:#?}");
+    assert!(has(entities, "/time_panel", "TimePanelBlueprint:timeline"));
+    let views = entities.iter().filter(|(path, (columns, _))| {
+        path.starts_with("/view/") && columns.iter().any(|c| c == "ViewBlueprint:class_identifier")
+    });
+    assert_eq!(views.count(), 2 + 4 * vehicles.len() + 3, "views in the blueprint");
+    let print =
+        teleop_testkit::python_module("rerun").args(["rrd", "print", "-vvv"]).arg(rrd).output().unwrap();
+    let text = String::from_utf8_lossy(&print.stdout);
+    let mut names =
+        vec!["world: true (white), measured (orange), predicted (blue), reference (green)".to_string()];
+    for id in vehicles {
+        for plot in [
+            "position error (m)",
+            "prediction error (m)",
+            "measurement age and playout delay (s)",
+            "thrust (N)",
+        ] {
+            names.push(format!("vehicle {id}: {plot}"));
+        }
+    }
+    names.extend(["link delay (s)", "link packets", "ground loop time (us)"].map(String::from));
+    for name in names {
+        assert!(text.contains(&name), "no view named `{name}` in the blueprint");
+    }
+}
+
 #[test]
 fn lockstep_run_saves_a_readable_rrd_with_every_entity_at_the_asked_rate() {
     let dir = workdir("rerun-lockstep");
@@ -64,6 +95,7 @@ fn lockstep_run_saves_a_readable_rrd_with_every_entity_at_the_asked_rate() {
     run_scenario(&dir, &rrd, &["--lockstep"]);
     let entities = read_back(&rrd);
     assert_run_entities(&entities);
+    assert_blueprint(&rrd, &entities, &[1]);
     // Netsim statistics per vehicle (each vehicle has its own delay lines).
     assert!(has(&entities, "/links/forward/v1/delay_s/p50", "Scalars"));
     assert!(has(&entities, "/links/backward/v1/packets/out", "Scalars"));
@@ -180,6 +212,8 @@ fn ground_node_logs_its_view_to_an_rrd() {
         assert!(has(&entities, &format!("/world/v1/{kind}"), "Transform3D"), "{kind}: {entities:#?}");
     }
     assert!(!entities.contains_key("/world/v1/true"), "the ground has no truth to log");
+    // Laid out for the vehicle it found (the blueprint sent on discovery).
+    assert_blueprint(&dir.join("ground.rrd"), &entities, &[1]);
     assert!(has(&entities, "/plots/v1/measurement_age_s", "Scalars"));
     assert!(has(&entities, "/plots/v1/thrust_n/commanded", "Scalars"));
     assert!(has(&entities, "/links/forward/delay_s/p50", "Scalars"));

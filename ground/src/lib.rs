@@ -11,6 +11,7 @@ mod order_window;
 pub mod playout;
 pub mod predictors;
 pub mod reference;
+pub mod ros2;
 pub mod station;
 
 pub use certify::{auto_gains, certify, Certificate, Prop52Bounds};

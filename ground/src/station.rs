@@ -39,6 +39,7 @@ use crate::gcs_config::GcsConfig;
 use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
 use crate::predictors::{build_predictor, Acting, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
 use crate::reference::{HoverReference, ReferenceConfig};
+use crate::ros2::Ros2Config;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use teleop_model::frames::GRAVITY_M_S2;
@@ -120,6 +121,8 @@ pub struct GroundConfig {
     pub max_vehicles: usize,
     /// The MAVLink GCS endpoint (QGroundControl); off by default.
     pub gcs: GcsConfig,
+    /// ROS 2 topics over zenoh (odometry, reference, setpoints); off by default.
+    pub ros2: Ros2Config,
 }
 
 impl Default for GroundConfig {
@@ -144,6 +147,7 @@ impl Default for GroundConfig {
             takeover: false,
             max_vehicles: 1024,
             gcs: GcsConfig::default(),
+            ros2: Ros2Config::default(),
         }
     }
 }
@@ -167,6 +171,7 @@ impl GroundConfig {
             return Err(ConfigError::invalid("max_vehicles", "must be at least 1".to_string()));
         }
         self.gcs.validate().map_err(|e| e.within("gcs"))?;
+        self.ros2.validate().map_err(|e| e.within("ros2"))?;
         self.playout.validate().map_err(|e| e.within("playout"))
     }
 

@@ -13,7 +13,7 @@
 //! |------------------------|----------|----------------------------------|
 //! | `relay`, `relay-*`     | relay    | trusted: everything on `teleop/**` |
 //! | `ground`, `ground-*`   | ground   | sends commands and pings of any vehicle, its records and its liveliness; receives everything |
-//! | `pilot`, `pilot-*`     | pilot    | sends setpoints; receives everything on its network |
+//! | `pilot`, `pilot-*`     | pilot    | sends setpoints (teleop's and ROS 2's, `teleop/*/setpoint`); receives everything on its network |
 //! | `observer`, `observer-*` | observer | receives everything on its network, sends nothing (`teleop echo`, `teleop list`) |
 //! | `vehicle-N`            | vehicle N | sends `teleop/v/N/{state,pong,info,truth}` and the token `teleop/alive/v/N`; receives `teleop/v/N/{cmd,ping}` only |
 //!
@@ -35,7 +35,7 @@ use crate::session::NodeRole;
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
 use std::path::Path;
-use teleop_protocol::keys::{self, Topic};
+use teleop_protocol::keys::{self, Ros2Topic, Topic};
 use teleop_protocol::VehicleId;
 
 /// The common name a vehicle's certificate must carry: `vehicle-{id}`.
@@ -211,7 +211,14 @@ fn ground_rights() -> Vec<Value> {
 
 fn pilot_rights() -> Vec<Value> {
     let mut rules = reader();
-    rules.push(rule("", "ingress", &["put"], &[keys::all_vehicles_key(Topic::Setpoint)]));
+    // teleop's signed setpoints and the ROS 2 ones (`ground.ros2`), which
+    // carry no signature: this rule is what stands behind them.
+    rules.push(rule(
+        "",
+        "ingress",
+        &["put"],
+        &[keys::all_vehicles_key(Topic::Setpoint), keys::ros2_all_vehicles_key(Ros2Topic::Setpoint)],
+    ));
     rules
 }
 

@@ -7,6 +7,7 @@ use crate::auth::{LinkAuth, RejectionCounts};
 use crate::error::{Context, LiveError, Result};
 use crate::gcs_link::GcsLink;
 use crate::relay::declare_link_publisher;
+use crate::ros2_link::Ros2Link;
 use crate::telemetry::{declare_telemetry_publisher, ground_record_message, unix_time_of};
 use crate::LiveClock;
 use nalgebra::Vector3;
@@ -89,6 +90,9 @@ pub struct GroundNode {
     /// `config.reference`.
     pub references: BTreeMap<u32, ReferenceConfig>,
     pub known: Vec<KnownVehicle>,
+    /// The session admits only peers of the fleet (mutual TLS): what
+    /// `ground.ros2.accept_setpoints` needs (unsigned ROS 2 setpoints).
+    pub peers_authenticated: bool,
 }
 
 impl GroundNode {
@@ -185,6 +189,11 @@ impl GroundNode {
             tracing::info!(vehicle = known.info.id, "vehicle attached (known at start)");
         }
         let mut gcs = if config.gcs.enabled() { Some(GcsLink::open(&config.gcs)?) } else { None };
+        let mut ros2 = if config.ros2.enabled {
+            Some(Ros2Link::open(&session, &config.ros2, start_unix, self.peers_authenticated).await?)
+        } else {
+            None
+        };
         let ticker = crate::clock::Ticker::new(LOOP_PERIOD);
         while ticker.tick_unless_cancelled(&mut cancel).await {
             let now = LiveClock::since(start);
@@ -288,6 +297,9 @@ impl GroundNode {
             }
             if let Some(gcs) = gcs.as_mut() {
                 gcs.step(now, &mut station);
+            }
+            if let Some(ros2) = ros2.as_mut() {
+                ros2.step(&session, now, &mut station).await;
             }
             for id in station.vehicle_ids() {
                 let silent = now - last_state.get(&id).copied().unwrap_or(Time::ZERO);
@@ -424,6 +436,15 @@ impl GroundNode {
                 not_ours = s.not_ours,
                 unshown_vehicles = s.unshown_vehicles,
                 "GCS endpoint down"
+            );
+        }
+        if let Some(ros2) = &ros2 {
+            let s = ros2.stats();
+            tracing::info!(
+                published = s.published,
+                setpoints_applied = s.setpoints_applied,
+                setpoints_refused = s.setpoints_refused,
+                "ROS 2 topics down"
             );
         }
         Ok(view)

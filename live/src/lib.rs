@@ -26,6 +26,7 @@ pub mod key_file;
 pub mod mavlink_link;
 pub mod orchestrator;
 pub mod relay;
+pub mod ros2_link;
 pub mod run;
 pub mod sched;
 pub mod session;

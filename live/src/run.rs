@@ -158,6 +158,7 @@ pub async fn run_live(
         link_id: GROUND_LINK_ID,
         references: Default::default(),
         known,
+        peers_authenticated: certs.is_some(),
     };
     let ground_task = spawn_control_loop(
         "ground",

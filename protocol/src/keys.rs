@@ -171,6 +171,68 @@ pub fn netsim_stats_key(name: &str) -> String {
     format!("{ROOT}/netsim/{name}/stats")
 }
 
+/// The ROS 2 topics of a vehicle (issue 17, [`crate::ros2`]): each is a
+/// ROS topic `/teleop/v{id}/{suffix}`, on zenoh the key without its
+/// leading `/` (zenoh-bridge-ros2dds's mapping). They sit beside teleop's
+/// own `teleop/v/{id}/...` keys and never cross the link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Ros2Topic {
+    /// `nav_msgs/msg/Odometry`: the latest state measured (ground to ROS).
+    Odometry,
+    /// `nav_msgs/msg/Odometry`: the prediction at its apply time.
+    PredictedOdometry,
+    /// `geometry_msgs/msg/PoseStamped`: the reference being flown.
+    Reference,
+    /// `geometry_msgs/msg/PoseStamped`: a position setpoint (ROS to ground).
+    Setpoint,
+}
+
+impl Ros2Topic {
+    pub const ALL: [Ros2Topic; 4] =
+        [Ros2Topic::Odometry, Ros2Topic::PredictedOdometry, Ros2Topic::Reference, Ros2Topic::Setpoint];
+
+    /// The topic's name after the vehicle's namespace.
+    pub fn suffix(self) -> &'static str {
+        match self {
+            Ros2Topic::Odometry => "odometry",
+            Ros2Topic::PredictedOdometry => "odometry/predicted",
+            Ros2Topic::Reference => "reference",
+            Ros2Topic::Setpoint => "setpoint",
+        }
+    }
+
+    /// The ROS 2 message type it carries.
+    pub fn type_name(self) -> &'static str {
+        match self {
+            Ros2Topic::Odometry | Ros2Topic::PredictedOdometry => "nav_msgs/msg/Odometry",
+            Ros2Topic::Reference | Ros2Topic::Setpoint => "geometry_msgs/msg/PoseStamped",
+        }
+    }
+}
+
+/// The ROS 2 topic name: `/teleop/v{id}/{suffix}`.
+pub fn ros2_topic(id: VehicleId, topic: Ros2Topic) -> String {
+    format!("/{}", ros2_key(id, topic))
+}
+
+/// The zenoh key of a ROS 2 topic: `teleop/v{id}/{suffix}`.
+pub fn ros2_key(id: VehicleId, topic: Ros2Topic) -> String {
+    format!("{ROOT}/v{id}/{}", topic.suffix())
+}
+
+/// That ROS 2 topic for every vehicle: `teleop/*/{suffix}`.
+pub fn ros2_all_vehicles_key(topic: Ros2Topic) -> String {
+    format!("{ROOT}/*/{}", topic.suffix())
+}
+
+/// The vehicle and topic of a ROS 2 key, `None` for anything else.
+pub fn parse_ros2_key(key: &str) -> Option<(VehicleId, Ros2Topic)> {
+    let rest = key.strip_prefix(ROOT)?.strip_prefix("/v")?;
+    let (id, suffix) = rest.split_once('/')?;
+    let topic = Ros2Topic::ALL.into_iter().find(|t| t.suffix() == suffix)?;
+    Some((parse_vehicle_id(id)?, topic))
+}
+
 /// A vehicle id as keys and names write it: decimal only, no sign, no
 /// leading zeros (so each id has one key).
 pub fn parse_vehicle_id(text: &str) -> Option<VehicleId> {
@@ -186,6 +248,29 @@ pub fn parse_vehicle_id(text: &str) -> Option<VehicleId> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ros2_keys_are_the_topic_names_without_their_slash_and_parse_back() {
+        assert_eq!(ros2_topic(3, Ros2Topic::Odometry), "/teleop/v3/odometry");
+        assert_eq!(ros2_key(3, Ros2Topic::PredictedOdometry), "teleop/v3/odometry/predicted");
+        assert_eq!(ros2_all_vehicles_key(Ros2Topic::Setpoint), "teleop/*/setpoint");
+        for id in [1, 42, VehicleId::MAX] {
+            for topic in Ros2Topic::ALL {
+                assert_eq!(parse_ros2_key(&ros2_key(id, topic)), Some((id, topic)));
+                // Never one of teleop's own keys, nor the other way round.
+                assert_eq!(parse_vehicle_key(&ros2_key(id, topic)), None);
+            }
+        }
+        for bad in [
+            "teleop/v/1/setpoint",
+            "teleop/v01/setpoint",
+            "teleop/v1/odometry/x",
+            "teleop/vx/reference",
+            "ros/v1/setpoint",
+        ] {
+            assert_eq!(parse_ros2_key(bad), None, "{bad}");
+        }
+    }
 
     #[test]
     fn alive_keys_name_their_node_and_nothing_else_parses() {

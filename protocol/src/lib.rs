@@ -5,6 +5,7 @@ pub mod auth;
 pub mod codec;
 pub mod keys;
 pub mod messages;
+pub mod ros2;
 pub mod time;
 pub mod window;
 

@@ -284,8 +284,16 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
     config.arm |= args.arm;
     config.takeover |= args.takeover;
     let known = if args.fleet_known { known_fleet(&scenario)? } else { Vec::new() };
-    let node = GroundNode { config, key, link_id: args.link_id, references, known };
     let session_config = args.session.to_config().or_role_default(NodeRole::Ground);
+    let peers_authenticated = session_config.tls.is_some();
+    if config.ros2.accept_setpoints && !peers_authenticated {
+        bail!(
+            "ground.ros2.accept_setpoints needs --tls-dir (mutual TLS): a ROS 2 setpoint carries no signature, \
+             so without it anyone who reaches the ground's zenoh network could move the fleet; with it only \
+             a `pilot` certificate of the fleet may publish one"
+        );
+    }
+    let node = GroundNode { config, key, link_id: args.link_id, references, known, peers_authenticated };
     let duration = args.duration;
     let telemetry = args.telemetry;
     let start = args.start;

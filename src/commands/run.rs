@@ -77,13 +77,15 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     })
 }
 
-/// Opens the Rerun log of a run, with each vehicle's arm length for its shape.
+/// Opens the Rerun log of a run, with each vehicle's arm length for its
+/// shape and the viewer's layout for the whole fleet.
 fn open_rerun(target: &RerunTarget, args: &RerunArgs, scenario: &Scenario) -> Result<Option<RerunLog>> {
     let mut log = RerunLog::open(target, &scenario.name, args.rerun_rate)?;
     if let Some(log) = log.as_mut() {
         for member in scenario.members() {
             log.set_arm_m(member.id, scenario.vehicle_config(&member).params().arm_m);
         }
+        log.lay_out(scenario.members().iter().map(|member| member.id));
     }
     Ok(log)
 }

@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 use teleop_live::auth::{load_key, signing_time};
 use teleop_live::session::{open_session_with, NodeRole, SessionArgs};
-use teleop_protocol::keys::{self, Alive};
+use teleop_protocol::keys::{self, Alive, Ros2Topic};
 use teleop_protocol::{decode, Decoded, Message, Verifier};
 
 fn duration_s(text: &str) -> Result<f64, String> {
@@ -158,6 +158,13 @@ pub fn echo(args: EchoArgs) -> Result<ExitCode> {
             };
             seen += 1;
             let bytes = sample.payload().to_bytes();
+            if let Some((id, topic)) = keys::parse_ros2_key(sample.key_expr().as_str()) {
+                // A ROS 2 topic of `ground.ros2`: CDR, unsigned by nature.
+                let (line, ok) = describe_ros2(sample.key_expr().as_str(), id, topic, &bytes, json);
+                refused += u64::from(!ok);
+                println!("{line}");
+                continue;
+            }
             if let Some(verifier) = verifier.as_mut() {
                 verifier.set_now(signing_time());
             }
@@ -215,6 +222,34 @@ fn describe(
             }
         }
     }
+}
+
+/// One ROS 2 sample (`teleop/v{id}/...`, [`teleop_protocol::ros2`]) as a
+/// line, and whether it decoded.
+fn describe_ros2(key: &str, id: u32, topic: Ros2Topic, bytes: &[u8], json: bool) -> (String, bool) {
+    use teleop_protocol::ros2::{self, Odometry, PoseStamped};
+    let body = match topic {
+        Ros2Topic::Odometry | Ros2Topic::PredictedOdometry => {
+            ros2::decode::<Odometry>(bytes).map(|m| serde_json::to_value(m).unwrap_or_default())
+        }
+        Ros2Topic::Reference | Ros2Topic::Setpoint => {
+            ros2::decode::<PoseStamped>(bytes).map(|m| serde_json::to_value(m).unwrap_or_default())
+        }
+    };
+    let type_name = topic.type_name();
+    let line = match (&body, json) {
+        (Ok(message), true) => serde_json::json!({
+            "key": key, "kind": "Ros2", "type": type_name, "vehicle_id": id, "signed": false, "message": message,
+        })
+        .to_string(),
+        (Ok(message), false) => format!("{key} {type_name} vehicle {id} (ROS 2, unsigned): {message}"),
+        (Err(error), true) => {
+            serde_json::json!({ "key": key, "type": type_name, "bytes": bytes.len(), "error": error.to_string() })
+                .to_string()
+        }
+        (Err(error), false) => format!("{key} refused ({} bytes): not a {type_name}: {error}", bytes.len()),
+    };
+    (line, body.is_ok())
 }
 
 /// The kind's name and the message's fields as JSON.
