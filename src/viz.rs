@@ -431,7 +431,8 @@ impl RerunLog {
 /// logs `links/forward/...`, lockstep `links/forward/v{id}/...`).
 pub fn blueprint(ids: &BTreeSet<u32>) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
-        Blueprint, ContainerLike, Horizontal, Spatial3DView, Tabs, TextLogView, TimePanel, TimeSeriesView,
+        Blueprint, BlueprintPanel, ContainerLike, Horizontal, SelectionPanel, Spatial3DView, Tabs, TextLogView,
+        TimePanel, TimeSeriesView,
         Vertical,
     };
     let world =
@@ -483,7 +484,13 @@ pub fn blueprint(ids: &BTreeSet<u32>) -> rerun::blueprint::Blueprint {
     ];
     tabs.push(Vertical::new(links).with_name("links").into());
     let root = Horizontal::new([left.into(), Tabs::new(tabs).into()]).with_column_shares([3.0, 2.0]);
-    Blueprint::new(root).with_time_panel(TimePanel::new().with_timeline(TIMELINE))
+    // The views get the window: the blueprint tree and the selection
+    // panel start folded (a click opens them).
+    let folded = || rerun::blueprint::components::PanelState::Collapsed;
+    Blueprint::new(root)
+        .with_blueprint_panel(BlueprintPanel::from_state(folded()))
+        .with_selection_panel(SelectionPanel::from_state(folded()))
+        .with_time_panel(TimePanel::new().with_timeline(TIMELINE))
 }
 
 /// A scalar series' name in words with its unit, and its colour, from its

@@ -278,7 +278,7 @@ impl Ros2Bridge {
         }
         let q = message.pose.orientation;
         let norm = (q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z).sqrt();
-        if !((norm - 1.0).abs() <= 1e-3) {
+        if (norm - 1.0).abs().is_nan() || (norm - 1.0).abs() > 1e-3 {
             return Err(Ros2Refused::NotARotation([q.x, q.y, q.z, q.w]));
         }
         let stamp = message.header.stamp;

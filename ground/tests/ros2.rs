@@ -90,7 +90,7 @@ fn once_the_station_ticks_the_prediction_and_the_reference_follow_at_their_apply
     let mut bridge = bridge();
     station.on_state(ms(1), 1, &wire_state(1, ms(0), &RigidBodyState::default()));
     station.tick(ms(2));
-    let record = station.last_record(1).expect("commanded").clone();
+    let record = *station.last_record(1).expect("commanded");
     let out = bridge.poll(ms(2), &station);
     let keys: Vec<&str> = out.iter().map(|s| s.key.as_str()).collect();
     assert_eq!(keys, ["teleop/v1/odometry", "teleop/v1/odometry/predicted", "teleop/v1/reference"]);

@@ -235,8 +235,8 @@ mod tests {
         let mut expected = vec![0x00, 0x01, 0x00, 0x00];
         expected.extend_from_slice(&7i32.to_le_bytes());
         expected.extend_from_slice(&500u32.to_le_bytes());
-        // "map": length 4 with its NUL, then 3 bytes of padding to the
-        // 8-byte alignment of the first float64 (offset 12 + 4 = 16).
+        // "map": length 4 with its NUL; it ends at body offset 16, already
+        // the 8-byte alignment of the first float64: no padding.
         expected.extend_from_slice(&4u32.to_le_bytes());
         expected.extend_from_slice(b"map\0");
         for value in [1.0f64, -2.0, 0.5, 0.0, 0.0, 0.0, 1.0] {
