@@ -431,9 +431,8 @@ impl RerunLog {
 /// logs `links/forward/...`, lockstep `links/forward/v{id}/...`).
 pub fn blueprint(ids: &BTreeSet<u32>) -> rerun::blueprint::Blueprint {
     use rerun::blueprint::{
-        Blueprint, BlueprintPanel, ContainerLike, Horizontal, SelectionPanel, Spatial3DView, Tabs, TextLogView,
-        TimePanel, TimeSeriesView,
-        Vertical,
+        Blueprint, BlueprintPanel, ContainerLike, Horizontal, SelectionPanel, Spatial3DView, Tabs,
+        TextLogView, TimePanel, TimeSeriesView, Vertical,
     };
     let world =
         Spatial3DView::new("world: true (white), measured (orange), predicted (blue), reference (green)")

@@ -2,7 +2,8 @@
 //! here wrote: `tests/interop/ros2.py`, the eclipse-zenoh Python client
 //! with rosbags decoding and encoding the CDR (both from the tests' own
 //! environment, teleop-testkit). Mutual TLS over QUIC (`teleop certs`): a
-//! relay with 20 ms each way, vehicle 1 hovering at 1 m, a ground with
+//! relay with 20 ms each way, 5 ms of pareto-normal jitter, 2 % loss and 5 %
+//! reordering, vehicle 1 hovering at 1 m, a ground with
 //! `ground.ros2` on and setpoints accepted, the script connected to the
 //! ground's listener as the fleet's `pilot`; `teleop echo` as the
 //! `observer` records the states teleop itself received, which every
@@ -47,6 +48,14 @@ fn a_ros2_client_reads_odometry_decoded_by_rosbags_and_its_setpoint_moves_the_ve
             "certs",
             "--delay",
             "20ms",
+            "--jitter",
+            "5ms",
+            "--distribution",
+            "pareto-normal",
+            "--loss",
+            "0.02",
+            "--reorder",
+            "0.05",
             "--ground-listen",
             &relay_ground,
             "--vehicle-listen",
@@ -162,9 +171,11 @@ fn a_ros2_client_reads_odometry_decoded_by_rosbags_and_its_setpoint_moves_the_ve
     );
     let ahead = report["predicted_ahead_s"].as_f64().unwrap();
     assert!((0.02..1.0).contains(&ahead), "prediction {ahead} s ahead of the measurement");
-    // Unix time stamps: a sample received just now was sampled 20 ms (the
-    // backward delay) to a publication period (20 ms) and a loaded
-    // machine's wake-ups earlier; 0.5 s is far from any clock mistake.
+    // Unix time stamps: a sample received just now was sampled the
+    // backward delay (20 ms, jitter, a lost state's period) plus up to a
+    // publication period (20 ms) and a loaded machine's wake-ups earlier;
+    // 0.5 s is far from any clock mistake. Stamps never go back although
+    // states arrive reordered: the newest measurement is published.
     let age = report["stamp_age_s"].as_f64().unwrap();
     assert!((0.0..0.5).contains(&age), "a fresh sample stamped {age} s ago");
 
