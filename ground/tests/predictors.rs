@@ -378,4 +378,11 @@ fn a_level_holding_vehicles_first_prediction_waits_for_the_idle_residuals() {
         &Acting::Wrench(Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() }),
     );
     assert!(flying.predict(ms(100), ms(200)).is_some());
+    // Nor with the observer off (rate 0): it would wait forever, and the
+    // vehicle would never be commanded (found flying ch3-ndob-I so).
+    let off = ReplayPredictorConfig { disturbance_rate_per_s: 0.0, ..config };
+    let mut blind = ReplayPredictor::new(&off, &nominal, IdleHold::HoldLevel);
+    blind.on_measurement(ms(100), ms(0), &truth[0]);
+    blind.on_acting(ms(0), &Acting::Idle);
+    assert!(blind.predict(ms(100), ms(200)).is_some());
 }

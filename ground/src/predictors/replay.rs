@@ -345,9 +345,11 @@ impl ReplayPredictor {
     }
 
     /// No command yet, the vehicle holding itself level and last seen idle,
-    /// and the observer has not yet followed `idle_learning_s` of it.
+    /// and the observer (when on: a rate of 0 learns nothing, so nothing
+    /// is waited for) has not yet followed `idle_learning_s` of it.
     fn learning_while_idle(&self) -> bool {
         self.idle == IdleHold::HoldLevel
+            && self.disturbance_rate_per_s > 0.0
             && self.commands.is_empty()
             && self.acting_at_latest == Some(Acting::Idle)
             && self.idle_learnt < self.idle_learning
