@@ -39,6 +39,8 @@ const TRAIL_RATE_HZ: f64 = 5.0;
 pub const TIMELINE: &str = "run_time";
 /// Longest wait for the log to reach its sink at the end.
 pub const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+/// Vehicles with a tab of their own in the viewer's layout ([`blueprint`]).
+pub const MAX_LAID_OUT_VEHICLES: usize = 16;
 /// Drawn arm length when the vehicle's is unknown, m.
 const DEFAULT_ARM_M: f64 = 0.25;
 
@@ -169,9 +171,16 @@ impl RerunLog {
     /// Lays the viewer out for `ids` as well as the vehicles already laid
     /// out: sends the [`blueprint`] again when one is new (a ground node
     /// learns its fleet as it flies). The viewer shows the latest.
+    /// Past [`MAX_LAID_OUT_VEHICLES`] a vehicle gets no tab of its own
+    /// (its poses are still in the 3D view): a fleet's layout stays
+    /// readable and is not re-sent for each of hundreds of vehicles.
     pub fn lay_out(&mut self, ids: impl IntoIterator<Item = u32>) {
         let before = self.laid_out.len();
-        self.laid_out.extend(ids);
+        for id in ids {
+            if self.laid_out.len() < MAX_LAID_OUT_VEHICLES {
+                self.laid_out.insert(id);
+            }
+        }
         if self.laid_out.len() == before {
             return;
         }
@@ -421,7 +430,8 @@ impl RerunLog {
     }
 }
 
-/// The viewer's layout (issue 17) for the vehicles `ids`: on the left the
+/// The viewer's layout (issue 17) for the vehicles `ids` (the first
+/// [`MAX_LAID_OUT_VEHICLES`]): on the left the
 /// 3D world (true, measured, predicted and reference poses with their
 /// paths) over the mode and playout events; on the right a tab per vehicle
 /// (position error, prediction error, measurement age with playout delay,
@@ -687,6 +697,19 @@ mod tests {
         assert!(playout_cap_event(2, (false, 1), (false, 2)).is_some_and(|(w, _)| w));
         let (warn, text) = playout_cap_event(2, (true, 2), (false, 2)).expect("release");
         assert!(!warn && text.contains("back under"), "{text}");
+    }
+
+    #[test]
+    fn a_fleet_gets_tabs_for_its_first_vehicles_only() {
+        let dir = std::env::temp_dir().join(format!("teleop-viz-{}", std::process::id()));
+        let target = RerunTarget::Save(dir.join("fleet.rrd"));
+        let mut log = RerunLog::open(&target, "fleet", 10.0).unwrap().expect("a save target logs");
+        log.lay_out(1..=40);
+        assert_eq!(log.laid_out, (1..=MAX_LAID_OUT_VEHICLES as u32).collect::<BTreeSet<_>>());
+        log.lay_out([99]);
+        assert_eq!(log.laid_out.len(), MAX_LAID_OUT_VEHICLES, "no 17th tab");
+        log.finish().unwrap();
+        let _ = std::fs::remove_dir_all(dir);
     }
 
     #[test]
