@@ -192,8 +192,10 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
             // other peers, and the truth stays on the vehicle network.
             "--connect",
             &vehicle_listen,
+            // Killed at the end; the bound only ends an orphan of a failed
+            // run (a slow machine took 151 s to declare the tokens alone).
             "--duration",
-            "120",
+            "900",
         ])
         .current_dir(&dir)
         .stdout(std::process::Stdio::piped())
@@ -321,6 +323,13 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
     flooder.join().unwrap();
     let flood_rate = sent.load(Ordering::Relaxed) as f64 / flood_start.elapsed().as_secs_f64();
     let flood_end = flood_start + window;
+    // The telemetry of the window's last 20 ms is still on its way.
+    std::thread::sleep(Duration::from_millis(200));
+    let heard_until = applied.lock().unwrap().last().map(|(t, _)| *t);
+    assert!(
+        heard_until.is_some_and(|t| t >= flood_end),
+        "the observer stopped hearing vehicle 1's telemetry before the flood ended: no count to measure with"
+    );
     let during = applied_between(&applied, flood_start, flood_end);
     let rate =
         |from: Instant, to: Instant| applied_between(&applied, from, to) as f64 / (to - from).as_secs_f64();
