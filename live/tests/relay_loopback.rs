@@ -105,7 +105,12 @@ async fn payloads_cross_byte_for_byte_on_every_link_key_and_local_keys_do_not() 
         };
         let key = keys::vehicle_key(3, topic);
         let sub = subscriber(to, &keys::all_vehicles_key(topic)).await;
-        tokio::time::sleep(Duration::from_millis(100)).await;
+        // This key's route through the relay, proven by a probe (a blind
+        // 100 ms wait missed it once on a slow machine), then the probes
+        // dropped from this subscriber.
+        wait_for_route(from, to, &key).await;
+        let probes = sub.drain().count();
+        assert!(probes >= 1, "{key}: the probe that proved the route never reached this subscriber");
         for payload in &payloads {
             from.put(key.clone(), payload.clone())
                 .encoding(encoding.clone())
