@@ -247,11 +247,12 @@ impl Ros2Bridge {
     /// it (unknown vehicle, outside the geofence).
     pub fn on_setpoint(
         &mut self,
+        now_ground: Time,
         key: &str,
         payload: &[u8],
         station: &mut StationCore,
     ) -> Result<VehicleId, Ros2Refused> {
-        let result = self.setpoint(key, payload, station);
+        let result = self.setpoint(now_ground, key, payload, station);
         match &result {
             Ok(_) => self.stats.setpoints_applied += 1,
             Err(_) => self.stats.setpoints_refused += 1,
@@ -261,6 +262,7 @@ impl Ros2Bridge {
 
     fn setpoint(
         &mut self,
+        now_ground: Time,
         key: &str,
         payload: &[u8],
         station: &mut StationCore,
@@ -295,7 +297,7 @@ impl Ros2Bridge {
             yaw_rad: rotation.euler_angles().2,
             request: PilotRequest::None,
         };
-        station.apply_setpoint(id, &setpoint)?;
+        station.apply_setpoint(now_ground, id, &setpoint)?;
         self.last_setpoint.insert(id, stamp);
         Ok(id)
     }

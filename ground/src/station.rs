@@ -38,7 +38,7 @@ use crate::error::{non_negative, positive, ConfigError};
 use crate::gcs_config::GcsConfig;
 use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
 use crate::predictors::{build_predictor, Acting, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
-use crate::reference::{HoverReference, ReferenceConfig};
+use crate::reference::{HoverReference, ReferenceConfig, Waypoint, WaypointsReference};
 use crate::ros2::Ros2Config;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
@@ -344,6 +344,31 @@ pub struct StationCore {
 /// Height at or below which a landing vehicle is disarmed [m]: touchdown on
 /// the ground plane (z = 0), with room for the sensor's noise.
 pub const LAND_DISARM_HEIGHT_M: f64 = 0.05;
+
+/// Mean descent rate of a landing [m/s]: the descent is one minimum-jerk
+/// segment from where the landing starts to the ground plane, so it leaves
+/// at rest and touches down at rest (peak 1.875 times this). A step to the
+/// ground instead tilts the vehicle through the transient and it touches
+/// down moving sideways (0.3 m off its spot through a 20 ms link).
+pub const LAND_MEAN_DESCENT_RATE_M_S: f64 = 0.5;
+
+/// Shortest descent of a landing [s], for one that starts near the ground.
+pub const LAND_MIN_DESCENT_S: f64 = 1.0;
+
+/// A landing that starts at `start_s` (seconds since the scenario start)
+/// from `from_m`: one minimum-jerk segment straight down to the ground plane
+/// at [`LAND_MEAN_DESCENT_RATE_M_S`], heading kept.
+pub fn land_descent(start_s: f64, from_m: [f64; 3], yaw_rad: f64) -> ReferenceConfig {
+    let height_m = from_m[2].max(0.0);
+    let duration_s = (height_m / LAND_MEAN_DESCENT_RATE_M_S).max(LAND_MIN_DESCENT_S);
+    let start_s = if start_s.is_finite() { start_s.max(0.0) } else { 0.0 };
+    ReferenceConfig::Waypoints(WaypointsReference {
+        waypoints: vec![
+            Waypoint { time_s: start_s, position_m: from_m, yaw_rad },
+            Waypoint { time_s: start_s + duration_s, position_m: [from_m[0], from_m[1], 0.0], yaw_rad },
+        ],
+    })
+}
 
 /// The vehicle's idle law, as its info says.
 fn idle_hold_of(info: &VehicleInfo) -> IdleHold {
@@ -695,12 +720,17 @@ impl StationCore {
     /// the pilot's request (arm, disarm) is passed on. Older setpoints are
     /// ignored; non-finite ones and those outside the vehicle's geofence are
     /// refused (counted, and the error says why).
-    pub fn set_setpoint(&mut self, id: VehicleId, setpoint: &Setpoint) -> Result<(), SetpointRefused> {
+    pub fn set_setpoint(
+        &mut self,
+        now_ground: Time,
+        id: VehicleId,
+        setpoint: &Setpoint,
+    ) -> Result<(), SetpointRefused> {
         let Some(slot) = self.vehicles.get_mut(&id) else { return Err(SetpointRefused::UnknownVehicle(id)) };
         if slot.last_setpoint_seq.is_some_and(|s| setpoint.seq <= s) {
             return Ok(());
         }
-        self.apply_setpoint(id, setpoint)?;
+        self.apply_setpoint(now_ground, id, setpoint)?;
         if let Some(slot) = self.vehicles.get_mut(&id) {
             slot.last_setpoint_seq = Some(setpoint.seq);
         }
@@ -709,7 +739,14 @@ impl StationCore {
 
     /// [`StationCore::set_setpoint`] without its ordering by `seq`, for a
     /// source whose requests arrive in order (the MAVLink GCS link).
-    pub fn apply_setpoint(&mut self, id: VehicleId, setpoint: &Setpoint) -> Result<(), SetpointRefused> {
+    /// `now_ground` is when it arrived: a landing's descent starts then.
+    pub fn apply_setpoint(
+        &mut self,
+        now_ground: Time,
+        id: VehicleId,
+        setpoint: &Setpoint,
+    ) -> Result<(), SetpointRefused> {
+        let now_s = (now_ground - self.start_ground).as_secs_f64();
         let Some(slot) = self.vehicles.get_mut(&id) else { return Err(SetpointRefused::UnknownVehicle(id)) };
         if !setpoint.position_m.iter().all(|v| v.is_finite()) || !setpoint.yaw_rad.is_finite() {
             slot.stats.setpoints_refused += 1;
@@ -719,19 +756,30 @@ impl StationCore {
             slot.stats.setpoints_refused += 1;
             return Err(SetpointRefused::OutsideGeofence { id, position_m: setpoint.position_m });
         }
-        let mut position_m = setpoint.position_m;
-        match setpoint.request {
-            PilotRequest::None => slot.wants.land = false,
-            PilotRequest::Arm => slot.wants.arm(),
-            PilotRequest::Disarm => slot.wants.disarm(),
-            PilotRequest::Land => {
-                // Straight down from the setpoint's horizontal position to
-                // the ground plane (z = 0), then disarmed at touchdown.
-                position_m[2] = 0.0;
-                slot.wants.land = true;
+        let hover = ReferenceConfig::Hover(HoverReference {
+            position_m: setpoint.position_m,
+            yaw_rad: setpoint.yaw_rad,
+        });
+        slot.reference = match setpoint.request {
+            PilotRequest::None => {
+                slot.wants.land = false;
+                hover
             }
-        }
-        slot.reference = ReferenceConfig::Hover(HoverReference { position_m, yaw_rad: setpoint.yaw_rad });
+            PilotRequest::Arm => {
+                slot.wants.arm();
+                hover
+            }
+            PilotRequest::Disarm => {
+                slot.wants.disarm();
+                hover
+            }
+            PilotRequest::Land => {
+                // Straight down from the setpoint to the ground plane
+                // (z = 0), then disarmed at touchdown.
+                slot.wants.land = true;
+                land_descent(now_s, setpoint.position_m, setpoint.yaw_rad)
+            }
+        };
         slot.stats.setpoints_applied += 1;
         Ok(())
     }

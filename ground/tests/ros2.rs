@@ -131,7 +131,12 @@ fn a_setpoint_moves_the_vehicle_and_every_bad_one_is_refused_and_counted() {
     let mut bridge = bridge();
     let key = ros2_key(1, Ros2Topic::Setpoint);
     assert_eq!(
-        bridge.on_setpoint(&key, &setpoint_payload("map", [1.0, 2.0, 1.5], 0.4, 10), &mut station),
+        bridge.on_setpoint(
+            Time::ZERO,
+            &key,
+            &setpoint_payload("map", [1.0, 2.0, 1.5], 0.4, 10),
+            &mut station
+        ),
         Ok(1)
     );
     let (position, yaw) = hover_of(&station);
@@ -154,13 +159,14 @@ fn a_setpoint_moves_the_vehicle_and_every_bad_one_is_refused_and_counted() {
         (key.clone(), Vec::new(), "PoseStamped"),
     ];
     for (key, payload, says) in &refusals {
-        let refused = bridge.on_setpoint(key, payload, &mut station).unwrap_err();
+        let refused = bridge.on_setpoint(Time::ZERO, key, payload, &mut station).unwrap_err();
         assert!(refused.to_string().contains(says), "{says}: {refused}");
     }
     // A zero quaternion (an unset orientation) is no heading.
     let mut zero: PoseStamped = ros2::decode(&setpoint_payload("map", [0.0, 0.0, 1.0], 0.0, 12)).unwrap();
     zero.pose.orientation = Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 };
-    let refused = bridge.on_setpoint(&key, &ros2::encode(&zero).unwrap(), &mut station).unwrap_err();
+    let refused =
+        bridge.on_setpoint(Time::ZERO, &key, &ros2::encode(&zero).unwrap(), &mut station).unwrap_err();
     assert!(matches!(refused, Ros2Refused::NotARotation(_)), "{refused}");
     // None of them moved it.
     assert_eq!(hover_of(&station).0, [1.0, 2.0, 1.5]);
@@ -168,7 +174,12 @@ fn a_setpoint_moves_the_vehicle_and_every_bad_one_is_refused_and_counted() {
     assert_eq!((stats.setpoints_applied, stats.setpoints_refused), (1, refusals.len() as u64 + 1));
     // The same stamp again is taken (a publisher that never stamps).
     assert_eq!(
-        bridge.on_setpoint(&key, &setpoint_payload("map", [0.5, 0.0, 1.0], 0.0, 10), &mut station),
+        bridge.on_setpoint(
+            Time::ZERO,
+            &key,
+            &setpoint_payload("map", [0.5, 0.0, 1.0], 0.0, 10),
+            &mut station
+        ),
         Ok(1)
     );
     assert_eq!(hover_of(&station).0, [0.5, 0.0, 1.0]);

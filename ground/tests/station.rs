@@ -211,12 +211,15 @@ fn setpoint_overrides_the_reference_and_vehicles_run_independently() {
     assert!((x - 2.0 * (std::f64::consts::PI * 0.102 / 10.0).cos()).abs() < 1e-12);
     let setpoint =
         |seq, position_m, yaw_rad| Setpoint { seq, position_m, yaw_rad, request: PilotRequest::None };
-    station.set_setpoint(1, &setpoint(1, [4.0, 5.0, 6.0], 0.3)).unwrap();
-    station.set_setpoint(1, &setpoint(1, [9.0, 9.0, 9.0], 0.0)).unwrap(); // not newer: ignored
-                                                                          // Outside the vehicle's geofence (default: 1000 m radius, 500 m ceiling): refused, counted.
-    let far = station.set_setpoint(1, &setpoint(2, [1e6, 0.0, 1.0], 0.0)).unwrap_err();
+    station.set_setpoint(Time::ZERO, 1, &setpoint(1, [4.0, 5.0, 6.0], 0.3)).unwrap();
+    station.set_setpoint(Time::ZERO, 1, &setpoint(1, [9.0, 9.0, 9.0], 0.0)).unwrap(); // not newer: ignored
+                                                                                      // Outside the vehicle's geofence (default: 1000 m radius, 500 m ceiling): refused, counted.
+    let far = station.set_setpoint(Time::ZERO, 1, &setpoint(2, [1e6, 0.0, 1.0], 0.0)).unwrap_err();
     assert!(far.to_string().contains("outside vehicle 1's geofence"), "{far}");
-    assert!(station.set_setpoint(1, &setpoint(3, [0.0, 0.0, 600.0], 0.0)).is_err(), "above the ceiling");
+    assert!(
+        station.set_setpoint(Time::ZERO, 1, &setpoint(3, [0.0, 0.0, 600.0], 0.0)).is_err(),
+        "above the ceiling"
+    );
     assert_eq!(station.vehicle_stats(1).unwrap().setpoints_refused, 2);
     station.tick(ms(4));
     let r = station.last_record(1).expect("commanded").reference;
@@ -554,7 +557,7 @@ fn arm_requests_repeat_until_the_vehicle_reports_armed_and_carry_the_identity() 
     // A pilot's disarm request: a Disarm and no Fly until the state shows it.
     let request =
         Setpoint { seq: 1, position_m: [0.0, 0.0, 1.0], yaw_rad: 0.0, request: PilotRequest::Disarm };
-    station.set_setpoint(1, &request).unwrap();
+    station.set_setpoint(Time::ZERO, 1, &request).unwrap();
     assert_eq!(modes(station.tick(ms(500))), vec![(CommandMode::Disarm, 77)]);
 }
 
@@ -577,12 +580,28 @@ fn a_land_request_descends_and_disarms_only_at_touchdown() {
     };
     station.on_state(ms(1), 1, &at(1, 1.5));
     let land = Setpoint { seq: 1, position_m: [1.0, 2.0, 1.5], yaw_rad: 0.3, request: PilotRequest::Land };
-    station.set_setpoint(1, &land).unwrap();
+    station.set_setpoint(ms(2000), 1, &land).unwrap();
     assert!(station.landing(1));
-    match station.reference(1) {
-        Some(ReferenceConfig::Hover(h)) => assert_eq!((h.position_m, h.yaw_rad), ([1.0, 2.0, 0.0], 0.3)),
-        other => panic!("{other:?}"),
+    // A descent from rest to rest, starting when the request came (2 s):
+    // 1.5 m at LAND_MEAN_DESCENT_RATE_M_S takes 3 s. Never a step to the
+    // ground (the failure: it tilts through the transient and touches
+    // down sideways).
+    let reference = station.reference(1).expect("a reference").clone();
+    let duration_s = 1.5 / teleop_ground::station::LAND_MEAN_DESCENT_RATE_M_S;
+    for (t_s, z_m) in
+        [(0.0, 1.5), (2.0, 1.5), (2.0 + duration_s / 2.0, 0.75), (2.0 + duration_s, 0.0), (60.0, 0.0)]
+    {
+        let r = reference.sample(t_s);
+        // 1e-12: the minimum-jerk blend is exact at its ends and midpoint.
+        assert!((r.position_m - Vector3::new(1.0, 2.0, z_m)).norm() < 1e-12, "{t_s}: {r:?}");
+        assert!((r.yaw_rad - 0.3).abs() < 1e-12, "heading kept: {r:?}");
     }
+    // Its speed stays under twice the mean rate (minimum jerk peaks at
+    // 1.875 times it), and it arrives at rest.
+    let peak_m_s =
+        (0..=300).map(|i| reference.sample(2.0 + i as f64 * 0.01).velocity_m_s.norm()).fold(0.0, f64::max);
+    assert!(peak_m_s < 2.0 * teleop_ground::station::LAND_MEAN_DESCENT_RATE_M_S, "{peak_m_s}");
+    assert!(reference.sample(2.0 + duration_s).velocity_m_s.norm() < 1e-12);
     // Descending: 0.5 m, then 6 cm up: no Disarm.
     station.on_state(ms(10), 1, &at(2, 0.5));
     station.on_state(ms(20), 1, &at(3, 0.06));
@@ -594,9 +613,9 @@ fn a_land_request_descends_and_disarms_only_at_touchdown() {
     // A setpoint during a descent calls it off: no Disarm at the ground.
     let mut station = StationCore::new(&config, Time::ZERO).unwrap();
     station.attach(Time::ZERO, &info(1));
-    station.set_setpoint(1, &land).unwrap();
+    station.set_setpoint(Time::ZERO, 1, &land).unwrap();
     let hover = Setpoint { seq: 2, position_m: [0.0, 0.0, 1.0], yaw_rad: 0.0, request: PilotRequest::None };
-    station.set_setpoint(1, &hover).unwrap();
+    station.set_setpoint(Time::ZERO, 1, &hover).unwrap();
     station.on_state(ms(40), 1, &at(4, 0.04));
     assert_eq!(disarms(station.tick(ms(50))), 0);
     assert!(!station.landing(1));

@@ -77,7 +77,7 @@ impl GcsLink {
         }
         if !self.rx.is_empty() {
             for request in self.bridge.on_bytes(&self.rx, &vehicles, &mut self.tx) {
-                self.apply(request, &vehicles, station);
+                self.apply(now, request, &vehicles, station);
             }
         }
         self.bridge.poll(now, &vehicles, &mut self.tx);
@@ -88,7 +88,7 @@ impl GcsLink {
         }
     }
 
-    fn apply(&mut self, request: GcsRequest, vehicles: &[GcsVehicle], station: &mut StationCore) {
+    fn apply(&mut self, now: Time, request: GcsRequest, vehicles: &[GcsVehicle], station: &mut StationCore) {
         tracing::info!(?request, "GCS request");
         let measured = |id| vehicles.iter().find(|v| v.id == id).and_then(|v| v.measured).map(|(s, _)| s);
         let setpoint = |position_m: [f64; 3], yaw_rad: f64, request: PilotRequest| Setpoint {
@@ -110,7 +110,7 @@ impl GcsLink {
                 Some(s) => {
                     let p = s.position_m;
                     let yaw = euler_zyx_from_world_from_body(&s.world_from_body).z;
-                    station.apply_setpoint(id, &setpoint([p.x, p.y, p.z], yaw, PilotRequest::Land))
+                    station.apply_setpoint(now, id, &setpoint([p.x, p.y, p.z], yaw, PilotRequest::Land))
                 }
                 None => {
                     // Nothing measured yet: nowhere known to land from.
@@ -120,7 +120,7 @@ impl GcsLink {
                 }
             },
             GcsRequest::GoTo { id, position_m, yaw_rad } => {
-                station.apply_setpoint(id, &setpoint(position_m, yaw_rad, PilotRequest::None))
+                station.apply_setpoint(now, id, &setpoint(position_m, yaw_rad, PilotRequest::None))
             }
         };
         if let Err(refused) = result {

@@ -289,7 +289,7 @@ impl GroundNode {
                 };
                 match message {
                     PilotToGround::Setpoint(setpoint) => {
-                        if let Err(refused) = station.set_setpoint(id, &setpoint) {
+                        if let Err(refused) = station.set_setpoint(now, id, &setpoint) {
                             tracing::warn!(vehicle = id, %refused, "setpoint refused");
                         }
                     }

@@ -68,7 +68,7 @@ impl Ros2Link {
         if let Some(setpoints) = &self.setpoints {
             for sample in setpoints.drain().take(MAX_SETPOINTS_PER_LOOP) {
                 let key = sample.key_expr().as_str();
-                match self.bridge.on_setpoint(key, &sample.payload().to_bytes(), station) {
+                match self.bridge.on_setpoint(now, key, &sample.payload().to_bytes(), station) {
                     Ok(id) => tracing::info!(vehicle = id, key, "ROS 2 setpoint applied"),
                     Err(refused) => tracing::warn!(key, %refused, "ROS 2 setpoint refused"),
                 }

@@ -28,6 +28,11 @@ latest = {}
 KINDS = ("HEARTBEAT", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYS_STATUS")
 named = {}
 acks = []
+# Vehicle 1's NED position every 0.25 s from the position target on, for
+# the report: a failure shows how it flew.
+track = []
+recording = [None]
+TRACK_EVERY_S = 0.25
 
 
 def pump(timeout):
@@ -38,6 +43,10 @@ def pump(timeout):
     latest[key] = m
     if m.get_type() == "NAMED_VALUE_FLOAT":
         named[(m.get_srcSystem(), m.name)] = m.value
+    if m.get_type() == "LOCAL_POSITION_NED" and key[0] == 1 and recording[0] is not None:
+        t = time.time() - recording[0]
+        if not track or t - track[-1][0] >= TRACK_EVERY_S:
+            track.append([round(t, 2), round(m.x, 3), round(m.y, 3), round(m.z, 3)])
     if m.get_type() == "COMMAND_ACK":
         acks.append({"system": m.get_srcSystem(), "command": m.command, "result": m.result})
     return m
@@ -93,6 +102,7 @@ for s in (1, 2):
 # Vehicle 1 to 1 m north, 1.5 m up (NED x = 1, z = -1.5), heading kept.
 ignore = 0b0000_1101_1111_1000  # velocity, acceleration, yaw and yaw rate ignored: position only
 t0 = time.time()
+recording[0] = t0
 conn.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, ignore,
                                             1.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0, 0)
 reached = until(lambda: near(1, (1.0, 0.0, -1.5), 0.1), 30)
@@ -118,6 +128,8 @@ conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0
 landed = until(lambda: not armed(1) and near(1, (1.0, 0.0, 0.0), 0.15), 40)
 report["land_disarmed_s"] = None if landed is None else landed - t0
 report["landed_local_ned"] = local(1)
+report["track_1"] = track
+recording[0] = None
 
 # Arm vehicle 2, which waited disarmed on the ground.
 t0 = time.time()
