@@ -15,7 +15,11 @@
 //! nav_msgs says: linear `R^T v`, angular `Omega`. Covariances are zero
 //! (unknown). Stamps are Unix time: the ground clock plus the Unix time of
 //! its zero. The measured odometry carries the sample time, the predicted
-//! one and the reference the apply time they stand for.
+//! one and the reference the apply time they stand for. Each topic's stamps
+//! only go forward: a message stamped at or before the last one published
+//! there (the same state again, or a clock estimate or playout delay that
+//! moved back under jitter) is held back and counted
+//! ([`Ros2Stats::not_newer`]), up to [`STAMP_RESET`] back.
 
 use crate::error::ConfigError;
 use crate::station::{SetpointRefused, StationCore, TickRecord};
@@ -111,6 +115,11 @@ pub enum Ros2Refused {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Ros2Stats {
     pub published: u64,
+    /// Messages not published because their stamp was not after the last
+    /// one published on that topic: the same state or command again, or a
+    /// clock estimate or playout delay that moved back (ROS consumers such
+    /// as tf refuse a stamp that goes back).
+    pub not_newer: u64,
     pub setpoints_applied: u64,
     pub setpoints_refused: u64,
 }
@@ -122,6 +131,17 @@ pub struct Ros2Sample {
     pub payload: Vec<u8>,
 }
 
+/// A stamp this far or further before the last one published on its topic
+/// starts a new timeline (the vehicle restarted, or its clock estimate was
+/// reset) and is published; a smaller step back is held back.
+pub const STAMP_RESET: Time = Time::from_millis(1000);
+
+/// Whether a message stamped `stamp` may follow one stamped `last` on its
+/// topic: after it, or [`STAMP_RESET`] or more before it.
+fn publishable(last: Option<Time>, stamp: Time) -> bool {
+    last.is_none_or(|last| stamp > last || last - stamp >= STAMP_RESET)
+}
+
 /// The ROS 2 bridge core (module docs).
 #[derive(Debug)]
 pub struct Ros2Bridge {
@@ -131,6 +151,8 @@ pub struct Ros2Bridge {
     next_publish: Time,
     /// Per vehicle, the stamp of the last setpoint applied.
     last_setpoint: BTreeMap<VehicleId, RosTime>,
+    /// Per vehicle and topic, the ground time of the last stamp published.
+    last_published: BTreeMap<(VehicleId, Ros2Topic), Time>,
     stats: Ros2Stats,
 }
 
@@ -142,6 +164,7 @@ impl Ros2Bridge {
             unix_at_zero,
             next_publish: Time::ZERO,
             last_setpoint: BTreeMap::new(),
+            last_published: BTreeMap::new(),
             stats: Ros2Stats::default(),
         }
     }
@@ -178,29 +201,35 @@ impl Ros2Bridge {
         for id in station.vehicle_ids() {
             if let Some((state, sample_time_ground)) = station.latest_state(id) {
                 let measured = RigidBodyState::from_wire(state);
-                self.push(
-                    &mut out,
-                    id,
-                    Ros2Topic::Odometry,
-                    &self.odometry(id, sample_time_ground, &measured),
-                );
+                let odometry = self.odometry(id, sample_time_ground, &measured);
+                self.push(&mut out, id, Ros2Topic::Odometry, sample_time_ground, &odometry);
             }
             if let Some(record) = station.last_record(id) {
-                let predicted = self.odometry(id, record.apply_at_ground, &record.predicted);
-                self.push(&mut out, id, Ros2Topic::PredictedOdometry, &predicted);
-                self.push(&mut out, id, Ros2Topic::Reference, &self.reference(record));
+                let at = record.apply_at_ground;
+                let predicted = self.odometry(id, at, &record.predicted);
+                self.push(&mut out, id, Ros2Topic::PredictedOdometry, at, &predicted);
+                let reference = self.reference(record);
+                self.push(&mut out, id, Ros2Topic::Reference, at, &reference);
             }
         }
         out
     }
 
+    /// Encodes `message`, stamped at ground time `stamp`, for `topic`,
+    /// unless its stamp is not after the last one published there.
     fn push<T: Serialize>(
         &mut self,
         out: &mut Vec<Ros2Sample>,
         id: VehicleId,
         topic: Ros2Topic,
+        stamp: Time,
         message: &T,
     ) {
+        if !publishable(self.last_published.get(&(id, topic)).copied(), stamp) {
+            self.stats.not_newer += 1;
+            return;
+        }
+        self.last_published.insert((id, topic), stamp);
         match ros2::encode(message) {
             Ok(payload) => {
                 self.stats.published += 1;
@@ -312,5 +341,20 @@ fn pose(position_m: &Vector3<f64>, world_from_body: &Matrix3<f64>) -> Pose {
     Pose {
         position: Point { x: position_m.x, y: position_m.y, z: position_m.z },
         orientation: Quaternion { x: q.i, y: q.j, z: q.k, w: q.w },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stamps_only_go_forward_but_a_new_timeline_is_published() {
+        let ms = Time::from_millis;
+        assert!(publishable(None, ms(5)));
+        assert!(publishable(Some(ms(5)), ms(6)));
+        assert!(!publishable(Some(ms(5)), ms(5)), "the same stamp again");
+        assert!(!publishable(Some(ms(1005)), ms(6)), "999 ms back: held back");
+        assert!(publishable(Some(ms(1005)), ms(5)), "1 s back: a new timeline");
     }
 }

@@ -78,9 +78,14 @@ fn odometry_carries_the_pose_in_the_world_frame_and_the_twist_in_the_body_frame(
     let v = odometry.twist.twist.linear;
     assert!((v.x).abs() < 1e-12 && (v.y + 1.0).abs() < 1e-12 && v.z.abs() < 1e-12, "{v:?}");
     assert_eq!(odometry.twist.twist.angular.z, 0.5);
-    // Within the period (50 Hz: 20 ms), nothing more.
+    // Within the period (50 Hz: 20 ms), nothing more; after it, the same
+    // state is not published again (its stamp is not newer: counted), a
+    // newer one is.
     assert!(bridge.poll(ms(50), &station).is_empty());
-    assert_eq!(bridge.poll(ms(60), &station).len(), 1);
+    assert!(bridge.poll(ms(60), &station).is_empty());
+    assert_eq!(bridge.stats().not_newer, 1);
+    station.on_state(ms(75), 1, &wire_state(2, ms(70), &turned_state()));
+    assert_eq!(bridge.poll(ms(80), &station).len(), 1);
     assert_eq!(bridge.stats().published, 2);
 }
 

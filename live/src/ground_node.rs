@@ -442,6 +442,7 @@ impl GroundNode {
             let s = ros2.stats();
             tracing::info!(
                 published = s.published,
+                not_newer = s.not_newer,
                 setpoints_applied = s.setpoints_applied,
                 setpoints_refused = s.setpoints_refused,
                 "ROS 2 topics down"

@@ -340,9 +340,8 @@ impl RunMetrics {
         for v in &self.vehicles {
             let _ = writeln!(out, "vehicle {}", v.id);
             let _ = writeln!(out, "  {:<28}{:>10}{:>10}{:>10}", "", "x", "y", "z");
-            let r = v.rms_position_m;
-            let _ =
-                writeln!(out, "  {:<28}{:>10.4}{:>10.4}{:>10.4}", "rms position error (m)", r[0], r[1], r[2]);
+            let r = v.rms_position_m.map(|x| readable(x, 4));
+            let _ = writeln!(out, "  {:<28}{:>10}{:>10}{:>10}", "rms position error (m)", r[0], r[1], r[2]);
             let s = v.settling_time_s;
             let _ = writeln!(
                 out,
@@ -352,19 +351,14 @@ impl RunMetrics {
                 fmt_opt(s[1]),
                 fmt_opt(s[2])
             );
-            let o = v.overshoot;
+            let o = v.overshoot.map(|x| readable(x * 100.0, 1));
+            let _ =
+                writeln!(out, "  {:<28}{:>9}%{:>9}%{:>9}%", "overshoot (of initial error)", o[0], o[1], o[2]);
             let _ = writeln!(
                 out,
-                "  {:<28}{:>9.1}%{:>9.1}%{:>9.1}%",
-                "overshoot (of initial error)",
-                o[0] * 100.0,
-                o[1] * 100.0,
-                o[2] * 100.0
-            );
-            let _ = writeln!(
-                out,
-                "  max / final position error  {:.4} / {:.4} m",
-                v.max_position_error_m, v.final_position_error_m
+                "  max / final position error  {} / {} m",
+                readable(v.max_position_error_m, 4),
+                readable(v.final_position_error_m, 4)
             );
             let _ = writeln!(out, "  prediction error rms        {:.3e} m", v.prediction_error_rms_m);
             let _ = writeln!(out, "  saturation time             {:.3} s", v.saturation_time_s);
@@ -429,6 +423,16 @@ impl RunMetrics {
     }
 }
 
+/// `value` with `decimals` places, or in scientific notation beyond 1e6 in
+/// size, so a diverged run's figures keep the summary's columns.
+fn readable(value: f64, decimals: usize) -> String {
+    if value.is_finite() && value.abs() >= 1e6 {
+        format!("{value:.2e}")
+    } else {
+        format!("{value:.decimals$}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -463,5 +467,14 @@ mod tests {
         assert!(s.non_finite());
         let json = serde_json::to_string(&s.finish(1, 0.0, PacketCounts::default(), 0)).unwrap();
         assert!(json.contains("\"settling_time_s\":[null,0.0,0.0]"), "{json}");
+    }
+
+    #[test]
+    fn a_diverged_runs_figures_keep_their_columns() {
+        assert_eq!(readable(0.123456, 4), "0.1235");
+        assert_eq!(readable(2.54e28, 4), "2.54e28");
+        assert_eq!(readable(-3.0e7, 1), "-3.00e7");
+        assert_eq!(readable(f64::INFINITY, 4), "inf");
+        assert!(readable(6.4e31, 1).len() <= 9, "fits the overshoot column");
     }
 }

@@ -107,13 +107,15 @@ conn.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_L
                                             1.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0, 0)
 reached = until(lambda: near(1, (1.0, 0.0, -1.5), 0.1), 30)
 report["goto_reached_s"] = None if reached is None else reached - t0
-# Settled there (within 5 cm for a second) before landing, so the landing
-# starts from the target rather than from the step's overshoot.
+# Held there (within 10 cm for a second) before landing, so the landing
+# starts near the target rather than from the step's overshoot. 10 cm, not
+# 5: on a loaded CI machine the hover after the step once stayed outside
+# 5 cm for 30 s (the track below shows how it flew).
 settled_since = [None]
 
 
 def settled():
-    if not near(1, (1.0, 0.0, -1.5), 0.05):
+    if not near(1, (1.0, 0.0, -1.5), 0.10):
         settled_since[0] = None
         return False
     settled_since[0] = settled_since[0] or time.time()
