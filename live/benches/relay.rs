@@ -6,7 +6,8 @@
 //! * direct: pinger and echo on one network, no relay (the baseline);
 //! * relay: pinger on the ground network, echo on the vehicle network, the
 //!   relay in between with zero configured delay (and, for the timer's
-//!   cost, a 2 ms one each way).
+//!   cost, a 2 ms one each way), its delivery threads at the default
+//!   real-time priority and, as the baseline, at normal priority.
 //!
 //! Criterion measures means; p50/p99 over 2000 round trips (200 for the
 //! 2 ms case) are printed first, with the relay/direct ratio.
@@ -119,7 +120,7 @@ async fn direct() -> Pinger {
     pinger(pinger_session, echo, Vec::new(), None).await
 }
 
-async fn relayed(delay_s: f64) -> Pinger {
+async fn relayed(delay_s: f64, delivery_priority: u8) -> Pinger {
     let ground_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let vehicle_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let relay_ground = open_peer(Some(&ground_endpoint), None).await;
@@ -128,7 +129,7 @@ async fn relayed(delay_s: f64) -> Pinger {
     let vehicle = open_peer(None, Some(&vehicle_endpoint)).await;
     let link = LinkConfig { delay_s, ..LinkConfig::default() };
     let netsim = NetsimConfig { forward: link.clone(), backward: link };
-    let config = RelayConfig { stats_interval_s: 60.0, ..RelayConfig::default() };
+    let config = RelayConfig { stats_interval_s: 60.0, delivery_priority, ..RelayConfig::default() };
     let relay = Relay::start(relay_ground.clone(), relay_vehicle.clone(), &netsim, &config).await.unwrap();
     pinger(ground, vehicle, vec![relay_ground, relay_vehicle], Some(relay)).await
 }
@@ -157,11 +158,14 @@ fn runtime() -> Runtime {
 fn relay_latency(c: &mut Criterion) {
     let rt = runtime();
     let mut direct = rt.block_on(direct());
-    let mut relay0 = rt.block_on(relayed(0.0));
-    let mut relay2 = rt.block_on(relayed(0.002));
+    let default_priority = RelayConfig::default().delivery_priority;
+    let mut relay0 = rt.block_on(relayed(0.0, default_priority));
+    let mut relay0_normal = rt.block_on(relayed(0.0, 0));
+    let mut relay2 = rt.block_on(relayed(0.002, default_priority));
+    let mut relay2_normal = rt.block_on(relayed(0.002, 0));
 
-    // Interleave the two main samples in chunks so machine load hits both.
-    let (mut d, mut r) = (Vec::new(), Vec::new());
+    // Interleave the zero-delay samples in chunks so machine load hits all.
+    let (mut d, mut r, mut n) = (Vec::new(), Vec::new(), Vec::new());
     rt.block_on(async {
         for _ in 0..20 {
             for _ in 0..100 {
@@ -170,11 +174,16 @@ fn relay_latency(c: &mut Criterion) {
             for _ in 0..100 {
                 r.push(relay0.round_trip().await);
             }
+            for _ in 0..100 {
+                n.push(relay0_normal.round_trip().await);
+            }
         }
     });
     let (d50, d99) = percentiles_us(&mut d);
     let (r50, r99) = percentiles_us(&mut r);
+    let (n50, n99) = percentiles_us(&mut n);
     let (t50, t99) = rt.block_on(sample(&mut relay2, 200));
+    let (u50, u99) = rt.block_on(sample(&mut relay2_normal, 200));
     println!("round trips on loopback, {} samples each (us):", d.len());
     println!("  direct (no relay)        p50 {d50:8.1}  p99 {d99:8.1}");
     println!(
@@ -182,12 +191,24 @@ fn relay_latency(c: &mut Criterion) {
         r50 / d50,
         r99 / d99
     );
-    println!("  added by the relay (2 crossings): p50 {:.1} us, p99 {:.1} us", r50 - d50, r99 - d99);
     println!(
-        "  relay, 2 ms each way     p50 {t50:8.1}  p99 {t99:8.1}  beyond 4 ms configured: p50 {:.1} us, p99 {:.1} us (200 samples)",
-        t50 - 4000.0,
-        t99 - 4000.0
+        "  added by the relay (2 crossings): p50 {:.1} us, p99 {:.1} us; per crossing p99 {:.1} us",
+        r50 - d50,
+        r99 - d99,
+        (r99 - d99) / 2.0
     );
+    println!(
+        "  relay, 0 ms, delivery at normal priority: p50 {n50:8.1}  p99 {n99:8.1}  added p50 {:.1} us, p99 {:.1} us",
+        n50 - d50,
+        n99 - d99
+    );
+    for (name, p50, p99) in [("", t50, t99), (", normal priority", u50, u99)] {
+        println!(
+            "  relay, 2 ms each way{name}: p50 {p50:8.1}  p99 {p99:8.1}  beyond 4 ms configured: p50 {:.1} us, p99 {:.1} us (200 samples)",
+            p50 - 4000.0,
+            p99 - 4000.0
+        );
+    }
 
     let mut group = c.benchmark_group("round_trip");
     group.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
@@ -196,7 +217,7 @@ fn relay_latency(c: &mut Criterion) {
     group.finish();
 
     rt.block_on(async {
-        for p in [relay0, relay2] {
+        for p in [relay0, relay0_normal, relay2, relay2_normal] {
             if let Some(relay) = p.relay {
                 relay.stop().await;
             }

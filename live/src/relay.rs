@@ -38,6 +38,7 @@
 //! would round every sleep up to its 1 ms tick) plus the zenoh hops; see
 //! `benches/relay.rs` for the figures.
 
+use crate::sched::{set_this_threads_priority, LoopPriority};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
@@ -92,6 +93,14 @@ pub struct RelayConfig {
     /// form `teleop/alive/v/{id}` are mirrored at all. At least 1. Default
     /// 1,024.
     pub max_mirrored_tokens: usize,
+    /// Scheduling of the two delivery threads: 0 the system's normal
+    /// time-sharing, 1 to 99 real-time FIFO at that priority, which also
+    /// removes the kernel's timer slack from their timed waits (a normal
+    /// thread's wait ran hundreds of microseconds over; `benches/relay.rs`).
+    /// Refused without CAP_SYS_NICE or an rtprio limit: the threads then
+    /// run at normal priority and a warning says so. Default 10
+    /// ([`LoopPriority::DEFAULT_LEVEL`], the nodes' control loops').
+    pub delivery_priority: u8,
 }
 
 impl Default for RelayConfig {
@@ -102,6 +111,7 @@ impl Default for RelayConfig {
             stats_interval_s: 1.0,
             max_payload_bytes: teleop_protocol::codec::MAX_PACKET_LEN,
             max_mirrored_tokens: 1024,
+            delivery_priority: LoopPriority::DEFAULT_LEVEL,
         }
     }
 }
@@ -126,6 +136,12 @@ impl RelayConfig {
         }
         if self.max_mirrored_tokens == 0 {
             return Err(ConfigError::invalid("max_mirrored_tokens", "must be at least 1, got 0"));
+        }
+        if self.delivery_priority > 99 {
+            return Err(ConfigError::invalid(
+                "delivery_priority",
+                format!("must be 0 (normal) or a real-time priority 1 to 99, got {}", self.delivery_priority),
+            ));
         }
         Ok(())
     }
@@ -385,13 +401,14 @@ impl Relay {
         let mirrored_tokens = Arc::new(AtomicUsize::new(0));
         let mirror_refused = Arc::new(AtomicU64::new(0));
         let mut threads = Vec::new();
+        let scheduling = LoopPriority::from_level(config.delivery_priority);
         for (lane, out, direction) in
             [(&forward, &vehicle, Direction::Forward), (&backward, &ground, Direction::Backward)]
         {
             let (lane, out) = (lane.clone(), out.clone());
             let thread = std::thread::Builder::new()
                 .name(format!("netsim-{direction:?}").to_lowercase())
-                .spawn(move || deliver(lane, out, direction, start))
+                .spawn(move || deliver(lane, out, direction, start, scheduling))
                 .map_err(|e| RelayError::Thread(e.to_string()))?;
             threads.push(thread);
         }
@@ -599,7 +616,16 @@ async fn subscribe(
 /// push. A thread rather than a tokio task because tokio's timer rounds
 /// every sleep up to its 1 ms tick, while a condvar timeout on Linux wakes
 /// within tens of microseconds (measured in `benches/relay.rs`).
-fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant) {
+fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant, scheduling: LoopPriority) {
+    if let Err(error) = set_this_threads_priority(scheduling) {
+        tracing::warn!(
+            ?direction,
+            ?scheduling,
+            %error,
+            "netsim relay: delivery thread left at normal priority (real-time scheduling needs \
+             CAP_SYS_NICE or an rtprio limit; delivery_priority 0 asks for none)"
+        );
+    }
     let priority = data_priority(direction);
     let mut publishers: HashMap<String, Publisher<'static>> = HashMap::new();
     let mut due = Vec::new();
@@ -822,6 +848,12 @@ mod tests {
         }
         let bad = RelayConfig { max_payload_bytes: 0, ..RelayConfig::default() };
         assert_eq!(bad.validate().unwrap_err().to_string(), "max_payload_bytes must be at least 1, got 0");
+        let bad = RelayConfig { delivery_priority: 100, ..RelayConfig::default() };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "delivery_priority must be 0 (normal) or a real-time priority 1 to 99, got 100"
+        );
+        assert_eq!(RelayConfig::default().delivery_priority, LoopPriority::DEFAULT_LEVEL);
     }
 
     #[test]

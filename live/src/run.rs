@@ -119,8 +119,16 @@ pub async fn run_live(
     let session = |role: NodeRole, port: u16| node_session(role, port, certs.as_ref());
     let relay_ground = open_session_with(&session(NodeRole::NetsimGroundSide, ground_port)).await?;
     let relay_vehicle = open_session_with(&session(NodeRole::NetsimVehicleSide, vehicle_port)).await?;
-    let relay_config =
-        RelayConfig { seed: derive_seed(scenario.seed, 0, STREAM_RELAY), ..RelayConfig::default() };
+    // The relay's delivery threads are scheduled as the nodes' loops are.
+    let delivery_priority = match options.loop_priority {
+        LoopPriority::Normal => 0,
+        LoopPriority::RealTime(level) => level,
+    };
+    let relay_config = RelayConfig {
+        seed: derive_seed(scenario.seed, 0, STREAM_RELAY),
+        delivery_priority,
+        ..RelayConfig::default()
+    };
     let relay = Relay::start(relay_ground, relay_vehicle, &scenario.netsim, &relay_config)
         .await
         .context("starting the netsim relay")?;

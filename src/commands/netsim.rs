@@ -105,6 +105,13 @@ pub struct NetsimArgs {
     /// further ones are refused and counted. Default 1024.
     #[arg(long, value_name = "N")]
     pub max_mirrored_tokens: Option<usize>,
+    /// Real-time (FIFO) priority of the two delivery threads, 1 to 99, so
+    /// that their timed waits wake on time under load; 0 for normal
+    /// scheduling. Needs CAP_SYS_NICE (root has it) or an rtprio limit;
+    /// refused, they run at normal priority and log a warning.
+    #[arg(long, value_name = "LEVEL", default_value_t = teleop_live::sched::LoopPriority::DEFAULT_LEVEL,
+          value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub delivery_priority: u8,
     /// Also stop when stdin closes (for an orchestrator: `teleop run
     /// --spawn` keeps it open while it lives).
     #[arg(long)]
@@ -330,6 +337,7 @@ impl NetsimArgs {
             stats_interval_s: self.stats_interval,
             max_payload_bytes: self.max_payload.unwrap_or(defaults.max_payload_bytes),
             max_mirrored_tokens: self.max_mirrored_tokens.unwrap_or(defaults.max_mirrored_tokens),
+            delivery_priority: self.delivery_priority,
         };
         config.validate().context("relay configuration")?;
         Ok(config)
