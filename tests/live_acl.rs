@@ -423,8 +423,9 @@ fn a_stranger_with_a_fleet_certificate_reads_nothing_moves_nothing_and_its_flood
     // The flood costs the ground's zenoh CPU on this machine's two cores,
     // which it shares with the flooder: the ground's loop, at real-time
     // priority, then misses ticks (the vehicle gets nearly every command
-    // the ground sends). On a slower day of this machine it kept 64 to 96 %
-    // of the rate before (six runs; 95 % or more in session 12's). So the
+    // the ground sends). On a slower day of this machine the rate during
+    // the flood was 64 to 188 % of the rate before in seven runs, under
+    // 95 % in four (95 % or more in session 12's). So the
     // bound is 60 %: it fails a flood that starves control; one that
     // stalls a node for half a second fails the failsafe assertion above,
     // and a packet through the access control the refusal counts.

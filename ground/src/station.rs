@@ -716,8 +716,9 @@ impl StationCore {
         }
     }
 
-    /// Pilot override: vehicle `id` switches to hover at the setpoint, and
-    /// the pilot's request (arm, disarm) is passed on. Older setpoints are
+    /// Pilot override: vehicle `id` switches to hover at the setpoint (a
+    /// land request: to a descent from it, [`land_descent`]), and the
+    /// pilot's request (arm, disarm) is passed on. Older setpoints are
     /// ignored; non-finite ones and those outside the vehicle's geofence are
     /// refused (counted, and the error says why).
     pub fn set_setpoint(
