@@ -1,5 +1,5 @@
 //! One station tick for one vehicle (predictor + controller + command), at
-//! 0.2 s and 1.0 s total delay, for the ch5 and replay predictors. Each
+//! 0.1 to 2 s total delay (both ways), for the ch5 and replay predictors. Each
 //! iteration delivers one fresh measurement and runs one 2 ms control tick.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -57,7 +57,7 @@ fn state(seq: u64, t: Time) -> State {
 }
 
 fn bench_tick(c: &mut Criterion) {
-    for total_delay_s in [0.2, 1.0] {
+    for total_delay_s in [0.1, 0.2, 0.5, 1.0, 2.0] {
         let half = total_delay_s / 2.0;
         let predictors = [
             (
