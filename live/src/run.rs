@@ -120,13 +120,9 @@ pub async fn run_live(
     let relay_ground = open_session_with(&session(NodeRole::NetsimGroundSide, ground_port)).await?;
     let relay_vehicle = open_session_with(&session(NodeRole::NetsimVehicleSide, vehicle_port)).await?;
     // The relay's delivery threads are scheduled as the nodes' loops are.
-    let delivery_priority = match options.loop_priority {
-        LoopPriority::Normal => 0,
-        LoopPriority::RealTime(level) => level,
-    };
     let relay_config = RelayConfig {
         seed: derive_seed(scenario.seed, 0, STREAM_RELAY),
-        delivery_priority,
+        delivery_priority: options.loop_priority.level(),
         ..RelayConfig::default()
     };
     let relay = Relay::start(relay_ground, relay_vehicle, &scenario.netsim, &relay_config)

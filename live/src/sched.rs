@@ -37,6 +37,14 @@ impl LoopPriority {
             n => LoopPriority::RealTime(n.min(99)),
         }
     }
+
+    /// The level [`LoopPriority::from_level`] reads: 0 for normal.
+    pub fn level(self) -> u8 {
+        match self {
+            LoopPriority::Normal => 0,
+            LoopPriority::RealTime(level) => level,
+        }
+    }
 }
 
 /// Runs `future` to completion on a thread of its own (with a tokio
@@ -121,6 +129,9 @@ mod tests {
         assert_eq!(LoopPriority::from_level(0), LoopPriority::Normal);
         assert_eq!(LoopPriority::from_level(10), LoopPriority::RealTime(10));
         assert_eq!(LoopPriority::from_level(250), LoopPriority::RealTime(99));
+        for level in [0, 1, 10, 99] {
+            assert_eq!(LoopPriority::from_level(level).level(), level);
+        }
     }
 
     #[test]
