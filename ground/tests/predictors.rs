@@ -147,12 +147,19 @@ fn ch5_state_conversion_round_trips() {
 
 #[test]
 fn replay_is_exact_when_the_model_is_exact() {
+    for reuse in [false, true] {
+        replay_is_exact_when_the_model_is_exact_with(reuse);
+    }
+}
+
+fn replay_is_exact_when_the_model_is_exact_with(reuse: bool) {
     let nominal = thesis_ch5();
     let plant = model();
     let tau_f = ms(100);
     let tau_b = ms(80);
     let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
-    let mut p = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal, IdleHold::HoverWrench);
+    let config = ReplayPredictorConfig { reuse, ..Default::default() };
+    let mut p = ReplayPredictor::new(&config, &nominal, IdleHold::HoverWrench);
     let mut state = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
     let mut acting = hover; // what the replay assumes before the first command
     let mut sent: Vec<(Time, Wrench)> = Vec::new();
@@ -198,22 +205,37 @@ fn replay_is_exact_when_the_model_is_exact() {
         }
     }
     let (max_steps, min_steps) = (step_counts.iter().max(), step_counts.iter().min());
-    println!("replay: {checked} predictions, worst error {worst:.3e}, steps {min_steps:?}..{max_steps:?}");
+    println!(
+        "replay (reuse {reuse}): {checked} predictions, worst error {worst:.3e}, steps {min_steps:?}..{max_steps:?}, {:?}",
+        p.reuse_counts()
+    );
     assert!(checked > 1000);
     // Same steps, same model: equal up to rounding; 1e-10 leaves room for
     // the summation order over thousands of steps (and for the resumed
-    // replays, which split the same steps differently).
+    // replays, which split the same steps differently, and the reuse's
+    // change of frame).
     assert!(worst < 1e-10, "worst replay error {worst}");
-    // A full replay covers the 180-184 ms horizon at 1 ms steps; a tick with
-    // no new measurement resumes the previous replay: one 2 ms tick.
-    assert!(max_steps.is_some_and(|n| (180..=185).contains(n)), "{max_steps:?}");
-    assert_eq!(min_steps, Some(&2));
+    if reuse {
+        // One anchor (the first prediction), reused from then on: a tick
+        // integrates the measurement to its join, the anchor over the new
+        // command and the last segment, 1 ms steps: at most 8 RK4 steps.
+        assert_eq!(p.reuse_counts().new_anchors, 1);
+        assert_eq!(p.reuse_counts().full, 0);
+        assert!(min_steps.is_some_and(|n| *n <= 8), "{min_steps:?}");
+    } else {
+        // A full replay covers the 180-184 ms horizon at 1 ms steps; a tick
+        // with no new measurement resumes the previous replay: one 2 ms tick.
+        assert!(max_steps.is_some_and(|n| (180..=185).contains(n)), "{max_steps:?}");
+        assert_eq!(min_steps, Some(&2));
+    }
 }
 
 #[test]
 fn replay_bounds_its_cost_with_coarser_steps() {
     let nominal = thesis_ch5();
-    let config = ReplayPredictorConfig { step_s: 0.001, max_steps: 200, ..Default::default() };
+    // The full replay (the reuse integrates at `step_s` over commands; here
+    // there are none, so the whole horizon is one segment).
+    let config = ReplayPredictorConfig { step_s: 0.001, max_steps: 200, reuse: false, ..Default::default() };
     let mut p = ReplayPredictor::new(&config, &nominal, IdleHold::HoverWrench);
     p.on_measurement(ms(0), ms(0), &RigidBodyState::default());
     p.predict(ms(0), ms(2000));
@@ -385,4 +407,118 @@ fn a_level_holding_vehicles_first_prediction_waits_for_the_idle_residuals() {
     blind.on_measurement(ms(100), ms(0), &truth[0]);
     blind.on_acting(ms(0), &Acting::Idle);
     assert!(blind.predict(ms(100), ms(200)).is_some());
+}
+
+/// Issue 15, item 2: the replay reused across ticks agrees with a fresh
+/// 1 ms fixed-step RK4 replay of the same horizon at every tick, within
+/// 1 mm (the issue's bound; asserted at 0.1 mm), through 1 s each way
+/// with up to 40 ms of jitter on the measurements (so some arrive out of
+/// order and are dropped), with the residual observer learning a force and
+/// torque disturbance, and with and without noise on the measured body
+/// rate (the part of the state the reuse integrates as a deviation).
+/// Backstepping closes the loop on the reused prediction, so the commands
+/// are a flight's, chattering on the noise, not a pattern.
+#[test]
+fn a_reused_replay_agrees_with_a_fresh_one_within_a_millimetre() {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    use teleop_ground::controllers::backstepping::{BacksteppingConfig, BacksteppingController};
+    use teleop_ground::controllers::{Controller, ReferenceSample};
+
+    let nominal = thesis_ch5();
+    let plant = model();
+    let (tau_f, tau_b) = (ms(1000), ms(1000));
+    let disturbance = ExternalWrench {
+        force_world_n: Vector3::new(0.05, -0.03, 0.02),
+        torque_body_nm: Vector3::new(2e-4, -1e-4, 5e-5),
+    };
+    for omega_noise_rad_s in [0.0f64, 5e-4] {
+        let mut fast =
+            ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal, IdleHold::HoverWrench);
+        let reference_config =
+            ReplayPredictorConfig { reuse: false, step_s: 0.001, max_steps: u32::MAX, ..Default::default() };
+        let mut reference = ReplayPredictor::new(&reference_config, &nominal, IdleHold::HoverWrench);
+        let mut controller = BacksteppingController::new(&BacksteppingConfig::default(), &nominal);
+        let target = ReferenceSample::hover(Vector3::new(0.0, 0.0, 1.0), 0.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(15);
+        let noise = Normal::new(0.0, omega_noise_rad_s.max(1e-300)).expect("finite");
+        let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
+        let mut state = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+        let mut acting = hover;
+        let mut sent: std::collections::VecDeque<(Time, Wrench)> = Default::default();
+        // (arrival, sample time, state), by arrival.
+        let mut in_flight: Vec<(Time, Time, RigidBodyState)> = Vec::new();
+        let jitter = rand_distr::Uniform::new(0, 40_000_000_i64).expect("non-empty");
+        let (mut out_of_order, mut newest) = (0, Time::ZERO);
+        let (mut worst_position_m, mut worst_attitude, mut worst_velocity_m_s) = (0.0f64, 0.0f64, 0.0f64);
+        let mut compared = 0;
+        for i in 0..8000_i64 {
+            let now = ms(i);
+            // Sampled every 5 ms, delivered tau_b late.
+            if i % 5 == 0 {
+                let mut m = state;
+                if omega_noise_rad_s > 0.0 {
+                    m.omega_body_rad_s += Vector3::from_fn(|_, _| noise.sample(&mut rng));
+                }
+                let late = Time::from_nanos(jitter.sample(&mut rng));
+                in_flight.push((now + tau_b + late, now, m));
+                in_flight.sort_by_key(|(arrival, _, _)| *arrival);
+            }
+            while in_flight.first().is_some_and(|(arrival, _, _)| *arrival <= now) {
+                let (_, t, m) = in_flight.remove(0);
+                if t < newest {
+                    out_of_order += 1;
+                }
+                newest = newest.max(t);
+                for p in [&mut fast, &mut reference] {
+                    p.on_measurement(now, t, &m);
+                    p.on_acting(t, &Acting::Wrench(acting_at(&sent, t, hover)));
+                }
+            }
+            if i % 2 == 0 && i >= 1100 {
+                let apply = now + tau_f;
+                let (Some(a), Some(b)) = (fast.predict(now, apply), reference.predict(now, apply)) else {
+                    panic!("no prediction at {i} ms")
+                };
+                worst_position_m = worst_position_m.max((a.position_m - b.position_m).norm());
+                worst_velocity_m_s = worst_velocity_m_s.max((a.velocity_m_s - b.velocity_m_s).norm());
+                worst_attitude = worst_attitude.max((a.world_from_body - b.world_from_body).norm());
+                compared += 1;
+                let w = controller.command(apply, &a, &target);
+                fast.on_command(now, apply, &w);
+                reference.on_command(now, apply, &w);
+                sent.push_back((apply, w));
+            }
+            if let Some((_, w)) = sent.iter().rev().find(|(a, _)| *a <= now) {
+                acting = *w;
+            }
+            state = step_rigid_body(&plant, &state, &acting, &disturbance, 1e-3);
+        }
+        let counts = fast.reuse_counts();
+        println!(
+            "omega noise {omega_noise_rad_s}: {compared} ticks, worst position {worst_position_m:.3e} m, \
+             velocity {worst_velocity_m_s:.3e} m/s, attitude {worst_attitude:.3e}; {counts:?}; \
+             {out_of_order} out of order; final {:?}",
+            state.position_m
+        );
+        assert!(compared >= 3000);
+        assert!(state.position_m.iter().all(|v| v.is_finite()) && (state.position_m.z - 1.0).abs() < 1.0);
+        // A tenth of the issue's bound, at every tick (measured: under
+        // 1e-6 m without noise, 2e-5 m with it).
+        assert!(worst_position_m < 1e-4, "worst position difference {worst_position_m} m");
+        assert!(worst_velocity_m_s < 1e-4, "worst velocity difference {worst_velocity_m_s} m/s");
+        assert!(worst_attitude < 1e-4, "worst attitude difference {worst_attitude}");
+        // Reused on nearly every tick (what makes it cheap).
+        let total = counts.reused + counts.new_anchors;
+        assert_eq!(counts.full, 0, "{counts:?}");
+        assert!(counts.reused as f64 >= 0.99 * total as f64, "{counts:?}");
+        // The anchor grew old (2 s) and a successor took over.
+        assert!(counts.handed_over >= 1, "{counts:?}");
+        assert!(out_of_order > 0, "the jitter reordered nothing");
+    }
+}
+
+/// What the plant applied at `t`: the latest command applied by then.
+fn acting_at(sent: &std::collections::VecDeque<(Time, Wrench)>, t: Time, before: Wrench) -> Wrench {
+    sent.iter().rev().find(|(a, _)| *a <= t).map_or(before, |(_, w)| *w)
 }

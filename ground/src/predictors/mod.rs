@@ -3,6 +3,7 @@
 //! command will act. All times are on the ground clock; the station converts
 //! vehicle sample times with its clock sync before calling in.
 
+mod anchor;
 pub mod ch5;
 pub mod none;
 pub mod replay;
@@ -11,7 +12,7 @@ pub use ch5::{
     Ch5Gains, Ch5GainsKeyword, Ch5GainsSetting, Ch5Model, Ch5Predictor, Ch5PredictorConfig, Ch5State,
 };
 pub use none::NoPredictor;
-pub use replay::{ReplayPredictor, ReplayPredictorConfig};
+pub use replay::{ReplayPredictor, ReplayPredictorConfig, ReuseCounts};
 
 /// What acted on the vehicle at a measurement's sample time, by its own
 /// report (SPEC section 3: the acting command's sequence number and mode).

@@ -19,6 +19,7 @@
 //! applies it on its sensed state; and the residuals of that phase count,
 //! so a disturbance is learnt during the dead time too.
 
+use super::anchor::{self, Anchor};
 use super::{Acting, EstimateFilter, Predictor};
 use crate::controllers::ModelEstimate;
 use crate::error::{positive, ConfigError};
@@ -36,10 +37,24 @@ use teleop_protocol::{NominalParams, Time};
 pub struct ReplayPredictorConfig {
     /// Nominal integration step [s]. Default 0.001.
     pub step_s: f64,
-    /// Most RK4 steps per prediction: longer horizons use coarser steps
+    /// Most RK4 steps per full replay: longer horizons use coarser steps
     /// (`horizon / max_steps`), which bounds the cost. Default 500 (2 ms
-    /// steps at a 1 s horizon, about 0.4 ms per full replay).
+    /// steps at a 1 s horizon, about 0.4 ms per full replay). A replay that
+    /// reuses its anchor (`reuse`) steps at `step_s` whatever the horizon.
     pub max_steps: u32,
+    /// Reuse one replay across ticks (`ground/src/predictors/anchor.rs`):
+    /// a new measurement is carried over the commands already integrated
+    /// by an exact change of frame plus its deviation from the anchor,
+    /// which is smooth and integrated in `reuse_step_s` steps, so a tick
+    /// costs a few dozen small steps, not one per command in the horizon.
+    /// Used with a model whose CG is at O (otherwise every tick replays
+    /// in full). Default true.
+    pub reuse: bool,
+    /// Longest step of the deviation's integration when reusing [s] (a
+    /// step also ends where the anchor has turned 0.02 rad). Default 0.1:
+    /// within 3e-5 m of a fresh 1 ms replay at 2 s horizons in the tests,
+    /// against issue 15's 1 mm.
+    pub reuse_step_s: f64,
     /// Replay with the controller's model estimate (mass, inertia, CG) when
     /// it has one (the chapter-4 adaptive law), instead of the nominal
     /// model. Default true.
@@ -67,6 +82,8 @@ impl Default for ReplayPredictorConfig {
         ReplayPredictorConfig {
             step_s: 0.001,
             max_steps: 500,
+            reuse: true,
+            reuse_step_s: 0.1,
             use_controller_model: true,
             disturbance_rate_per_s: 2.0,
             idle_learning_s: 0.5,
@@ -80,6 +97,7 @@ impl ReplayPredictorConfig {
         if self.max_steps == 0 {
             return Err(ConfigError::invalid("max_steps", "must be at least 1, got 0"));
         }
+        positive("reuse_step_s", self.reuse_step_s)?;
         if !(self.disturbance_rate_per_s.is_finite() && self.disturbance_rate_per_s >= 0.0) {
             return Err(ConfigError::invalid(
                 "disturbance_rate_per_s",
@@ -101,6 +119,14 @@ impl ReplayPredictorConfig {
 /// Longest horizon replayed; beyond it the estimate is the horizon's end
 /// (a measurement minutes old is not worth integrating).
 const MAX_HORIZON: Time = Time::from_millis(10_000);
+
+/// Age of the anchor from which a successor is grown (`ReuseCounts::handed_over`).
+const SUCCESSOR_AFTER: Time = Time::from_millis(2_000);
+
+/// Command segments the successor grows per tick: it gains three on the
+/// horizon's end each 2 ms tick, so it reaches a 2 s horizon in about 0.7 s,
+/// well before the anchor is 5 s old; about 4 us per tick while it grows.
+const SUCCESSOR_SEGMENTS_PER_TICK: usize = 4;
 
 /// Longest gap between consecutive measurements the residual observer
 /// bridges (a longer one, after loss or an outage, is skipped).
@@ -158,6 +184,31 @@ pub struct ReplayPredictor {
     /// `(target, state)` of the previous replay from the same measurement:
     /// the next target only extends it (new commands act at or after it).
     cache: Option<(Time, RigidBodyState)>,
+    reuse: bool,
+    reuse_step: Time,
+    /// The replay reused across ticks (with `reuse`).
+    anchor: Option<Anchor>,
+    /// Its successor, growing in the background.
+    successor: Option<Anchor>,
+    reuse_counts: ReuseCounts,
+}
+
+/// How the replay predictor's predictions were made (with `reuse`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReuseCounts {
+    /// Carried over an existing anchor.
+    pub reused: u64,
+    /// A new anchor was integrated over the whole horizon: the first
+    /// prediction, a changed model, a command replaced before the
+    /// measurement's join, a measurement deviating too far from it, an
+    /// anchor older than 5 s without a successor ready.
+    pub new_anchors: u64,
+    /// Anchors replaced by a successor grown in the background (every 2 s
+    /// or so: the successor starts at an anchor age of 2 s).
+    pub handed_over: u64,
+    /// Replayed in full: reuse off or not possible (a model with its CG
+    /// off O), the vehicle idle at the horizon's start.
+    pub full: u64,
 }
 
 impl ReplayPredictor {
@@ -183,7 +234,17 @@ impl ReplayPredictor {
             idle_learnt: Time::ZERO,
             last_steps: 0,
             cache: None,
+            reuse: config.reuse,
+            reuse_step: Time::from_secs_f64(config.reuse_step_s.max(1e-6)),
+            anchor: None,
+            successor: None,
+            reuse_counts: ReuseCounts::default(),
         }
+    }
+
+    /// How the predictions so far were made.
+    pub fn reuse_counts(&self) -> ReuseCounts {
+        self.reuse_counts
     }
 
     /// RK4 steps taken by the latest prediction (its cost).
@@ -214,6 +275,12 @@ impl ReplayPredictor {
         if target <= t_m {
             return Some(measured);
         }
+        if self.reuse && anchor::reusable(&self.model) {
+            if let Some(state) = self.carry_over_anchor(t_m, measured, target) {
+                return Some(state);
+            }
+        }
+        self.reuse_counts.full += 1;
         // Resume from the previous replay when it is on the way.
         let (from_t, from_state) = match self.cache {
             Some((t_c, s_c)) if t_c <= target => (t_c, s_c),
@@ -229,6 +296,104 @@ impl ReplayPredictor {
         self.last_steps = steps;
         self.cache = Some((target, state));
         Some(state)
+    }
+
+    /// [`Self::replay_to`] over the anchor: the measurement carried to the
+    /// first apply time after its sample (`join`, with what the vehicle
+    /// reported acting), from there to the last apply time before
+    /// `target` by the anchor, then to `target`. `None` when the command
+    /// list does not reach past the join with a command (the vehicle
+    /// still idle), so the full replay applies.
+    fn carry_over_anchor(
+        &mut self,
+        t_m: Time,
+        measured: RigidBodyState,
+        target: Time,
+    ) -> Option<RigidBodyState> {
+        let first_after = self.commands.partition_point(|(a, _)| *a <= t_m);
+        let last_by = self.commands.partition_point(|(a, _)| *a <= target);
+        let join = self.commands.get(first_after).map(|(a, _)| *a).filter(|a| *a <= target);
+        let Some(join) = join else {
+            // No apply time before the target: one segment at most.
+            let (state, steps) = self.integrate(t_m, self.acting_at_latest, t_m, measured, target, self.step);
+            self.last_steps = steps;
+            self.reuse_counts.reused += 1;
+            return Some(state);
+        };
+        let end = self.commands[last_by - 1].0;
+        let (at_join, head_steps) =
+            self.integrate(t_m, self.acting_at_latest, t_m, measured, join, self.step);
+        let mut steps = head_steps;
+        let new_anchor =
+            |p: &Self| Anchor::new(&p.model, &p.disturbance.torque_body_nm, join, &at_join.omega_body_rad_s);
+        let (mut anchor, mut fresh) = match self.anchor.take() {
+            Some(a) if a.serves(&self.model, join) => (a, false),
+            _ => (new_anchor(self), true),
+        };
+        anchor.drop_before(join);
+        steps = steps.saturating_add(self.extend_anchor(&mut anchor, end));
+        let mut at_end = anchor.carry(join, &at_join, end, &self.disturbance, self.reuse_step);
+        if at_end.is_err() && !fresh {
+            // No node at the join or the end any more (a command replaced),
+            // or the measurement too far from the anchor: a new one through it.
+            (anchor, fresh) = (new_anchor(self), true);
+            steps = steps.saturating_add(self.extend_anchor(&mut anchor, end));
+            at_end = anchor.carry(join, &at_join, end, &self.disturbance, self.reuse_step);
+        }
+        // Still refused: the plan has no command to the end (never, as `end`
+        // is an apply time), or a torque estimate that alone deviates too
+        // far; the full replay then answers.
+        let Ok(at_end) = at_end else { return None };
+        if fresh {
+            self.reuse_counts.new_anchors += 1;
+        } else {
+            self.reuse_counts.reused += 1;
+        }
+        if fresh {
+            self.successor = None;
+        } else if anchor.age_at(join) >= SUCCESSOR_AFTER {
+            // Grown a few segments per tick from a recent measurement, the
+            // successor takes over once it reaches the end: no tick pays a
+            // whole horizon because the anchor grew old.
+            let mut next = match self.successor.take() {
+                Some(n) if n.serves(&self.model, join) => n,
+                _ => new_anchor(self),
+            };
+            next.drop_before(join);
+            steps = steps.saturating_add(self.extend_anchor_by(&mut next, end, SUCCESSOR_SEGMENTS_PER_TICK));
+            if next.end() >= end {
+                anchor = next;
+                self.reuse_counts.handed_over += 1;
+            } else {
+                self.successor = Some(next);
+            }
+        }
+        self.anchor = Some(anchor);
+        let (state, tail_steps) = self.integrate(t_m, self.acting_at_latest, end, at_end, target, self.step);
+        self.last_steps = steps.saturating_add(tail_steps);
+        Some(state)
+    }
+
+    /// Extends `anchor` over the planned commands up to `end` (an apply
+    /// time), one node per apply time. Returns the RK4 steps taken.
+    fn extend_anchor(&self, anchor: &mut Anchor, end: Time) -> u32 {
+        self.extend_anchor_by(anchor, end, usize::MAX)
+    }
+
+    /// [`Self::extend_anchor`] by at most `segments` command segments.
+    fn extend_anchor_by(&self, anchor: &mut Anchor, end: Time, segments: usize) -> u32 {
+        let mut steps = 0u32;
+        for _ in 0..segments {
+            if anchor.end() >= end {
+                break;
+            }
+            let from = anchor.end();
+            let next = self.commands.partition_point(|(a, _)| *a <= from);
+            let seg_end = self.commands.get(next).map_or(end, |(a, _)| (*a).min(end));
+            let Acting::Wrench(wrench) = self.planned_at(from) else { break };
+            steps = steps.saturating_add(anchor.extend(&wrench, seg_end, self.step));
+        }
+        steps
     }
 
     /// What acts at `t` by the plan: the latest command applied by then,
@@ -404,9 +569,16 @@ impl Predictor for ReplayPredictor {
         while self.commands.back().is_some_and(|(a, _)| *a >= apply_at_ground) {
             self.commands.pop_back();
         }
-        // A command acting before the cached target invalidates the cache.
+        // A command acting before the cached target invalidates the cache,
+        // and the anchor past its apply time.
         if self.cache.is_some_and(|(t_c, _)| apply_at_ground < t_c) {
             self.cache = None;
+        }
+        if self.anchor.as_mut().is_some_and(|a| !a.truncate_after(apply_at_ground)) {
+            self.anchor = None;
+        }
+        if self.successor.as_mut().is_some_and(|a| !a.truncate_after(apply_at_ground)) {
+            self.successor = None;
         }
         self.commands.push_back((apply_at_ground, *wrench));
         // Bound memory when no measurement arrives for a long time.
@@ -425,6 +597,9 @@ impl Predictor for ReplayPredictor {
         }
         if let Some((t, _)) = self.cache.as_mut() {
             *t = t.saturating_add(delta);
+        }
+        for a in self.anchor.iter_mut().chain(self.successor.iter_mut()) {
+            a.shift(delta);
         }
     }
 
