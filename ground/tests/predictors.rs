@@ -522,3 +522,113 @@ fn a_reused_replay_agrees_with_a_fresh_one_within_a_millimetre() {
 fn acting_at(sent: &std::collections::VecDeque<(Time, Wrench)>, t: Time, before: Wrench) -> Wrench {
     sent.iter().rev().find(|(a, _)| *a <= t).map_or(before, |(_, w)| *w)
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: 24, ..Default::default() })]
+
+    /// The reused replay against the full one through whatever a link and
+    /// a station do to the call sequence: command gaps of 1 to 4 ms, a
+    /// command now and then that replaces the ones after its apply time (a
+    /// shrinking playout delay), measurements every 1 to 9 ms delivered
+    /// with 0 to 60 ms of jitter (reordered, the older ones ignored), noisy
+    /// body rates, reports of a late command (the vehicle still flying the
+    /// previous one), clock-mapping shifts. Never a panic, the same answer
+    /// (`None` or a state), and within 1e-4 m (a tenth of issue 15's 1 mm).
+    #[test]
+    fn the_reused_replay_follows_the_full_one_through_any_call_sequence(
+        seed in 0u64..1_000_000,
+        delay_ms in 20i64..400,
+        noise_rad_s in 0.0f64..2e-3,
+    ) {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let nominal = thesis_ch5();
+        let plant = model();
+        let tau = ms(delay_ms);
+        let mut fast = ReplayPredictor::new(&ReplayPredictorConfig::default(), &nominal, IdleHold::HoverWrench);
+        let full_config =
+            ReplayPredictorConfig { reuse: false, step_s: 0.001, max_steps: u32::MAX, ..Default::default() };
+        let mut full = ReplayPredictor::new(&full_config, &nominal, IdleHold::HoverWrench);
+        let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
+        let disturbance = ExternalWrench {
+            force_world_n: Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), 0.0),
+            torque_body_nm: Vector3::new(rng.random_range(-1e-4..1e-4), rng.random_range(-1e-4..1e-4), 0.0),
+        };
+        let mut state = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+        let mut sent: std::collections::VecDeque<(Time, Wrench)> = Default::default();
+        let mut in_flight: Vec<(Time, Time, RigidBodyState)> = Vec::new();
+        let (mut next_sample, mut next_command) = (ms(0), ms(0));
+        let mut worst: f64 = 0.0;
+        let mut compared = 0;
+        let mut shift_total = Time::ZERO;
+        for i in 0..1500_i64 {
+            let now = ms(i);
+            if now >= next_sample {
+                let mut m = state;
+                m.omega_body_rad_s += Vector3::from_fn(|_, _| rng.random_range(-noise_rad_s..=noise_rad_s));
+                let late = ms(rng.random_range(0..=60));
+                in_flight.push((now + tau + late, now, m));
+                in_flight.sort_by_key(|(arrival, _, _)| *arrival);
+                next_sample = now + ms(rng.random_range(1..=9));
+            }
+            while in_flight.first().is_some_and(|(arrival, _, _)| *arrival <= now) {
+                let (_, t, m) = in_flight.remove(0);
+                // The station's clock mapping may have moved since.
+                let t_ground = t + shift_total;
+                let acting_now = sent.iter().rev().find(|(a, _)| *a <= t).map_or(hover, |(_, w)| *w);
+                // One report in ten: a command that came late, the vehicle
+                // still on the one before.
+                let reported = if rng.random_range(0..10) == 0 {
+                    sent.iter().rev().filter(|(a, _)| *a <= t).nth(1).map_or(hover, |(_, w)| *w)
+                } else {
+                    acting_now
+                };
+                for p in [&mut fast, &mut full] {
+                    p.on_measurement(now + shift_total, t_ground, &m);
+                    p.on_acting(t_ground, &Acting::Wrench(reported));
+                }
+            }
+            if rng.random_range(0..500) == 0 {
+                let delta = Time::from_micros(rng.random_range(-500..=500));
+                shift_total += delta;
+                for p in [&mut fast, &mut full] {
+                    p.on_clock_shift(delta);
+                }
+            }
+            if now >= next_command && i >= 100 {
+                // Apply times on the plant's clock; a shrinking playout now
+                // and then replaces the commands after the new apply time.
+                let back = if rng.random_range(0..50) == 0 { ms(rng.random_range(1..=6)) } else { Time::ZERO };
+                let apply = now + tau - back;
+                let now_ground = now + shift_total;
+                let (a, b) = (fast.predict(now_ground, apply + shift_total), full.predict(now_ground, apply + shift_total));
+                proptest::prop_assert_eq!(a.is_some(), b.is_some(), "tick {}", i);
+                if let (Some(a), Some(b)) = (a, b) {
+                    worst = worst.max((a.position_m - b.position_m).norm());
+                    compared += 1;
+                }
+                let ts = now.as_secs_f64();
+                let w = Wrench {
+                    thrust_n: hover.thrust_n * (1.0 + 0.05 * (5.0 * ts).sin() + rng.random_range(-0.02..0.02)),
+                    torque_body_nm: Vector3::new(
+                        1e-4 * (3.0 * ts).sin() + rng.random_range(-2e-4..2e-4),
+                        -1e-4 * (2.0 * ts).cos() + rng.random_range(-2e-4..2e-4),
+                        rng.random_range(-1e-4..1e-4),
+                    ),
+                };
+                for p in [&mut fast, &mut full] {
+                    p.on_command(now_ground, apply + shift_total, &w);
+                }
+                while sent.back().is_some_and(|(a, _)| *a >= apply) {
+                    sent.pop_back();
+                }
+                sent.push_back((apply, w));
+                next_command = now + ms(rng.random_range(1..=4));
+            }
+            let acting = sent.iter().rev().find(|(a, _)| *a <= now).map_or(hover, |(_, w)| *w);
+            state = step_rigid_body(&plant, &state, &acting, &disturbance, 1e-3);
+        }
+        proptest::prop_assert!(compared > 100, "{} compared", compared);
+        proptest::prop_assert!(worst < 1e-4, "worst {} m, {:?}", worst, fast.reuse_counts());
+    }
+}
