@@ -7,7 +7,10 @@
 //! * relay: pinger on the ground network, echo on the vehicle network, the
 //!   relay in between with zero configured delay (and, for the timer's
 //!   cost, a 2 ms one each way), its delivery threads at the default
-//!   real-time priority and, as the baseline, at normal priority.
+//!   real-time priority and, as the baseline, at normal priority;
+//! * both again over zenoh's low-latency unicast transport (every session
+//!   with `transport/unicast/lowlatency = true` and QoS off, which it
+//!   requires), which the nodes take through `--zenoh-config`.
 //!
 //! Criterion measures means; p50/p99 over 2000 round trips (200 for the
 //! 2 ms case) are printed first, with the relay/direct ratio.
@@ -29,13 +32,25 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-async fn open_peer(listen: Option<&str>, connect: Option<&str>) -> Session {
+/// zenoh's low-latency unicast transport (no batching queues, no QoS
+/// priorities: the two cannot be had together), against its default.
+#[derive(Clone, Copy, PartialEq)]
+enum Transport {
+    Default,
+    LowLatency,
+}
+
+async fn open_peer(listen: Option<&str>, connect: Option<&str>, transport: Transport) -> Session {
     let mut config = zenoh::Config::default();
     config.insert_json5("mode", "\"peer\"").unwrap();
     let list = |e: Option<&str>| e.map(|e| format!("[\"{e}\"]")).unwrap_or_else(|| "[]".into());
     config.insert_json5("listen/endpoints", &list(listen)).unwrap();
     config.insert_json5("connect/endpoints", &list(connect)).unwrap();
     config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    if transport == Transport::LowLatency {
+        config.insert_json5("transport/unicast/lowlatency", "true").unwrap();
+        config.insert_json5("transport/unicast/qos/enabled", "false").unwrap();
+    }
     zenoh::open(config).await.unwrap()
 }
 
@@ -113,20 +128,20 @@ impl Pinger {
     }
 }
 
-async fn direct() -> Pinger {
+async fn unrelayed(transport: Transport) -> Pinger {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let echo = open_peer(Some(&endpoint), None).await;
-    let pinger_session = open_peer(None, Some(&endpoint)).await;
+    let echo = open_peer(Some(&endpoint), None, transport).await;
+    let pinger_session = open_peer(None, Some(&endpoint), transport).await;
     pinger(pinger_session, echo, Vec::new(), None).await
 }
 
-async fn relayed(delay_s: f64, delivery_priority: u8) -> Pinger {
+async fn relayed(delay_s: f64, delivery_priority: u8, transport: Transport) -> Pinger {
     let ground_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let vehicle_endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let relay_ground = open_peer(Some(&ground_endpoint), None).await;
-    let relay_vehicle = open_peer(Some(&vehicle_endpoint), None).await;
-    let ground = open_peer(None, Some(&ground_endpoint)).await;
-    let vehicle = open_peer(None, Some(&vehicle_endpoint)).await;
+    let relay_ground = open_peer(Some(&ground_endpoint), None, transport).await;
+    let relay_vehicle = open_peer(Some(&vehicle_endpoint), None, transport).await;
+    let ground = open_peer(None, Some(&ground_endpoint), transport).await;
+    let vehicle = open_peer(None, Some(&vehicle_endpoint), transport).await;
     let link = LinkConfig { delay_s, ..LinkConfig::default() };
     let netsim = NetsimConfig { forward: link.clone(), backward: link };
     let config = RelayConfig { stats_interval_s: 60.0, delivery_priority, ..RelayConfig::default() };
@@ -157,31 +172,37 @@ fn runtime() -> Runtime {
 
 fn relay_latency(c: &mut Criterion) {
     let rt = runtime();
-    let mut direct = rt.block_on(direct());
+    let mut direct = rt.block_on(unrelayed(Transport::Default));
     let default_priority = RelayConfig::default().delivery_priority;
-    let mut relay0 = rt.block_on(relayed(0.0, default_priority));
-    let mut relay0_normal = rt.block_on(relayed(0.0, 0));
-    let mut relay2 = rt.block_on(relayed(0.002, default_priority));
-    let mut relay2_normal = rt.block_on(relayed(0.002, 0));
+    let mut relay0 = rt.block_on(relayed(0.0, default_priority, Transport::Default));
+    let mut relay0_normal = rt.block_on(relayed(0.0, 0, Transport::Default));
+    let mut relay2 = rt.block_on(relayed(0.002, default_priority, Transport::Default));
+    let mut relay2_normal = rt.block_on(relayed(0.002, 0, Transport::Default));
+    let mut direct_low = rt.block_on(unrelayed(Transport::LowLatency));
+    let mut relay0_low = rt.block_on(relayed(0.0, default_priority, Transport::LowLatency));
 
     // Interleave the zero-delay samples in chunks so machine load hits all.
-    let (mut d, mut r, mut n) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut d, mut r, mut n, mut dl, mut rl) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     rt.block_on(async {
         for _ in 0..20 {
-            for _ in 0..100 {
-                d.push(direct.round_trip().await);
-            }
-            for _ in 0..100 {
-                r.push(relay0.round_trip().await);
-            }
-            for _ in 0..100 {
-                n.push(relay0_normal.round_trip().await);
+            for (p, out) in [
+                (&mut direct, &mut d),
+                (&mut relay0, &mut r),
+                (&mut relay0_normal, &mut n),
+                (&mut direct_low, &mut dl),
+                (&mut relay0_low, &mut rl),
+            ] {
+                for _ in 0..100 {
+                    out.push(p.round_trip().await);
+                }
             }
         }
     });
     let (d50, d99) = percentiles_us(&mut d);
     let (r50, r99) = percentiles_us(&mut r);
     let (n50, n99) = percentiles_us(&mut n);
+    let (dl50, dl99) = percentiles_us(&mut dl);
+    let (rl50, rl99) = percentiles_us(&mut rl);
     let (t50, t99) = rt.block_on(sample(&mut relay2, 200));
     let (u50, u99) = rt.block_on(sample(&mut relay2_normal, 200));
     println!("round trips on loopback, {} samples each (us):", d.len());
@@ -202,6 +223,14 @@ fn relay_latency(c: &mut Criterion) {
         n50 - d50,
         n99 - d99
     );
+    println!("  low-latency transport (no QoS priorities), same run:");
+    println!("    direct (no relay)      p50 {dl50:8.1}  p99 {dl99:8.1}");
+    println!(
+        "    relay, 0 ms delay      p50 {rl50:8.1}  p99 {rl99:8.1}  added p50 {:.1} us, p99 {:.1} us; per crossing p99 {:.1} us",
+        rl50 - dl50,
+        rl99 - dl99,
+        (rl99 - dl99) / 2.0
+    );
     for (name, p50, p99) in [("", t50, t99), (", normal priority", u50, u99)] {
         println!(
             "  relay, 2 ms each way{name}: p50 {p50:8.1}  p99 {p99:8.1}  beyond 4 ms configured: p50 {:.1} us, p99 {:.1} us (200 samples)",
@@ -217,7 +246,7 @@ fn relay_latency(c: &mut Criterion) {
     group.finish();
 
     rt.block_on(async {
-        for p in [relay0, relay0_normal, relay2, relay2_normal] {
+        for p in [relay0, relay0_normal, relay2, relay2_normal, relay0_low] {
             if let Some(relay) = p.relay {
                 relay.stop().await;
             }
