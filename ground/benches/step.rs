@@ -7,9 +7,10 @@
 //! torque disturbance, states at 200 Hz delivered half the delay late,
 //! commands applied at their apply times), so every measurement is one the
 //! commands produced, as in flight. Only the station's calls are timed.
-//! Before criterion runs, each case prints the p50 / p99 / max of 5,000
-//! single ticks: the reuse's worst tick is the one that starts a new
-//! anchor.
+//! Before criterion runs, each case prints the mean / p50 / p99 / max of
+//! 5,000 single ticks (the reuse's worst tick is one that starts a new
+//! anchor), also written to `target/replay-cost.csv` for
+//! `docs/tools/plot-performance.py`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
@@ -177,6 +178,7 @@ impl Flight {
 }
 
 fn bench_tick(c: &mut Criterion) {
+    let mut csv = String::from("predictor,total_delay_s,mean_us,p50_us,p99_us,max_us\n");
     for total_delay_s in [0.1, 0.2, 0.5, 1.0, 2.0] {
         let half = total_delay_s / 2.0;
         let predictors = [
@@ -209,9 +211,16 @@ fn bench_tick(c: &mut Criterion) {
                 .collect();
             ticks.sort();
             let us = |q: f64| ticks[((ticks.len() - 1) as f64 * q) as usize].as_secs_f64() * 1e6;
+            let mean_us = ticks.iter().sum::<Duration>().as_secs_f64() * 1e6 / ticks.len() as f64;
+            csv += &format!(
+                "{name},{total_delay_s},{mean_us:.3},{:.3},{:.3},{:.3}\n",
+                us(0.5),
+                us(0.99),
+                us(1.0)
+            );
             println!(
-                "tick_{name}_{total_delay_s}s: p50 {:.1} us, p99 {:.1} us, max {:.1} us over {} ticks; \
-                 position error {:.3} m",
+                "tick_{name}_{total_delay_s}s: mean {mean_us:.1} us, p50 {:.1} us, p99 {:.1} us, max {:.1} us over {} \
+                 ticks; position error {:.3} m",
                 us(0.5),
                 us(0.99),
                 us(1.0),
@@ -235,6 +244,11 @@ fn bench_tick(c: &mut Criterion) {
                 })
             });
         }
+    }
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../target/replay-cost.csv");
+    match std::fs::write(path, csv) {
+        Ok(()) => println!("wrote {path}"),
+        Err(e) => eprintln!("could not write {path}: {e}"),
     }
 }
 

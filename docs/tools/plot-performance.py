@@ -1,0 +1,51 @@
+#!/usr/bin/env python3
+"""Draws docs/img/replay-cost.png from the ground step bench's CSV.
+
+    cargo bench -p teleop-ground --bench step
+    cp target/replay-cost.csv docs/img/replay-cost.csv
+    python3 docs/tools/plot-performance.py   # needs: pip install matplotlib
+
+Not part of the tests; CI installs nothing for it.
+"""
+
+import csv
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+DOCS = pathlib.Path(__file__).resolve().parent.parent
+LABELS = {
+    "ch5": "chapter-5 predictor",
+    "replay": "replay, reused (default)",
+    "replay_full": "replay, full (reuse = false)",
+}
+
+
+def main() -> None:
+    rows = list(csv.DictReader((DOCS / "img" / "replay-cost.csv").open()))
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    for name, label in LABELS.items():
+        mine = [r for r in rows if r["predictor"] == name]
+        x = [float(r["total_delay_s"]) for r in mine]
+        mean = [float(r["mean_us"]) for r in mine]
+        p99 = [float(r["p99_us"]) for r in mine]
+        (line,) = ax.plot(x, mean, marker="o", label=f"{label}: mean")
+        ax.plot(x, p99, marker="x", linestyle="--", color=line.get_color(), label=f"{label}: p99")
+    ax.axhline(20, color="grey", linewidth=0.8)
+    ax.text(0.3, 16.5, "issue 15: at most 20 us at 2 s", color="grey", fontsize=8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("total delay, both ways (s)")
+    ax.set_ylabel("station tick, one vehicle (us)")
+    ax.set_title("Cost per 2 ms tick against prediction horizon")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.grid(True, which="both", linewidth=0.3)
+    fig.tight_layout()
+    fig.savefig(DOCS / "img" / "replay-cost.png")
+
+
+if __name__ == "__main__":
+    main()
