@@ -144,3 +144,43 @@ fn bench_lockstep_times_a_scenario_and_a_formation_and_says_where_the_time_goes(
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no/such.toml"));
 }
+
+#[test]
+fn bench_fleet_writes_its_table_as_csv_and_refuses_an_unwritable_path_before_running() {
+    let dir = workdir("bench-fleet");
+    let csv = dir.join("fleet.csv");
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["bench", "fleet", "--max", "2", "--duration", "0.5", "--csv"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,met"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(!rows.is_empty(), "{text}");
+    for (row, vehicles) in rows.iter().zip(["1", "2"]) {
+        assert_eq!(row.len(), 6, "{row:?}");
+        assert_eq!(row[0], vehicles);
+        // The same figures as the printed table's row.
+        let printed = stdout
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(vehicles))
+            .unwrap_or_else(|| panic!("no row for {vehicles}: {stdout}"));
+        let cols: Vec<&str> = printed.split_whitespace().collect();
+        assert_eq!((cols[1], cols[2]), (row[1], row[2]), "{printed} against {row:?}");
+        let rate: f64 = row[4].parse().unwrap();
+        assert!(rate > 0.0 && rate <= 550.0, "{row:?}");
+        assert!(["true", "false"].contains(&row[5]), "{row:?}");
+    }
+    // A directory that does not exist: refused at once, nothing run.
+    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+        .args(["bench", "fleet", "--max", "1", "--csv", "/no/such/dir/fleet.csv"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/dir/fleet.csv"));
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("vehicles"), "ran before refusing");
+}

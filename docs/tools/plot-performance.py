@@ -1,9 +1,14 @@
 #!/usr/bin/env python3
-"""Draws docs/img/replay-cost.png from the ground step bench's CSV.
+"""Draws docs/performance.md's plots from the benches' CSV files.
 
     cargo bench -p teleop-ground --bench step
     cp target/replay-cost.csv docs/img/replay-cost.csv
+    teleop bench fleet --csv docs/img/fleet-cost.csv
     python3 docs/tools/plot-performance.py   # needs: pip install matplotlib
+
+docs/img/replay-cost.png: a station tick's cost against the prediction
+horizon; docs/img/fleet-cost.png: the ground loop's time per control period
+against the number of vehicles.
 
 Not part of the tests; CI installs nothing for it.
 """
@@ -22,6 +27,25 @@ LABELS = {
     "replay": "replay, reused (default)",
     "replay_full": "replay, full (reuse = false)",
 }
+
+
+def fleet() -> None:
+    rows = list(csv.DictReader((DOCS / "img" / "fleet-cost.csv").open()))
+    n = [int(r["vehicles"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    ax.plot(n, [float(r["p50_us"]) for r in rows], marker="o", label="ground loop p50")
+    ax.plot(n, [float(r["p99_us"]) for r in rows], marker="x", linestyle="--", label="ground loop p99")
+    ax.axhline(2000, color="grey", linewidth=0.8)
+    ax.text(1.1, 2150, "deadline: the 2 ms control period (500 Hz)", color="grey", fontsize=8)
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("vehicles, one ground process (all nodes in one process, 2 cores)")
+    ax.set_ylabel("ground loop time per period (us)")
+    ax.set_title("Ground loop time against fleet size")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(True, which="both", linewidth=0.3)
+    fig.tight_layout()
+    fig.savefig(DOCS / "img" / "fleet-cost.png")
 
 
 def main() -> None:
@@ -45,6 +69,7 @@ def main() -> None:
     ax.grid(True, which="both", linewidth=0.3)
     fig.tight_layout()
     fig.savefig(DOCS / "img" / "replay-cost.png")
+    fleet()
 
 
 if __name__ == "__main__":

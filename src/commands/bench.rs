@@ -67,6 +67,10 @@ pub struct FleetArgs {
     /// Seconds per run.
     #[arg(long, default_value_t = 3.0)]
     pub duration: f64,
+    /// Also write the table as CSV to this file (for
+    /// `docs/tools/plot-performance.py`).
+    #[arg(long)]
+    pub csv: Option<std::path::PathBuf>,
 }
 
 pub fn bench(args: BenchArgs) -> Result<ExitCode> {
@@ -180,6 +184,13 @@ fn percentile(sorted: &[u32], p: f64) -> u32 {
 }
 
 fn fleet(args: FleetArgs) -> Result<ExitCode> {
+    // Opened first: a path that cannot be written fails before the runs.
+    let mut csv_file = match &args.csv {
+        Some(path) => {
+            Some(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?)
+        }
+        None => None,
+    };
     let runtime = teleop_live::runtime()?;
     let period_us = 1e6 / args.rate_hz;
     println!(
@@ -195,6 +206,7 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
     );
     let mut best = 0;
     let mut n = 1;
+    let mut csv = String::from("vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,met\n");
     while n <= args.max {
         let scenario = fleet_scenario(n, args.rate_hz, args.duration)?;
         let run = runtime.block_on(run_live(&scenario, LiveOptions::default(), &mut |_| {}, None))?;
@@ -211,6 +223,7 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
             p99 as f64 / period_us,
             if met { "yes" } else { "no" }
         );
+        csv += &format!("{n},{p50},{p99},{:.4},{rate:.2},{met}\n", p99 as f64 / period_us);
         if !met {
             break;
         }
@@ -218,6 +231,10 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
         n *= 2;
     }
     println!("most vehicles kept at {} Hz with the deadline met at p99: {best}", args.rate_hz);
+    if let (Some(file), Some(path)) = (csv_file.as_mut(), &args.csv) {
+        use std::io::Write;
+        file.write_all(csv.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(ExitCode::SUCCESS)
 }
 
