@@ -227,6 +227,13 @@ pub struct HelixReference {
     pub angular_rate_rad_s: f64,
     /// Climb rate [m/s]. Default 0.5 (thesis).
     pub climb_rate_m_s: f64,
+    /// Ease onto the helix over this long [s], from rest at `blend_from_m`:
+    /// `x_d = a + s(t / T) (h(t) - a)` with the minimum-jerk `s`, so the
+    /// reference starts where the vehicle waits instead of a radius away
+    /// (the thesis's start is a 2 m step). Default 0: the thesis's helix.
+    pub blend_in_s: f64,
+    /// Where the blend starts, world frame [m]. Default `[0, 0, 0]`.
+    pub blend_from_m: [f64; 3],
 }
 
 impl Default for HelixReference {
@@ -236,12 +243,40 @@ impl Default for HelixReference {
             radius_m: 2.0,
             angular_rate_rad_s: PI / 10.0,
             climb_rate_m_s: 0.5,
+            blend_in_s: 0.0,
+            blend_from_m: [0.0, 0.0, 0.0],
         }
     }
 }
 
 impl HelixReference {
     fn sample(&self, t_s: f64) -> ReferenceSample {
+        let helix = self.helix(t_s);
+        if !(self.blend_in_s > 0.0 && t_s < self.blend_in_s) {
+            return helix;
+        }
+        // Product rule on a + s (h - a), up to the jerk.
+        let [s0, s1, s2, s3] = min_jerk(t_s.max(0.0) / self.blend_in_s, self.blend_in_s);
+        let d = helix.position_m - Vector3::from(self.blend_from_m);
+        let (h1, h2, h3) = (helix.velocity_m_s, helix.acceleration_m_s2, helix.jerk_m_s3);
+        let p = Vector3::from(self.blend_from_m) + d * s0;
+        let v = d * s1 + h1 * s0;
+        let a = d * s2 + h1 * (2.0 * s1) + h2 * s0;
+        let j = d * s3 + h1 * (3.0 * s2) + h2 * (3.0 * s1) + h3 * s0;
+        let [yaw, yaw_rate, yaw_accel] = heading_along(&v, &a, &j).unwrap_or([0.0; 3]);
+        ReferenceSample {
+            position_m: p,
+            velocity_m_s: v,
+            acceleration_m_s2: a,
+            jerk_m_s3: j,
+            yaw_rad: yaw,
+            yaw_rate_rad_s: yaw_rate,
+            yaw_accel_rad_s2: yaw_accel,
+        }
+    }
+
+    /// The helix itself, `h(t)`.
+    fn helix(&self, t_s: f64) -> ReferenceSample {
         let (r, w) = (self.radius_m, self.angular_rate_rad_s);
         let (s, c) = (w * t_s).sin_cos();
         let p = Vector3::from(self.center_m) + Vector3::new(r * c, r * s, self.climb_rate_m_s * t_s);
@@ -264,7 +299,9 @@ impl HelixReference {
         finite3("center_m", &self.center_m)?;
         finite("radius_m", self.radius_m)?;
         finite("angular_rate_rad_s", self.angular_rate_rad_s)?;
-        finite("climb_rate_m_s", self.climb_rate_m_s)
+        finite("climb_rate_m_s", self.climb_rate_m_s)?;
+        crate::error::non_negative("blend_in_s", self.blend_in_s)?;
+        finite3("blend_from_m", &self.blend_from_m)
     }
 }
 

@@ -632,3 +632,70 @@ proptest::proptest! {
         proptest::prop_assert!(worst < 1e-4, "worst {} m, {:?}", worst, fast.reuse_counts());
     }
 }
+
+/// Issue 18: a CG off the rotors' centre torques the body in proportion to
+/// the thrust (`-f r_G x e3`). With `torque_per_thrust` the residual
+/// observer learns that lever and keeps predicting right when the thrust
+/// moves; the constant-torque observer is right only at the thrust it
+/// learnt at. Thrust steps between 0.8 and 1.2 times hover every 0.5 s,
+/// 50 ms each way; errors compared over the last 2 s of 4.
+#[test]
+fn a_torque_per_thrust_observer_follows_a_cg_lever_through_thrust_steps() {
+    let nominal = thesis_ch5();
+    let plant = model();
+    let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
+    let lever_nm_per_n = Vector3::new(-2e-4, 1.5e-4, 0.0); // -r_G x e3 with r_G = (0.15, 0.2, 0) mm
+    let tau = ms(50);
+    let mut worst_by_model = Vec::new();
+    for torque_per_thrust in [false, true] {
+        let config =
+            ReplayPredictorConfig { disturbance_rate_per_s: 10.0, torque_per_thrust, ..Default::default() };
+        let mut p = ReplayPredictor::new(&config, &nominal, IdleHold::HoverWrench);
+        let mut state = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+        let mut sent: Vec<(Time, Wrench)> = Vec::new();
+        let mut history = vec![state];
+        let mut predictions: Vec<(Time, RigidBodyState)> = Vec::new();
+        for i in 0..4000_i64 {
+            let now = ms(i);
+            let acting = sent.iter().rev().find(|(a, _)| *a <= now).map_or(hover, |(_, w)| *w);
+            if i % 5 == 0 && now >= tau {
+                let sample = now - tau;
+                let at = sent.iter().rev().find(|(a, _)| *a <= sample).map_or(hover, |(_, w)| *w);
+                p.on_measurement(now, sample, &history[(sample.as_nanos() / 1_000_000) as usize]);
+                p.on_acting(sample, &Acting::Wrench(at));
+            }
+            if i % 2 == 0 && i >= 60 {
+                let apply = now + tau;
+                if let Some(pred) = p.predict(now, apply) {
+                    predictions.push((apply, pred));
+                }
+                let high = (now.as_nanos() / 500_000_000) % 2 == 0;
+                let w =
+                    Wrench { thrust_n: hover.thrust_n * if high { 1.2 } else { 0.8 }, ..Wrench::default() };
+                p.on_command(now, apply, &w);
+                sent.push((apply, w));
+            }
+            let external =
+                ExternalWrench { torque_body_nm: lever_nm_per_n * acting.thrust_n, ..Default::default() };
+            state = step_rigid_body(&plant, &state, &acting, &external, 1e-3);
+            history.push(state);
+        }
+        let worst = predictions
+            .iter()
+            .filter(|(t, _)| *t >= ms(2000))
+            .filter_map(|(t, pred)| history.get((t.as_nanos() / 1_000_000) as usize).map(|s| (pred, s)))
+            .map(|(pred, s)| (pred.omega_body_rad_s - s.omega_body_rad_s).norm())
+            .fold(0.0, f64::max);
+        println!("torque_per_thrust {torque_per_thrust}: worst body-rate error {worst:.3e} rad/s");
+        if torque_per_thrust {
+            // The lever learnt: the torque at hover thrust within 5 %.
+            let learnt = p.disturbance_estimate().torque_body_nm;
+            let truth = lever_nm_per_n * hover.thrust_n;
+            assert!((learnt - truth).norm() < 0.05 * truth.norm(), "{learnt:?} against {truth:?}");
+        }
+        worst_by_model.push(worst);
+    }
+    // A constant torque is wrong by 20 % of the lever's torque after each
+    // step until it relearns it; the lever is right through them.
+    assert!(worst_by_model[1] < 0.2 * worst_by_model[0], "{worst_by_model:?}");
+}

@@ -121,3 +121,37 @@ fn validation_names_the_field() {
     let err = ReferenceConfig::FlightPlan(f).validate().expect_err("period must be positive").to_string();
     assert!(err.starts_with("period_s"), "{err}");
 }
+
+#[test]
+fn a_blended_helix_starts_at_rest_where_asked_and_joins_the_helix_smoothly() {
+    let blend =
+        HelixReference { blend_in_s: 3.0, blend_from_m: [0.0, 0.0, 1.0], ..HelixReference::default() };
+    let r = ReferenceConfig::Helix(blend.clone());
+    let plain = ReferenceConfig::Helix(HelixReference::default());
+    // At rest at the start point (the min-jerk blend's s, s', s'' are 0 at
+    // u = 0: exact).
+    let start = r.sample(0.0);
+    assert_eq!(start.position_m, Vector3::new(0.0, 0.0, 1.0));
+    assert_eq!(start.velocity_m_s, Vector3::zeros());
+    assert_eq!(start.acceleration_m_s2, Vector3::zeros());
+    // From the blend's end on, the helix itself (same closed form: 1e-12).
+    for t in [3.0, 3.5, 20.0] {
+        let (a, b) = (r.sample(t), plain.sample(t));
+        assert!((a.position_m - b.position_m).norm() < 1e-12, "at {t}");
+        assert!((a.velocity_m_s - b.velocity_m_s).norm() < 1e-12, "at {t}");
+    }
+    // Continuous to the acceleration across the join: a 0.2 us window
+    // moves them by at most 1e-6 (their rates are at most a few units).
+    let (a, b) = (r.sample(3.0 - 1e-7), r.sample(3.0 + 1e-7));
+    assert!((a.position_m - b.position_m).norm() < 1e-6);
+    assert!((a.velocity_m_s - b.velocity_m_s).norm() < 1e-6);
+    assert!((a.acceleration_m_s2 - b.acceleration_m_s2).norm() < 1e-6);
+    // The analytic derivatives inside the blend (the heading needs a
+    // horizontal speed, so not at t = 0).
+    check_derivatives(&r, &[0.2, 0.9, 1.5, 2.2, 2.95]);
+    // Bad input is refused by name.
+    let bad = HelixReference { blend_in_s: -1.0, ..HelixReference::default() };
+    assert!(bad.validate().is_err_and(|e| e.to_string().contains("blend_in_s")));
+    let bad = HelixReference { blend_from_m: [0.0, f64::NAN, 0.0], ..blend };
+    assert!(bad.validate().is_err_and(|e| e.to_string().contains("blend_from_m")));
+}

@@ -60,3 +60,44 @@ fn the_residual_observer_estimates_a_constant_disturbance_from_the_measurements(
         (with.metrics.vehicles[0].prediction_error_rms_m, without.metrics.vehicles[0].prediction_error_rms_m);
     assert!(w * 5.0 < wo, "prediction error RMS {w} m with the observer, {wo} m without");
 }
+
+/// ch4-cg-I's replay settings through delay (issue 18): the residual
+/// torque as a lever on the thrust at 10 1/s, the nominal model in the
+/// replay (not the adaptive law's estimates, which follow its Lyapunov
+/// function rather than the truth), and a vehicle that holds level while
+/// the observer learns before the first command.
+fn ch4_through(delay_s: f64, torque_per_thrust: bool, blend_in_s: f64) -> Vec<String> {
+    let mut s = through(delay_s, 10.0);
+    s[0] = format!(
+        "ground.predictor={{kind=\"replay\",disturbance_rate_per_s=10.0,torque_per_thrust={torque_per_thrust},\
+         use_controller_model=false}}"
+    );
+    s.push("vehicle.idle_hold=\"hold_level\"".into());
+    s.push(format!("ground.reference.blend_in_s={blend_in_s}"));
+    s
+}
+
+#[test]
+fn the_cg_lever_keeps_the_adaptive_law_flying_through_delay_and_jitter() {
+    // A 2 cm CG offset on the 1 kg vehicle torques it by f x 0.02 N m, and
+    // the thrust f moves a lot in the opening transient. A constant-torque
+    // observer is right at the thrust it learnt at only: at 0.5 s each way
+    // with 20 ms jitter and the helix eased in, the run diverges (stopped
+    // at 2.5 s). The thrust lever keeps the prediction within millimetres
+    // and the flight stable, through 0.5 s with the eased-in helix and
+    // through 0.25 s with the thesis's 2 m step start.
+    let constant = run("ch4-cg-I.toml", &ch4_through(0.5, false, 3.0));
+    assert!(!constant.metrics.stable, "{}", constant.metrics.table());
+    for (delay_s, blend_in_s) in [(0.25, 0.0), (0.5, 3.0)] {
+        let lever = run("ch4-cg-I.toml", &ch4_through(delay_s, true, blend_in_s));
+        let m = &lever.metrics;
+        println!("{delay_s} s, blend {blend_in_s} s:\n{}", m.table());
+        assert!(m.stable, "{delay_s} s, blend {blend_in_s} s: {}", m.table());
+        // The prediction within 2 cm RMS (measured 7.5 mm at 0.25 s),
+        // against metres when it diverges.
+        assert!(m.vehicles[0].prediction_error_rms_m < 0.02, "{}", m.table());
+        // And the flight tracks: under 0.75 m RMS on every axis (measured
+        // at most 0.51 m).
+        assert!(m.vehicles[0].rms_position_m.iter().all(|r| *r < 0.75), "{}", m.table());
+    }
+}

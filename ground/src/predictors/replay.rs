@@ -67,6 +67,14 @@ pub struct ReplayPredictorConfig {
     /// way with 40 ms jitter: 2.5 m worst error with the observer off, 4.4
     /// m at 2 1/s, diverging at 5).
     pub disturbance_rate_per_s: f64,
+    /// Model the residual observer's torque as proportional to the thrust
+    /// (`tau = f k`, body frame) instead of constant: what a CG off the
+    /// rotors' centre does (the thrust's lever about the CG, `-f r_G x
+    /// e3`, chapter 4's (4.1)), and rotor imbalance too, so the estimate
+    /// holds when the thrust moves. A constant torque (a steady wind's)
+    /// is then read at the current thrust only. Such a replay integrates in
+    /// full each tick (no `reuse`). Default false.
+    pub torque_per_thrust: bool,
     /// With a vehicle that holds level while it waits for its first
     /// command (`vehicle.idle_hold = "hold_level"`, said in its info), the
     /// first prediction waits until the residual observer has followed this
@@ -86,6 +94,7 @@ impl Default for ReplayPredictorConfig {
             reuse_step_s: 0.1,
             use_controller_model: true,
             disturbance_rate_per_s: 2.0,
+            torque_per_thrust: false,
             idle_learning_s: 0.5,
         }
     }
@@ -152,8 +161,11 @@ struct PendingResidual {
 #[derive(Debug, Clone)]
 pub struct ReplayPredictor {
     model: RigidBodyModel,
-    /// Disturbance estimate of the residual observer, held over the replay.
+    /// Disturbance estimate of the residual observer, held over the replay
+    /// (its torque is unused with `torque_per_thrust`).
     disturbance: ExternalWrench,
+    /// With `torque_per_thrust`: the torque per newton of thrust [N m / N].
+    torque_per_newton: Option<Vector3<f64>>,
     /// The latest measurement's residual, awaiting the vehicle's report.
     pending_residual: Option<PendingResidual>,
     step: Time,
@@ -216,6 +228,7 @@ impl ReplayPredictor {
         ReplayPredictor {
             model: RigidBodyModel::centred(nominal.mass_kg, nominal.inertia_diag_kg_m2),
             disturbance: ExternalWrench::default(),
+            torque_per_newton: config.torque_per_thrust.then(Vector3::zeros),
             pending_residual: None,
             step: Time::from_secs_f64(config.step_s.max(1e-6)),
             max_steps: config.max_steps.max(1),
@@ -275,7 +288,7 @@ impl ReplayPredictor {
         if target <= t_m {
             return Some(measured);
         }
-        if self.reuse && anchor::reusable(&self.model) {
+        if self.reuse && self.torque_per_newton.is_none() && anchor::reusable(&self.model) {
             if let Some(state) = self.carry_over_anchor(t_m, measured, target) {
                 return Some(state);
             }
@@ -446,12 +459,21 @@ impl ReplayPredictor {
             for _ in 0..n {
                 // Held over the step, as the motor loop holds its input.
                 let wrench = self.wrench_of(&input, &state);
-                state = step_rigid_body(&self.model, &state, &wrench, &self.disturbance, h);
+                state = step_rigid_body(&self.model, &state, &wrench, &self.external_under(&wrench), h);
             }
             steps = steps.saturating_add(n as u32);
             t = seg_end;
         }
         (state, steps)
+    }
+
+    /// The disturbance estimate under `wrench`: its torque proportional to
+    /// the thrust with `torque_per_thrust`.
+    fn external_under(&self, wrench: &Wrench) -> ExternalWrench {
+        match self.torque_per_newton {
+            Some(k) => ExternalWrench { torque_body_nm: k * wrench.thrust_n, ..self.disturbance },
+            None => self.disturbance,
+        }
     }
 
     /// The residual observer, first half: the new measurement against the
@@ -505,7 +527,20 @@ impl ReplayPredictor {
         }
         let gain = -(-self.disturbance_rate_per_s * r.dt_s).exp_m1();
         self.disturbance.force_world_n += gain * r.force;
-        self.disturbance.torque_body_nm += gain * r.torque;
+        match self.torque_per_newton.as_mut() {
+            // The thrust that acted (the idle laws keep hover thrust); too
+            // little of it says nothing of a lever.
+            Some(k) => {
+                let thrust_n = match acting {
+                    Acting::Wrench(w) => w.thrust_n,
+                    _ => self.hover.thrust_n,
+                };
+                if thrust_n > 0.1 * self.hover.thrust_n {
+                    *k += gain * r.torque / thrust_n;
+                }
+            }
+            None => self.disturbance.torque_body_nm += gain * r.torque,
+        }
         self.cache = None;
     }
 
@@ -521,9 +556,10 @@ impl ReplayPredictor {
     }
 
     /// The disturbance the residual observer estimates: force (world
-    /// frame) and torque (body frame).
+    /// frame) and torque (body frame; with `torque_per_thrust`, at hover
+    /// thrust).
     pub fn disturbance_estimate(&self) -> ExternalWrench {
-        self.disturbance
+        self.external_under(&self.hover)
     }
 }
 
