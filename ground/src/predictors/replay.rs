@@ -208,7 +208,8 @@ pub struct ReplayPredictor {
 /// How the replay predictor's predictions were made (with `reuse`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ReuseCounts {
-    /// Carried over an existing anchor.
+    /// Carried over an existing anchor (or, with no apply time before
+    /// the target, integrated directly: one segment at most).
     pub reused: u64,
     /// A new anchor was integrated over the whole horizon: the first
     /// prediction, a changed model, a command replaced before the
@@ -219,7 +220,7 @@ pub struct ReuseCounts {
     /// or so: the successor starts at an anchor age of 2 s).
     pub handed_over: u64,
     /// Replayed in full: reuse off or not possible (a model with its CG
-    /// off O), the vehicle idle at the horizon's start.
+    /// off O, `torque_per_thrust`).
     pub full: u64,
 }
 
