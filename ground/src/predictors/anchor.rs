@@ -24,8 +24,9 @@
 //! with `dtau` the torque estimate's change since the anchor. The command
 //! torques cancel and `M` is an integral of them, so the deviation is
 //! smooth, and RK4 takes it in steps of up to `step` (100 ms, or a turn
-//! of the anchor by `MAX_TURN_PER_STEP_RAD`), not one per command; `Omega_a` enters linearly, as its mean-square quadratic over
-//! each step (from `W_n`). With `dt = k - g` and `c = -g e3 + d_x / m`,
+//! of the anchor by `MAX_TURN_PER_STEP_RAD`), not one per command;
+//! `Omega_a` enters linearly, as its mean-square quadratic over each step
+//! (from `W_n`). With `dt = k - g` and `c = -g e3 + d_x / m`,
 //! the state at a later node `k` is exactly
 //!
 //! `R_k = W F_k M_k`, `Omega_k = Omega_a(k) + delta(k)`,
@@ -33,9 +34,10 @@
 //! `x_k = x + v dt + c dt^2 / 2 + W (P_k - P_g - V_g dt + g e3 dt^2 / 2) + W int_g^k (k - s) (F - I) y ds`,
 //!
 //! the integrals taken from `Y_n` with `F - I` quadratic over each step
-//! (at its ends and its Hermite midpoint). Nothing is linearised: a
-//! deviation of any size is carried, to the accuracy of the deviation's
-//! integration, which the tests check against a fresh 1 ms replay.
+//! (at its ends and its Hermite midpoint). Nothing is linearised: the
+//! deviation is carried to the accuracy of its integration, which the
+//! tests check against a fresh 1 ms replay; one larger than
+//! `MAX_DEVIATION_RAD_S` starts a new anchor through the measurement.
 
 use nalgebra::{Matrix3, Vector3};
 use std::collections::VecDeque;
