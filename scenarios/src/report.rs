@@ -197,14 +197,38 @@ pub const JITTER_OVERRIDES: [&str; 4] = [
     "netsim.backward.distribution=normal",
 ];
 
+/// The replay settings that fly chapter 4's CG scenario through delay
+/// (issue 18): the residual torque as a lever on the thrust at 10 1/s, the
+/// nominal model rather than the adaptive law's estimates, and a vehicle
+/// that holds level while the observer learns.
+pub const CH4_LEVER_OVERRIDES: [&str; 4] = [
+    "ground.predictor.disturbance_rate_per_s=10.0",
+    "ground.predictor.torque_per_thrust=true",
+    "ground.predictor.use_controller_model=false",
+    "vehicle.idle_hold=\"hold_level\"",
+];
+
+/// [`CH4_LEVER_OVERRIDES`] with the helix eased in from rest over 3 s
+/// instead of the thesis's 2 m step start.
+pub const CH4_LEVER_EASED_OVERRIDES: [&str; 5] = [
+    CH4_LEVER_OVERRIDES[0],
+    CH4_LEVER_OVERRIDES[1],
+    CH4_LEVER_OVERRIDES[2],
+    CH4_LEVER_OVERRIDES[3],
+    "ground.reference.blend_in_s=3.0",
+];
+
 /// Every controller on its chapter's scenario for the jitter study:
-/// controller label and scenario file.
-pub const JITTER_CONTROLLERS: [(&str, &str); 5] = [
-    ("geometric + NDOB (ch3)", "ch3-ndob-I.toml"),
-    ("adaptive CG (ch4)", "ch4-cg-I.toml"),
-    ("backstepping (ch5)", "ch5-regulation.toml"),
-    ("predictor feedback (ch6)", "ch6-attitude.toml"),
-    ("finite-time (ch7)", "ch7-ft.toml"),
+/// controller label, scenario file, and overrides after the replay
+/// predictor's defaults.
+pub const JITTER_CONTROLLERS: [(&str, &str, &[&str]); 7] = [
+    ("geometric + NDOB (ch3)", "ch3-ndob-I.toml", &[]),
+    ("adaptive CG (ch4)", "ch4-cg-I.toml", &[]),
+    ("adaptive CG (ch4), thrust-lever observer", "ch4-cg-I.toml", &CH4_LEVER_OVERRIDES),
+    ("the same, helix eased in over 3 s", "ch4-cg-I.toml", &CH4_LEVER_EASED_OVERRIDES),
+    ("backstepping (ch5)", "ch5-regulation.toml", &[]),
+    ("predictor feedback (ch6)", "ch6-attitude.toml", &[]),
+    ("finite-time (ch7)", "ch7-ft.toml", &[]),
 ];
 
 /// Attitude figures from a trace.
@@ -351,13 +375,14 @@ pub fn build_report(
     let link_runs = plan.len() - main_runs;
     // The jitter study: each controller's file without delay, then through
     // each delay with jitter, all with the replay predictor.
-    for (_, file) in JITTER_CONTROLLERS {
+    for (_, file, extra) in JITTER_CONTROLLERS {
         for d in std::iter::once(0.0).chain(JITTER_DELAYS_S) {
             let mut overrides = vec![
                 "ground.predictor={kind=\"replay\"}".to_string(),
                 format!("netsim.forward.delay_s={d}"),
                 format!("netsim.backward.delay_s={d}"),
             ];
+            overrides.extend(extra.iter().map(|o| o.to_string()));
             if d > 0.0 {
                 overrides.extend(JITTER_OVERRIDES.iter().map(|o| o.to_string()));
             }
@@ -683,12 +708,17 @@ fn jitter_section(runs: &[RunSummary]) -> String {
          within the scenario's band (default 0.05 m); settling per axis: the time to enter and \
          stay in the 0.02 m band (`never` if it does not within the horizon). Chapter 6 is an \
          attitude problem: its settling column is the attitude (Psi <= 1e-4 from) and it has no \
-         position RMS. RMS ratio: against the same controller without delay.\n\n\
+         position RMS. RMS ratio: against the same controller without delay. The thrust-lever \
+         rows fly chapter 4 with the replay's residual torque read as a lever on the thrust \
+         (`torque_per_thrust`) at 10 1/s, the nominal model instead of the adaptive law's \
+         estimates, and a vehicle that holds level while the observer learns (issue 18); the eased-in \
+         rows also start the helix from rest where the vehicle waits (`blend_in_s`), not 2 m \
+         away.\n\n\
          | controller | scenario | delay each way (s) | outcome | settled | RMS position error (m) | RMS ratio | settling x, y, z (s) |\n\
          |---|---|---|---|---|---|---|---|\n",
     );
     let per = 1 + JITTER_DELAYS_S.len();
-    for (c, (label, file)) in JITTER_CONTROLLERS.iter().enumerate() {
+    for (c, (label, file, _)) in JITTER_CONTROLLERS.iter().enumerate() {
         let group = &runs[c * per..(c + 1) * per];
         let base_rms =
             group[0].metrics.as_ref().ok().and_then(|m| m.vehicles.first()).map(|v| v.rms_position_m);
