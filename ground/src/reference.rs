@@ -214,6 +214,26 @@ fn heading_along(v: &Vector3<f64>, a: &Vector3<f64>, j: &Vector3<f64>) -> Option
     Some([v.y.atan2(v.x), n / d, (dn * d - n * dd) / (d * d)])
 }
 
+/// A sample facing along its horizontal velocity ([`heading_along`]; yaw 0
+/// when there is too little of it).
+fn sample_heading_along(
+    p: Vector3<f64>,
+    v: Vector3<f64>,
+    a: Vector3<f64>,
+    j: Vector3<f64>,
+) -> ReferenceSample {
+    let [yaw, yaw_rate, yaw_accel] = heading_along(&v, &a, &j).unwrap_or([0.0; 3]);
+    ReferenceSample {
+        position_m: p,
+        velocity_m_s: v,
+        acceleration_m_s2: a,
+        jerk_m_s3: j,
+        yaw_rad: yaw,
+        yaw_rate_rad_s: yaw_rate,
+        yaw_accel_rad_s2: yaw_accel,
+    }
+}
+
 /// `x_d = c + [r cos(w t), r sin(w t), v_z t]`, heading along `x_d'`
 /// (`b1d = x_d'/|x_d'|` projected on the horizontal plane, chapter 3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -263,16 +283,7 @@ impl HelixReference {
         let v = d * s1 + h1 * s0;
         let a = d * s2 + h1 * (2.0 * s1) + h2 * s0;
         let j = d * s3 + h1 * (3.0 * s2) + h2 * (3.0 * s1) + h3 * s0;
-        let [yaw, yaw_rate, yaw_accel] = heading_along(&v, &a, &j).unwrap_or([0.0; 3]);
-        ReferenceSample {
-            position_m: p,
-            velocity_m_s: v,
-            acceleration_m_s2: a,
-            jerk_m_s3: j,
-            yaw_rad: yaw,
-            yaw_rate_rad_s: yaw_rate,
-            yaw_accel_rad_s2: yaw_accel,
-        }
+        sample_heading_along(p, v, a, j)
     }
 
     /// The helix itself, `h(t)`.
@@ -283,16 +294,7 @@ impl HelixReference {
         let v = Vector3::new(-r * w * s, r * w * c, self.climb_rate_m_s);
         let a = Vector3::new(-r * w * w * c, -r * w * w * s, 0.0);
         let j = Vector3::new(r * w * w * w * s, -r * w * w * w * c, 0.0);
-        let [yaw, yaw_rate, yaw_accel] = heading_along(&v, &a, &j).unwrap_or([0.0; 3]);
-        ReferenceSample {
-            position_m: p,
-            velocity_m_s: v,
-            acceleration_m_s2: a,
-            jerk_m_s3: j,
-            yaw_rad: yaw,
-            yaw_rate_rad_s: yaw_rate,
-            yaw_accel_rad_s2: yaw_accel,
-        }
+        sample_heading_along(p, v, a, j)
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
