@@ -254,6 +254,14 @@ pub struct HelixReference {
     pub blend_in_s: f64,
     /// Where the blend starts, world frame [m]. Default `[0, 0, 0]`.
     pub blend_from_m: [f64; 3],
+    /// The helix's (and the blend's) clock starts this long into the run
+    /// [s]; until then the reference rests at its start point, heading as
+    /// there. Through a link `d` seconds long towards the vehicle no
+    /// command acts before `t = d`: starting the helix then, not at 0,
+    /// keeps it from running away while nothing can follow it (the
+    /// thesis's start has the vehicle follow from its first instant).
+    /// Default 0.
+    pub start_s: f64,
 }
 
 impl Default for HelixReference {
@@ -265,12 +273,23 @@ impl Default for HelixReference {
             climb_rate_m_s: 0.5,
             blend_in_s: 0.0,
             blend_from_m: [0.0, 0.0, 0.0],
+            start_s: 0.0,
         }
     }
 }
 
 impl HelixReference {
     fn sample(&self, t_s: f64) -> ReferenceSample {
+        if t_s >= self.start_s {
+            return self.blended(t_s - self.start_s);
+        }
+        // At rest where it will start.
+        let start = self.blended(0.0);
+        ReferenceSample::hover(start.position_m, start.yaw_rad)
+    }
+
+    /// The helix, eased in with `blend_in_s`, on its own clock.
+    fn blended(&self, t_s: f64) -> ReferenceSample {
         let helix = self.helix(t_s);
         if !(self.blend_in_s > 0.0 && t_s < self.blend_in_s) {
             return helix;
@@ -303,6 +322,7 @@ impl HelixReference {
         finite("angular_rate_rad_s", self.angular_rate_rad_s)?;
         finite("climb_rate_m_s", self.climb_rate_m_s)?;
         crate::error::non_negative("blend_in_s", self.blend_in_s)?;
+        crate::error::non_negative("start_s", self.start_s)?;
         finite3("blend_from_m", &self.blend_from_m)
     }
 }

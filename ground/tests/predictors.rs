@@ -699,3 +699,73 @@ fn a_torque_per_thrust_observer_follows_a_cg_lever_through_thrust_steps() {
     // step until it relearns it; the lever is right through them.
     assert!(worst_by_model[1] < 0.2 * worst_by_model[0], "{worst_by_model:?}");
 }
+
+#[test]
+fn a_trend_observer_follows_a_ramping_disturbance_through_the_horizon() {
+    let nominal = thesis_ch5();
+    let plant = model();
+    let hover = Wrench { thrust_n: nominal.mass_kg * GRAVITY_M_S2, ..Default::default() };
+    // A disturbance ramping from 0.5 s on, as the thesis's chapter-3 atan
+    // ramp does near its start.
+    let force_rate_n_s = Vector3::new(0.05, -0.03, 0.04);
+    let torque_rate_nm_s = Vector3::new(1e-4, -6e-5, 8e-5);
+    let ramp_s = |t: Time| (t.as_secs_f64() - 0.5).max(0.0);
+    let tau = ms(250);
+    let mut worst_by_trend = Vec::new();
+    for disturbance_trend_s in [0.0, 1.0] {
+        let config =
+            ReplayPredictorConfig { disturbance_rate_per_s: 10.0, disturbance_trend_s, ..Default::default() };
+        let mut p = ReplayPredictor::new(&config, &nominal, IdleHold::HoverWrench);
+        let mut state = RigidBodyState { position_m: Vector3::new(0.0, 0.0, 1.0), ..Default::default() };
+        let mut history = vec![state];
+        let mut predictions: Vec<(Time, RigidBodyState)> = Vec::new();
+        for i in 0..5000_i64 {
+            let now = ms(i);
+            if i % 5 == 0 && now >= tau {
+                let sample = now - tau;
+                p.on_measurement(now, sample, &history[(sample.as_nanos() / 1_000_000) as usize]);
+                p.on_acting(sample, &Acting::Wrench(hover));
+            }
+            if i % 2 == 0 && i >= 60 {
+                let apply = now + tau;
+                if let Some(pred) = p.predict(now, apply) {
+                    predictions.push((apply, pred));
+                }
+                p.on_command(now, apply, &hover);
+            }
+            let external = ExternalWrench {
+                force_world_n: force_rate_n_s * ramp_s(now),
+                torque_body_nm: torque_rate_nm_s * ramp_s(now),
+            };
+            state = step_rigid_body(&plant, &state, &hover, &external, 1e-3);
+            history.push(state);
+        }
+        let worst = predictions
+            .iter()
+            .filter(|(t, _)| *t >= ms(2500))
+            .filter_map(|(t, pred)| history.get((t.as_nanos() / 1_000_000) as usize).map(|s| (pred, s)))
+            .map(|(pred, s)| (pred.position_m - s.position_m).norm())
+            .fold(0.0, f64::max);
+        println!("disturbance_trend_s {disturbance_trend_s}: worst position error {worst:.3e} m");
+        match p.disturbance_rate_estimate() {
+            // The slope learnt within 2 % (the filter has converged 2 s
+            // after the ramp's start at 10 1/s; what is left is the lag of
+            // the 1 ms plant's disturbance against its 5 ms residuals).
+            Some(rate) => {
+                assert!(disturbance_trend_s > 0.0);
+                let (f, t) = (rate.force_world_n, rate.torque_body_nm);
+                assert!((f - force_rate_n_s).norm() < 0.02 * force_rate_n_s.norm(), "{f:?}");
+                assert!((t - torque_rate_nm_s).norm() < 0.02 * torque_rate_nm_s.norm(), "{t:?}");
+            }
+            None => assert_eq!(disturbance_trend_s, 0.0),
+        }
+        assert!(worst.is_finite());
+        worst_by_trend.push(worst);
+    }
+    // Held, the estimate is what the disturbance was a backward delay and
+    // an observer lag ago, and it is held over a 0.5 s horizon: the error
+    // grows with the ramp. Extrapolated, a ramp is followed exactly but for
+    // the observer's transient.
+    // (7e-9 against 5e-3 m when written.)
+    assert!(worst_by_trend[1] < 1e-3 * worst_by_trend[0], "{worst_by_trend:?}");
+}

@@ -155,3 +155,38 @@ fn a_blended_helix_starts_at_rest_where_asked_and_joins_the_helix_smoothly() {
     let bad = HelixReference { blend_from_m: [0.0, f64::NAN, 0.0], ..blend };
     assert!(bad.validate().is_err_and(|e| e.to_string().contains("blend_from_m")));
 }
+
+#[test]
+fn a_helix_started_late_rests_at_its_start_until_then_and_is_the_helix_shifted_after() {
+    let late = ReferenceConfig::Helix(HelixReference { start_s: 0.5, ..HelixReference::default() });
+    let plain = ReferenceConfig::Helix(HelixReference::default());
+    let start = plain.sample(0.0);
+    // Before: at rest at the helix's t = 0 point, heading as there (along
+    // its initial velocity, +y: pi/2).
+    for t in [0.0, 0.2, 0.4999] {
+        let r = late.sample(t);
+        assert_eq!(r.position_m, start.position_m, "at {t}");
+        assert_eq!(r.yaw_rad, start.yaw_rad, "at {t}");
+        assert!((r.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(r.velocity_m_s, Vector3::zeros(), "at {t}");
+        assert_eq!(r.acceleration_m_s2, Vector3::zeros(), "at {t}");
+        assert_eq!((r.yaw_rate_rad_s, r.yaw_accel_rad_s2), (0.0, 0.0), "at {t}");
+    }
+    // From then on, the helix on its own clock (the same closed form at a
+    // shifted time; 1e-12 for the rounding of t - start_s).
+    for t in [0.5, 0.75, 10.0, 59.5] {
+        let (a, b) = (late.sample(t), plain.sample(t - 0.5));
+        assert!((a.position_m - b.position_m).norm() < 1e-12, "at {t}");
+        assert!((a.velocity_m_s - b.velocity_m_s).norm() < 1e-12, "at {t}");
+        assert!((a.jerk_m_s3 - b.jerk_m_s3).norm() < 1e-12, "at {t}");
+    }
+    // With a blend, the blend starts late too.
+    let blend =
+        HelixReference { blend_in_s: 2.0, blend_from_m: [0.0, 0.0, 1.0], ..HelixReference::default() };
+    let late_blend = ReferenceConfig::Helix(HelixReference { start_s: 1.0, ..blend.clone() });
+    let blend = ReferenceConfig::Helix(blend);
+    assert_eq!(late_blend.sample(0.3).position_m, Vector3::new(0.0, 0.0, 1.0));
+    assert!((late_blend.sample(2.0).position_m - blend.sample(1.0).position_m).norm() < 1e-12);
+    let bad = HelixReference { start_s: -0.1, ..HelixReference::default() };
+    assert!(bad.validate().is_err_and(|e| e.to_string().contains("start_s")));
+}

@@ -15,10 +15,12 @@ pub mod config;
 pub mod delay_line;
 pub mod distribution;
 pub mod parse;
+pub mod prior;
 pub mod stats;
 
 pub use config::{ConfigError, LinkConfig, LossConfig, LossModel, NetsimConfig, Ordering};
 pub use delay_line::{DelayLine, Delivery, NetsimLines};
 pub use distribution::{standard_normal_cdf, Distribution, EmpiricalTable, TableError, PARETO_CAP};
 pub use parse::{parse_duration_s, parse_probability, parse_rate_bytes_per_s, ParseValueError};
+pub use prior::availability_delay_s;
 pub use stats::LinkStatsReport;

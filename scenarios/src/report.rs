@@ -197,6 +197,33 @@ pub const JITTER_OVERRIDES: [&str; 4] = [
     "netsim.backward.distribution=normal",
 ];
 
+/// The replay settings that fly chapter 3's ramp disturbance through delay
+/// (issue 18): the residual observer at 10 1/s tracking the disturbance's
+/// slope and extrapolating it up to 0.5 s ahead (`disturbance_trend_s`),
+/// and a vehicle that holds level until the first command, which is sent
+/// at once (the ramp starts at zero: there is nothing to learn first).
+pub const CH3_TREND_OVERRIDES: [&str; 4] = [
+    "ground.predictor.disturbance_rate_per_s=10.0",
+    "ground.predictor.disturbance_trend_s=0.5",
+    "ground.predictor.idle_learning_s=0.0",
+    "vehicle.idle_hold=\"hold_level\"",
+];
+
+/// [`CH3_TREND_OVERRIDES`] with the helix started when the first command
+/// can act, a forward delay into the run (`start_s`; [`DELAY_PLACEHOLDER`]
+/// is the row's delay each way).
+pub const CH3_TREND_DELAYED_START_OVERRIDES: [&str; 5] = [
+    CH3_TREND_OVERRIDES[0],
+    CH3_TREND_OVERRIDES[1],
+    CH3_TREND_OVERRIDES[2],
+    CH3_TREND_OVERRIDES[3],
+    "ground.reference.start_s={delay}",
+];
+
+/// In an override of [`JITTER_CONTROLLERS`], replaced by the row's delay
+/// each way [s].
+pub const DELAY_PLACEHOLDER: &str = "{delay}";
+
 /// The replay settings that fly chapter 4's CG scenario through delay
 /// (issue 18): the residual torque as a lever on the thrust at 10 1/s, the
 /// nominal model rather than the adaptive law's estimates, and a vehicle
@@ -221,8 +248,14 @@ pub const CH4_LEVER_EASED_OVERRIDES: [&str; 5] = [
 /// Every controller on its chapter's scenario for the jitter study:
 /// controller label, scenario file, and overrides after the replay
 /// predictor's defaults.
-pub const JITTER_CONTROLLERS: [(&str, &str, &[&str]); 7] = [
+pub const JITTER_CONTROLLERS: [(&str, &str, &[&str]); 9] = [
     ("geometric + NDOB (ch3)", "ch3-ndob-I.toml", &[]),
+    ("geometric + NDOB (ch3), trend observer", "ch3-ndob-I.toml", &CH3_TREND_OVERRIDES),
+    (
+        "the same, helix started after the forward delay",
+        "ch3-ndob-I.toml",
+        &CH3_TREND_DELAYED_START_OVERRIDES,
+    ),
     ("adaptive CG (ch4)", "ch4-cg-I.toml", &[]),
     ("adaptive CG (ch4), thrust-lever observer", "ch4-cg-I.toml", &CH4_LEVER_OVERRIDES),
     ("the same, helix eased in over 3 s", "ch4-cg-I.toml", &CH4_LEVER_EASED_OVERRIDES),
@@ -382,7 +415,7 @@ pub fn build_report(
                 format!("netsim.forward.delay_s={d}"),
                 format!("netsim.backward.delay_s={d}"),
             ];
-            overrides.extend(extra.iter().map(|o| o.to_string()));
+            overrides.extend(extra.iter().map(|o| o.replace(DELAY_PLACEHOLDER, &d.to_string())));
             if d > 0.0 {
                 overrides.extend(JITTER_OVERRIDES.iter().map(|o| o.to_string()));
             }
@@ -708,7 +741,13 @@ fn jitter_section(runs: &[RunSummary]) -> String {
          within the scenario's band (default 0.05 m); settling per axis: the time to enter and \
          stay in the 0.02 m band (`never` if it does not within the horizon). Chapter 6 is an \
          attitude problem: its settling column is the attitude (Psi <= 1e-4 from) and it has no \
-         position RMS. RMS ratio: against the same controller without delay. The thrust-lever \
+         position RMS. RMS ratio: against the same controller without delay. The trend-observer \
+         row flies chapter 3 with the replay's residual observer at 10 1/s also tracking the \
+         disturbance's slope and extrapolating it up to 0.5 s over the horizon \
+         (`disturbance_trend_s`), the vehicle holding level until the first command, which is \
+         sent at once (`idle_learning_s = 0`); the row after it also starts the helix one \
+         forward delay into the run (`start_s`), when the first command can act, instead of \
+         letting it run away from a vehicle nothing can move yet. The thrust-lever \
          rows fly chapter 4 with the replay's residual torque read as a lever on the thrust \
          (`torque_per_thrust`) at 10 1/s, the nominal model instead of the adaptive law's \
          estimates, and a vehicle that holds level while the observer learns (issue 18); the eased-in \

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use teleop_ground::GroundConfig;
 use teleop_netsim::NetsimConfig;
+use teleop_protocol::EARLIER_COMMANDS;
 use teleop_vehicle::VehicleConfig;
 
 /// A whole run. Only `duration_s` is required; every other field has the
@@ -50,7 +51,10 @@ pub struct Scenario {
     pub netsim: NetsimConfig,
     /// The ground station. Default: `GroundConfig::default()`, except that
     /// `forward_delay_nominal_s` / `backward_delay_nominal_s`, unless given,
-    /// are the netsim links' `delay_s + jitter_s`.
+    /// are the netsim links' `delay_s + jitter_s`; the forward one at least
+    /// the delay within which the playout quantile of the commands reach
+    /// the vehicle, repeats included ([`forward_prior_s`]: on a FIFO link
+    /// that is far past one jitter).
     #[serde(default)]
     pub ground: GroundConfig,
     /// How the run is scored.
@@ -228,8 +232,7 @@ impl Scenario {
         let ground = table.get("ground").and_then(toml::Value::as_table);
         let given = |key: &str| ground.is_some_and(|g| g.contains_key(key));
         if !given("forward_delay_nominal_s") {
-            let link = &scenario.netsim.forward;
-            scenario.ground.forward_delay_nominal_s = link.delay_s + link.jitter_s;
+            scenario.ground.forward_delay_nominal_s = forward_prior_s(&scenario);
         }
         if !given("backward_delay_nominal_s") {
             let link = &scenario.netsim.backward;
@@ -337,3 +340,34 @@ pub fn derive_seed(master: u64, id: u32, stream: u64) -> u64 {
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
 }
+
+/// The forward delay the ground is told when the file does not say:
+/// `delay_s + jitter_s`, or, if longer, the delay within which the
+/// playout's quantile of the commands, sent at the control rate and each
+/// repeated by the [`EARLIER_COMMANDS`] after it, reach the vehicle on the
+/// configured link (`teleop_netsim::availability_delay_s`, losses left
+/// out). With overtaking the repeats keep that below one jitter, so such
+/// links keep `delay_s + jitter_s`; on a FIFO link a slow packet holds back
+/// every one behind it and commands stamped `delay_s + jitter_s` ahead
+/// mostly arrived late (20 ms normal jitter at 1 kHz: 75 % until the
+/// playout had measured the link, which chapter 3's scenario did not
+/// survive at 0.5 s each way). An empirical table's link, or one the
+/// netsim section refuses (reported by its own check), keeps `delay_s +
+/// jitter_s`.
+fn forward_prior_s(scenario: &Scenario) -> f64 {
+    let link = &scenario.netsim.forward;
+    let nominal = link.delay_s + link.jitter_s;
+    if link.jitter_s <= 0.0 || link.distribution == teleop_netsim::Distribution::Empirical {
+        return nominal;
+    }
+    let period_s = 1.0 / scenario.ground.control_rate_hz;
+    let quantile = scenario.ground.playout.quantile;
+    match teleop_netsim::availability_delay_s(link, period_s, EARLIER_COMMANDS, quantile, PRIOR_SEED) {
+        Ok(prior) => nominal.max(prior),
+        Err(_) => nominal,
+    }
+}
+
+/// Seed of [`forward_prior_s`]'s draws: a property of the link, the same
+/// for every run seed.
+const PRIOR_SEED: u64 = 0x0070_7269_6f72;

@@ -101,3 +101,64 @@ fn the_cg_lever_keeps_the_adaptive_law_flying_through_delay_and_jitter() {
         assert!(m.vehicles[0].rms_position_m.iter().all(|r| *r < 0.75), "{}", m.table());
     }
 }
+
+/// [`through`] at 10 1/s with the report's chapter-3 trend settings
+/// (`teleop_scenarios::report::CH3_TREND_DELAYED_START_OVERRIDES`), the
+/// trend off when `trend` is false.
+fn ch3_trend_through(delay_s: f64, trend: bool) -> Vec<String> {
+    use teleop_scenarios::report::{CH3_TREND_DELAYED_START_OVERRIDES, DELAY_PLACEHOLDER};
+    let mut s = through(delay_s, 10.0);
+    s.extend(
+        CH3_TREND_DELAYED_START_OVERRIDES.iter().map(|o| o.replace(DELAY_PLACEHOLDER, &delay_s.to_string())),
+    );
+    if !trend {
+        s.push("ground.predictor.disturbance_trend_s=0.0".into());
+    }
+    s
+}
+
+#[test]
+fn the_trend_observer_flies_the_ndob_through_half_a_second_as_it_flies_without_delay() {
+    // ch3-ndob-I's atan ramp at 0.5 s each way with 20 ms jitter, the
+    // helix started when the first command acts. Tracking the ramp's slope:
+    // RMS per axis within issue 18's 2x of the no-delay figures, on every
+    // link: normal and pareto-normal jitter, overtaking and FIFO, with and
+    // without Gilbert-Elliott bursty loss (measured [0.351-0.356,
+    // 0.041-0.069, 0.026-0.040] against [0.344, 0.072, 0.025] m). Held over
+    // the 1 s horizon instead, the estimate lags the ramp: [0.43, 0.58,
+    // 0.15].
+    let base = run("ch3-ndob-I.toml", &ch3_trend_through(0.0, true));
+    let base_rms = base.metrics.vehicles[0].rms_position_m;
+    let ratios = |out: &RunOutput| -> Vec<f64> {
+        out.metrics.vehicles[0].rms_position_m.iter().zip(base_rms).map(|(rms, base)| rms / base).collect()
+    };
+    let links: [(&str, &str, bool); 4] = [
+        ("normal", "overtake", false),
+        ("normal", "fifo", true),
+        ("pareto-normal", "fifo", false),
+        ("pareto-normal", "overtake", true),
+    ];
+    for (distribution, ordering, bursty) in links {
+        let mut sets = ch3_trend_through(0.5, true);
+        for l in ["forward", "backward"] {
+            sets.push(format!("netsim.{l}.distribution={distribution}"));
+            sets.push(format!("netsim.{l}.ordering={ordering}"));
+            if bursty {
+                sets.push(format!("netsim.{l}.loss={{model=\"gilbert-elliott\",p=0.01,r=0.3}}"));
+            }
+        }
+        let out = run("ch3-ndob-I.toml", &sets);
+        let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
+        let name = format!("{distribution} {ordering} bursty {bursty}");
+        assert!(m.stable && m.settled, "{name}: {}", m.table());
+        let r = ratios(&out);
+        assert!(r.iter().all(|r| *r <= 2.0), "{name}: {r:?} x the no-delay RMS\n{}", m.table());
+        assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.99, "{name}: {}", m.table());
+        if bursty {
+            assert!(v.drops.cmd_lost > 100, "{name}: the loss happened\n{}", m.table());
+        }
+    }
+    let held = run("ch3-ndob-I.toml", &ch3_trend_through(0.5, false));
+    let r = ratios(&held);
+    assert!(r.iter().any(|r| *r > 2.0), "held: {r:?}\n{}", held.metrics.table());
+}

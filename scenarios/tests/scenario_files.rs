@@ -60,6 +60,13 @@ fn out_of_range_values_are_refused_with_the_field_named() {
     assert!(e.contains("control_rate_hz"), "{e}");
     let e = refused("duration_s = 1.0\n[vehicle]\npreset = \"nope\"\n", &[]);
     assert!(e.contains("preset") || e.contains("nope"), "{e}");
+    for trend in ["-0.1", "11.0", "nan"] {
+        let e = refused(
+            "duration_s = 1.0\n[ground.predictor]\nkind = \"replay\"\n",
+            &[&format!("ground.predictor.disturbance_trend_s={trend}")],
+        );
+        assert!(e.contains("disturbance_trend_s"), "{trend}: {e}");
+    }
 }
 
 #[test]
@@ -89,4 +96,38 @@ fn overrides_are_applied_and_checked_like_the_file() {
 fn fleet_ids_must_be_unique() {
     let text = "duration_s = 1.0\n[[fleet]]\nid = 1\n[[fleet]]\nid = 1\n";
     assert!(refused(text, &[]).contains("fleet"));
+}
+
+#[test]
+fn the_ground_is_told_a_fifo_links_upper_tail_and_an_overtaking_links_delay_plus_jitter() {
+    let link = |ordering: &str| {
+        [
+            "netsim.forward.delay_s=0.5".to_string(),
+            "netsim.forward.jitter_s=0.02".to_string(),
+            "netsim.forward.distribution=normal".to_string(),
+            format!("netsim.forward.ordering={ordering}"),
+            "ground.control_rate_hz=1000.0".to_string(),
+        ]
+    };
+    let with = |sets: &[String], extra: &[&str]| {
+        let mut all: Vec<&str> = sets.iter().map(String::as_str).collect();
+        all.extend_from_slice(extra);
+        parse("duration_s = 1.0\n", &all).unwrap()
+    };
+    // Overtaking: the repeats make up for slow packets; delay plus jitter.
+    let overtake = with(&link("overtake"), &[]);
+    assert_eq!(overtake.ground.forward_delay_nominal_s, 0.52);
+    // FIFO at 1 kHz: the commands' p99.5 is near 3 standard deviations past
+    // the delay (0.561 s when written); the backward link keeps delay plus
+    // jitter (states are not repeated).
+    let fifo = with(&link("fifo"), &["netsim.backward.delay_s=0.5", "netsim.backward.jitter_s=0.02"]);
+    let nominal = fifo.ground.forward_delay_nominal_s;
+    assert!(nominal > 0.5 + 2.5 * 0.02 && nominal < 0.5 + 5.0 * 0.02, "{nominal}");
+    assert_eq!(fifo.ground.backward_delay_nominal_s, 0.52);
+    // The same for every run seed: a property of the link.
+    let other_seed = with(&link("fifo"), &["seed=99"]);
+    assert_eq!(other_seed.ground.forward_delay_nominal_s, nominal);
+    // Given, it is kept.
+    let given = with(&link("fifo"), &["ground.forward_delay_nominal_s=0.6"]);
+    assert_eq!(given.ground.forward_delay_nominal_s, 0.6);
 }

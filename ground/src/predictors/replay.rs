@@ -75,6 +75,18 @@ pub struct ReplayPredictorConfig {
     /// is then read at the current thrust only. Such a replay integrates in
     /// full each tick (no `reuse`). Default false.
     pub torque_per_thrust: bool,
+    /// How far past its latest update the residual observer's estimate is
+    /// extrapolated along its estimated rate of change [s]; 0 holds it
+    /// constant over the horizon. With a rate, the observer is a
+    /// second-order one (an alpha-beta filter, both poles at
+    /// `-disturbance_rate_per_s`) tracking the disturbance and its slope,
+    /// which a disturbance that ramps while the commands are in flight
+    /// needs: the thesis's chapter-3 `atan` ramp moves its torque by 0.1 N m
+    /// in its first second, a 0.7 rad/s^2 error on the chapter's inertia
+    /// if it is held. The torque's slope is used without
+    /// `torque_per_thrust` only. Such a replay integrates in full each
+    /// tick (no `reuse`). Default 0.
+    pub disturbance_trend_s: f64,
     /// With a vehicle that holds level while it waits for its first
     /// command (`vehicle.idle_hold = "hold_level"`, said in its info), the
     /// first prediction waits until the residual observer has followed this
@@ -95,6 +107,7 @@ impl Default for ReplayPredictorConfig {
             use_controller_model: true,
             disturbance_rate_per_s: 2.0,
             torque_per_thrust: false,
+            disturbance_trend_s: 0.0,
             idle_learning_s: 0.5,
         }
     }
@@ -111,6 +124,18 @@ impl ReplayPredictorConfig {
             return Err(ConfigError::invalid(
                 "disturbance_rate_per_s",
                 format!("must be finite and at least 0, got {}", self.disturbance_rate_per_s),
+            ));
+        }
+        if !(self.disturbance_trend_s.is_finite()
+            && (0.0..=MAX_HORIZON.as_secs_f64()).contains(&self.disturbance_trend_s))
+        {
+            return Err(ConfigError::invalid(
+                "disturbance_trend_s",
+                format!(
+                    "must be within [0, {}] s, got {}",
+                    MAX_HORIZON.as_secs_f64(),
+                    self.disturbance_trend_s
+                ),
             ));
         }
         if !(self.idle_learning_s.is_finite()
@@ -157,6 +182,32 @@ struct PendingResidual {
     torque: nalgebra::Vector3<f64>,
 }
 
+/// The residual observer's estimate of the disturbance's rate of change
+/// (`disturbance_trend_s`), as of `at`.
+#[derive(Debug, Clone, Copy)]
+struct DisturbanceTrend {
+    /// When [`ReplayPredictor::disturbance`] was last brought up to date.
+    at: Time,
+    /// World frame, N/s.
+    force_rate_n_s: Vector3<f64>,
+    /// Body frame, N m/s (unused with `torque_per_thrust`).
+    torque_rate_nm_s: Vector3<f64>,
+    /// Longest extrapolation, either way of `at`.
+    limit: Time,
+}
+
+impl DisturbanceTrend {
+    /// `disturbance` (the estimate at `at`) extrapolated to `t`.
+    fn at_time(&self, disturbance: &ExternalWrench, t: Time) -> ExternalWrench {
+        let limit_s = self.limit.as_secs_f64();
+        let dt_s = (t - self.at).as_secs_f64().clamp(-limit_s, limit_s);
+        ExternalWrench {
+            force_world_n: disturbance.force_world_n + self.force_rate_n_s * dt_s,
+            torque_body_nm: disturbance.torque_body_nm + self.torque_rate_nm_s * dt_s,
+        }
+    }
+}
+
 /// The replay predictor for one vehicle.
 #[derive(Debug, Clone)]
 pub struct ReplayPredictor {
@@ -166,6 +217,8 @@ pub struct ReplayPredictor {
     disturbance: ExternalWrench,
     /// With `torque_per_thrust`: the torque per newton of thrust [N m / N].
     torque_per_newton: Option<Vector3<f64>>,
+    /// With `disturbance_trend_s`: the estimate's rate of change.
+    trend: Option<DisturbanceTrend>,
     /// The latest measurement's residual, awaiting the vehicle's report.
     pending_residual: Option<PendingResidual>,
     step: Time,
@@ -220,7 +273,7 @@ pub struct ReuseCounts {
     /// or so: the successor starts at an anchor age of 2 s).
     pub handed_over: u64,
     /// Replayed in full: reuse off or not possible (a model with its CG
-    /// off O, `torque_per_thrust`).
+    /// off O, `torque_per_thrust`, `disturbance_trend_s`).
     pub full: u64,
 }
 
@@ -230,6 +283,12 @@ impl ReplayPredictor {
             model: RigidBodyModel::centred(nominal.mass_kg, nominal.inertia_diag_kg_m2),
             disturbance: ExternalWrench::default(),
             torque_per_newton: config.torque_per_thrust.then(Vector3::zeros),
+            trend: (config.disturbance_trend_s > 0.0).then(|| DisturbanceTrend {
+                at: Time::ZERO,
+                force_rate_n_s: Vector3::zeros(),
+                torque_rate_nm_s: Vector3::zeros(),
+                limit: Time::from_secs_f64(config.disturbance_trend_s),
+            }),
             pending_residual: None,
             step: Time::from_secs_f64(config.step_s.max(1e-6)),
             max_steps: config.max_steps.max(1),
@@ -289,7 +348,11 @@ impl ReplayPredictor {
         if target <= t_m {
             return Some(measured);
         }
-        if self.reuse && self.torque_per_newton.is_none() && anchor::reusable(&self.model) {
+        if self.reuse
+            && self.torque_per_newton.is_none()
+            && self.trend.is_none()
+            && anchor::reusable(&self.model)
+        {
             if let Some(state) = self.carry_over_anchor(t_m, measured, target) {
                 return Some(state);
             }
@@ -457,10 +520,13 @@ impl ReplayPredictor {
             let seg = seg_end - t;
             let n = ceil_div(seg.as_nanos(), step.as_nanos().max(1)).max(1);
             let h = seg.as_secs_f64() / n as f64;
-            for _ in 0..n {
-                // Held over the step, as the motor loop holds its input.
+            for k in 0..n {
+                // Held over the step, as the motor loop holds its input;
+                // a trending disturbance as at the step's middle.
                 let wrench = self.wrench_of(&input, &state);
-                state = step_rigid_body(&self.model, &state, &wrench, &self.external_under(&wrench), h);
+                let mid = || t + Time::from_secs_f64((k as f64 + 0.5) * h);
+                let external = self.external_under(&wrench, mid);
+                state = step_rigid_body(&self.model, &state, &wrench, &external, h);
             }
             steps = steps.saturating_add(n as u32);
             t = seg_end;
@@ -468,12 +534,17 @@ impl ReplayPredictor {
         (state, steps)
     }
 
-    /// The disturbance estimate under `wrench`: its torque proportional to
-    /// the thrust with `torque_per_thrust`.
-    fn external_under(&self, wrench: &Wrench) -> ExternalWrench {
-        match self.torque_per_newton {
-            Some(k) => ExternalWrench { torque_body_nm: k * wrench.thrust_n, ..self.disturbance },
+    /// The disturbance estimate under `wrench` at the time `at` gives
+    /// (asked for with `disturbance_trend_s` only): its torque proportional
+    /// to the thrust with `torque_per_thrust`.
+    fn external_under(&self, wrench: &Wrench, at: impl FnOnce() -> Time) -> ExternalWrench {
+        let held = match &self.trend {
+            Some(trend) => trend.at_time(&self.disturbance, at()),
             None => self.disturbance,
+        };
+        match self.torque_per_newton {
+            Some(k) => ExternalWrench { torque_body_nm: k * wrench.thrust_n, ..held },
+            None => held,
         }
     }
 
@@ -526,7 +597,24 @@ impl ReplayPredictor {
         if *acting == Acting::Idle {
             self.idle_learnt = self.idle_learnt.saturating_add(Time::from_secs_f64(r.dt_s));
         }
-        let gain = -(-self.disturbance_rate_per_s * r.dt_s).exp_m1();
+        let gain = match self.trend.as_mut() {
+            Some(trend) => {
+                // The alpha-beta filter with its double pole at
+                // exp(-rate dt): the estimate brought to the sample, then
+                // both it and its slope corrected by the residual (measured
+                // against the extrapolated estimate, so an innovation).
+                let pole = (-self.disturbance_rate_per_s * r.dt_s).exp();
+                let (alpha, beta) = (1.0 - pole * pole, (1.0 - pole) * (1.0 - pole));
+                self.disturbance = trend.at_time(&self.disturbance, sample_time);
+                trend.at = sample_time;
+                trend.force_rate_n_s += beta / r.dt_s * r.force;
+                if self.torque_per_newton.is_none() {
+                    trend.torque_rate_nm_s += beta / r.dt_s * r.torque;
+                }
+                alpha
+            }
+            None => -(-self.disturbance_rate_per_s * r.dt_s).exp_m1(),
+        };
         self.disturbance.force_world_n += gain * r.force;
         match self.torque_per_newton.as_mut() {
             // The thrust that acted (the idle laws keep hover thrust); too
@@ -560,7 +648,15 @@ impl ReplayPredictor {
     /// frame) and torque (body frame; with `torque_per_thrust`, at hover
     /// thrust).
     pub fn disturbance_estimate(&self) -> ExternalWrench {
-        self.external_under(&self.hover)
+        self.external_under(&self.hover, || self.trend.map_or(Time::ZERO, |t| t.at))
+    }
+
+    /// With `disturbance_trend_s`: the residual observer's estimate of the
+    /// disturbance's rate of change, force (world frame, N/s) and torque
+    /// (body frame, N m/s; zero with `torque_per_thrust`).
+    pub fn disturbance_rate_estimate(&self) -> Option<ExternalWrench> {
+        self.trend
+            .map(|t| ExternalWrench { force_world_n: t.force_rate_n_s, torque_body_nm: t.torque_rate_nm_s })
     }
 }
 
@@ -637,6 +733,9 @@ impl Predictor for ReplayPredictor {
         }
         for a in self.anchor.iter_mut().chain(self.successor.iter_mut()) {
             a.shift(delta);
+        }
+        if let Some(trend) = self.trend.as_mut() {
+            trend.at = trend.at.saturating_add(delta);
         }
     }
 
