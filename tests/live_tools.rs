@@ -147,33 +147,59 @@ fn bench_lockstep_times_a_scenario_and_a_formation_and_says_where_the_time_goes(
 
 #[test]
 fn bench_fleet_writes_its_table_as_csv_and_refuses_an_unwritable_path_before_running() {
+    let _serial = exclusive();
     let dir = workdir("bench-fleet");
-    let csv = dir.join("fleet.csv");
-    let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
-        .args(["bench", "fleet", "--max", "2", "--duration", "0.5", "--csv"])
-        .arg(&csv)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
-    let text = std::fs::read_to_string(&csv).unwrap();
-    let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,met"));
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    assert!(!rows.is_empty(), "{text}");
-    for (row, vehicles) in rows.iter().zip(["1", "2"]) {
-        assert_eq!(row.len(), 6, "{row:?}");
-        assert_eq!(row[0], vehicles);
-        // The same figures as the printed table's row.
-        let printed = stdout
-            .lines()
-            .find(|l| l.split_whitespace().next() == Some(vehicles))
-            .unwrap_or_else(|| panic!("no row for {vehicles}: {stdout}"));
-        let cols: Vec<&str> = printed.split_whitespace().collect();
-        assert_eq!((cols[1], cols[2]), (row[1], row[2]), "{printed} against {row:?}");
-        let rate: f64 = row[4].parse().unwrap();
-        assert!(rate > 0.0 && rate <= 550.0, "{row:?}");
-        assert!(["true", "false"].contains(&row[5]), "{row:?}");
+    // By default three processes (ground, relay, fleet simulator); then
+    // every node in one.
+    let cases: [(&[&str], &str, usize); 2] = [
+        (
+            &[],
+            "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,on_time,received,ground_cpu_ms_per_s_per_vehicle,\
+             relay_cpu_ms_per_s_per_vehicle,fleet_cpu_ms_per_s_per_vehicle,met",
+            11,
+        ),
+        (&["--in-process"], "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,met", 6),
+    ];
+    for (extra, header, columns) in cases {
+        let csv = dir.join("fleet.csv");
+        let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
+            .args(["bench", "fleet", "--max", "2", "--duration", "1", "--csv"])
+            .arg(&csv)
+            .args(extra)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{extra:?}: {stdout}{}", String::from_utf8_lossy(&out.stderr));
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some(header), "{extra:?}");
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        assert!(!rows.is_empty(), "{text}");
+        for (row, vehicles) in rows.iter().zip(["1", "2"]) {
+            assert_eq!(row.len(), columns, "{row:?}");
+            assert_eq!(row[0], vehicles);
+            // The same figures as the printed table's row.
+            let printed = stdout
+                .lines()
+                .find(|l| l.split_whitespace().next() == Some(vehicles))
+                .unwrap_or_else(|| panic!("no row for {vehicles}: {stdout}"));
+            let cols: Vec<&str> = printed.split_whitespace().collect();
+            assert_eq!((cols[1], cols[2]), (row[1], row[2]), "{printed} against {row:?}");
+            let rate: f64 = row[4].parse().unwrap();
+            assert!(rate > 0.0 && rate <= 550.0, "{row:?}");
+            assert!(["true", "false"].contains(&row[columns - 1]), "{row:?}");
+            if columns == 11 {
+                // The fleet flew: the vehicles got the commands and acted
+                // on them, and every process used some CPU (a process that
+                // used none did not run).
+                let fraction = |i: usize| row[i].parse::<f64>().unwrap();
+                assert!((0.5..=1.0).contains(&fraction(5)), "on time: {row:?}");
+                assert!((0.5..=1.0).contains(&fraction(6)), "received: {row:?}");
+                for i in 7..10 {
+                    assert!(fraction(i) > 0.0, "CPU column {i}: {row:?}");
+                }
+            }
+        }
     }
     // A directory that does not exist: refused at once, nothing run.
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
@@ -183,4 +209,28 @@ fn bench_fleet_writes_its_table_as_csv_and_refuses_an_unwritable_path_before_run
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/dir/fleet.csv"));
     assert!(!String::from_utf8_lossy(&out.stdout).contains("vehicles"), "ran before refusing");
+}
+
+#[test]
+fn a_fleet_simulator_needs_the_fleet_key_and_refuses_bad_id_lists() {
+    let dir = workdir("fleet-sim-refusals");
+    let teleop = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_teleop")).args(args).current_dir(&dir).output().unwrap()
+    };
+    for args in [&["keygen", "teleop.key"][..], &["keygen", "--vehicle", "1", "v1.key"]] {
+        let out = teleop(args);
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    // One vehicle's key cannot sign for a simulator of two (each node
+    // signs with its own key, derived from the fleet key).
+    let out = teleop(&["vehicle", "--id", "1-2", "--key", "v1.key"]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("vehicle 1's key only") && stderr.contains("fleet key"), "{stderr}");
+    for (list, why) in [("3-1", "ends before it starts"), ("1,2,1", "listed twice"), ("1,x", "`x`")] {
+        let out = teleop(&["vehicle", "--id", list, "--insecure"]);
+        assert!(!out.status.success(), "{list}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(why), "{list}: {stderr}");
+    }
 }

@@ -69,7 +69,7 @@ async fn publisher(session: &Session, key: String, priority: Priority) -> Publis
     session
         .declare_publisher(key)
         .priority(priority)
-        .express(true)
+        .express(teleop_live::relay::LINK_EXPRESS)
         .congestion_control(CongestionControl::Drop)
         .await
         .unwrap()

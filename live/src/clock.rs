@@ -82,34 +82,62 @@ pub fn instant_at_unix(at_unix: Time) -> Instant {
     }
 }
 
-/// A periodic tick for the live loops, timed by a thread of its own that
-/// sleeps with the kernel's high-resolution timers. tokio's timer wheel has
+/// A periodic tick for the live loops, timed by a thread that sleeps with
+/// the kernel's high-resolution timers. tokio's timer wheel has
 /// millisecond granularity: a 1 ms `interval` fires every 1-2 ms, and on a
 /// VM that is slow to wake from idle the control rate fell to about 550 Hz
 /// (lockstep runs at 1 kHz). Missed ticks are skipped, not bunched: at most
 /// one tick waits when the loop is busy.
+///
+/// Every ticker of one period and one scheduling (the creating thread's:
+/// the timing thread inherits it, so a real-time loop's ticks are timed at
+/// its priority) in a process shares one timing thread: a fleet
+/// simulator's 128 vehicle nodes with a thread each took 128,000 thread
+/// wake-ups a second before any of them did work (issue 15).
 #[derive(Debug)]
 pub struct Ticker {
-    notify: std::sync::Arc<tokio::sync::Notify>,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    /// Held so the source lives while a ticker does.
+    _source: std::sync::Arc<TickSource>,
+    ticks: tokio::sync::watch::Receiver<u64>,
 }
 
-impl Ticker {
-    /// Ticks every `period` from one period after now.
-    pub fn new(period: std::time::Duration) -> Ticker {
-        use std::sync::atomic::{AtomicBool, Ordering};
+/// One period's timing thread and the tick count it publishes; the thread
+/// ends once the last [`Ticker`] of its period is gone.
+#[derive(Debug)]
+struct TickSource {
+    ticks: tokio::sync::watch::Sender<u64>,
+}
+
+/// The live tick sources, by period and scheduling level (0: normal).
+static TICK_SOURCES: std::sync::Mutex<
+    std::collections::BTreeMap<(std::time::Duration, u8), std::sync::Weak<TickSource>>,
+> = std::sync::Mutex::new(std::collections::BTreeMap::new());
+
+impl TickSource {
+    /// The running source of `period` at the calling thread's scheduling,
+    /// or a new one with its thread (which inherits that scheduling).
+    fn of(period: std::time::Duration) -> std::sync::Arc<TickSource> {
         use std::sync::Arc;
-        let notify = Arc::new(tokio::sync::Notify::new());
-        let stop = Arc::new(AtomicBool::new(false));
-        let (thread_notify, thread_stop) = (notify.clone(), stop.clone());
+        let key = (period, crate::sched::this_threads_priority().level());
+        let mut sources = TICK_SOURCES.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Some(source) = sources.get(&key).and_then(std::sync::Weak::upgrade) {
+            return source;
+        }
+        let (ticks, _) = tokio::sync::watch::channel(0u64);
+        let source = Arc::new(TickSource { ticks });
+        let weak = Arc::downgrade(&source);
+        sources.insert(key, weak.clone());
         std::thread::spawn(move || {
             let mut next = Instant::now() + period;
-            while !thread_stop.load(Ordering::Relaxed) {
+            loop {
                 let now = Instant::now();
                 if next > now {
                     std::thread::sleep(next - now);
                 }
-                thread_notify.notify_one();
+                // Gone once every ticker of this period has dropped.
+                let Some(source) = weak.upgrade() else { break };
+                source.ticks.send_modify(|n| *n = n.wrapping_add(1));
+                drop(source);
                 next += period;
                 let now = Instant::now();
                 if next <= now {
@@ -117,18 +145,33 @@ impl Ticker {
                 }
             }
         });
-        Ticker { notify, stop }
+        source
+    }
+}
+
+impl Ticker {
+    /// Ticks every `period`, the first within one period from now.
+    pub fn new(period: std::time::Duration) -> Ticker {
+        let source = TickSource::of(period);
+        let mut ticks = source.ticks.subscribe();
+        // Only ticks from now on count.
+        ticks.mark_unchanged();
+        Ticker { _source: source, ticks }
     }
 
     /// Waits for the next tick (at once if one came while the loop worked).
-    pub async fn tick(&self) {
-        self.notify.notified().await;
+    pub async fn tick(&mut self) {
+        // The sender lives as long as `_source`: an error cannot happen
+        // while this ticker exists; if it did, waiting would never end.
+        if self.ticks.changed().await.is_err() {
+            std::future::pending::<()>().await;
+        }
     }
 
     /// Waits for the next tick, or for `cancel` to turn true (or its sender
     /// to go, which also ends the run); false once cancelled. Every node's
     /// loop is `while ticker.tick_unless_cancelled(&mut cancel).await { .. }`.
-    pub async fn tick_unless_cancelled(&self, cancel: &mut tokio::sync::watch::Receiver<bool>) -> bool {
+    pub async fn tick_unless_cancelled(&mut self, cancel: &mut tokio::sync::watch::Receiver<bool>) -> bool {
         tokio::select! {
             _ = self.tick() => {}
             changed = cancel.changed() => {
@@ -141,8 +184,38 @@ impl Ticker {
     }
 }
 
-impl Drop for Ticker {
-    fn drop(&mut self) {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn tickers_of_one_period_share_one_thread_each_see_every_tick_and_keep_at_most_one_waiting() {
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+        runtime.block_on(async {
+            // A period no other test uses, so the source is this test's.
+            let period = Duration::from_micros(1_700);
+            let (mut a, mut b) = (Ticker::new(period), Ticker::new(period));
+            assert!(std::sync::Arc::ptr_eq(&a._source, &b._source), "one timing thread per period");
+            // Both see the ticks (a notify that woke one waiter would hang
+            // the other here).
+            for _ in 0..5 {
+                a.tick().await;
+                b.tick().await;
+            }
+            // Busy for ten periods: one tick waits, not ten.
+            std::thread::sleep(period * 10);
+            let ready = |t: &mut Ticker| {
+                use std::future::Future;
+                let mut tick = Box::pin(t.tick());
+                let waker = std::task::Waker::noop();
+                tick.as_mut().poll(&mut std::task::Context::from_waker(waker)).is_ready()
+            };
+            assert!(ready(&mut a), "the tick that came while busy");
+            assert!(!ready(&mut a), "only one tick waited");
+            let source = std::sync::Arc::downgrade(&a._source);
+            drop((a, b));
+            assert!(source.upgrade().is_none(), "the source ends with its last ticker");
+        });
     }
 }

@@ -194,7 +194,7 @@ impl GroundNode {
         } else {
             None
         };
-        let ticker = crate::clock::Ticker::new(LOOP_PERIOD);
+        let mut ticker = crate::clock::Ticker::new(LOOP_PERIOD);
         while ticker.tick_unless_cancelled(&mut cancel).await {
             let now = LiveClock::since(start);
             let loop_start = std::time::Instant::now();

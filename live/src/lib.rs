@@ -20,6 +20,7 @@ pub mod acl;
 pub mod auth;
 pub mod clock;
 pub mod error;
+pub mod fleet_bench;
 pub mod gcs_link;
 pub mod ground_node;
 pub mod key_file;

@@ -227,13 +227,21 @@ struct RelayPacket {
 struct LaneState {
     line: DelayLine<RelayPacket>,
     stopped: bool,
+    /// What the delivery thread sleeps for: `None` while it works (it
+    /// re-reads the line before it sleeps again), `Some(None)` until a push,
+    /// `Some(Some(t))` until line time `t`. A push wakes it only when the
+    /// line's next due time comes before that: with a delay, each packet is
+    /// due after those already in flight, so most pushes need no wake-up
+    /// (one futex call and a context switch saved per packet).
+    sleeping_until: Option<Option<Time>>,
 }
 
 /// State one direction shares between its subscriber callback (zenoh's
 /// threads) and its delivery thread.
 struct Lane {
     state: Mutex<LaneState>,
-    /// Signalled on every push and on stop, so the delivery thread re-reads
+    /// Signalled on a push due before the delivery thread would wake
+    /// ([`LaneState::sleeping_until`]) and on stop, so it re-reads
     /// `next_ready_time`.
     wake: Condvar,
     republished: AtomicU64,
@@ -277,6 +285,8 @@ impl Lane {
 ///
 /// The ground and vehicle nodes publish with the same QoS
 /// ([`declare_link_publisher`]), so this is the one place it is chosen.
+pub const LINK_EXPRESS: bool = false;
+
 pub fn data_priority(direction: Direction) -> Priority {
     match direction {
         Direction::Forward => Priority::RealTime,
@@ -293,7 +303,7 @@ pub async fn declare_link_publisher(
     session
         .declare_publisher(key)
         .priority(data_priority(direction))
-        .express(true)
+        .express(LINK_EXPRESS)
         .congestion_control(CongestionControl::Drop)
         .await
 }
@@ -356,7 +366,7 @@ impl Relay {
         let lines = netsim.build_lines::<RelayPacket, RelayPacket>(config.seed)?;
         let lane = |line| {
             Arc::new(Lane {
-                state: Mutex::new(LaneState { line, stopped: false }),
+                state: Mutex::new(LaneState { line, stopped: false, sleeping_until: None }),
                 wake: Condvar::new(),
                 republished: AtomicU64::new(0),
                 publish_failures: AtomicU64::new(0),
@@ -600,12 +610,19 @@ async fn subscribe(
                 encoding: sample.encoding().clone(),
                 attachment: sample.attachment().cloned(),
             };
-            {
+            let wake = {
                 let mut state = lane.lock();
                 let now = line_time(start);
                 state.line.push(now, size_bytes, packet);
+                match state.sleeping_until {
+                    None => false,
+                    Some(None) => true,
+                    Some(Some(until)) => state.line.next_ready_time().is_some_and(|next| next < until),
+                }
+            };
+            if wake {
+                lane.wake.notify_one();
             }
-            lane.wake.notify_one();
         })
         .await
         .map_err(|e| zenoh_error(format!("subscribe to {key}"), e))
@@ -647,7 +664,9 @@ fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant, 
             state = lane.lock();
             continue;
         }
-        state = match state.line.next_ready_time() {
+        let next = state.line.next_ready_time();
+        state.sleeping_until = Some(next);
+        state = match next {
             Some(at) => {
                 lane.wake
                     .wait_timeout(state, wait_until(now, at))
@@ -656,6 +675,7 @@ fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant, 
             }
             None => lane.wake.wait(state).unwrap_or_else(|poisoned| poisoned.into_inner()),
         };
+        state.sleeping_until = None;
     }
 }
 
@@ -674,14 +694,14 @@ fn publish(
                 .encoding(packet.encoding)
                 .attachment(packet.attachment)
                 .priority(priority)
-                .express(true)
+                .express(LINK_EXPRESS)
                 .congestion_control(CongestionControl::Drop)
                 .wait();
         }
         let publisher = out
             .declare_publisher(packet.key.clone())
             .priority(priority)
-            .express(true)
+            .express(LINK_EXPRESS)
             .congestion_control(CongestionControl::Drop)
             .wait()?;
         publishers.insert(packet.key.as_str().to_string(), publisher);

@@ -198,7 +198,7 @@ pub async fn run_live(
 
     let mut scorer = RunScorer::new(scenario, options.trace, observer);
     let end = Time::from_secs_f64(scenario.duration_s);
-    let ticker = crate::clock::Ticker::new(SAMPLE_PERIOD);
+    let mut ticker = crate::clock::Ticker::new(SAMPLE_PERIOD);
     let mut next_progress = 0.0;
     let mut diverged = false;
     let mut now = Time::ZERO;

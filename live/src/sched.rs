@@ -109,6 +109,24 @@ pub fn set_this_threads_priority(priority: LoopPriority) -> std::io::Result<()> 
 }
 
 /// Sets the calling thread's scheduling class and priority.
+/// The calling thread's scheduling, as a [`LoopPriority`] (real-time
+/// FIFO at its level, or normal).
+#[cfg(unix)]
+pub fn this_threads_priority() -> LoopPriority {
+    let mut policy = 0;
+    let mut param = libc::sched_param { sched_priority: 0 };
+    let code = unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
+    match (code, policy) {
+        (0, libc::SCHED_FIFO) => LoopPriority::from_level(param.sched_priority.clamp(1, 99) as u8),
+        _ => LoopPriority::Normal,
+    }
+}
+
+#[cfg(not(unix))]
+pub fn this_threads_priority() -> LoopPriority {
+    LoopPriority::Normal
+}
+
 #[cfg(not(unix))]
 pub fn set_this_threads_priority(priority: LoopPriority) -> std::io::Result<()> {
     match priority {

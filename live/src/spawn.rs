@@ -85,7 +85,7 @@ pub async fn run_spawned(
     // Children log warnings and errors to files, or everything to this
     // terminal when this process logs at info (-v).
     let verbose = tracing::enabled!(tracing::Level::INFO);
-    let mut children = Children { list: Vec::new(), dir: dir.path.clone(), verbose };
+    let mut children = Children::new(dir.path.clone(), verbose);
 
     let key = if options.insecure {
         tracing::warn!("authentication is off (--insecure)");
@@ -246,7 +246,7 @@ pub async fn run_spawned(
     let mut link: (Option<LinkStats>, Option<LinkStats>) = (None, None);
     let mut ground_start_unix = start_unix;
     let end = Time::from_secs_f64(scenario.duration_s);
-    let ticker = crate::clock::Ticker::new(SAMPLE_PERIOD);
+    let mut ticker = crate::clock::Ticker::new(SAMPLE_PERIOD);
     let mut next_progress = 0.0;
     let mut next_check = Time::ZERO;
     let mut diverged = false;
@@ -395,7 +395,7 @@ impl Latest {
 /// The file to start the children from. On Linux `/proc/self/exe`, which
 /// execs the very binary this process runs even if its file has been
 /// replaced since (a rebuild during a run), so the children always match.
-fn this_executable() -> Result<PathBuf> {
+pub(crate) fn this_executable() -> Result<PathBuf> {
     let proc_self = Path::new("/proc/self/exe");
     if proc_self.exists() {
         return Ok(proc_self.to_path_buf());
@@ -404,7 +404,7 @@ fn this_executable() -> Result<PathBuf> {
 }
 
 /// How many vehicle liveliness tokens `session` sees.
-async fn count_vehicles_alive(session: &zenoh::Session) -> Result<usize> {
+pub(crate) async fn count_vehicles_alive(session: &zenoh::Session) -> Result<usize> {
     let replies =
         session.liveliness().get(keys::all_vehicles_alive_key()).await.context("liveliness query")?;
     let mut seen = 0;
@@ -416,19 +416,19 @@ async fn count_vehicles_alive(session: &zenoh::Session) -> Result<usize> {
 
 /// The run's scratch directory (key file, link file, children's logs):
 /// removed after a successful run, kept after a failure for its logs.
-struct RunDir {
-    path: PathBuf,
+pub(crate) struct RunDir {
+    pub(crate) path: PathBuf,
 }
 
 impl RunDir {
-    fn create() -> Result<RunDir> {
+    pub(crate) fn create() -> Result<RunDir> {
         let nanos = unix_time_of(Instant::now()).as_nanos();
         let path = std::env::temp_dir().join(format!("teleop-spawn-{}-{nanos}", std::process::id()));
         std::fs::create_dir_all(&path).with_context(|| format!("creating {}", path.display()))?;
         Ok(RunDir { path })
     }
 
-    fn remove(self) {
+    pub(crate) fn remove(self) {
         if let Err(error) = std::fs::remove_dir_all(&self.path) {
             tracing::warn!(%error, dir = %self.path.display(), "could not remove the run directory");
         }
@@ -437,7 +437,7 @@ impl RunDir {
 
 /// What a child reads on its stdin.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum StdinUse {
+pub(crate) enum StdinUse {
     /// Its run clock's start time, then it stops when stdin closes.
     StartTimeAndStop,
     /// Nothing: it only stops when stdin closes.
@@ -456,15 +456,27 @@ struct Spawned {
 
 /// The run's child processes: stopped (stdin closed, then killed) and
 /// waited for when dropped, on every exit path.
-struct Children {
+pub(crate) struct Children {
     list: Vec<Spawned>,
     dir: PathBuf,
     verbose: bool,
 }
 
 impl Children {
+    /// No children yet; their logs go to files in `dir`, or to this
+    /// terminal when `verbose`.
+    pub(crate) fn new(dir: PathBuf, verbose: bool) -> Children {
+        Children { list: Vec::new(), dir, verbose }
+    }
+
     /// Starts `exe args` with a piped stdin, used as `stdin_use` says.
-    fn spawn(&mut self, name: &str, args: &[String], exe: &Path, stdin_use: StdinUse) -> Result<()> {
+    pub(crate) fn spawn(
+        &mut self,
+        name: &str,
+        args: &[String],
+        exe: &Path,
+        stdin_use: StdinUse,
+    ) -> Result<()> {
         let mut command = Command::new(exe);
         if self.verbose {
             command.arg("-v");
@@ -488,7 +500,7 @@ impl Children {
     }
 
     /// Fails if any child has exited, with its status and stderr's tail.
-    fn check(&mut self) -> Result<()> {
+    pub(crate) fn check(&mut self) -> Result<()> {
         for spawned in &mut self.list {
             let status = spawned.child.try_wait().with_context(|| format!("waiting for {}", spawned.name))?;
             if let Some(status) = status {
@@ -503,8 +515,54 @@ impl Children {
         Ok(())
     }
 
+    /// Each child's name and process id.
+    pub(crate) fn pids(&self) -> Vec<(String, u32)> {
+        self.list.iter().map(|s| (s.name.clone(), s.child.id())).collect()
+    }
+
+    /// Waits up to `timeout` for `name` to exit by itself; fails if it
+    /// exits with an error or does not exit.
+    pub(crate) fn wait_for_exit(&mut self, name: &str, timeout: Duration) -> Result<()> {
+        let deadline = Instant::now() + timeout;
+        let Some(spawned) = self.list.iter_mut().find(|s| s.name == name) else {
+            return Err(LiveError::refused(format!("no child named {name}")));
+        };
+        loop {
+            if let Some(status) =
+                spawned.child.try_wait().with_context(|| format!("waiting for {}", spawned.name))?
+            {
+                if status.success() {
+                    return Ok(());
+                }
+                return Err(LiveError::refused(format!(
+                    "{name} failed ({}){}",
+                    describe(status),
+                    tail(spawned.log.as_deref())
+                )));
+            }
+            if Instant::now() > deadline {
+                return Err(LiveError::refused(format!("{name} did not stop within {timeout:?}")));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Closes every child's stdin (they stop), waits for each to exit
+    /// cleanly within the grace period and fails naming the first that did
+    /// not (its stderr's tail); what still runs is killed on drop.
+    pub(crate) fn stop_all(&mut self) -> Result<()> {
+        for spawned in &mut self.list {
+            spawned.stdin = None;
+        }
+        let names: Vec<String> = self.list.iter().map(|s| s.name.clone()).collect();
+        for name in names {
+            self.wait_for_exit(&name, STOP_GRACE)?;
+        }
+        Ok(())
+    }
+
     /// Writes the start time to every child that waits for one.
-    fn release(&mut self, start_unix: Time) -> Result<()> {
+    pub(crate) fn release(&mut self, start_unix: Time) -> Result<()> {
         for spawned in self.list.iter_mut().filter(|s| s.stdin_use == StdinUse::StartTimeAndStop) {
             if let Some(stdin) = spawned.stdin.as_mut() {
                 writeln!(stdin, "{}", start_unix.as_nanos())

@@ -120,7 +120,7 @@ impl VehicleNode {
         let start = clock.started().await;
         let start_unix = unix_time_of(start);
         let mut next_truth = Time::ZERO;
-        let ticker = crate::clock::Ticker::new(LOOP_PERIOD);
+        let mut ticker = crate::clock::Ticker::new(LOOP_PERIOD);
         let mut next_info = Time::ZERO;
         let mut last_mode = None;
         let mut latest = VehicleSnapshot::default();

@@ -17,9 +17,12 @@ pub struct BenchArgs {
 #[derive(Debug, Subcommand)]
 pub enum BenchKind {
     /// The most vehicles one ground process keeps at its control rate:
-    /// live in-process runs with 1, 2, 4, ... vehicles hovering in a line,
-    /// each timed for the ground loop's p99 processing time against the
-    /// control period, and for the control rate achieved.
+    /// runs with 1, 2, 4, ... vehicles hovering in a line, each timed for
+    /// the ground loop's p99 processing time against the control period,
+    /// the control rate achieved and the commands acting on time. By
+    /// default the ground, the netsim relay and a fleet simulator (every
+    /// vehicle node in one process) run as three processes, whose CPU use
+    /// is reported; `--in-process` runs every node in this process.
     Fleet(FleetArgs),
     /// Command-state round trip over zenoh on loopback, no injected delay:
     /// the teleop protocol (encode + sign, verify + decode at both ends)
@@ -61,9 +64,16 @@ pub struct FleetArgs {
     /// Control rate per vehicle, Hz (the deadline is its period).
     #[arg(long, default_value_t = 500.0)]
     pub rate_hz: f64,
-    /// Largest fleet tried (powers of two up to it).
-    #[arg(long, default_value_t = 64)]
+    /// Smallest fleet tried.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub from: u32,
+    /// Largest fleet tried (doubling from `--from` up to it).
+    #[arg(long, default_value_t = 256)]
     pub max: u32,
+    /// Every node in this process (one tokio runtime), as `teleop run`
+    /// flies live, instead of three processes.
+    #[arg(long)]
+    pub in_process: bool,
     /// Seconds per run.
     #[arg(long, default_value_t = 3.0)]
     pub duration: f64,
@@ -81,7 +91,10 @@ pub fn bench(args: BenchArgs) -> Result<ExitCode> {
     }
 }
 
-fn fleet_scenario(n: u32, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
+/// The bench's scenario: `n` vehicles hovering 2 m apart in a line, 0.05 s
+/// each way, the ground at `rate_hz` per vehicle; as TOML (the processes
+/// of the multi-process bench load it from a file) and loaded.
+fn fleet_scenario_toml(n: u32, rate_hz: f64, duration_s: f64) -> String {
     let mut text = format!(
         "name = \"bench-fleet-{n}\"\nduration_s = {duration_s}\nground_knows_initial_state = true\n\
          [vehicle]\narmed_at_start = true\n[vehicle.initial]\nposition_m = [0.0, 0.0, 1.0]\n\
@@ -92,6 +105,11 @@ fn fleet_scenario(n: u32, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
     for id in 1..=n {
         text.push_str(&format!("[[fleet]]\nid = {id}\noffset_m = [{}.0, 0.0, 0.0]\n", id * 2));
     }
+    text
+}
+
+fn fleet_scenario(n: u32, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
+    let text = fleet_scenario_toml(n, rate_hz, duration_s);
     Ok(Scenario::from_toml_str(&text, Path::new("<bench fleet>"), &[])?)
 }
 
@@ -184,6 +202,12 @@ fn percentile(sorted: &[u32], p: f64) -> u32 {
 }
 
 fn fleet(args: FleetArgs) -> Result<ExitCode> {
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) {
+        anyhow::bail!("--rate-hz must be positive, got {}", args.rate_hz);
+    }
+    if !(args.duration.is_finite() && args.duration > 0.0) {
+        anyhow::bail!("--duration must be positive, got {}", args.duration);
+    }
     // Opened first: a path that cannot be written fails before the runs.
     let mut csv_file = match &args.csv {
         Some(path) => {
@@ -194,36 +218,97 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
     let runtime = teleop_live::runtime()?;
     let period_us = 1e6 / args.rate_hz;
     println!(
-        "ground loop at {} Hz per vehicle: deadline {:.0} us per control period; runs of {} s on {} cores",
+        "ground loop at {} Hz per vehicle: deadline {:.0} us per control period; runs of {} s on {} cores; {}",
         args.rate_hz,
         period_us,
         args.duration,
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    );
-    println!(
-        "{:>9} {:>10} {:>10} {:>12} {:>12} {:>9}",
-        "vehicles", "p50 (us)", "p99 (us)", "p99/deadline", "rate (Hz)", "met"
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
+        if args.in_process {
+            "every node in this process"
+        } else {
+            "ground, relay and fleet simulator as three processes"
+        }
     );
     let mut best = 0;
-    let mut n = 1;
-    let mut csv = String::from("vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,met\n");
-    while n <= args.max {
-        let scenario = fleet_scenario(n, args.rate_hz, args.duration)?;
-        let run = runtime.block_on(run_live(&scenario, LiveOptions::default(), &mut |_| {}, None))?;
-        let mut loop_us = run.ground_loop_us;
-        loop_us.sort_unstable();
-        let (p50, p99) = (percentile(&loop_us, 0.5), percentile(&loop_us, 0.99));
-        let sent: u64 = run.output.metrics.vehicles.iter().map(|v| v.packets.cmd_sent).sum();
-        let rate = sent as f64 / n as f64 / run.output.metrics.duration_s.max(1e-9);
-        // Met: the p99 iteration fits in the period and every vehicle got at
-        // least 90 % of its commands (the loop runs on a 1 ms timer).
-        let met = (p99 as f64) < period_us && rate >= 0.9 * args.rate_hz;
+    let mut n = args.from;
+    let mut csv = String::new();
+    if args.in_process {
         println!(
-            "{n:>9} {p50:>10} {p99:>10} {:>12.2} {rate:>12.1} {:>9}",
-            p99 as f64 / period_us,
-            if met { "yes" } else { "no" }
+            "{:>9} {:>10} {:>10} {:>12} {:>12} {:>9}",
+            "vehicles", "p50 (us)", "p99 (us)", "p99/deadline", "rate (Hz)", "met"
         );
-        csv += &format!("{n},{p50},{p99},{:.4},{rate:.2},{met}\n", p99 as f64 / period_us);
+        csv += "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,met\n";
+    } else {
+        println!(
+            "{:>9} {:>10} {:>10} {:>12} {:>10} {:>9} {:>24} {:>5}",
+            "vehicles",
+            "p50 (us)",
+            "p99 (us)",
+            "p99/deadline",
+            "rate (Hz)",
+            "on time",
+            "CPU ms/s per vehicle: ground relay fleet",
+            "met"
+        );
+        csv += "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,on_time,received,\
+                ground_cpu_ms_per_s_per_vehicle,relay_cpu_ms_per_s_per_vehicle,fleet_cpu_ms_per_s_per_vehicle,met\n";
+    }
+    while n <= args.max {
+        let met = if args.in_process {
+            let scenario = fleet_scenario(n, args.rate_hz, args.duration)?;
+            let run = runtime.block_on(run_live(&scenario, LiveOptions::default(), &mut |_| {}, None))?;
+            let mut loop_us = run.ground_loop_us;
+            loop_us.sort_unstable();
+            let (p50, p99) = (percentile(&loop_us, 0.5), percentile(&loop_us, 0.99));
+            let sent: u64 = run.output.metrics.vehicles.iter().map(|v| v.packets.cmd_sent).sum();
+            let rate = sent as f64 / n as f64 / run.output.metrics.duration_s.max(1e-9);
+            // Met: the p99 iteration fits in the period and every vehicle got at
+            // least 90 % of its commands (the loop runs on a 1 ms timer).
+            let met = (p99 as f64) < period_us && rate >= 0.9 * args.rate_hz;
+            println!(
+                "{n:>9} {p50:>10} {p99:>10} {:>12.2} {rate:>12.1} {:>9}",
+                p99 as f64 / period_us,
+                if met { "yes" } else { "no" }
+            );
+            csv += &format!("{n},{p50},{p99},{:.4},{rate:.2},{met}\n", p99 as f64 / period_us);
+            met
+        } else {
+            let text = fleet_scenario_toml(n, args.rate_hz, args.duration);
+            let scenario = Scenario::from_toml_str(&text, Path::new("<bench fleet>"), &[])?;
+            let run = runtime.block_on(teleop_live::fleet_bench::run_fleet_processes(
+                &scenario,
+                &text,
+                args.duration,
+                false,
+            ))?;
+            let (p50, p99) = (run.ground.p50_us, run.ground.p99_us);
+            let rate = run.command_rate_hz();
+            let on_time = run.on_time_fraction().unwrap_or(0.0);
+            let received = run.received_fraction().unwrap_or(0.0);
+            let cpu = |name: &str| {
+                let cpu_s = run.cpu.iter().find(|c| c.name == name).map_or(0.0, |c| c.cpu_s);
+                cpu_s * 1e3 / run.run_s.max(1e-9) / f64::from(n)
+            };
+            let (ground_cpu, relay_cpu, fleet_cpu) = (cpu("ground"), cpu("netsim"), cpu("fleet"));
+            // Met: the p99 iteration fits in the period, 99 % of the
+            // commands that reached a vehicle acted on time, and each
+            // vehicle got at least 90 % of its control rate.
+            let met = (p99 as f64) < period_us && on_time >= 0.99 && rate >= 0.9 * args.rate_hz;
+            println!(
+                "{n:>9} {p50:>10} {p99:>10} {:>12.2} {rate:>10.1} {:>8.2}% {:>8.3} {:>7.3} {:>7.3} {:>5}",
+                p99 as f64 / period_us,
+                on_time * 100.0,
+                ground_cpu,
+                relay_cpu,
+                fleet_cpu,
+                if met { "yes" } else { "no" }
+            );
+            csv += &format!(
+                "{n},{p50},{p99},{:.4},{rate:.2},{on_time:.5},{received:.5},{ground_cpu:.4},{relay_cpu:.4},{fleet_cpu:.4},{met}\n",
+                p99 as f64 / period_us
+            );
+            met
+        };
         if !met {
             break;
         }

@@ -14,6 +14,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use teleop_live::auth::{AuthArgs, GROUND_LINK_ID};
 use teleop_live::clock::{instant_at_unix, LiveClock};
+use teleop_live::fleet_bench::{GroundLoopReport, VehicleReport};
 use teleop_live::ground_node::{GroundNode, GroundShared, KnownVehicle};
 use teleop_live::orchestrator::{never_gone, orchestrator_gone, watch_stdin};
 use teleop_live::sched::spawn_control_loop;
@@ -56,9 +57,17 @@ impl ScenarioSource {
 
 #[derive(Debug, Args)]
 pub struct VehicleArgs {
-    /// Vehicle id (its keys are teleop/v/<id>/...).
-    #[arg(long)]
-    pub id: u32,
+    /// Vehicle id (its keys are teleop/v/<id>/...), or several (`1-128`,
+    /// `1,4,7-9`): a fleet simulator, one node per id in this process on
+    /// one session, each with its own key (derived from a fleet key file)
+    /// and its own liveliness token.
+    #[arg(long, value_name = "ID|LIST")]
+    pub id: VehicleIds,
+    /// Write what each vehicle counted to this file when the node stops
+    /// (JSON: one object per vehicle), for an orchestrator
+    /// (`teleop bench fleet`). Default: none.
+    #[arg(long, value_name = "PATH")]
+    pub report: Option<PathBuf>,
     #[command(flatten)]
     pub source: ScenarioSource,
     /// The plant: `sim` (simulated rigid body), `px4-emu` (the PX4 emulator
@@ -115,6 +124,12 @@ pub struct GroundArgs {
     /// (`ground.takeover`).
     #[arg(long)]
     pub takeover: bool,
+    /// Write the loop's processing times and what it counted per vehicle
+    /// to this file when the node stops (JSON), for an orchestrator
+    /// (`teleop bench fleet`). Keeps every iteration's time in memory until
+    /// then (4 bytes each). Default: none.
+    #[arg(long, value_name = "PATH")]
+    pub loop_report: Option<PathBuf>,
     #[command(flatten)]
     pub start: StartArgs,
     #[command(flatten)]
@@ -135,6 +150,41 @@ pub struct RouterArgs {
     /// zenoh JSON5 configuration file for anything else.
     #[arg(long, value_name = "PATH")]
     pub zenoh_config: Option<PathBuf>,
+}
+
+/// `--id`: one vehicle id, or a list of ids and ranges (`1,4,7-9`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct VehicleIds(pub Vec<u32>);
+
+/// Most vehicles one process simulates.
+const MAX_VEHICLES_PER_PROCESS: usize = 4096;
+
+impl std::str::FromStr for VehicleIds {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<VehicleIds, String> {
+        let mut ids = Vec::new();
+        for part in text.split(',').map(str::trim) {
+            let parse = |t: &str| t.trim().parse::<u32>().map_err(|e| format!("`{t}`: {e}"));
+            let (first, last) = match part.split_once('-') {
+                Some((a, b)) => (parse(a)?, parse(b)?),
+                None => (parse(part)?, parse(part)?),
+            };
+            if first > last {
+                return Err(format!("`{part}`: the range ends before it starts"));
+            }
+            if (last - first) as usize + ids.len() >= MAX_VEHICLES_PER_PROCESS {
+                return Err(format!("more than {MAX_VEHICLES_PER_PROCESS} vehicles in one process"));
+            }
+            ids.extend(first..=last);
+        }
+        let mut sorted = ids.clone();
+        sorted.sort_unstable();
+        if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+            return Err(format!("vehicle {} is listed twice", w[0]));
+        }
+        Ok(VehicleIds(ids))
+    }
 }
 
 /// How a node's run clock starts.
@@ -210,7 +260,8 @@ async fn run_node<T>(
     Ok(result.with_context(|| format!("the {what} node panicked"))??)
 }
 
-/// `teleop vehicle`: one simulated vehicle node.
+/// `teleop vehicle`: one vehicle node, or a fleet simulator of several
+/// (one node per id, on one session).
 pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
     // --plant and --mavlink are scenario overrides, checked like the file.
     let mut source_set = args.source.set.clone();
@@ -223,53 +274,107 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
     let source = ScenarioSource { scenario: args.source.scenario.clone(), set: source_set };
     let scenario = source.load()?;
     let key = args.auth.key()?;
+    let ids = &args.id.0;
+    let Some(&first) = ids.first() else { bail!("--id names no vehicle") };
+    if ids.len() > 1 && args.session.tls_dir.is_some() {
+        bail!(
+            "--tls-dir needs one vehicle per process: a session presents one vehicle's certificate, \
+             and {} vehicles would share it",
+            ids.len()
+        );
+    }
     match key.as_ref().and_then(KeyRing::only_vehicle) {
-        Some(id) if id != args.id => {
-            anyhow::bail!("the key file holds vehicle {id}'s key, not vehicle {}'s", args.id)
-        }
-        None if key.is_some() => tracing::warn!(
-            vehicle = args.id,
+        Some(own) if ids.len() > 1 || own != first => bail!(
+            "the key file holds vehicle {own}'s key only; {} needs the fleet key (each vehicle signs with \
+             its own key, derived from it)",
+            if ids.len() > 1 {
+                format!("a simulator of {} vehicles", ids.len())
+            } else {
+                format!("vehicle {first}")
+            }
+        ),
+        None if key.is_some() && ids.len() == 1 => tracing::warn!(
+            vehicle = first,
             "this vehicle holds the fleet key, which signs for every vehicle and role: give it its own \
-             (`teleop keygen --vehicle {} vehicle.key`)",
-            args.id
+             (`teleop keygen --vehicle {first} vehicle.key`)"
         ),
         _ => {}
     }
-    let member = scenario
-        .members()
-        .into_iter()
-        .find(|m| m.id == args.id)
-        .unwrap_or(FleetMember { id: args.id, offset_m: [0.0; 3] });
-    let node = VehicleNode {
-        id: args.id,
-        config: scenario.vehicle_config(&member),
-        seed: derive_seed(scenario.seed, args.id, STREAM_VEHICLE),
-        key,
-    };
-    let session_config = args.session.to_config().or_role_default(NodeRole::Vehicle(args.id));
+    let mut nodes = Vec::with_capacity(ids.len());
+    for &id in ids {
+        let member = scenario
+            .members()
+            .into_iter()
+            .find(|m| m.id == id)
+            .unwrap_or(FleetMember { id, offset_m: [0.0; 3] });
+        // Each node holds its own vehicle's key only.
+        let own_key = key.as_ref().and_then(|k| k.vehicle_key(id)).map(|key| KeyRing::Vehicle { id, key });
+        nodes.push(VehicleNode {
+            id,
+            config: scenario.vehicle_config(&member),
+            seed: derive_seed(scenario.seed, id, STREAM_VEHICLE),
+            key: own_key,
+        });
+    }
+    let session_config = args.session.to_config().or_role_default(NodeRole::Vehicle(first));
     let telemetry_hz = args.telemetry_hz;
     let start = args.start;
     let priority = args.scheduling.priority();
+    let report_path = args.report.clone();
     teleop_live::runtime()?.block_on(async move {
         let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
-        let task = spawn_control_loop(
-            "vehicle",
-            priority,
-            node.run_with_telemetry(session, clock, None, telemetry_hz, cancel),
-        )?;
-        let last = run_node(task, cancel_tx, gone, std::future::pending::<()>(), "vehicle").await?;
-        let s = last.stats;
-        println!(
-            "vehicle {}: commands received {} applied {} late {} rejected {}; failsafe events {}",
-            args.id,
-            s.cmd_received,
-            s.cmd_applied,
-            s.cmd_late,
-            last.rejected.total(),
-            s.failsafe_events
-        );
+        // Every node on the one control loop's runtime: its own task each.
+        let fleet = async move {
+            let mut tasks = tokio::task::JoinSet::new();
+            for node in nodes {
+                let id = node.id;
+                let run = node.run_with_telemetry(
+                    session.clone(),
+                    clock.clone(),
+                    None,
+                    telemetry_hz,
+                    cancel.clone(),
+                );
+                tasks.spawn(async move { run.await.map(|snapshot| (id, snapshot)) });
+            }
+            let mut last = Vec::new();
+            while let Some(joined) = tasks.join_next().await {
+                match joined {
+                    Ok(Ok(snapshot)) => last.push(snapshot),
+                    // One node's failure ends the simulator (a node that
+                    // died must not linger silently).
+                    Ok(Err(error)) => return Err(error),
+                    Err(join) => {
+                        return Err(teleop_live::LiveError::refused(format!(
+                            "a vehicle node panicked: {join}"
+                        )))
+                    }
+                }
+            }
+            Ok(last)
+        };
+        let task = spawn_control_loop("vehicle", priority, fleet)?;
+        let mut last = run_node(task, cancel_tx, gone, std::future::pending::<()>(), "vehicle").await?;
+        last.sort_by_key(|(id, _)| *id);
+        let mut reports = Vec::with_capacity(last.len());
+        for (id, snapshot) in &last {
+            let s = &snapshot.stats;
+            println!(
+                "vehicle {id}: commands received {} applied {} late {} rejected {}; failsafe events {}",
+                s.cmd_received,
+                s.cmd_applied,
+                s.cmd_late,
+                snapshot.rejected.total(),
+                s.failsafe_events
+            );
+            reports.push(VehicleReport { id: *id, counters: *s, rejected: snapshot.rejected.total() });
+        }
+        if let Some(path) = report_path {
+            let json = serde_json::to_string_pretty(&reports).context("encoding the report")?;
+            std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
+        }
         Ok(ExitCode::SUCCESS)
     })
 }
@@ -298,13 +403,16 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
     let telemetry = args.telemetry;
     let start = args.start;
     let priority = args.scheduling.priority();
+    let loop_report = args.loop_report.clone();
     let target = args.rerun.rerun.clone().unwrap_or(RerunTarget::Off);
     let rerun = RerunLog::open(&target, &format!("{} (ground)", scenario.name), args.rerun.rerun_rate)?;
     teleop_live::runtime()?.block_on(async move {
         let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
         let (cancel_tx, cancel) = watch::channel(false);
-        let shared = rerun.is_some().then(|| Arc::new(Mutex::new(GroundShared::default())));
+        let keep_loop_times = loop_report.is_some();
+        let shared =
+            (rerun.is_some() || keep_loop_times).then(|| Arc::new(Mutex::new(GroundShared::default())));
         let task = spawn_control_loop(
             "ground",
             priority,
@@ -316,10 +424,15 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
                 cancel.clone(),
             ),
         )?;
-        let logger = match (rerun, shared) {
-            (Some(log), Some(shared)) => {
-                Some(tokio::spawn(log_ground(log, session, clock.clone(), shared, cancel.clone())))
-            }
+        let logger = match (rerun, shared.clone()) {
+            (Some(log), Some(shared)) => Some(tokio::spawn(log_ground(
+                log,
+                session,
+                clock.clone(),
+                shared.clone(),
+                keep_loop_times,
+                cancel.clone(),
+            ))),
             _ => None,
         };
         // --duration counts from the run clock's start.
@@ -337,6 +450,12 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
         let last = run_node(task, cancel_tx, gone, elapsed, "ground").await?;
         if let Some(logger) = logger {
             logger.await.context("the Rerun logger panicked")??;
+        }
+        if let (Some(path), Some(shared)) = (&loop_report, &shared) {
+            let loop_us = shared.lock().map(|g| g.loop_times_us.clone()).unwrap_or_default();
+            let report = GroundLoopReport::new(loop_us, last.stats.clone());
+            let json = serde_json::to_string_pretty(&report).context("encoding the loop report")?;
+            std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
         }
         for (id, s) in &last.stats {
             println!(
@@ -388,6 +507,7 @@ async fn log_ground(
     session: zenoh::Session,
     clock: LiveClock,
     shared: Arc<Mutex<GroundShared>>,
+    keep_loop_times: bool,
     mut cancel: watch::Receiver<bool>,
 ) -> Result<()> {
     let stats_sub = session
@@ -397,15 +517,24 @@ async fn log_ground(
     let start = clock.started().await;
     // At most one pass per millisecond (the ground loop's own period).
     let period = Duration::try_from_secs_f64(1.0 / log.rows_per_s()).unwrap_or(Duration::from_secs(1));
-    let ticker = teleop_live::clock::Ticker::new(period.max(Duration::from_millis(1)));
+    let mut ticker = teleop_live::clock::Ticker::new(period.max(Duration::from_millis(1)));
     let mut logged: BTreeMap<u32, Time> = BTreeMap::new();
     let mut arms_known = BTreeSet::new();
+    let mut loop_times_logged = 0;
     while ticker.tick_unless_cancelled(&mut cancel).await {
         let now_s = LiveClock::since(start).as_secs_f64();
-        let Ok((records, arms, loop_times_us)) = shared
-            .lock()
-            .map(|mut g| (g.records.clone(), g.arms_m.clone(), std::mem::take(&mut g.loop_times_us)))
-        else {
+        // The loop times since the last pass: taken, or (for the loop
+        // report) read past those already logged.
+        let Ok((records, arms, loop_times_us)) = shared.lock().map(|mut g| {
+            let new_times = if keep_loop_times {
+                let fresh = g.loop_times_us.get(loop_times_logged..).unwrap_or_default().to_vec();
+                loop_times_logged = g.loop_times_us.len();
+                fresh
+            } else {
+                std::mem::take(&mut g.loop_times_us)
+            };
+            (g.records.clone(), g.arms_m.clone(), new_times)
+        }) else {
             bail!("the ground node's state is poisoned");
         };
         for (id, arm_m) in arms {
