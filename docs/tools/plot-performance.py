@@ -3,12 +3,14 @@
 
     cargo bench -p teleop-ground --bench step
     cp target/replay-cost.csv docs/img/replay-cost.csv
-    teleop bench fleet --csv docs/img/fleet-cost.csv
+    teleop bench fleet --csv docs/img/fleet-processes.csv
+    teleop bench fleet --in-process --csv docs/img/fleet-cost.csv
     python3 docs/tools/plot-performance.py   # needs: pip install matplotlib
 
 docs/img/replay-cost.png: a station tick's cost against the prediction
 horizon; docs/img/fleet-cost.png: the ground loop's time per control period
-against the number of vehicles.
+against the number of vehicles, with the ground, relay and fleet simulator
+as three processes and with every node in one.
 
 Not part of the tests; CI installs nothing for it.
 """
@@ -30,19 +32,30 @@ LABELS = {
 
 
 def fleet() -> None:
-    rows = list(csv.DictReader((DOCS / "img" / "fleet-cost.csv").open()))
-    n = [int(r["vehicles"]) for r in rows]
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
-    ax.plot(n, [float(r["p50_us"]) for r in rows], marker="o", label="ground loop p50")
-    ax.plot(n, [float(r["p99_us"]) for r in rows], marker="x", linestyle="--", label="ground loop p99")
+    for name, label in (
+        ("fleet-processes.csv", "ground, relay, fleet simulator: 3 processes"),
+        ("fleet-cost.csv", "every node in one process"),
+    ):
+        rows = list(csv.DictReader((DOCS / "img" / name).open()))
+        n = [int(r["vehicles"]) for r in rows]
+        (line,) = ax.plot(n, [float(r["p50_us"]) for r in rows], marker="o", label=f"{label}: p50")
+        ax.plot(
+            n,
+            [float(r["p99_us"]) for r in rows],
+            marker="x",
+            linestyle="--",
+            color=line.get_color(),
+            label=f"{label}: p99",
+        )
     ax.axhline(2000, color="grey", linewidth=0.8)
     ax.text(1.1, 2150, "deadline: the 2 ms control period (500 Hz)", color="grey", fontsize=8)
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
-    ax.set_xlabel("vehicles, one ground process (all nodes in one process, 2 cores)")
+    ax.set_xlabel("vehicles (2 cores)")
     ax.set_ylabel("ground loop time per period (us)")
     ax.set_title("Ground loop time against fleet size")
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=7, loc="lower right")
     ax.grid(True, which="both", linewidth=0.3)
     fig.tight_layout()
     fig.savefig(DOCS / "img" / "fleet-cost.png")

@@ -89,11 +89,14 @@ pub fn instant_at_unix(at_unix: Time) -> Instant {
 /// (lockstep runs at 1 kHz). Missed ticks are skipped, not bunched: at most
 /// one tick waits when the loop is busy.
 ///
-/// Every ticker of one period and one scheduling (the creating thread's:
-/// the timing thread inherits it, so a real-time loop's ticks are timed at
-/// its priority) in a process shares one timing thread: a fleet
+/// [`Ticker::shared`] tickers of one period and one scheduling (the
+/// creating thread's: the timing thread inherits it, so a real-time loop's
+/// ticks are timed at its priority) share one timing thread: a fleet
 /// simulator's 128 vehicle nodes with a thread each took 128,000 thread
-/// wake-ups a second before any of them did work (issue 15).
+/// wake-ups a second before any of them did work (issue 15). A
+/// [`Ticker::new`] has a thread of its own, so its phase is its own: the
+/// ground's loop woken on the same instant as every vehicle of an
+/// in-process fleet lost ticks (444 Hz of 500 with 8 vehicles).
 #[derive(Debug)]
 pub struct Ticker {
     /// Held so the source lives while a ticker does.
@@ -114,19 +117,25 @@ static TICK_SOURCES: std::sync::Mutex<
 > = std::sync::Mutex::new(std::collections::BTreeMap::new());
 
 impl TickSource {
-    /// The running source of `period` at the calling thread's scheduling,
-    /// or a new one with its thread (which inherits that scheduling).
-    fn of(period: std::time::Duration) -> std::sync::Arc<TickSource> {
-        use std::sync::Arc;
+    /// The running shared source of `period` at the calling thread's
+    /// scheduling, or a new one.
+    fn shared(period: std::time::Duration) -> std::sync::Arc<TickSource> {
         let key = (period, crate::sched::this_threads_priority().level());
         let mut sources = TICK_SOURCES.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         if let Some(source) = sources.get(&key).and_then(std::sync::Weak::upgrade) {
             return source;
         }
+        let source = TickSource::start(period);
+        sources.insert(key, std::sync::Arc::downgrade(&source));
+        source
+    }
+
+    /// A new source of `period` with its timing thread (which inherits the
+    /// calling thread's scheduling).
+    fn start(period: std::time::Duration) -> std::sync::Arc<TickSource> {
         let (ticks, _) = tokio::sync::watch::channel(0u64);
-        let source = Arc::new(TickSource { ticks });
-        let weak = Arc::downgrade(&source);
-        sources.insert(key, weak.clone());
+        let source = std::sync::Arc::new(TickSource { ticks });
+        let weak = std::sync::Arc::downgrade(&source);
         std::thread::spawn(move || {
             let mut next = Instant::now() + period;
             loop {
@@ -150,9 +159,21 @@ impl TickSource {
 }
 
 impl Ticker {
-    /// Ticks every `period`, the first within one period from now.
+    /// Ticks every `period` from one period after now, timed by a thread
+    /// of its own.
     pub fn new(period: std::time::Duration) -> Ticker {
-        let source = TickSource::of(period);
+        Ticker::from_source(TickSource::start(period))
+    }
+
+    /// Ticks every `period`, the first within one period from now, timed
+    /// by the thread every shared ticker of this period and scheduling in
+    /// the process uses (the vehicle nodes': a fleet simulator runs
+    /// hundreds).
+    pub fn shared(period: std::time::Duration) -> Ticker {
+        Ticker::from_source(TickSource::shared(period))
+    }
+
+    fn from_source(source: std::sync::Arc<TickSource>) -> Ticker {
         let mut ticks = source.ticks.subscribe();
         // Only ticks from now on count.
         ticks.mark_unchanged();
@@ -190,13 +211,19 @@ mod tests {
     use std::time::Duration;
 
     #[test]
-    fn tickers_of_one_period_share_one_thread_each_see_every_tick_and_keep_at_most_one_waiting() {
+    fn shared_tickers_of_one_period_share_one_thread_each_see_every_tick_and_keep_at_most_one_waiting() {
         let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
         runtime.block_on(async {
             // A period no other test uses, so the source is this test's.
             let period = Duration::from_micros(1_700);
-            let (mut a, mut b) = (Ticker::new(period), Ticker::new(period));
+            let (mut a, mut b) = (Ticker::shared(period), Ticker::shared(period));
             assert!(std::sync::Arc::ptr_eq(&a._source, &b._source), "one timing thread per period");
+            let own = Ticker::new(period);
+            assert!(
+                !std::sync::Arc::ptr_eq(&a._source, &own._source),
+                "a private ticker's thread is its own"
+            );
+            drop(own);
             // Both see the ticks (a notify that woke one waiter would hang
             // the other here).
             for _ in 0..5 {

@@ -278,13 +278,21 @@ impl Lane {
 ///   pongs) `InteractiveHigh`, just below. Pings share the forward priority
 ///   and pongs the backward one, so clock probes see the queueing of the
 ///   traffic they are meant to measure.
-/// * `express(true)`: no batching; each sample is sent at once (latency
-///   over throughput, the rates here are at most a few kHz).
+/// * [`LINK_EXPRESS`] off: zenoh's adaptive batching, which holds a sample
+///   only under back-pressure (at most 1 ms, zenoh's `time_limit`), so a
+///   burst (a ground's commands to its fleet in one tick, a relay's
+///   deliveries due together) goes out in one write, not one each.
 /// * congestion control `Drop`: stale control data must never block newer
 ///   data; a sample that finds a full queue is dropped, as on a real link.
 ///
 /// The ground and vehicle nodes publish with the same QoS
 /// ([`declare_link_publisher`]), so this is the one place it is chosen.
+/// Whether link traffic is sent `express` (each sample its own write).
+/// Off: at 32 vehicles across processes, express took 59 ms of CPU per
+/// second per vehicle and missed the 2 ms deadline (p99 6.0 ms, 96 % of
+/// commands on time); batching took 37 and met it (`teleop bench fleet`,
+/// docs/performance.md). The relay's added latency per crossing stayed
+/// under 200 us at p99 (`benches/relay.rs`).
 pub const LINK_EXPRESS: bool = false;
 
 pub fn data_priority(direction: Direction) -> Priority {

@@ -120,7 +120,8 @@ impl VehicleNode {
         let start = clock.started().await;
         let start_unix = unix_time_of(start);
         let mut next_truth = Time::ZERO;
-        let mut ticker = crate::clock::Ticker::new(LOOP_PERIOD);
+        // Shared: a fleet simulator's nodes wake on one timing thread.
+        let mut ticker = crate::clock::Ticker::shared(LOOP_PERIOD);
         let mut next_info = Time::ZERO;
         let mut last_mode = None;
         let mut latest = VehicleSnapshot::default();

@@ -253,10 +253,26 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
         csv += "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,on_time,received,\
                 ground_cpu_ms_per_s_per_vehicle,relay_cpu_ms_per_s_per_vehicle,fleet_cpu_ms_per_s_per_vehicle,met\n";
     }
+    // Each row is written as soon as it is measured: a size that fails
+    // (say, out of file descriptors) loses nothing measured before it.
+    let mut write_csv = |csv: &mut String| -> Result<()> {
+        if let (Some(file), Some(path)) = (csv_file.as_mut(), &args.csv) {
+            use std::io::Write;
+            file.write_all(csv.as_bytes())
+                .and_then(|()| file.flush())
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        csv.clear();
+        Ok(())
+    };
+    write_csv(&mut csv)?;
     while n <= args.max {
         let met = if args.in_process {
             let scenario = fleet_scenario(n, args.rate_hz, args.duration)?;
-            let run = runtime.block_on(run_live(&scenario, LiveOptions::default(), &mut |_| {}, None))?;
+            let run = match runtime.block_on(run_live(&scenario, LiveOptions::default(), &mut |_| {}, None)) {
+                Ok(run) => run,
+                Err(error) => return fleet_size_failed(n, best, args.rate_hz, &anyhow::Error::from(error)),
+            };
             let mut loop_us = run.ground_loop_us;
             loop_us.sort_unstable();
             let (p50, p99) = (percentile(&loop_us, 0.5), percentile(&loop_us, 0.99));
@@ -275,12 +291,15 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
         } else {
             let text = fleet_scenario_toml(n, args.rate_hz, args.duration);
             let scenario = Scenario::from_toml_str(&text, Path::new("<bench fleet>"), &[])?;
-            let run = runtime.block_on(teleop_live::fleet_bench::run_fleet_processes(
+            let run = match runtime.block_on(teleop_live::fleet_bench::run_fleet_processes(
                 &scenario,
                 &text,
                 args.duration,
                 false,
-            ))?;
+            )) {
+                Ok(run) => run,
+                Err(error) => return fleet_size_failed(n, best, args.rate_hz, &anyhow::Error::from(error)),
+            };
             let (p50, p99) = (run.ground.p50_us, run.ground.p99_us);
             let rate = run.command_rate_hz();
             let on_time = run.on_time_fraction().unwrap_or(0.0);
@@ -309,18 +328,24 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
             );
             met
         };
+        write_csv(&mut csv)?;
         if !met {
             break;
         }
         best = n;
-        n *= 2;
+        n = n.saturating_mul(2);
     }
     println!("most vehicles kept at {} Hz with the deadline met at p99: {best}", args.rate_hz);
-    if let (Some(file), Some(path)) = (csv_file.as_mut(), &args.csv) {
-        use std::io::Write;
-        file.write_all(csv.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
-    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A fleet size whose run failed (the rows before it are written): said,
+/// with the best size so far, and the bench fails.
+fn fleet_size_failed(n: u32, best: u32, rate_hz: f64, error: &anyhow::Error) -> Result<ExitCode> {
+    println!("{n:>9} run failed: {error:#}");
+    println!("most vehicles kept at {rate_hz} Hz with the deadline met at p99: {best}");
+    eprintln!("error: the run of {n} vehicles failed: {error:#}");
+    Ok(ExitCode::FAILURE)
 }
 
 /// One round trip: the "ground" puts `request` on `teleop/bench/req`, the
