@@ -305,15 +305,16 @@ pub struct Signer {
     ring: KeyRing,
     link_id: u8,
     last_timestamp: Option<u64>,
-    /// The last vehicle signed for and its role key (one derivation per
-    /// vehicle change, not per packet).
-    cached: Option<(VehicleId, Key)>,
+    /// Role keys of the vehicles signed for (one derivation per vehicle,
+    /// not per packet: a ground signing for a fleet in turn derived two
+    /// HKDF keys for every packet with a cache of one; bounded).
+    cached: HashMap<VehicleId, Key>,
 }
 
 impl Signer {
     /// Signs as `link_id`, whose role ([`Role::of_link_id`]) picks the key.
     pub fn new(ring: impl Into<KeyRing>, link_id: u8) -> Signer {
-        Signer { ring: ring.into(), link_id, last_timestamp: None, cached: None }
+        Signer { ring: ring.into(), link_id, last_timestamp: None, cached: HashMap::new() }
     }
 
     pub fn link_id(&self) -> u8 {
@@ -323,11 +324,15 @@ impl Signer {
     /// The key for a packet about vehicle `id`: `None` when the link id has
     /// no role or the ring holds no key for that vehicle.
     pub(crate) fn key_for(&mut self, id: VehicleId) -> Option<&Key> {
-        if self.cached.as_ref().is_none_or(|(cached, _)| *cached != id) {
+        if !self.cached.contains_key(&id) {
             let role = Role::of_link_id(self.link_id)?;
-            self.cached = Some((id, self.ring.role_key(id, role)?));
+            let key = self.ring.role_key(id, role)?;
+            if self.cached.len() >= MAX_CACHED_KEYS {
+                self.cached.clear();
+            }
+            self.cached.insert(id, key);
         }
-        self.cached.as_ref().map(|(_, k)| k)
+        self.cached.get(&id)
     }
 
     /// The timestamp for a packet sent at `now` (the sender's wall clock
