@@ -227,6 +227,16 @@ fn a_fleet_simulator_needs_the_fleet_key_and_refuses_bad_id_lists() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("vehicle 1's key only") && stderr.contains("fleet key"), "{stderr}");
+    // A report that cannot be written fails before the node runs.
+    for args in [
+        &["vehicle", "--id", "1-2", "--insecure", "--report", "/no/such/dir/fleet.json"][..],
+        &["ground", "--insecure", "--loop-report", "/no/such/dir/ground.json"],
+    ] {
+        let out = teleop(args);
+        assert!(!out.status.success(), "{args:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("/no/such/dir/"), "{args:?}: {stderr}");
+    }
     for (list, why) in [("3-1", "ends before it starts"), ("1,2,1", "listed twice"), ("1,x", "`x`")] {
         let out = teleop(&["vehicle", "--id", list, "--insecure"]);
         assert!(!out.status.success(), "{list}");

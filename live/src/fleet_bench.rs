@@ -22,7 +22,6 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 use teleop_protocol::keys::{self, Topic};
 use teleop_protocol::{GroundCounters, KeyRing, Time, VehicleCounters};
-use teleop_scenarios::scenario::{derive_seed, STREAM_RELAY};
 use teleop_scenarios::Scenario;
 
 /// How long the processes may take to start and find each other.
@@ -171,23 +170,7 @@ pub async fn run_fleet_processes(
     let ground_endpoint = loopback_endpoint(free_loopback_port()?);
     let vehicle_endpoint = loopback_endpoint(free_loopback_port()?);
     let path_arg = |p: &Path| p.display().to_string();
-    children.spawn(
-        "netsim",
-        &[
-            "netsim".into(),
-            "--config".into(),
-            path_arg(&netsim_path),
-            "--seed".into(),
-            derive_seed(scenario.seed, 0, STREAM_RELAY).to_string(),
-            "--ground-listen".into(),
-            ground_endpoint.clone(),
-            "--vehicle-listen".into(),
-            vehicle_endpoint.clone(),
-            "--stop-on-stdin-close".into(),
-        ],
-        &exe,
-        StdinUse::StopOnly,
-    )?;
+    children.spawn_relay(&exe, &netsim_path, scenario.seed, &ground_endpoint, &vehicle_endpoint)?;
     let members = scenario.members();
     let ids: Vec<String> = members.iter().map(|m| m.id.to_string()).collect();
     let fleet_report = dir.path.join("fleet.json");

@@ -272,6 +272,14 @@ impl Lane {
     }
 }
 
+/// Whether link traffic is sent `express` (each sample its own write).
+/// Off: at 32 vehicles across processes, express took 59 ms of CPU per
+/// second per vehicle and missed the 2 ms deadline (p99 6.0 ms, 96 % of
+/// commands on time); batching took 37 and met it (`teleop bench fleet`,
+/// docs/performance.md). The relay's added latency per crossing stayed
+/// under 200 us at p99 (`benches/relay.rs`).
+pub const LINK_EXPRESS: bool = false;
+
 /// Publisher QoS of relayed traffic, chosen on purpose:
 /// * priority: forward (commands, pings) `RealTime`, the highest data
 ///   priority, since a command acts on the vehicle; backward (state, info,
@@ -287,14 +295,6 @@ impl Lane {
 ///
 /// The ground and vehicle nodes publish with the same QoS
 /// ([`declare_link_publisher`]), so this is the one place it is chosen.
-/// Whether link traffic is sent `express` (each sample its own write).
-/// Off: at 32 vehicles across processes, express took 59 ms of CPU per
-/// second per vehicle and missed the 2 ms deadline (p99 6.0 ms, 96 % of
-/// commands on time); batching took 37 and met it (`teleop bench fleet`,
-/// docs/performance.md). The relay's added latency per crossing stayed
-/// under 200 us at p99 (`benches/relay.rs`).
-pub const LINK_EXPRESS: bool = false;
-
 pub fn data_priority(direction: Direction) -> Priority {
     match direction {
         Direction::Forward => Priority::RealTime,

@@ -117,24 +117,7 @@ pub async fn run_spawned(
         args
     };
 
-    let relay_seed = derive_seed(scenario.seed, 0, STREAM_RELAY);
-    children.spawn(
-        "netsim",
-        &[
-            "netsim".into(),
-            "--config".into(),
-            netsim_path.display().to_string(),
-            "--seed".into(),
-            relay_seed.to_string(),
-            "--ground-listen".into(),
-            ground_endpoint.clone(),
-            "--vehicle-listen".into(),
-            vehicle_endpoint.clone(),
-            "--stop-on-stdin-close".into(),
-        ],
-        &exe,
-        StdinUse::StopOnly,
-    )?;
+    children.spawn_relay(&exe, &netsim_path, scenario.seed, &ground_endpoint, &vehicle_endpoint)?;
     // The observer's two sessions, one per network.
     let vehicle_session = open_session_with(&SessionConfig::connecting(&vehicle_endpoint)).await?;
     let ground_session = open_session_with(&SessionConfig::connecting(&ground_endpoint)).await?;
@@ -513,6 +496,32 @@ impl Children {
             }
         }
         Ok(())
+    }
+
+    /// Starts the run's relay, `teleop netsim` with the link file at
+    /// `netsim_path`, its seed derived from the run's, listening on the two
+    /// networks' endpoints; it stops when its stdin closes.
+    pub(crate) fn spawn_relay(
+        &mut self,
+        exe: &Path,
+        netsim_path: &Path,
+        run_seed: u64,
+        ground_endpoint: &str,
+        vehicle_endpoint: &str,
+    ) -> Result<()> {
+        let args = [
+            "netsim".to_string(),
+            "--config".into(),
+            netsim_path.display().to_string(),
+            "--seed".into(),
+            derive_seed(run_seed, 0, STREAM_RELAY).to_string(),
+            "--ground-listen".into(),
+            ground_endpoint.to_string(),
+            "--vehicle-listen".into(),
+            vehicle_endpoint.to_string(),
+            "--stop-on-stdin-close".into(),
+        ];
+        self.spawn("netsim", &args, exe, StdinUse::StopOnly)
     }
 
     /// Each child's name and process id.

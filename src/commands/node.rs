@@ -187,6 +187,22 @@ impl std::str::FromStr for VehicleIds {
     }
 }
 
+/// A `--report` / `--loop-report` file, created before the run.
+fn create_report_file(path: &std::path::Path) -> Result<std::fs::File> {
+    std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))
+}
+
+/// Writes a report's JSON to `file` (at `path`).
+fn write_report(
+    path: &std::path::Path,
+    mut file: std::fs::File,
+    json: serde_json::Result<String>,
+) -> Result<()> {
+    use std::io::Write;
+    let json = json.context("encoding the report")?;
+    file.write_all(json.as_bytes()).with_context(|| format!("writing {}", path.display()))
+}
+
 /// How a node's run clock starts.
 #[derive(Debug, Clone, Copy, Args)]
 pub struct StartArgs {
@@ -321,6 +337,8 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
     let start = args.start;
     let priority = args.scheduling.priority();
     let report_path = args.report.clone();
+    // Created now: a path that cannot be written fails before the run.
+    let report_file = report_path.as_ref().map(|p| create_report_file(p)).transpose()?;
     teleop_live::runtime()?.block_on(async move {
         let (clock, gone) = start.clock();
         let session = open_session_with(&session_config).await?;
@@ -371,9 +389,8 @@ pub fn vehicle(args: VehicleArgs) -> Result<ExitCode> {
             );
             reports.push(VehicleReport { id: *id, counters: *s, rejected: snapshot.rejected.total() });
         }
-        if let Some(path) = report_path {
-            let json = serde_json::to_string_pretty(&reports).context("encoding the report")?;
-            std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
+        if let (Some(path), Some(file)) = (&report_path, report_file) {
+            write_report(path, file, serde_json::to_string_pretty(&reports))?;
         }
         Ok(ExitCode::SUCCESS)
     })
@@ -404,6 +421,7 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
     let start = args.start;
     let priority = args.scheduling.priority();
     let loop_report = args.loop_report.clone();
+    let loop_report_file = loop_report.as_ref().map(|p| create_report_file(p)).transpose()?;
     let target = args.rerun.rerun.clone().unwrap_or(RerunTarget::Off);
     let rerun = RerunLog::open(&target, &format!("{} (ground)", scenario.name), args.rerun.rerun_rate)?;
     teleop_live::runtime()?.block_on(async move {
@@ -451,11 +469,10 @@ pub fn ground(args: GroundArgs) -> Result<ExitCode> {
         if let Some(logger) = logger {
             logger.await.context("the Rerun logger panicked")??;
         }
-        if let (Some(path), Some(shared)) = (&loop_report, &shared) {
+        if let (Some(path), Some(file), Some(shared)) = (&loop_report, loop_report_file, &shared) {
             let loop_us = shared.lock().map(|g| g.loop_times_us.clone()).unwrap_or_default();
             let report = GroundLoopReport::new(loop_us, last.stats.clone());
-            let json = serde_json::to_string_pretty(&report).context("encoding the loop report")?;
-            std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+            write_report(path, file, serde_json::to_string_pretty(&report))?;
         }
         for (id, s) in &last.stats {
             println!(
