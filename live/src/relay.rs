@@ -273,12 +273,13 @@ impl Lane {
 }
 
 /// Whether link traffic is sent `express` (each sample its own write).
-/// Off: at 32 vehicles across processes, express took 59 ms of CPU per
-/// second per vehicle and missed the 2 ms deadline (p99 6.0 ms, 96 % of
-/// commands on time); batching took 37 and met it (`teleop bench fleet`,
-/// docs/performance.md). The relay's added latency per crossing stayed
-/// under 200 us at p99 (`benches/relay.rs`).
-pub const LINK_EXPRESS: bool = false;
+/// On. zenoh's adaptive batching (off) took a fleet of three processes
+/// from 8 to 32 vehicles at 500 Hz (`teleop bench fleet`, 59 against 37 ms
+/// of CPU per second per vehicle at 32), but the spawned run's agreement
+/// with lockstep (`tests/spawn_run.rs`) then failed 2 runs of 8 (the y
+/// settling 1.6 s late), and 0 of 5 with express: a single vehicle's
+/// timing comes first (docs/performance.md).
+pub const LINK_EXPRESS: bool = true;
 
 /// Publisher QoS of relayed traffic, chosen on purpose:
 /// * priority: forward (commands, pings) `RealTime`, the highest data
@@ -286,10 +287,8 @@ pub const LINK_EXPRESS: bool = false;
 ///   pongs) `InteractiveHigh`, just below. Pings share the forward priority
 ///   and pongs the backward one, so clock probes see the queueing of the
 ///   traffic they are meant to measure.
-/// * [`LINK_EXPRESS`] off: zenoh's adaptive batching, which holds a sample
-///   only under back-pressure (at most 1 ms, zenoh's `time_limit`), so a
-///   burst (a ground's commands to its fleet in one tick, a relay's
-///   deliveries due together) goes out in one write, not one each.
+/// * [`LINK_EXPRESS`]: no batching; each sample is sent at once (latency
+///   over throughput).
 /// * congestion control `Drop`: stale control data must never block newer
 ///   data; a sample that finds a full queue is dropped, as on a real link.
 ///
