@@ -175,3 +175,40 @@ fn the_jittery_waypoint_flight_holds_a_tenth_of_a_metre_live_at_one_second_each_
     assert!(v["drops"]["cmd_lost"].as_u64().unwrap() > 100, "the loss happened: {summary}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Issue 18's measurement hold, live: each state waits until it is the 0.99
+/// quantile of the measured backward delays old before the predictor gets
+/// it, so the states the link reordered are used, in order, rather than
+/// dropped behind a newer one. Live, on the real clock with an offset and
+/// drift, through the jittery, lossy link: the flight settles, and of the
+/// thousands of states the link reorders only those that came after their
+/// hold go unused (measured 51 of about 5,000 in 12 s); lockstep without
+/// the hold leaves every reordered one unused.
+#[test]
+fn held_states_are_used_in_order_live_through_the_jittery_link() {
+    let _serial = one_live_run_at_a_time();
+    let dir = std::env::temp_dir().join(format!("teleop-live-hold-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let short = "duration_s=12";
+    let unheld =
+        run_file_with("waypoints-jitter.toml", Some("--lockstep"), &dir.join("unheld.json"), &[short]);
+    let unused_unheld = unheld["vehicles"][0]["drops"]["state_reordered"].as_u64().unwrap();
+    assert!(unused_unheld > 2000, "the link reorders states: {unused_unheld} unused without the hold");
+    let m = run_file_with(
+        "waypoints-jitter.toml",
+        None,
+        &dir.join("live.json"),
+        &[short, "ground.measurement_hold.enabled=true"],
+    );
+    let v = &m["vehicles"][0];
+    let summary = serde_json::to_string_pretty(v).unwrap();
+    assert_eq!(m["settled"], true, "{summary}");
+    for axis in 0..3 {
+        let rms = v["rms_position_m"][axis].as_f64().unwrap();
+        assert!(rms <= 0.05, "rms[{axis}] = {rms}\n{summary}");
+    }
+    let unused = v["drops"]["state_reordered"].as_u64().unwrap();
+    assert!(unused * 10 < unused_unheld, "{unused} reordered states unused with the hold\n{summary}");
+    assert!(v["drops"]["state_lost"].as_u64().unwrap() > 50, "the loss happened: {summary}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

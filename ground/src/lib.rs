@@ -7,6 +7,7 @@ pub mod controller_config;
 pub mod controllers;
 pub mod error;
 pub mod gcs_config;
+pub mod measurement_hold;
 mod order_window;
 pub mod playout;
 pub mod predictors;

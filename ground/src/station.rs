@@ -36,6 +36,7 @@ use crate::controllers::backstepping::AttitudeModel;
 use crate::controllers::{Controller, ModelEstimate, ReferenceSample};
 use crate::error::{non_negative, positive, ConfigError};
 use crate::gcs_config::GcsConfig;
+use crate::measurement_hold::{MeasurementHold, MeasurementHoldConfig};
 use crate::playout::{DelayHistogram, PlayoutConfig, PlayoutDelay};
 use crate::predictors::{build_predictor, Acting, Ch5Model, Ch5PredictorConfig, Predictor, PredictorConfig};
 use crate::reference::{HoverReference, ReferenceConfig, Waypoint, WaypointsReference};
@@ -103,6 +104,11 @@ pub struct GroundConfig {
     /// Adaptive playout delay (`[ground.playout]`); it starts at
     /// `forward_delay_nominal_s`.
     pub playout: PlayoutConfig,
+    /// Hold each state until it is a high quantile of the measured backward
+    /// delays old before the predictor gets it, so the prediction's horizon
+    /// stays constant under backward jitter (`[ground.measurement_hold]`,
+    /// see `measurement_hold`). Off by default.
+    pub measurement_hold: MeasurementHoldConfig,
     /// This station's identity in its commands (the vehicles' control
     /// lease). Default 0: a random one per start in the live runtime
     /// (`teleop ground`), 1 in lockstep.
@@ -142,6 +148,7 @@ impl Default for GroundConfig {
             reference: ReferenceConfig::default(),
             clock_sync: ClockSyncConfig::default(),
             playout: PlayoutConfig::default(),
+            measurement_hold: MeasurementHoldConfig::default(),
             identity: 0,
             arm: false,
             takeover: false,
@@ -172,6 +179,14 @@ impl GroundConfig {
         }
         self.gcs.validate().map_err(|e| e.within("gcs"))?;
         self.ros2.validate().map_err(|e| e.within("ros2"))?;
+        self.measurement_hold.validate().map_err(|e| e.within("measurement_hold"))?;
+        if self.measurement_hold.enabled && matches!(self.predictor, PredictorConfig::Ch5(_)) {
+            return Err(ConfigError::invalid(
+                "measurement_hold.enabled",
+                "is for the replay predictor: the chapter-5 predictor and its certificate take the nominal \
+                 backward delay as the measurements' age (turn the hold off, or use predictor kind = \"replay\")",
+            ));
+        }
         self.playout.validate().map_err(|e| e.within("playout"))
     }
 
@@ -272,6 +287,11 @@ struct VehicleSlot {
     latest: Option<(State, Time)>,
     /// The latest measurement has not reached the predictor yet.
     latest_pending: bool,
+    /// With `measurement_hold`: the states waiting to reach the predictor.
+    hold: Option<MeasurementHold>,
+    /// The last measurement the predictor was given, and its sample time
+    /// (ground clock).
+    fed: Option<(State, Time)>,
     next_tick: Time,
     next_ping: Time,
     ping_seq: u64,
@@ -532,6 +552,11 @@ impl StationCore {
             last_setpoint_seq: None,
             latest: None,
             latest_pending: false,
+            hold: cfg
+                .measurement_hold
+                .enabled
+                .then(|| MeasurementHold::new(&cfg.measurement_hold, self.backward_delay)),
+            fed: None,
             next_tick: now_ground,
             next_ping: now_ground,
             ping_seq: 0,
@@ -633,22 +658,28 @@ impl StationCore {
                 slot.stats.states_rejected += 1;
                 return;
             }
-            WindowVerdict::Reordered | WindowVerdict::TooOld => {
-                slot.stats.states_reordered += 1;
-                false
-            }
+            WindowVerdict::Reordered | WindowVerdict::TooOld => false,
             WindowVerdict::Duplicate => {
                 slot.stats.states_duplicate += 1;
                 return;
             }
         };
         slot.measure_delays(now_ground, state);
+        // Held, a reordered state is used unless one sampled after it has
+        // already reached the predictor; otherwise only the newest is.
+        let used = match slot.hold.as_mut() {
+            Some(hold) => hold.push(*state),
+            None => newest,
+        };
+        if !used {
+            slot.stats.states_reordered += 1;
+        }
         if !newest {
             return;
         }
         let sample_ground = slot.ground_from_vehicle(state.sample_time_vehicle);
         slot.latest = Some((*state, sample_ground));
-        slot.latest_pending = true;
+        slot.latest_pending = slot.hold.is_none();
         let ground_id = self.ground_id;
         if state.lease_ground_id != 0 && state.lease_ground_id != ground_id {
             if slot.stats.states_not_in_control == 0 {
@@ -669,7 +700,7 @@ impl StationCore {
         if w.land && state.mode != VehicleMode::Disarmed && state.position_m[2] <= LAND_DISARM_HEIGHT_M {
             w.disarm();
         }
-        if !wait || slot.clock.has_estimate() {
+        if slot.latest_pending && (!wait || slot.clock.has_estimate()) {
             slot.feed_latest(now_ground);
         }
     }
@@ -699,6 +730,14 @@ impl StationCore {
             // Later ones are slewed in (see `slew_clock`): the mapping stays
             // continuous, so apply times on the vehicle clock never jump back.
             slot.clock_correction += before - after;
+        }
+        if first {
+            // States held before the mapping was known: refuse those now
+            // known to be sampled after their receipt.
+            let limit_vehicle = slot.vehicle_from_ground(now_ground.saturating_add(lead_max));
+            if let Some(hold) = slot.hold.as_mut() {
+                slot.stats.states_rejected += hold.drop_sampled_after(limit_vehicle) as u64;
+            }
         }
         if slot.latest_pending {
             if let Some((state, _)) = slot.latest {
@@ -812,10 +851,13 @@ impl StationCore {
             if slot.next_tick <= now_ground {
                 slot.next_tick = now_ground + self.period;
             }
-            let ready = slot.latest.is_some()
+            if !wait || slot.clock.has_estimate() {
+                slot.release_held(now_ground);
+            }
+            let ready = slot.fed.is_some()
                 && !slot.latest_pending
                 && (!wait || (slot.clock.has_estimate() && slot.playout.has_estimate()));
-            let Some((measurement, sample_ground)) = slot.latest.filter(|_| ready) else {
+            let Some((measurement, sample_ground)) = slot.fed.filter(|_| ready) else {
                 slot.stats.ticks_without_command += 1;
                 continue;
             };
@@ -1101,6 +1143,9 @@ impl VehicleSlot {
         if let Some((_, t)) = self.latest.as_mut() {
             *t = t.saturating_add(delta);
         }
+        if let Some((_, t)) = self.fed.as_mut() {
+            *t = t.saturating_add(delta);
+        }
     }
 
     /// The request to send now, if one is wanted and its retry is due:
@@ -1126,8 +1171,26 @@ impl VehicleSlot {
     /// Hands the latest measurement and its applied-command feedback to the predictor.
     fn feed_latest(&mut self, now_ground: Time) {
         let Some((state, sample_ground)) = self.latest else { return };
-        self.predictor.on_measurement(now_ground, sample_ground, &RigidBodyState::from_wire(&state));
         self.latest_pending = false;
+        self.feed(now_ground, state, sample_ground);
+    }
+
+    /// With `measurement_hold`: gives the predictor every held state now as
+    /// old as the hold, oldest first.
+    fn release_held(&mut self, now_ground: Time) {
+        let Some(mut hold) = self.hold.take() else { return };
+        let h = hold.advance(now_ground);
+        while let Some(state) = hold.pop_due(now_ground, h, |t| self.ground_from_vehicle(t)) {
+            let sample_ground = self.ground_from_vehicle(state.sample_time_vehicle);
+            self.feed(now_ground, state, sample_ground);
+        }
+        self.hold = Some(hold);
+    }
+
+    /// Hands one measurement and its applied-command feedback to the predictor.
+    fn feed(&mut self, now_ground: Time, state: State, sample_ground: Time) {
+        self.predictor.on_measurement(now_ground, sample_ground, &RigidBodyState::from_wire(&state));
+        self.fed = Some((state, sample_ground));
         let acting = match state.mode {
             // A command of ours acts; one too old to remember (or a sender
             // that does not say, seq 0) leaves the plan as it is.
@@ -1156,7 +1219,11 @@ impl VehicleSlot {
             return;
         }
         let sample_ground = self.ground_from_vehicle(state.sample_time_vehicle);
-        self.backward_delays.record(now_ground.saturating_sub(sample_ground));
+        let backward = now_ground.saturating_sub(sample_ground);
+        self.backward_delays.record(backward);
+        if let Some(hold) = self.hold.as_mut() {
+            hold.on_backward_delay(backward);
+        }
         let seq = state.arrival_cmd_seq;
         // Only a command we remember sending may move the window (an absurd
         // sequence would leave the real ones below it).

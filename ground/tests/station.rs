@@ -741,3 +741,80 @@ fn states_with_extreme_stamps_neither_panic_nor_freeze_the_measurements() {
         assert_eq!((stats.states_reordered, stats.states_duplicate), (0, 0), "{predictor:?}");
     }
 }
+
+#[test]
+fn held_states_reach_the_predictor_at_a_constant_age_reordered_ones_included() {
+    use teleop_ground::measurement_hold::MeasurementHoldConfig;
+    // The hold starts at the nominal backward delay, 100 ms (no clock
+    // estimate yet, so no delay is measured and it stays there).
+    let config = GroundConfig {
+        wait_for_clock_estimate: false,
+        predictor: PredictorConfig::Replay(Default::default()),
+        measurement_hold: MeasurementHoldConfig { enabled: true, ..Default::default() },
+        ..GroundConfig::default()
+    };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    station.attach(Time::ZERO, &info(1));
+    let at = |x: f64| RigidBodyState { position_m: Vector3::new(x, 0.0, 1.0), ..Default::default() };
+    // The first state reaches the predictor at once.
+    station.on_state(ms(10), 1, &wire_state(1, ms(0), &at(0.0)));
+    station.tick(ms(10));
+    assert_eq!(station.last_record(1).expect("commanded").measurement.seq, 1);
+    // 3 arrives before 2 (reordered by jitter); neither is 100 ms old yet.
+    station.on_state(ms(20), 1, &wire_state(3, ms(3), &at(3.0)));
+    station.on_state(ms(21), 1, &wire_state(2, ms(2), &at(2.0)));
+    station.tick(ms(100));
+    assert_eq!(station.last_record(1).expect("commanded").measurement.seq, 1);
+    // Sample 2 is due at 102 ms, 3 at 103: both go, in order, and the
+    // prediction starts from the newest.
+    station.tick(ms(103));
+    let record = station.last_record(1).expect("commanded");
+    assert_eq!((record.measurement.seq, record.measurement_sample_time_ground), (3, ms(3)));
+    // The reordered one was used: nothing counted.
+    assert_eq!(station.vehicle_stats(1).expect("attached").states_reordered, 0);
+    // A state sampled before one the predictor already has came after its
+    // hold: not used, and counted as reordered.
+    station.on_state(ms(110), 1, &wire_state(4, ms(1), &at(1.0)));
+    station.tick(ms(120));
+    let stats = station.vehicle_stats(1).expect("attached");
+    assert_eq!(stats.states_reordered, 1);
+    assert_eq!(station.last_record(1).expect("commanded").measurement.seq, 3);
+    // The newest by sequence is still what a GCS is shown.
+    assert_eq!(station.latest_state(1).expect("measured").0.seq, 4);
+}
+
+#[test]
+fn without_the_hold_a_reordered_state_is_counted_and_not_used() {
+    let config = GroundConfig {
+        wait_for_clock_estimate: false,
+        predictor: PredictorConfig::Replay(Default::default()),
+        ..GroundConfig::default()
+    };
+    let mut station = StationCore::new(&config, Time::ZERO).expect("valid");
+    station.attach(Time::ZERO, &info(1));
+    let at = |x: f64| RigidBodyState { position_m: Vector3::new(x, 0.0, 1.0), ..Default::default() };
+    station.on_state(ms(20), 1, &wire_state(3, ms(3), &at(3.0)));
+    station.on_state(ms(21), 1, &wire_state(2, ms(2), &at(2.0)));
+    station.tick(ms(22));
+    assert_eq!(station.last_record(1).expect("commanded").measurement.seq, 3);
+    assert_eq!(station.vehicle_stats(1).expect("attached").states_reordered, 1);
+}
+
+#[test]
+fn the_measurement_hold_is_refused_with_the_chapter_5_predictor() {
+    use teleop_ground::measurement_hold::MeasurementHoldConfig;
+    let config = GroundConfig {
+        measurement_hold: MeasurementHoldConfig { enabled: true, ..Default::default() },
+        ..GroundConfig::default()
+    };
+    assert!(matches!(config.predictor, PredictorConfig::Ch5(_)), "the default predictor is chapter 5's");
+    let err = StationCore::new(&config, Time::ZERO).err().expect("refused").to_string();
+    assert!(err.contains("measurement_hold.enabled") && err.contains("replay"), "{err}");
+    let bad = GroundConfig {
+        predictor: PredictorConfig::Replay(Default::default()),
+        measurement_hold: MeasurementHoldConfig { enabled: true, quantile: 0.0, ..Default::default() },
+        ..GroundConfig::default()
+    };
+    let err = StationCore::new(&bad, Time::ZERO).err().expect("refused").to_string();
+    assert!(err.contains("measurement_hold.quantile"), "{err}");
+}

@@ -16,10 +16,15 @@ use crate::{RigidBodyState, Wrench};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-/// Natural frequency of the level hold, rad/s: stiff enough that a 2 cm CG
-/// offset on a 1 kg, 0.006 kg m^2 vehicle tilts it by about 0.08 rad
-/// (`m g r_G / (I w^2)`), well below the motor loop's 1 kHz.
-pub const LEVEL_HOLD_NATURAL_FREQ_RAD_S: f64 = 20.0;
+/// Natural frequency of the level hold, rad/s (about 10 Hz, well below the
+/// motor loop's 1 kHz). A CG offset tilts the held vehicle by `m g r_G /
+/// (I w^2)`, and it drifts sideways with that tilt until the first command
+/// acts (two delays and the replay's idle learning, 1.5 s at 0.5 s each
+/// way). At 60 rad/s a 2 cm offset on chapter 4's 1 kg, 0.006 kg m^2
+/// vehicle tilts it by 0.009 rad and it drifts about 0.1 m; at the earlier
+/// 20 rad/s it tilted 0.08 rad and drifted 0.8 m, which chapter 4's
+/// adaptive law then had to recover from (issue 18).
+pub const LEVEL_HOLD_NATURAL_FREQ_RAD_S: f64 = 60.0;
 /// Damping ratio of the level hold.
 pub const LEVEL_HOLD_DAMPING: f64 = 0.9;
 
@@ -70,7 +75,8 @@ mod tests {
         let rolled =
             RigidBodyState { world_from_body: rotation_about(&Vector3::x(), 0.3), ..Default::default() };
         let w = IdleHold::HoldLevel.wrench(1.0, &inertia, &rolled);
-        let expected = -0.006 * 400.0 * 0.3f64.sin();
+        let w2 = LEVEL_HOLD_NATURAL_FREQ_RAD_S * LEVEL_HOLD_NATURAL_FREQ_RAD_S;
+        let expected = -0.006 * w2 * 0.3f64.sin();
         assert!((w.torque_body_nm.x - expected).abs() < 1e-12, "{w:?}");
         assert!(w.torque_body_nm.y.abs() < 1e-12 && w.torque_body_nm.z.abs() < 1e-12);
         assert!((w.thrust_n - GRAVITY_M_S2).abs() < 1e-12);
@@ -81,7 +87,12 @@ mod tests {
             ..Default::default()
         };
         let w = IdleHold::HoldLevel.wrench(1.0, &inertia, &spinning);
-        assert!((w.torque_body_nm.z + 0.015 * 2.0 * 0.9 * 20.0 * 2.0).abs() < 1e-12, "{w:?}");
+        assert!(
+            (w.torque_body_nm.z + 0.015 * 2.0 * LEVEL_HOLD_DAMPING * LEVEL_HOLD_NATURAL_FREQ_RAD_S * 2.0)
+                .abs()
+                < 1e-12,
+            "{w:?}"
+        );
         assert!(w.torque_body_nm.xy().norm() < 1e-12);
         // The open-loop hold never torques.
         assert_eq!(IdleHold::HoverWrench.wrench(1.0, &inertia, &rolled).torque_body_nm, Vector3::zeros());

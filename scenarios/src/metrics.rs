@@ -110,7 +110,10 @@ pub struct DropCounts {
     pub state_invalid: u64,
     /// A sequence already received.
     pub state_duplicate: u64,
-    /// Older than the newest received (measured, not used by the predictor).
+    /// Arrived reordered and not used by the predictor, which already had a
+    /// state sampled after it (measured): every state older than the newest
+    /// received, or with `ground.measurement_hold` only those that came
+    /// after their hold.
     pub state_reordered: u64,
 }
 

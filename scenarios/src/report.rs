@@ -245,10 +245,40 @@ pub const CH4_LEVER_EASED_OVERRIDES: [&str; 5] = [
     "ground.reference.blend_in_s=3.0",
 ];
 
+/// In an override of [`JITTER_CONTROLLERS`], replaced by the dead time
+/// before a vehicle that holds level while the replay learns is first
+/// commanded: both of the row's delays plus the replay's default
+/// `idle_learning_s` (0.5 s) [s].
+pub const DEAD_TIME_PLACEHOLDER: &str = "{dead_time}";
+
+/// [`CH4_LEVER_EASED_OVERRIDES`] with the measurements held to a constant
+/// age (`ground.measurement_hold`), an adaptive playout (the scenario's
+/// fixed one is for the thesis's delay-free run), and the eased-in helix
+/// started when the first command acts ([`DEAD_TIME_PLACEHOLDER`]).
+pub const CH4_HELD_OVERRIDES: [&str; 8] = [
+    CH4_LEVER_OVERRIDES[0],
+    CH4_LEVER_OVERRIDES[1],
+    CH4_LEVER_OVERRIDES[2],
+    CH4_LEVER_OVERRIDES[3],
+    CH4_LEVER_EASED_OVERRIDES[4],
+    "ground.measurement_hold.enabled=true",
+    "ground.playout.adaptive=true",
+    "ground.reference.start_s={dead_time}",
+];
+
+/// An override of [`JITTER_CONTROLLERS`] for the row's delay each way `d`
+/// [s]: its placeholders replaced.
+pub fn jitter_override(override_: &str, d: f64) -> String {
+    let dead_time = 2.0 * d + teleop_ground::predictors::ReplayPredictorConfig::default().idle_learning_s;
+    override_
+        .replace(DELAY_PLACEHOLDER, &d.to_string())
+        .replace(DEAD_TIME_PLACEHOLDER, &dead_time.to_string())
+}
+
 /// Every controller on its chapter's scenario for the jitter study:
 /// controller label, scenario file, and overrides after the replay
 /// predictor's defaults.
-pub const JITTER_CONTROLLERS: [(&str, &str, &[&str]); 9] = [
+pub const JITTER_CONTROLLERS: [(&str, &str, &[&str]); 10] = [
     ("geometric + NDOB (ch3)", "ch3-ndob-I.toml", &[]),
     ("geometric + NDOB (ch3), trend observer", "ch3-ndob-I.toml", &CH3_TREND_OVERRIDES),
     (
@@ -259,6 +289,7 @@ pub const JITTER_CONTROLLERS: [(&str, &str, &[&str]); 9] = [
     ("adaptive CG (ch4)", "ch4-cg-I.toml", &[]),
     ("adaptive CG (ch4), thrust-lever observer", "ch4-cg-I.toml", &CH4_LEVER_OVERRIDES),
     ("the same, helix eased in over 3 s", "ch4-cg-I.toml", &CH4_LEVER_EASED_OVERRIDES),
+    ("the same, measurements held, helix started at the first command", "ch4-cg-I.toml", &CH4_HELD_OVERRIDES),
     ("backstepping (ch5)", "ch5-regulation.toml", &[]),
     ("predictor feedback (ch6)", "ch6-attitude.toml", &[]),
     ("finite-time (ch7)", "ch7-ft.toml", &[]),
@@ -415,7 +446,7 @@ pub fn build_report(
                 format!("netsim.forward.delay_s={d}"),
                 format!("netsim.backward.delay_s={d}"),
             ];
-            overrides.extend(extra.iter().map(|o| o.replace(DELAY_PLACEHOLDER, &d.to_string())));
+            overrides.extend(extra.iter().map(|o| jitter_override(o, d)));
             if d > 0.0 {
                 overrides.extend(JITTER_OVERRIDES.iter().map(|o| o.to_string()));
             }
@@ -752,7 +783,11 @@ fn jitter_section(runs: &[RunSummary]) -> String {
          (`torque_per_thrust`) at 10 1/s, the nominal model instead of the adaptive law's \
          estimates, and a vehicle that holds level while the observer learns (issue 18); the eased-in \
          rows also start the helix from rest where the vehicle waits (`blend_in_s`), not 2 m \
-         away.\n\n\
+         away. The held-measurement rows also hold each state until it is the 0.99 quantile of \
+         the backward delays old before the predictor gets it (`ground.measurement_hold`), so the \
+         horizon stays constant under backward jitter instead of swinging with each state's \
+         delay, fly an adaptive playout, and start the eased-in helix when the first command \
+         acts (`start_s` = both delays plus the 0.5 s of idle learning).\n\n\
          | controller | scenario | delay each way (s) | outcome | settled | RMS position error (m) | RMS ratio | settling x, y, z (s) |\n\
          |---|---|---|---|---|---|---|---|\n",
     );

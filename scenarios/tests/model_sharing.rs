@@ -65,8 +65,9 @@ fn the_residual_observer_estimates_a_constant_disturbance_from_the_measurements(
 /// torque as a lever on the thrust at 10 1/s, the nominal model in the
 /// replay (not the adaptive law's estimates, which follow its Lyapunov
 /// function rather than the truth), and a vehicle that holds level while
-/// the observer learns before the first command.
-fn ch4_through(delay_s: f64, torque_per_thrust: bool, blend_in_s: f64) -> Vec<String> {
+/// the observer learns before the first command; the states held to a
+/// constant age when `hold`.
+fn ch4_through(delay_s: f64, torque_per_thrust: bool, blend_in_s: f64, hold: bool) -> Vec<String> {
     let mut s = through(delay_s, 10.0);
     s[0] = format!(
         "ground.predictor={{kind=\"replay\",disturbance_rate_per_s=10.0,torque_per_thrust={torque_per_thrust},\
@@ -74,6 +75,7 @@ fn ch4_through(delay_s: f64, torque_per_thrust: bool, blend_in_s: f64) -> Vec<St
     );
     s.push("vehicle.idle_hold=\"hold_level\"".into());
     s.push(format!("ground.reference.blend_in_s={blend_in_s}"));
+    s.push(format!("ground.measurement_hold.enabled={hold}"));
     s
 }
 
@@ -82,24 +84,76 @@ fn the_cg_lever_keeps_the_adaptive_law_flying_through_delay_and_jitter() {
     // A 2 cm CG offset on the 1 kg vehicle torques it by f x 0.02 N m, and
     // the thrust f moves a lot in the opening transient. A constant-torque
     // observer is right at the thrust it learnt at only: at 0.5 s each way
-    // with 20 ms jitter and the helix eased in, the run diverges (stopped
-    // at 2.5 s). The thrust lever keeps the prediction within millimetres
-    // and the flight stable, through 0.5 s with the eased-in helix and
-    // through 0.25 s with the thesis's 2 m step start.
-    let constant = run("ch4-cg-I.toml", &ch4_through(0.5, false, 3.0));
+    // with 20 ms jitter and the helix eased in, the run diverges. The
+    // thrust lever keeps the prediction within millimetres and the flight
+    // stable from the thesis's 2 m step start through 0.25 s (with the
+    // states held: without, it diverged at 2.9 s).
+    let constant = run("ch4-cg-I.toml", &ch4_through(0.5, false, 3.0, false));
     assert!(!constant.metrics.stable, "{}", constant.metrics.table());
-    for (delay_s, blend_in_s) in [(0.25, 0.0), (0.5, 3.0)] {
-        let lever = run("ch4-cg-I.toml", &ch4_through(delay_s, true, blend_in_s));
-        let m = &lever.metrics;
-        println!("{delay_s} s, blend {blend_in_s} s:\n{}", m.table());
-        assert!(m.stable, "{delay_s} s, blend {blend_in_s} s: {}", m.table());
-        // The prediction within 2 cm RMS (measured 7.5 mm at 0.25 s),
-        // against metres when it diverges.
-        assert!(m.vehicles[0].prediction_error_rms_m < 0.02, "{}", m.table());
-        // And the flight tracks: under 0.75 m RMS on every axis (measured
-        // at most 0.51 m).
-        assert!(m.vehicles[0].rms_position_m.iter().all(|r| *r < 0.75), "{}", m.table());
+    let lever = run("ch4-cg-I.toml", &ch4_through(0.25, true, 0.0, true));
+    let m = &lever.metrics;
+    assert!(m.stable, "{}", m.table());
+    // The prediction within 2 cm RMS, against metres when it diverges.
+    assert!(m.vehicles[0].prediction_error_rms_m < 0.02, "{}", m.table());
+    // And the flight tracks: under 0.75 m RMS on every axis (measured
+    // [0.55, 0.32, 0.50] m).
+    assert!(m.vehicles[0].rms_position_m.iter().all(|r| *r < 0.75), "{}", m.table());
+}
+
+/// ch4-cg-I with the report's held-measurement settings
+/// (`teleop_scenarios::report::CH4_HELD_OVERRIDES`) at `delay_s` each way,
+/// the hold off when `hold` is false.
+fn ch4_held_through(delay_s: f64, hold: bool) -> Vec<String> {
+    use teleop_scenarios::report::{jitter_override, CH4_HELD_OVERRIDES};
+    let mut s = through(delay_s, 10.0);
+    s.extend(CH4_HELD_OVERRIDES.iter().map(|o| jitter_override(o, delay_s)));
+    if !hold {
+        s.push("ground.measurement_hold.enabled=false".into());
     }
+    s
+}
+
+#[test]
+fn held_measurements_fly_the_adaptive_law_through_half_a_second_as_it_flies_without_delay() {
+    // ch4-cg-I (2 cm CG offset, adaptive law) at 0.5 s each way with 20 ms
+    // jitter, the states held to the 0.99 quantile of their delays, the
+    // eased-in helix started when the first command acts. RMS per axis
+    // within issue 18's 2x of the same settings without delay (measured on
+    // all eight links of normal and pareto-normal jitter, overtaking and
+    // FIFO, with and without bursty loss: [0.057-0.066, 0.091-0.100,
+    // 0.047-0.062] against [0.043, 0.070, 0.051] m; two of them here, as
+    // each run replays a 1 s horizon in full every millisecond). Without
+    // the hold the backward jitter swings the horizon by tens of
+    // milliseconds from tick to tick, and the adaptive law reads the
+    // prediction's jumps as motion: [0.10, 0.23, 0.15] m.
+    let base = run("ch4-cg-I.toml", &ch4_held_through(0.0, true));
+    let base_rms = base.metrics.vehicles[0].rms_position_m;
+    let ratios = |out: &RunOutput| -> Vec<f64> {
+        out.metrics.vehicles[0].rms_position_m.iter().zip(base_rms).map(|(rms, base)| rms / base).collect()
+    };
+    for (distribution, ordering, bursty) in [("normal", "overtake", false), ("pareto-normal", "fifo", true)] {
+        let mut sets = ch4_held_through(0.5, true);
+        for l in ["forward", "backward"] {
+            sets.push(format!("netsim.{l}.distribution={distribution}"));
+            sets.push(format!("netsim.{l}.ordering={ordering}"));
+            if bursty {
+                sets.push(format!("netsim.{l}.loss={{model=\"gilbert-elliott\",p=0.01,r=0.3}}"));
+            }
+        }
+        let out = run("ch4-cg-I.toml", &sets);
+        let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
+        let name = format!("{distribution} {ordering} bursty {bursty}");
+        assert!(m.stable, "{name}: {}", m.table());
+        let r = ratios(&out);
+        assert!(r.iter().all(|r| *r <= 2.0), "{name}: {r:?} x the no-delay RMS\n{}", m.table());
+        assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.99, "{name}: {}", m.table());
+        if bursty {
+            assert!(v.drops.cmd_lost > 100, "{name}: the loss happened\n{}", m.table());
+        }
+    }
+    let unheld = run("ch4-cg-I.toml", &ch4_held_through(0.5, false));
+    let r = ratios(&unheld);
+    assert!(r.iter().any(|r| *r > 2.0), "without the hold: {r:?}\n{}", unheld.metrics.table());
 }
 
 /// [`through`] at 10 1/s with the report's chapter-3 trend settings

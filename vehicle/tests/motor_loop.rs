@@ -1171,9 +1171,10 @@ fn a_cg_offset_turns_an_open_loop_idle_over_and_the_level_hold_keeps_it_upright(
     let (held, held_caps) = tilt_after(IdleHold::HoldLevel);
     // The failure: zero torque lets it turn past 1 rad in 0.3 s.
     assert!(open_loop > 1.0, "open-loop idle tilt {open_loop} rad");
-    // The hold: near its steady tilt m g |r_G x e3| / (I w^2) = 0.08 rad
-    // (0.12 allows the overshoot of the 0.9 damping and the unequal axes).
-    assert!(held < 0.12, "held idle tilt {held} rad");
+    // The hold: near its steady tilt m g |r_G x e3| / (I w^2), 0.009 rad
+    // at 60 rad/s (0.015 allows the overshoot of the 0.9 damping and the
+    // unequal axes).
+    assert!(held < 0.015, "held idle tilt {held} rad");
     // The vehicle tells the ground which law it flies.
     assert!(held_caps.has(Capabilities::IDLE_HOLDS_LEVEL));
     assert!(!open_caps.has(Capabilities::IDLE_HOLDS_LEVEL));

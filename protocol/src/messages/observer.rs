@@ -165,9 +165,10 @@ pub struct Truth {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct GroundCounters {
     pub states_received: u64,
-    /// Older than the newest one received, not seen before (arrived
-    /// reordered): its delays and feedback are measured, the predictor keeps
-    /// the newest.
+    /// Arrived reordered and not used: its delays are measured, but the
+    /// predictor already had a state sampled after it. Without the ground's
+    /// measurement hold that is every state older than the newest received;
+    /// with it, only those that came after their hold.
     pub states_reordered: u64,
     /// A sequence already received.
     pub states_duplicate: u64,
