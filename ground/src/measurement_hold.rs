@@ -87,8 +87,11 @@ impl MeasurementHoldConfig {
     }
 }
 
-/// Most states held per vehicle: past it the oldest are given early (5 s of
-/// hold at 1 kHz is 5,000).
+/// Most states held per vehicle (5 s of hold at 1 kHz is 5,000): past it the
+/// oldest is superseded by the newer ones and never given, as the unheld
+/// station supersedes the states that arrive before the clock is known. It
+/// bounds the memory a vehicle's states take while the station cannot
+/// release them (waiting for a clock estimate that never comes).
 const MAX_HELD: usize = 8192;
 
 /// One vehicle's held states, sorted by sample time (vehicle clock).
@@ -125,6 +128,9 @@ impl MeasurementHold {
         }
         let i = self.held.partition_point(|s| s.sample_time_vehicle <= t);
         self.held.insert(i, state);
+        if self.held.len() > MAX_HELD {
+            self.held.pop_front();
+        }
         true
     }
 
@@ -140,7 +146,7 @@ impl MeasurementHold {
 
     /// Pops the next state due at `now_ground` with hold `hold`: sampled
     /// (mapped to the ground clock by `ground_from_vehicle`) at least `hold`
-    /// before, oldest first; past [`MAX_HELD`] the oldest is due anyway. The
+    /// before, oldest first. The
     /// first state is due at once: the predictor has nothing to start from,
     /// and no earlier horizon to keep level with (a ground that knows the
     /// initial state is given it at the start, not a hold later).
@@ -153,7 +159,7 @@ impl MeasurementHold {
         let front = self.held.front()?;
         let due = self.released_up_to.is_none()
             || ground_from_vehicle(front.sample_time_vehicle).saturating_add(hold) <= now_ground;
-        if !due && self.held.len() <= MAX_HELD {
+        if !due {
             return None;
         }
         let state = self.held.pop_front()?;
@@ -266,18 +272,16 @@ mod tests {
 
     #[test]
     fn a_hold_never_keeps_more_than_its_bound() {
+        // Never released (a station waiting for a clock estimate): the
+        // newest MAX_HELD are kept, the oldest superseded.
         let mut hold = MeasurementHold::new(&MeasurementHoldConfig::default(), ms(1_000_000));
         for t in 0..(MAX_HELD as i64 + 10) {
-            hold.push(state(t));
+            assert!(hold.push(state(t)));
         }
-        let h = hold.advance(ms(0));
-        let mut given = 0;
-        while hold.pop_due(ms(0), h, |t| t).is_some() {
-            given += 1;
-        }
-        // The first at once, then the oldest past the bound.
-        assert_eq!(given, 10);
         assert_eq!(hold.len(), MAX_HELD);
+        let h = hold.advance(ms(0));
+        // The first given is the oldest kept.
+        assert_eq!(hold.pop_due(ms(0), h, |t| t).map(|s| s.sample_time_vehicle), Some(ms(10)));
         assert!(hold.pop_due(ms(0), h, |t| t).is_none());
     }
 

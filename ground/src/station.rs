@@ -15,7 +15,11 @@
 //! playout delay after issue that adapts to the measured forward delays
 //! ([`PlayoutDelay`]; apply times never go backwards); the newest state
 //! packet wins and older ones arriving late are counted as reordered (their
-//! delay and feedback still measured), duplicates as duplicates; each state's
+//! delay and feedback still measured), duplicates as duplicates. With
+//! `measurement_hold` ([`MeasurementHold`]) each state is instead held until
+//! it is a high quantile of the backward delays old and given to the
+//! predictor in sample order, reordered ones included: only those that come
+//! after their hold are counted as reordered. Each state's
 //! applied-command feedback tells the predictor what really acted. With the
 //! chapter-5 predictor and fixed gains, the playout delay is capped at the
 //! certified bound `k_max (tau_f + tau_b) < pi/2` (for the rigid-body model;

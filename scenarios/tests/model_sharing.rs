@@ -160,11 +160,9 @@ fn held_measurements_fly_the_adaptive_law_through_half_a_second_as_it_flies_with
 /// (`teleop_scenarios::report::CH3_TREND_DELAYED_START_OVERRIDES`), the
 /// trend off when `trend` is false.
 fn ch3_trend_through(delay_s: f64, trend: bool) -> Vec<String> {
-    use teleop_scenarios::report::{CH3_TREND_DELAYED_START_OVERRIDES, DELAY_PLACEHOLDER};
+    use teleop_scenarios::report::{jitter_override, CH3_TREND_DELAYED_START_OVERRIDES};
     let mut s = through(delay_s, 10.0);
-    s.extend(
-        CH3_TREND_DELAYED_START_OVERRIDES.iter().map(|o| o.replace(DELAY_PLACEHOLDER, &delay_s.to_string())),
-    );
+    s.extend(CH3_TREND_DELAYED_START_OVERRIDES.iter().map(|o| jitter_override(o, delay_s)));
     if !trend {
         s.push("ground.predictor.disturbance_trend_s=0.0".into());
     }
