@@ -11,6 +11,7 @@ use std::process::ExitCode;
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     cli::init_logging(cli.verbose);
+    teleop_live::relay::set_link_batching(cli.link_batching);
     match commands::dispatch(cli.command) {
         Ok(code) => code,
         Err(error) => {

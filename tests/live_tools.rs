@@ -149,15 +149,15 @@ fn bench_lockstep_times_a_scenario_and_a_formation_and_says_where_the_time_goes(
 fn bench_fleet_writes_its_table_as_csv_and_refuses_an_unwritable_path_before_running() {
     let _serial = exclusive();
     let dir = workdir("bench-fleet");
-    // By default three processes (ground, relay, fleet simulator); then
-    // every node in one.
-    let cases: [(&[&str], &str, usize); 2] = [
-        (
-            &[],
-            "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,on_time,received,ground_cpu_ms_per_s_per_vehicle,\
-             relay_cpu_ms_per_s_per_vehicle,fleet_cpu_ms_per_s_per_vehicle,met",
-            11,
-        ),
+    // By default three processes (ground, relay, fleet simulator); the same
+    // with link traffic batched (the flag goes to every child); then every
+    // node in one.
+    let processes = "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,on_time,received,\
+                     ground_cpu_ms_per_s_per_vehicle,relay_cpu_ms_per_s_per_vehicle,\
+                     fleet_cpu_ms_per_s_per_vehicle,met";
+    let cases: [(&[&str], &str, usize); 3] = [
+        (&[], processes, 11),
+        (&["--link-batching"], processes, 11),
         (&["--in-process"], "vehicles,p50_us,p99_us,p99_over_deadline,rate_hz,met", 6),
     ];
     for (extra, header, columns) in cases {
@@ -170,6 +170,8 @@ fn bench_fleet_writes_its_table_as_csv_and_refuses_an_unwritable_path_before_run
             .unwrap();
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(out.status.success(), "{extra:?}: {stdout}{}", String::from_utf8_lossy(&out.stderr));
+        let batched = extra.contains(&"--link-batching");
+        assert_eq!(stdout.contains("link traffic batched"), batched, "{extra:?}: {stdout}");
         let text = std::fs::read_to_string(&csv).unwrap();
         let mut lines = text.lines();
         assert_eq!(lines.next(), Some(header), "{extra:?}");

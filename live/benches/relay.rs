@@ -69,7 +69,7 @@ async fn publisher(session: &Session, key: String, priority: Priority) -> Publis
     session
         .declare_publisher(key)
         .priority(priority)
-        .express(teleop_live::relay::LINK_EXPRESS)
+        .express(teleop_live::relay::link_express())
         .congestion_control(CongestionControl::Drop)
         .await
         .unwrap()

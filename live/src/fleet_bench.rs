@@ -51,6 +51,10 @@ pub struct GroundLoopReport {
     pub max_us: u32,
     /// What the station counted, by vehicle id.
     pub vehicles: BTreeMap<u32, GroundCounters>,
+    /// Whether the ground process batched its link traffic
+    /// ([`crate::relay::link_batching`]).
+    #[serde(default)]
+    pub link_batching: bool,
 }
 
 impl GroundLoopReport {
@@ -67,6 +71,7 @@ impl GroundLoopReport {
             p99_us: at(0.99),
             max_us: loop_us.last().copied().unwrap_or(0),
             vehicles,
+            link_batching: crate::relay::link_batching(),
         }
     }
 }
@@ -269,6 +274,14 @@ pub async fn run_fleet_processes(
         .map_err(|e| LiveError::refused(format!("{}: {e}", ground_report.display())))?;
     let fleet: Vec<VehicleReport> = serde_json::from_str(&read(&fleet_report)?)
         .map_err(|e| LiveError::refused(format!("{}: {e}", fleet_report.display())))?;
+    // The children follow this process's batching (`Children::spawn`).
+    if ground.link_batching != crate::relay::link_batching() {
+        return Err(LiveError::refused(format!(
+            "the ground process ran with link batching {}, this bench with {}",
+            ground.link_batching,
+            crate::relay::link_batching()
+        )));
+    }
     let cpu = pids
         .iter()
         .zip(cpu_at_start.iter().zip(&cpu_at_end))

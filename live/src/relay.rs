@@ -42,7 +42,7 @@ use crate::sched::{set_this_threads_priority, LoopPriority};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering as AtomicOrdering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering as AtomicOrdering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use teleop_netsim::{ConfigError, DelayLine, LinkStatsReport, NetsimConfig};
@@ -272,14 +272,37 @@ impl Lane {
     }
 }
 
-/// Whether link traffic is sent `express` (each sample its own write).
-/// On. zenoh's adaptive batching (off) took a fleet of three processes
-/// from 8 to 32 vehicles at 500 Hz (`teleop bench fleet`, 59 against 37 ms
-/// of CPU per second per vehicle at 32), but the spawned run's agreement
-/// with lockstep (`tests/spawn_run.rs`) then failed 2 runs of 8 (the y
+/// Whether this process batches link traffic (zenoh's adaptive batching)
+/// instead of sending it `express` (each sample its own write). Off by
+/// default; `teleop --link-batching` turns it on for the process and the
+/// children it spawns. Process-wide, like the log level: it is a
+/// deployment's choice of the transport, the same for every session the
+/// process opens.
+///
+/// Batching holds a sample only under back-pressure (at most 1 ms) and
+/// took a fleet of three processes from 8 to 32 vehicles at 500 Hz
+/// (`teleop bench fleet`, 59 against 37 ms of CPU per second per vehicle at
+/// 32). Express stays the default: with batching the spawned run's
+/// agreement with lockstep (`tests/spawn_run.rs`) failed 2 runs of 8 (the y
 /// settling 1.6 s late), and 0 of 5 with express: a single vehicle's
 /// timing comes first (docs/performance.md).
-pub const LINK_EXPRESS: bool = true;
+static LINK_BATCHING: AtomicBool = AtomicBool::new(false);
+
+/// Turns link batching on or off for this process (see `LINK_BATCHING`);
+/// publishers declared afterwards follow it.
+pub fn set_link_batching(on: bool) {
+    LINK_BATCHING.store(on, AtomicOrdering::Relaxed);
+}
+
+/// Whether this process batches link traffic (see `LINK_BATCHING`).
+pub fn link_batching() -> bool {
+    LINK_BATCHING.load(AtomicOrdering::Relaxed)
+}
+
+/// Link traffic's `express` flag: the opposite of [`link_batching`].
+pub fn link_express() -> bool {
+    !link_batching()
+}
 
 /// Publisher QoS of relayed traffic, chosen on purpose:
 /// * priority: forward (commands, pings) `RealTime`, the highest data
@@ -287,8 +310,8 @@ pub const LINK_EXPRESS: bool = true;
 ///   pongs) `InteractiveHigh`, just below. Pings share the forward priority
 ///   and pongs the backward one, so clock probes see the queueing of the
 ///   traffic they are meant to measure.
-/// * [`LINK_EXPRESS`]: no batching; each sample is sent at once (latency
-///   over throughput).
+/// * `express` (no batching; each sample is sent at once: latency over
+///   throughput) unless the process batches ([`link_batching`]).
 /// * congestion control `Drop`: stale control data must never block newer
 ///   data; a sample that finds a full queue is dropped, as on a real link.
 ///
@@ -310,7 +333,7 @@ pub async fn declare_link_publisher(
     session
         .declare_publisher(key)
         .priority(data_priority(direction))
-        .express(LINK_EXPRESS)
+        .express(link_express())
         .congestion_control(CongestionControl::Drop)
         .await
 }
@@ -701,14 +724,14 @@ fn publish(
                 .encoding(packet.encoding)
                 .attachment(packet.attachment)
                 .priority(priority)
-                .express(LINK_EXPRESS)
+                .express(link_express())
                 .congestion_control(CongestionControl::Drop)
                 .wait();
         }
         let publisher = out
             .declare_publisher(packet.key.clone())
             .priority(priority)
-            .express(LINK_EXPRESS)
+            .express(link_express())
             .congestion_control(CongestionControl::Drop)
             .wait()?;
         publishers.insert(packet.key.as_str().to_string(), publisher);

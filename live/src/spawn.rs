@@ -464,6 +464,10 @@ impl Children {
         if self.verbose {
             command.arg("-v");
         }
+        // The transport's batching is the deployment's: children follow this process.
+        if crate::relay::link_batching() {
+            command.arg("--link-batching");
+        }
         command.args(args).stdin(Stdio::piped());
         let log = if self.verbose {
             command.stdout(Stdio::null()).stderr(Stdio::inherit());

@@ -218,7 +218,8 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
     let runtime = teleop_live::runtime()?;
     let period_us = 1e6 / args.rate_hz;
     println!(
-        "ground loop at {} Hz per vehicle: deadline {:.0} us per control period; runs of {} s on {} cores; {}",
+        "ground loop at {} Hz per vehicle: deadline {:.0} us per control period; runs of {} s on {} cores; {}; \
+         link traffic {}",
         args.rate_hz,
         period_us,
         args.duration,
@@ -227,6 +228,11 @@ fn fleet(args: FleetArgs) -> Result<ExitCode> {
             "every node in this process"
         } else {
             "ground, relay and fleet simulator as three processes"
+        },
+        if teleop_live::relay::link_batching() {
+            "batched (--link-batching)"
+        } else {
+            "express (each sample sent at once; --link-batching batches it)"
         }
     );
     let mut best = 0;
