@@ -1212,6 +1212,17 @@ impl VehicleSlot {
     }
 
     fn sent_command(&self, seq: u64) -> Option<&SentCommand> {
+        // Commands are numbered one apart unless a request took a number in
+        // between, and the feedback names recent ones: first the slot `seq`
+        // has counted from the newest (no search over 10,000 cold entries).
+        let newest = self.sent.back()?.seq;
+        let guess = newest
+            .checked_sub(seq)
+            .and_then(|back| usize::try_from(back).ok())
+            .and_then(|back| self.sent.len().checked_sub(1 + back));
+        if let Some(c) = guess.and_then(|i| self.sent.get(i)).filter(|c| c.seq == seq) {
+            return Some(c);
+        }
         let i = self.sent.partition_point(|c| c.seq < seq);
         self.sent.get(i).filter(|c| c.seq == seq)
     }
