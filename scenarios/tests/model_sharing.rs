@@ -100,6 +100,43 @@ fn the_cg_lever_keeps_the_adaptive_law_flying_through_delay_and_jitter() {
     assert!(m.vehicles[0].rms_position_m.iter().all(|r| *r < 0.75), "{}", m.table());
 }
 
+/// One link of the jitter studies: the jitter's distribution, the
+/// ordering, and Gilbert-Elliott bursty loss (p 0.01, r 0.3) or none.
+type Link = (&'static str, &'static str, bool);
+
+/// The RMS position error per axis of `out` over `base`'s.
+fn rms_ratios(out: &RunOutput, base: &RunOutput) -> Vec<f64> {
+    let base_rms = base.metrics.vehicles[0].rms_position_m;
+    out.metrics.vehicles[0].rms_position_m.iter().zip(base_rms).map(|(rms, base)| rms / base).collect()
+}
+
+/// Flies `file` with `sets` through each of `links` and asserts what issue
+/// 18 asks: stable (and settled when `settled`), RMS per axis within 2x of
+/// `base`, at least 99 % of the commands that arrived on time, and the
+/// bursty loss counted.
+fn assert_flies_each_link(file: &str, sets: &[String], links: &[Link], base: &RunOutput, settled: bool) {
+    for &(distribution, ordering, bursty) in links {
+        let mut sets = sets.to_vec();
+        for l in ["forward", "backward"] {
+            sets.push(format!("netsim.{l}.distribution={distribution}"));
+            sets.push(format!("netsim.{l}.ordering={ordering}"));
+            if bursty {
+                sets.push(format!("netsim.{l}.loss={{model=\"gilbert-elliott\",p=0.01,r=0.3}}"));
+            }
+        }
+        let out = run(file, &sets);
+        let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
+        let name = format!("{distribution} {ordering} bursty {bursty}");
+        assert!(m.stable && (m.settled || !settled), "{name}: {}", m.table());
+        let r = rms_ratios(&out, base);
+        assert!(r.iter().all(|r| *r <= 2.0), "{name}: {r:?} x the no-delay RMS\n{}", m.table());
+        assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.99, "{name}: {}", m.table());
+        if bursty {
+            assert!(v.drops.cmd_lost > 100, "{name}: the loss happened\n{}", m.table());
+        }
+    }
+}
+
 /// ch4-cg-I with the report's held-measurement settings
 /// (`teleop_scenarios::report::CH4_HELD_OVERRIDES`) at `delay_s` each way,
 /// the hold off when `hold` is false.
@@ -127,32 +164,10 @@ fn held_measurements_fly_the_adaptive_law_through_half_a_second_as_it_flies_with
     // milliseconds from tick to tick, and the adaptive law reads the
     // prediction's jumps as motion: [0.10, 0.23, 0.15] m.
     let base = run("ch4-cg-I.toml", &ch4_held_through(0.0, true));
-    let base_rms = base.metrics.vehicles[0].rms_position_m;
-    let ratios = |out: &RunOutput| -> Vec<f64> {
-        out.metrics.vehicles[0].rms_position_m.iter().zip(base_rms).map(|(rms, base)| rms / base).collect()
-    };
-    for (distribution, ordering, bursty) in [("normal", "overtake", false), ("pareto-normal", "fifo", true)] {
-        let mut sets = ch4_held_through(0.5, true);
-        for l in ["forward", "backward"] {
-            sets.push(format!("netsim.{l}.distribution={distribution}"));
-            sets.push(format!("netsim.{l}.ordering={ordering}"));
-            if bursty {
-                sets.push(format!("netsim.{l}.loss={{model=\"gilbert-elliott\",p=0.01,r=0.3}}"));
-            }
-        }
-        let out = run("ch4-cg-I.toml", &sets);
-        let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
-        let name = format!("{distribution} {ordering} bursty {bursty}");
-        assert!(m.stable, "{name}: {}", m.table());
-        let r = ratios(&out);
-        assert!(r.iter().all(|r| *r <= 2.0), "{name}: {r:?} x the no-delay RMS\n{}", m.table());
-        assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.99, "{name}: {}", m.table());
-        if bursty {
-            assert!(v.drops.cmd_lost > 100, "{name}: the loss happened\n{}", m.table());
-        }
-    }
+    let links: [Link; 2] = [("normal", "overtake", false), ("pareto-normal", "fifo", true)];
+    assert_flies_each_link("ch4-cg-I.toml", &ch4_held_through(0.5, true), &links, &base, false);
     let unheld = run("ch4-cg-I.toml", &ch4_held_through(0.5, false));
-    let r = ratios(&unheld);
+    let r = rms_ratios(&unheld, &base);
     assert!(r.iter().any(|r| *r > 2.0), "without the hold: {r:?}\n{}", unheld.metrics.table());
 }
 
@@ -180,37 +195,14 @@ fn the_trend_observer_flies_the_ndob_through_half_a_second_as_it_flies_without_d
     // the 1 s horizon instead, the estimate lags the ramp: [0.43, 0.58,
     // 0.15].
     let base = run("ch3-ndob-I.toml", &ch3_trend_through(0.0, true));
-    let base_rms = base.metrics.vehicles[0].rms_position_m;
-    let ratios = |out: &RunOutput| -> Vec<f64> {
-        out.metrics.vehicles[0].rms_position_m.iter().zip(base_rms).map(|(rms, base)| rms / base).collect()
-    };
-    let links: [(&str, &str, bool); 4] = [
+    let links: [Link; 4] = [
         ("normal", "overtake", false),
         ("normal", "fifo", true),
         ("pareto-normal", "fifo", false),
         ("pareto-normal", "overtake", true),
     ];
-    for (distribution, ordering, bursty) in links {
-        let mut sets = ch3_trend_through(0.5, true);
-        for l in ["forward", "backward"] {
-            sets.push(format!("netsim.{l}.distribution={distribution}"));
-            sets.push(format!("netsim.{l}.ordering={ordering}"));
-            if bursty {
-                sets.push(format!("netsim.{l}.loss={{model=\"gilbert-elliott\",p=0.01,r=0.3}}"));
-            }
-        }
-        let out = run("ch3-ndob-I.toml", &sets);
-        let (m, v) = (&out.metrics, &out.metrics.vehicles[0]);
-        let name = format!("{distribution} {ordering} bursty {bursty}");
-        assert!(m.stable && m.settled, "{name}: {}", m.table());
-        let r = ratios(&out);
-        assert!(r.iter().all(|r| *r <= 2.0), "{name}: {r:?} x the no-delay RMS\n{}", m.table());
-        assert!(v.cmd_on_time_fraction.expect("arrived") >= 0.99, "{name}: {}", m.table());
-        if bursty {
-            assert!(v.drops.cmd_lost > 100, "{name}: the loss happened\n{}", m.table());
-        }
-    }
+    assert_flies_each_link("ch3-ndob-I.toml", &ch3_trend_through(0.5, true), &links, &base, true);
     let held = run("ch3-ndob-I.toml", &ch3_trend_through(0.5, false));
-    let r = ratios(&held);
+    let r = rms_ratios(&held, &base);
     assert!(r.iter().any(|r| *r > 2.0), "held: {r:?}\n{}", held.metrics.table());
 }
