@@ -81,6 +81,12 @@ pub struct RunArgs {
     /// of live (every node in this process over zenoh on loopback, wall clock).
     #[arg(long)]
     pub lockstep: bool,
+    /// Lockstep runs: threads a fleet flies on (0: one per core). A fleet
+    /// of 16 or more is split into shards of at least 8 vehicles, one per
+    /// thread, each with a ground station of its own; the outputs are the
+    /// same for any number.
+    #[arg(long, default_value_t = 0, requires = "lockstep")]
+    pub threads: usize,
     /// Live runs: start every node as its own process (this executable as
     /// `teleop netsim`, `teleop vehicle` per fleet member, `teleop ground`)
     /// instead of all in this process; children's logs go to a temporary

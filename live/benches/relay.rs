@@ -13,10 +13,15 @@
 //!   requires), which the nodes take through `--zenoh-config`.
 //!
 //! Criterion measures means; p50/p99 over 2000 round trips (200 for the
-//! 2 ms case) are printed first, with the relay/direct ratio.
+//! 2 ms case) are printed first, with the relay/direct ratio. Each crossing
+//! is also timed on its own: the echo runs in this process and stamps, on
+//! the process's monotonic clock, when the ping reached it and when it sent
+//! the pong, so the forward and backward one-way latencies are measured,
+//! not halved from the round trip.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 use teleop_live::relay::{Relay, RelayConfig};
 use teleop_netsim::{LinkConfig, NetsimConfig};
@@ -27,6 +32,21 @@ use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
+
+/// The process's clock origin: the echo and the pinger stamp nanoseconds
+/// since it, so one-way latencies need no clock synchronisation.
+fn since_epoch_ns() -> u64 {
+    static EPOCH: OnceLock<Instant> = OnceLock::new();
+    EPOCH.get_or_init(Instant::now).elapsed().as_nanos() as u64
+}
+
+/// One round trip, and each of its crossings.
+#[derive(Clone, Copy)]
+struct Trip {
+    round: Duration,
+    forward: Duration,
+    backward: Duration,
+}
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
@@ -85,7 +105,14 @@ async fn pinger(
     let echo = echo_session
         .declare_subscriber(vehicle_key(1, Topic::Ping))
         .callback(move |sample: Sample| {
-            let _ = pong_out.put(sample.payload().clone()).wait();
+            // Bytes 8..16: when the ping arrived; 16..24: when the pong left.
+            let arrived = since_epoch_ns();
+            let mut bytes = sample.payload().to_bytes().into_owned();
+            if bytes.len() == 64 {
+                bytes[8..16].copy_from_slice(&arrived.to_le_bytes());
+                bytes[16..24].copy_from_slice(&since_epoch_ns().to_le_bytes());
+            }
+            let _ = pong_out.put(bytes).wait();
         })
         .await
         .unwrap();
@@ -106,24 +133,32 @@ async fn pinger(
 }
 
 impl Pinger {
-    async fn round_trip_timeout(&mut self, timeout: Duration) -> Option<Duration> {
+    async fn round_trip_timeout(&mut self, timeout: Duration) -> Option<Trip> {
         self.seq += 1;
         let mut payload = [0u8; 64];
         payload[..8].copy_from_slice(&self.seq.to_le_bytes());
         let sent = Instant::now();
+        let sent_ns = since_epoch_ns();
         self.ping.put(payload.to_vec()).await.unwrap();
         let until = sent + timeout;
         loop {
             let left = until.checked_duration_since(Instant::now())?;
             let sample = tokio::time::timeout(left, self.pong.recv_async()).await.ok()?.ok()?;
+            let received_ns = since_epoch_ns();
             let bytes = sample.payload().to_bytes();
             if bytes.len() == 64 && bytes[..8] == self.seq.to_le_bytes() {
-                return Some(sent.elapsed());
+                let stamp = |at: usize| u64::from_le_bytes(bytes[at..at + 8].try_into().unwrap());
+                let (arrived_ns, left_ns) = (stamp(8), stamp(16));
+                return Some(Trip {
+                    round: sent.elapsed(),
+                    forward: Duration::from_nanos(arrived_ns.saturating_sub(sent_ns)),
+                    backward: Duration::from_nanos(received_ns.saturating_sub(left_ns)),
+                });
             }
         }
     }
 
-    async fn round_trip(&mut self) -> Duration {
+    async fn round_trip(&mut self) -> Trip {
         self.round_trip_timeout(Duration::from_secs(2)).await.expect("echo lost on loopback")
     }
 }
@@ -161,7 +196,7 @@ fn percentiles_us(samples: &mut [Duration]) -> (f64, f64) {
 async fn sample(p: &mut Pinger, count: usize) -> (f64, f64) {
     let mut samples = Vec::with_capacity(count);
     for _ in 0..count {
-        samples.push(p.round_trip().await);
+        samples.push(p.round_trip().await.round);
     }
     percentiles_us(&mut samples)
 }
@@ -198,11 +233,16 @@ fn relay_latency(c: &mut Criterion) {
             }
         }
     });
-    let (d50, d99) = percentiles_us(&mut d);
-    let (r50, r99) = percentiles_us(&mut r);
-    let (n50, n99) = percentiles_us(&mut n);
-    let (dl50, dl99) = percentiles_us(&mut dl);
-    let (rl50, rl99) = percentiles_us(&mut rl);
+    let crossings = |trips: &[Trip], of: fn(&Trip) -> Duration| -> (f64, f64) {
+        percentiles_us(&mut trips.iter().map(of).collect::<Vec<_>>())
+    };
+    let ((df50, df99), (db50, db99)) = (crossings(&d, |t| t.forward), crossings(&d, |t| t.backward));
+    let ((rf50, rf99), (rb50, rb99)) = (crossings(&r, |t| t.forward), crossings(&r, |t| t.backward));
+    let (d50, d99) = crossings(&d, |t| t.round);
+    let (r50, r99) = crossings(&r, |t| t.round);
+    let (n50, n99) = crossings(&n, |t| t.round);
+    let (dl50, dl99) = crossings(&dl, |t| t.round);
+    let (rl50, rl99) = crossings(&rl, |t| t.round);
     let (t50, t99) = rt.block_on(sample(&mut relay2, 200));
     let (u50, u99) = rt.block_on(sample(&mut relay2_normal, 200));
     println!("round trips on loopback, {} samples each (us):", d.len());
@@ -217,6 +257,19 @@ fn relay_latency(c: &mut Criterion) {
         r50 - d50,
         r99 - d99,
         (r99 - d99) / 2.0
+    );
+    println!("  one crossing, timed on its own (one clock: the echo is in this process):");
+    println!(
+        "    forward  direct p50 {df50:7.1}  p99 {df99:7.1}; relay p50 {rf50:7.1}  p99 {rf99:7.1}; \
+         added p50 {:.1} us, p99 {:.1} us",
+        rf50 - df50,
+        rf99 - df99
+    );
+    println!(
+        "    backward direct p50 {db50:7.1}  p99 {db99:7.1}; relay p50 {rb50:7.1}  p99 {rb99:7.1}; \
+         added p50 {:.1} us, p99 {:.1} us",
+        rb50 - db50,
+        rb99 - db99
     );
     println!(
         "  relay, 0 ms, delivery at normal priority: p50 {n50:8.1}  p99 {n99:8.1}  added p50 {:.1} us, p99 {:.1} us",

@@ -3,10 +3,7 @@
 //! the controller tests integrate the nominal model through
 //! [`step_rigid_body`].
 
-use crate::frames::{
-    body_rates_from_euler_rates, e3, euler_rates_from_body_rates, euler_zyx_from_world_from_body, hat,
-    reorthonormalize, GRAVITY_M_S2,
-};
+use crate::frames::{e3, euler_zyx_from_world_from_body, hat, reorthonormalize, RollPitchTrig, GRAVITY_M_S2};
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::{Matrix3, Vector3};
 
@@ -131,6 +128,13 @@ pub fn accelerations(
         return (force_accel, omega_dot);
     }
     match model.translation {
+        TranslationModel::Full if *rg == Vector3::zeros() => {
+            // CG at O: the coupling terms below vanish (every product with
+            // r_G is zero), so this is the same result without computing
+            // them: `I_G = I_o`, `v' = force_accel`.
+            let omega_dot = i_o.try_inverse().map(|inv| inv * b).unwrap_or_else(Vector3::zeros);
+            (force_accel, omega_dot)
+        }
         TranslationModel::Full => {
             // v' = a + R hat(r_G) Omega', a = force_accel - R (Omega x (Omega x r_G)).
             let a = force_accel - r * w.cross(&w.cross(rg));
@@ -173,8 +177,12 @@ pub fn euler_accel_thesis(
 /// `W(eta)' eta'`: the part of `Omega' = W(eta) eta'' + W(eta)' eta'` that
 /// comes from the angles moving (`Omega = W(eta) eta'`, ZYX).
 pub fn euler_rate_transport(euler_rad: &Vector3<f64>, euler_rates: &Vector3<f64>) -> Vector3<f64> {
-    let (sphi, cphi) = euler_rad.x.sin_cos();
-    let (sth, cth) = euler_rad.y.sin_cos();
+    euler_rate_transport_trig(&RollPitchTrig::of(euler_rad), euler_rates)
+}
+
+/// [`euler_rate_transport`] from the angles' sines and cosines.
+pub fn euler_rate_transport_trig(trig: &RollPitchTrig, euler_rates: &Vector3<f64>) -> Vector3<f64> {
+    let (sphi, cphi, sth, cth) = (trig.sin_phi, trig.cos_phi, trig.sin_theta, trig.cos_theta);
     let (dphi, dth, dpsi) = (euler_rates.x, euler_rates.y, euler_rates.z);
     Vector3::new(
         -dpsi * dth * cth,
@@ -192,10 +200,26 @@ pub fn euler_accel_rigid_body(
     euler_rates: &Vector3<f64>,
     torque_body_nm: &Vector3<f64>,
 ) -> Vector3<f64> {
+    euler_accel_rigid_body_trig(
+        inertia_diag_kg_m2,
+        &RollPitchTrig::of(euler_rad),
+        euler_rates,
+        torque_body_nm,
+    )
+}
+
+/// [`euler_accel_rigid_body`] from the angles' sines and cosines (a model
+/// that needs them too computes them once).
+pub fn euler_accel_rigid_body_trig(
+    inertia_diag_kg_m2: [f64; 3],
+    trig: &RollPitchTrig,
+    euler_rates: &Vector3<f64>,
+    torque_body_nm: &Vector3<f64>,
+) -> Vector3<f64> {
     let inertia = Vector3::from(inertia_diag_kg_m2);
-    let omega = body_rates_from_euler_rates(euler_rad, euler_rates);
+    let omega = trig.body_rates_from_euler_rates(euler_rates);
     let omega_dot = (torque_body_nm - omega.cross(&inertia.component_mul(&omega))).component_div(&inertia);
-    euler_rates_from_body_rates(euler_rad, &(omega_dot - euler_rate_transport(euler_rad, euler_rates)))
+    trig.euler_rates_from_body_rates(&(omega_dot - euler_rate_transport_trig(trig, euler_rates)))
 }
 
 /// `Omega'` of [`RotationModel::ThesisEuler`]: the Euler accelerations of
@@ -208,9 +232,10 @@ fn thesis_euler_omega_dot(
 ) -> Vector3<f64> {
     let i = &model.inertia_kg_m2;
     let eta = euler_zyx_from_world_from_body(world_from_body);
-    let rates = euler_rates_from_body_rates(&eta, omega_body_rad_s);
+    let trig = RollPitchTrig::of(&eta);
+    let rates = trig.euler_rates_from_body_rates(omega_body_rad_s);
     let eta_ddot = euler_accel_thesis([i[(0, 0)], i[(1, 1)], i[(2, 2)]], &rates, torque_body_nm);
-    body_rates_from_euler_rates(&eta, &eta_ddot) + euler_rate_transport(&eta, &rates)
+    trig.body_rates_from_euler_rates(&eta_ddot) + euler_rate_transport_trig(&trig, &rates)
 }
 
 /// The full state derivative (SPEC section 4).
@@ -291,7 +316,7 @@ pub fn step_rigid_body(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frames::{rotation_about, world_from_body_from_euler_zyx};
+    use crate::frames::{euler_rates_from_body_rates, rotation_about, world_from_body_from_euler_zyx};
     use nalgebra::{Matrix6, Vector6};
 
     fn tumbling_state() -> RigidBodyState {

@@ -66,19 +66,48 @@ pub fn euler_zyx_from_world_from_body(r: &Matrix3<f64>) -> Vector3<f64> {
 /// `eta' = W(eta)^-1 Omega` for ZYX angles. Singular at `theta = +-pi/2`;
 /// `cos(theta)` is kept away from zero so the result stays finite.
 pub fn euler_rates_from_body_rates(euler_rad: &Vector3<f64>, omega_body: &Vector3<f64>) -> Vector3<f64> {
-    let (sphi, cphi) = euler_rad.x.sin_cos();
-    let cth = guard_away_from_zero(euler_rad.y.cos(), 1e-6);
-    let tth = euler_rad.y.sin() / cth;
-    let (p, q, r) = (omega_body.x, omega_body.y, omega_body.z);
-    Vector3::new(p + sphi * tth * q + cphi * tth * r, cphi * q - sphi * r, (sphi * q + cphi * r) / cth)
+    RollPitchTrig::of(euler_rad).euler_rates_from_body_rates(omega_body)
 }
 
 /// Body angular velocity from ZYX Euler-angle rates: `Omega = W(eta) eta'`.
 pub fn body_rates_from_euler_rates(euler_rad: &Vector3<f64>, euler_rates: &Vector3<f64>) -> Vector3<f64> {
-    let (sphi, cphi) = euler_rad.x.sin_cos();
-    let (sth, cth) = euler_rad.y.sin_cos();
-    let (dphi, dth, dpsi) = (euler_rates.x, euler_rates.y, euler_rates.z);
-    Vector3::new(dphi - sth * dpsi, cphi * dth + sphi * cth * dpsi, -sphi * dth + cphi * cth * dpsi)
+    RollPitchTrig::of(euler_rad).body_rates_from_euler_rates(euler_rates)
+}
+
+/// The sines and cosines of the roll and pitch of ZYX angles, computed once
+/// for the maps between Euler-angle rates and body rates (`W(eta)`, its
+/// inverse and its derivative), which a model evaluates together several
+/// times a step. Each map gives the same bits as from the angles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RollPitchTrig {
+    pub sin_phi: f64,
+    pub cos_phi: f64,
+    pub sin_theta: f64,
+    pub cos_theta: f64,
+}
+
+impl RollPitchTrig {
+    pub fn of(euler_rad: &Vector3<f64>) -> RollPitchTrig {
+        let (sin_phi, cos_phi) = euler_rad.x.sin_cos();
+        let (sin_theta, cos_theta) = euler_rad.y.sin_cos();
+        RollPitchTrig { sin_phi, cos_phi, sin_theta, cos_theta }
+    }
+
+    /// [`euler_rates_from_body_rates`].
+    pub fn euler_rates_from_body_rates(&self, omega_body: &Vector3<f64>) -> Vector3<f64> {
+        let (sphi, cphi) = (self.sin_phi, self.cos_phi);
+        let cth = guard_away_from_zero(self.cos_theta, 1e-6);
+        let tth = self.sin_theta / cth;
+        let (p, q, r) = (omega_body.x, omega_body.y, omega_body.z);
+        Vector3::new(p + sphi * tth * q + cphi * tth * r, cphi * q - sphi * r, (sphi * q + cphi * r) / cth)
+    }
+
+    /// [`body_rates_from_euler_rates`].
+    pub fn body_rates_from_euler_rates(&self, euler_rates: &Vector3<f64>) -> Vector3<f64> {
+        let (sphi, cphi, sth, cth) = (self.sin_phi, self.cos_phi, self.sin_theta, self.cos_theta);
+        let (dphi, dth, dpsi) = (euler_rates.x, euler_rates.y, euler_rates.z);
+        Vector3::new(dphi - sth * dpsi, cphi * dth + sphi * cth * dpsi, -sphi * dth + cphi * cth * dpsi)
+    }
 }
 
 /// `value` with its magnitude kept at least `min_abs`, sign preserved

@@ -100,8 +100,14 @@ pub struct DelayLine<P> {
     /// netem's reorder `counter`: copies delayed normally since the last
     /// reordered one.
     reorder_counter: u32,
-    // Queues.
-    in_flight: BinaryHeap<Scheduled<P>>,
+    // Queues. Copies in flight are split in two: those scheduled due no
+    // sooner than every copy scheduled before them (all of them under a
+    // constant delay or FIFO ordering) queue in order at O(1); the copies
+    // that overtake go to a heap. A pop takes the earlier of the two fronts,
+    // so copies leave in the same `(deliver_at, order)` order as from one
+    // heap.
+    in_order: VecDeque<Scheduled<P>>,
+    overtaking: BinaryHeap<Scheduled<P>>,
     /// Serialisation end times of copies still in the rate limiter.
     transmitter: VecDeque<Time>,
     transmitter_free_at: Time,
@@ -178,7 +184,8 @@ impl<P: Clone> DelayLine<P> {
             reorder_rng: stream(seed, STREAM_REORDER),
             gilbert_bad: false,
             reorder_counter: 0,
-            in_flight: BinaryHeap::new(),
+            in_order: VecDeque::new(),
+            overtaking: BinaryHeap::new(),
             transmitter: VecDeque::new(),
             transmitter_free_at: Time::ZERO,
             last_departure: Time::ZERO,
@@ -267,15 +274,22 @@ impl<P: Clone> DelayLine<P> {
         }
         let order = self.next_order;
         self.next_order += 1;
-        self.in_flight.push(Scheduled { deliver_at, order, pushed_at: now, push_index, packet });
+        let item = Scheduled { deliver_at, order, pushed_at: now, push_index, packet };
+        // `order` grows with each copy, so due no sooner than the last
+        // in-order copy means later in `(deliver_at, order)`.
+        if self.in_order.back().is_none_or(|last| last.deliver_at <= deliver_at) {
+            self.in_order.push_back(item);
+        } else {
+            self.overtaking.push(item);
+        }
     }
 
     /// The next copy due at or before `now`, earliest first, with its times.
     pub fn pop_next(&mut self, now: Time) -> Option<Delivery<P>> {
-        if self.in_flight.peek()?.deliver_at > now {
+        if self.earliest()?.deliver_at > now {
             return None;
         }
-        let item = self.in_flight.pop()?;
+        let item = self.pop_earliest()?;
         self.stats.packets_out += 1;
         match self.max_delivered_push_index {
             Some(max) if item.push_index < max => self.stats.reordered += 1,
@@ -303,15 +317,38 @@ impl<P: Clone> DelayLine<P> {
 }
 
 impl<P> DelayLine<P> {
+    /// The earliest copy in flight: the front of whichever queue holds it.
+    fn earliest(&self) -> Option<&Scheduled<P>> {
+        match (self.in_order.front(), self.overtaking.peek()) {
+            (Some(a), Some(b)) => {
+                Some(if (a.deliver_at, a.order) <= (b.deliver_at, b.order) { a } else { b })
+            }
+            (a, b) => a.or(b),
+        }
+    }
+
+    fn pop_earliest(&mut self) -> Option<Scheduled<P>> {
+        let from_heap = match (self.in_order.front(), self.overtaking.peek()) {
+            (Some(a), Some(b)) => (b.deliver_at, b.order) < (a.deliver_at, a.order),
+            (None, Some(_)) => true,
+            _ => false,
+        };
+        if from_heap {
+            self.overtaking.pop()
+        } else {
+            self.in_order.pop_front()
+        }
+    }
+
     /// When the earliest copy in flight is due (a lockstep runner can jump
     /// its clock there); `None` when the line is empty.
     pub fn next_ready_time(&self) -> Option<Time> {
-        self.in_flight.peek().map(|item| item.deliver_at)
+        self.earliest().map(|item| item.deliver_at)
     }
 
     /// Copies scheduled but not yet popped.
     pub fn in_flight(&self) -> usize {
-        self.in_flight.len()
+        self.in_order.len() + self.overtaking.len()
     }
 
     /// Cumulative statistics, with delay percentiles as of now.
@@ -344,5 +381,62 @@ impl NetsimConfig {
             forward: DelayLine::new(&self.forward, seed).map_err(|e| e.prefixed("forward"))?,
             backward: DelayLine::new(&self.backward, mix_seed(seed)).map_err(|e| e.prefixed("backward"))?,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Copies leave in `(deliver_at, order)` order whichever queue holds
+    /// them, as from one heap: pushed 1 ms apart through 2 ms of normal
+    /// jitter, with netem reordering sending some at once, about half
+    /// overtake (the heap) and the rest queue in order; FIFO never
+    /// overtakes.
+    #[test]
+    fn the_two_queues_release_copies_as_one_heap_would() {
+        for (ordering, distribution) in [
+            (Ordering::Overtake, Distribution::Normal),
+            (Ordering::Overtake, Distribution::ParetoNormal),
+            (Ordering::Fifo, Distribution::Normal),
+        ] {
+            let config = LinkConfig {
+                delay_s: 0.02,
+                jitter_s: 0.002,
+                distribution,
+                ordering,
+                // netem reordering is refused with FIFO ordering.
+                reorder: if ordering == Ordering::Overtake { 0.05 } else { 0.0 },
+                ..LinkConfig::default()
+            };
+            let mut line = DelayLine::new(&config, 3).unwrap();
+            let n = 5_000u64;
+            let mut out = Vec::new();
+            let (mut saw_in_order, mut saw_overtaking) = (false, false);
+            for i in 0..n {
+                let now = Time::from_millis(i as i64);
+                while let Some(d) = line.pop_next(now) {
+                    out.push((d.deliver_at, d.packet));
+                }
+                line.push(now, 100, i);
+                saw_in_order |= !line.in_order.is_empty();
+                saw_overtaking |= !line.overtaking.is_empty();
+                assert_eq!(line.in_flight() as u64, i + 1 - out.len() as u64);
+            }
+            while let Some(t) = line.next_ready_time() {
+                while let Some(d) = line.pop_next(t) {
+                    out.push((d.deliver_at, d.packet));
+                }
+            }
+            assert!(saw_in_order, "{ordering:?} {distribution:?}: nothing queued in order");
+            assert_eq!(saw_overtaking, ordering == Ordering::Overtake, "{ordering:?} {distribution:?}");
+            assert_eq!(out.len() as u64, n);
+            // One copy each (no duplication), pushed in packet order, so
+            // `order` follows the packet: the departures must be sorted.
+            assert!(
+                out.windows(2).all(|w| w[0] < w[1]),
+                "{ordering:?} {distribution:?}: departures out of (deliver_at, order) order"
+            );
+        }
     }
 }

@@ -64,6 +64,9 @@ struct ScoredVehicle {
 /// Scores every vehicle of a run, keeps its trace and feeds its observer.
 pub struct RunScorer<'a> {
     vehicles: Vec<ScoredVehicle>,
+    /// Each vehicle's place in `vehicles` (a fleet's packets are counted
+    /// as they cross: no scan per packet).
+    index_of: std::collections::BTreeMap<VehicleId, usize>,
     divergence_m: f64,
     expect_failsafe: bool,
     diverged: bool,
@@ -86,10 +89,12 @@ impl<'a> RunScorer<'a> {
                 clock: scenario.vehicle_config(m).clock,
                 recorder: VehicleRecorder::new(m.id, scenario.metrics.band_m, scenario.metrics.settle_band_m),
             })
-            .collect();
+            .collect::<Vec<_>>();
+        let index_of = vehicles.iter().enumerate().map(|(i, v)| (v.recorder.id, i)).collect();
         let view_cadence = Cadence::from_rate_hz(observer.as_ref().map_or(0.0, |o| o.rows_per_s()));
         RunScorer {
             vehicles,
+            index_of,
             divergence_m: scenario.metrics.divergence_m,
             expect_failsafe: scenario.metrics.expect_failsafe,
             diverged: false,
@@ -103,7 +108,12 @@ impl<'a> RunScorer<'a> {
 
     /// Vehicle `id`'s recorder (a runtime that counts packets as they cross).
     pub fn recorder_mut(&mut self, id: VehicleId) -> Option<&mut VehicleRecorder> {
-        self.vehicles.iter_mut().find(|v| v.recorder.id == id).map(|v| &mut v.recorder)
+        self.vehicle_mut(id).map(|v| &mut v.recorder)
+    }
+
+    fn vehicle_mut(&mut self, id: VehicleId) -> Option<&mut ScoredVehicle> {
+        let &i = self.index_of.get(&id)?;
+        self.vehicles.get_mut(i)
     }
 
     /// The ground, at `issued` (run clock), predicted `position_m` for `at`
@@ -117,11 +127,19 @@ impl<'a> RunScorer<'a> {
         at_vehicle: Time,
         position_m: Vector3<f64>,
     ) {
-        if let Some(v) = self.vehicles.iter_mut().find(|v| v.recorder.id == id) {
+        if let Some(v) = self.vehicle_mut(id) {
             v.recorder.on_command_issued(issued, at);
             v.recorder.on_prediction(at, position_m);
             v.recorder.on_apply_time(at_vehicle, v.clock.vehicle_from_true(at));
         }
+    }
+
+    /// Whether the scoring pass at `now` keeps rows (a trace row or an
+    /// observer's): only then does it read the ground's records and the
+    /// vehicles' views, so a runtime may leave them out otherwise.
+    pub fn wants_rows(&self, now: Time) -> bool {
+        (self.trace.is_some() && self.trace_cadence.is_due(now))
+            || (self.observer.is_some() && self.view_cadence.is_due(now))
     }
 
     /// One scoring pass at `now` (run clock): `sample(id)` gives each

@@ -259,3 +259,60 @@ fn a_run_timed_by_stage_is_the_same_run_and_laps_every_stage() {
     // plant step: at least 2,000 loop laps over 2 s.
     assert!(laps.0[Stage::Loop as usize] >= 2000, "{:?}", laps.0);
 }
+
+/// A fleet of `n` hovering in a line through a jittery, lossy, reordering
+/// link both ways, as the lockstep bench's formation flies.
+fn fleet_through_a_real_network(n: u32, ground_extra: &str) -> Scenario {
+    let mut text = String::from(
+        "name = \"fleet-threads\"\nduration_s = 2.0\nground_knows_initial_state = true\nseed = 5\n\
+         [vehicle]\narmed_at_start = true\nstate_rate_hz = 500.0\n[vehicle.initial]\nposition_m = [0.0, 0.0, 1.0]\n\
+         [netsim.forward]\ndelay_s = 0.05\njitter_s = 0.01\ndistribution = \"pareto-normal\"\nreorder = 0.02\n\
+         loss = { model = \"gilbert-elliott\", p = 0.02, r = 0.3 }\n\
+         [netsim.backward]\ndelay_s = 0.05\njitter_s = 0.01\ndistribution = \"normal\"\nordering = \"fifo\"\n\
+         loss = { model = \"gilbert-elliott\", p = 0.02, r = 0.3 }\n\
+         [ground]\ncontrol_rate_hz = 500.0\nwait_for_clock_estimate = true\n",
+    );
+    text.push_str(ground_extra);
+    text.push_str("[ground.reference]\nkind = \"hover\"\nposition_m = [0.0, 0.0, 1.5]\n");
+    for id in 1..=n {
+        text.push_str(&format!("[[fleet]]\nid = {id}\noffset_m = [{}.0, 0.0, 0.0]\n", id * 2));
+    }
+    Scenario::from_toml_str(&text, Path::new("<fleet>"), &[]).unwrap()
+}
+
+/// Split into shards on threads of their own, a fleet flies as it flies
+/// on one thread: the metrics and the trace are the same to the last bit
+/// (compared through their `Debug` text, so a NaN compares equal to
+/// itself), through jitter, reordering and bursty loss, with clock pings.
+/// A station over its vehicle limit refuses the same vehicles threaded.
+#[test]
+fn a_fleet_split_across_threads_flies_as_on_one_thread() {
+    use teleop_scenarios::lockstep::shard_count;
+    assert_eq!(shard_count(20, 2), 2);
+    assert_eq!(shard_count(24, 3), 3);
+    assert_eq!(shard_count(15, 2), 1, "shards of fewer than 8 vehicles are not worth a thread");
+    for (n, threads, ground_extra) in [(20, 2, ""), (24, 3, ""), (20, 2, "max_vehicles = 12\n")] {
+        let scenario = fleet_through_a_real_network(n, ground_extra);
+        let one = run_lockstep(&scenario, RunOptions { trace: true, ..RunOptions::default() }, &mut |_| {})
+            .unwrap();
+        let split = run_lockstep(
+            &scenario,
+            RunOptions { trace: true, threads, ..RunOptions::default() },
+            &mut |_| {},
+        )
+        .unwrap();
+        assert_eq!(one.metrics.vehicles.len(), n as usize);
+        let lost: u64 = one.metrics.vehicles.iter().map(|v| v.drops.cmd_lost).sum();
+        assert!(lost > 0, "the link must lose commands for the test to mean anything");
+        assert_eq!(
+            format!("{:?}", one.metrics),
+            format!("{:?}", split.metrics),
+            "{n} vehicles on {threads} threads"
+        );
+        assert_eq!(
+            format!("{:?}", one.trace),
+            format!("{:?}", split.trace),
+            "{n} vehicles on {threads} threads"
+        );
+    }
+}

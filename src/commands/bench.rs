@@ -145,17 +145,23 @@ fn lockstep(args: LockstepArgs) -> Result<ExitCode> {
         let scenario = Scenario::load(file, &[]).with_context(|| {
             format!("loading {} (run from the repository, or give --scenario)", file.display())
         })?;
-        cases.push((scenario.name.clone(), scenario));
+        cases.push((scenario.name.clone(), scenario, 1));
     }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     for &n in &args.fleet {
         if n == 0 {
             anyhow::bail!("--fleet sizes must be at least 1");
         }
         let mut scenario = fleet_scenario(n, 500.0, args.fleet_duration)?;
         scenario.vehicle.step_hz = 1000.0;
-        cases.push((format!("formation of {n}"), scenario));
+        // On one thread, and (as its baseline, in the same run) on every
+        // core where the fleet is large enough to be split.
+        cases.push((format!("formation of {n}"), scenario.clone(), 1));
+        let shards = teleop_scenarios::lockstep::shard_count(n as usize, cores);
+        if shards > 1 {
+            cases.push((format!("  on {shards} threads"), scenario, cores));
+        }
     }
-    let options = RunOptions { trace: false, plant: teleop_pixhawk::lockstep_plant };
     println!(
         "lockstep runs, median of {} whole runs each (release builds: `cargo run --release -- bench lockstep`)",
         args.repeat
@@ -164,7 +170,9 @@ fn lockstep(args: LockstepArgs) -> Result<ExitCode> {
         "{:<20} {:>9} {:>9} {:>11} {:>10}  where the time goes (one more run, timed by stage)",
         "case", "sim (s)", "wall (s)", "x real time", "us/veh-ms"
     );
-    for (name, scenario) in &cases {
+    let mut one_thread_factor = f64::NAN;
+    for (name, scenario, threads) in &cases {
+        let options = RunOptions { trace: false, plant: teleop_pixhawk::lockstep_plant, threads: *threads };
         let mut walls = Vec::with_capacity(args.repeat);
         let mut simulated_s = 0.0;
         for _ in 0..args.repeat {
@@ -175,21 +183,35 @@ fn lockstep(args: LockstepArgs) -> Result<ExitCode> {
         }
         walls.sort_by(f64::total_cmp);
         let wall = walls[walls.len() / 2];
-        let mut clock =
-            StageClock { last: std::time::Instant::now(), totals: [Default::default(); Stage::ALL.len()] };
-        teleop_scenarios::run_lockstep_timed(scenario, options, &mut clock)?;
-        let total: f64 = clock.totals.iter().map(|d| d.as_secs_f64()).sum::<f64>().max(1e-12);
-        let breakdown: Vec<String> = Stage::ALL
-            .iter()
-            .map(|s| format!("{} {:.0} %", s.name(), 100.0 * clock.totals[*s as usize].as_secs_f64() / total))
-            .collect();
         let vehicle_ms = simulated_s * 1e3 * scenario.members().len() as f64;
-        println!(
-            "{name:<20} {simulated_s:>9.1} {wall:>9.3} {:>11.0} {:>10.2}  {}",
-            simulated_s / wall.max(1e-12),
-            wall * 1e6 / vehicle_ms.max(1e-12),
-            breakdown.join(", ")
-        );
+        let factor = simulated_s / wall.max(1e-12);
+        if *threads == 1 {
+            let mut clock = StageClock {
+                last: std::time::Instant::now(),
+                totals: [Default::default(); Stage::ALL.len()],
+            };
+            teleop_scenarios::run_lockstep_timed(scenario, options, &mut clock)?;
+            let total: f64 = clock.totals.iter().map(|d| d.as_secs_f64()).sum::<f64>().max(1e-12);
+            let breakdown: Vec<String> = Stage::ALL
+                .iter()
+                .map(|s| {
+                    format!("{} {:.0} %", s.name(), 100.0 * clock.totals[*s as usize].as_secs_f64() / total)
+                })
+                .collect();
+            one_thread_factor = factor;
+            println!(
+                "{name:<20} {simulated_s:>9.1} {wall:>9.3} {factor:>11.1} {:>10.2}  {}",
+                wall * 1e6 / vehicle_ms.max(1e-12),
+                breakdown.join(", ")
+            );
+        } else {
+            // The stages are timed on one thread: the line above has them.
+            println!(
+                "{name:<20} {simulated_s:>9.1} {wall:>9.3} {factor:>11.1} {:>10.2}  {:.2} times the one-thread run's factor",
+                wall * 1e6 / vehicle_ms.max(1e-12),
+                factor / one_thread_factor
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -12,6 +12,15 @@ use teleop_live::run::{run_live, LiveOptions};
 use teleop_live::spawn::{run_spawned, SpawnOptions};
 use teleop_scenarios::{run_lockstep_observed, Override, RunObserver, RunOptions, Scenario};
 
+/// `--threads`: 0 for one per core.
+pub fn threads_or_cores(threads: usize) -> usize {
+    if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        threads
+    }
+}
+
 pub fn run(args: RunArgs) -> Result<ExitCode> {
     let mut overrides = parse_overrides(&args.overrides.set)?;
     if args.force {
@@ -28,7 +37,11 @@ pub fn run(args: RunArgs) -> Result<ExitCode> {
     let output = if args.lockstep {
         run_lockstep_observed(
             &scenario,
-            RunOptions { trace, plant: teleop_pixhawk::lockstep_plant },
+            RunOptions {
+                trace,
+                plant: teleop_pixhawk::lockstep_plant,
+                threads: threads_or_cores(args.threads),
+            },
             &mut progress,
             observer,
         )?

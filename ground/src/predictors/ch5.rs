@@ -21,10 +21,10 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::f64::consts::E;
-use teleop_model::dynamics::{euler_accel_rigid_body, euler_accel_thesis};
+use teleop_model::dynamics::{euler_accel_rigid_body_trig, euler_accel_thesis};
 use teleop_model::frames::{
     body_rates_from_euler_rates, euler_rates_from_body_rates, euler_zyx_from_world_from_body,
-    world_from_body_from_euler_zyx, wrap_angle_rad, GRAVITY_M_S2,
+    world_from_body_from_euler_zyx, wrap_angle_rad, RollPitchTrig, GRAVITY_M_S2,
 };
 use teleop_model::{RigidBodyState, Wrench};
 use teleop_protocol::{NominalParams, Time};
@@ -311,14 +311,17 @@ impl Ch5Predictor {
         let eta = Vector3::new(z[0], z[2], z[4]);
         let rates = Vector3::new(z[1], z[3], z[5]);
         let torque = Vector3::from(self.torque_nm);
+        // Roll's and pitch's sines and cosines, once for the model and the
+        // thrust direction below.
+        let trig = RollPitchTrig::of(&eta);
         let eta_ddot = match self.model {
             Ch5Model::Thesis => euler_accel_thesis(self.inertia, &rates, &torque),
-            Ch5Model::RigidBody => euler_accel_rigid_body(self.inertia, &eta, &rates, &torque),
+            Ch5Model::RigidBody => euler_accel_rigid_body_trig(self.inertia, &trig, &rates, &torque),
         };
         let k = &self.gains.k;
         let e = &self.error;
-        let (sphi, cphi) = z[0].sin_cos();
-        let (sth, cth) = z[2].sin_cos();
+        let (sphi, cphi) = (trig.sin_phi, trig.cos_phi);
+        let (sth, cth) = (trig.sin_theta, trig.cos_theta);
         let (spsi, cpsi) = z[4].sin_cos();
         let u1_m = self.thrust_n / self.mass_kg;
         let model = [
