@@ -112,7 +112,7 @@ fn bench_lockstep_times_a_scenario_and_a_formation_and_says_where_the_time_goes(
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))
         .args(["bench", "lockstep", "--repeat", "1", "--scenario", "scenarios/ch5-regulation.toml"])
-        .args(["--fleet", "3", "--fleet-duration", "0.5"])
+        .args(["--fleet", "3,16", "--fleet-duration", "0.5"])
         .current_dir(root)
         .output()
         .unwrap();
@@ -134,6 +134,20 @@ fn bench_lockstep_times_a_scenario_and_a_formation_and_says_where_the_time_goes(
             row.contains("ground (predictor + controller + station)") && (shares - 100.0).abs() <= 3.0,
             "{shares}: {row}"
         );
+    }
+    // 16 vehicles split in two on a machine with two cores or more: the
+    // split run is timed too, with its factor against the one-thread run's.
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2 {
+        let row = stdout
+            .lines()
+            .skip_while(|l| !l.starts_with("formation of 16"))
+            .nth(1)
+            .filter(|l| l.starts_with("  on 2 threads"))
+            .unwrap_or_else(|| panic!("no threaded row after the 16: {stdout}"));
+        let cols: Vec<&str> = row[20..].split_whitespace().collect();
+        assert_eq!(cols[0], "0.5", "{row}");
+        let ratio: f64 = cols[4].parse().unwrap();
+        assert!(ratio > 0.0 && row.ends_with("times the one-thread run's factor"), "{row}");
     }
     // Bad input: a clear error, no table.
     let out = Command::new(env!("CARGO_BIN_EXE_teleop"))

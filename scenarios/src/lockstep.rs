@@ -162,8 +162,9 @@ struct Asked {
 }
 
 impl Shard {
-    /// Everything but scoring at `now`: packets in, motor loops, states
-    /// out and in, and the station's due control periods.
+    /// The shard's part of the instant `now`, on its own thread: its links,
+    /// cores and station (steps 1 to 4), then what scoring reads if
+    /// `asked`, and when the shard's next event is.
     fn run_instant(&mut self, now: Time, asked: Asked, laps: &mut dyn StageLaps) {
         self.run_links_and_cores(now, laps);
         if asked.score {
@@ -180,6 +181,8 @@ impl Shard {
         laps.lap(Stage::Loop);
     }
 
+    /// Packets in, motor loops, states out and in, and the station's due
+    /// control periods.
     fn run_links_and_cores(&mut self, now: Time, laps: &mut dyn StageLaps) {
         let Shard { station, vehicles, index_of, delivered, spare, events, .. } = self;
         for v in vehicles.iter_mut() {
