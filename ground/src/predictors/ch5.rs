@@ -294,7 +294,7 @@ impl Ch5Predictor {
         if t >= key(last) {
             return Some(Ch5State(last.2));
         }
-        let i = self.history.partition_point(|e| key(e) <= t);
+        let i = self.first_after(t, &key);
         let (t0, z0) = (key(&self.history[i - 1]), &self.history[i - 1].2);
         let (t1, z1) = (key(&self.history[i]), &self.history[i].2);
         let span = (t1 - t0).as_secs_f64();
@@ -304,6 +304,41 @@ impl Ch5Predictor {
             out[j] = z0[j] + w * (z1[j] - z0[j]);
         }
         Some(Ch5State(out))
+    }
+
+    /// The index of the first history entry whose `key` is after `t`, as
+    /// `partition_point(|e| key(e) <= t)` gives it (keys never decrease), for
+    /// a `t` strictly inside the history.
+    ///
+    /// Entries are one substep apart almost everywhere, so the index is
+    /// guessed from the spacing and checked against its neighbours: one or
+    /// two cache lines instead of a binary search's ten scattered probes
+    /// over the history (0.6 s, 67 KB per vehicle, which a fleet's
+    /// predictors do not keep in cache). A guess that misses by more than a
+    /// few entries (a playout-delay jump, the last partial substep) falls
+    /// back to the binary search, so the answer is the same either way.
+    fn first_after(&self, t: Time, key: &impl Fn(&(Time, Time, [f64; 12])) -> Time) -> usize {
+        const MAX_WALK: usize = 4;
+        let len = self.history.len();
+        let Some(last) = self.history.back() else { return 0 };
+        let behind = (key(last) - t).as_nanos() / self.substep.as_nanos().max(1);
+        let mut i = (len - 1).saturating_sub(usize::try_from(behind).unwrap_or(usize::MAX)).clamp(1, len - 1);
+        for _ in 0..MAX_WALK {
+            if key(&self.history[i - 1]) > t {
+                i -= 1;
+                if i == 0 {
+                    break;
+                }
+            } else if key(&self.history[i]) <= t {
+                i += 1;
+                if i == len {
+                    break;
+                }
+            } else {
+                return i;
+            }
+        }
+        self.history.partition_point(|e| key(e) <= t)
     }
 
     /// The right-hand side of (5.6) with the held correction.
@@ -499,5 +534,56 @@ impl Predictor for Ch5Predictor {
 
     fn name(&self) -> &'static str {
         "ch5"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_protocol::NominalParams;
+
+    /// The guessed lookup must give the binary search's index everywhere,
+    /// over a history with uneven spacing: partial substeps (ticks off the
+    /// 1 ms grid), playout-delay jumps up (an extra entry, estimated
+    /// instants moving ahead) and down (held instants, equal keys).
+    #[test]
+    fn the_guessed_lookup_finds_the_binary_searchs_entry() {
+        let nominal = NominalParams {
+            mass_kg: 0.468,
+            inertia_diag_kg_m2: [4.1e-3, 4.1e-3, 8.8e-3],
+            arm_m: 0.225,
+            thrust_coeff_n_s2: 2.98e-6,
+            drag_coeff_nm_s2: 1.14e-7,
+            motor_speed_min_rad_s: 0.0,
+            motor_speed_max_rad_s: 1000.0,
+        };
+        let mut p = Ch5Predictor::new(&Ch5PredictorConfig::default(), &nominal, 0.1, 0.1);
+        p.on_measurement(Time::ZERO, Time::ZERO, &RigidBodyState::default());
+        let mut now = Time::ZERO;
+        for k in 1..2_000_i64 {
+            // 0.7 to 2.9 ms apart: off the substep grid.
+            now += Time::from_micros(700 + (k * 733) % 2_200);
+            p.predict(now, now);
+            match k % 250 {
+                100 => p.on_delays(Time::from_millis(140), Time::from_millis(100)),
+                200 => p.on_delays(Time::from_millis(90), Time::from_millis(100)),
+                _ => {}
+            }
+        }
+        let (first, last) = (p.history.front().unwrap().0, p.history.back().unwrap().1);
+        let span_ns = (last - first).as_nanos();
+        let mut checked = 0;
+        for j in 0..5_000_i64 {
+            let t = first + Time::from_nanos(span_ns * j / 5_000 + (j * 7_919) % 1_000);
+            for key in [|e: &(Time, Time, [f64; 12])| e.0, |e: &(Time, Time, [f64; 12])| e.1] {
+                let (lo, hi) = (key(p.history.front().unwrap()), key(p.history.back().unwrap()));
+                if t <= lo || t >= hi {
+                    continue;
+                }
+                assert_eq!(p.first_after(t, &key), p.history.partition_point(|e| key(e) <= t), "t = {t:?}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 8_000, "only {checked} instants inside the history");
     }
 }
