@@ -9,7 +9,7 @@
 //! 2      1    flags (bit 0: signed; other bits must be zero)
 //! 3      4    vehicle id (u32)
 //! 7      2    payload length n (u16, at most MAX_PAYLOAD_LEN)
-//! 9      n    payload: the message body, bincode 2 over serde, fixed-width
+//! 9      n    payload: the message body, bincode 2 (its own derive), fixed-width
 //!             little-endian integers
 //! 9+n    23   if signed: link id (u8), timestamp (u48, 10 us units since
 //!             the signing epoch), tag (16 bytes of HMAC-SHA256 over bytes
@@ -25,8 +25,7 @@
 use crate::auth::{ReplayReason, Signer, Verifier, SIGNATURE_LEN, TAG_LEN};
 use crate::messages::{Message, MessageKind, VehicleId};
 use crate::time::Time;
-use serde::de::DeserializeOwned;
-use serde::Serialize;
+use bincode::{Decode, Encode};
 
 /// The format this code writes and the only one it reads. Version 2: state
 /// packets carry applied-command feedback (acting since, last arrival).
@@ -182,8 +181,8 @@ pub fn encode_into(
     Ok(())
 }
 
-fn write_payload<T: Serialize>(out: &mut Vec<u8>, message: &T) -> Result<(), EncodeError> {
-    bincode::serde::encode_into_std_write(message, out, config())
+fn write_payload<T: Encode>(out: &mut Vec<u8>, message: &T) -> Result<(), EncodeError> {
+    bincode::encode_into_std_write(message, out, config())
         .map(|_| ())
         .map_err(|e| EncodeError::Payload(e.to_string()))
 }
@@ -256,8 +255,8 @@ pub fn decode(bytes: &[u8], verifier: Option<&mut Verifier>) -> Result<Decoded, 
     Ok(Decoded { envelope: Envelope { vehicle_id, message }, signature })
 }
 
-fn read_payload<T: DeserializeOwned>(kind: MessageKind, payload: &[u8]) -> Result<T, DecodeError> {
-    let (message, used): (T, usize) = bincode::serde::decode_from_slice(payload, config())
+fn read_payload<T: Decode<()>>(kind: MessageKind, payload: &[u8]) -> Result<T, DecodeError> {
+    let (message, used): (T, usize) = bincode::decode_from_slice(payload, config())
         .map_err(|e| DecodeError::Payload { kind, reason: e.to_string() })?;
     if used != payload.len() {
         return Err(DecodeError::PayloadTrailing { kind, extra: payload.len() - used });

@@ -3,10 +3,11 @@
 
 use super::*;
 use crate::time::Time;
+use bincode::{Decode, Encode};
 use serde::{Deserialize, Serialize};
 
 /// What the vehicle is told to do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Encode, Decode)]
 pub enum CommandMode {
     /// Apply thrust and torque (from its apply time, armed vehicles only).
     Fly,
@@ -21,7 +22,7 @@ pub enum CommandMode {
 }
 
 /// A thrust/torque command (SPEC sections 3 and 8).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode)]
 pub struct Command {
     /// Strictly increasing per vehicle, in issue order. The vehicle orders
     /// commands by apply time, whatever order they arrive in; a repeated
@@ -59,7 +60,7 @@ pub struct Command {
 pub const EARLIER_COMMANDS: usize = 12;
 
 /// An earlier command, repeated in a later one ([`Command::earlier`]).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Encode, Decode)]
 pub struct EarlierCommand {
     /// Its sequence; 0: no command in this slot.
     pub seq: u64,
@@ -69,7 +70,7 @@ pub struct EarlierCommand {
 }
 
 /// Clock-offset probe, ground to vehicle (NTP-style, SPEC section 3).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Encode, Decode)]
 pub struct Ping {
     pub seq: u64,
     /// When the ground sent it, ground clock.
@@ -86,3 +87,25 @@ pub enum GroundToVehicle {
     Command(Command),
     Ping(Ping),
 }
+
+/// The derive's bytes, decoded in place: bincode's array decoding collects
+/// the twelve repeats through a fallible iterator, which made a command's
+/// decode 1.4 times slower than serde's (the codec bench). Fields in
+/// declaration order, as `Encode` writes them.
+impl<Context> Decode<Context> for Command {
+    fn decode<D: bincode::de::Decoder<Context = Context>>(decoder: &mut D) -> Result<Self, bincode::error::DecodeError> {
+        let seq = u64::decode(decoder)?;
+        let issue_time_ground = Time::decode(decoder)?;
+        let ground_id = GroundId::decode(decoder)?;
+        let apply_at_vehicle = Time::decode(decoder)?;
+        let thrust_n = f64::decode(decoder)?;
+        let torque_body_nm = <[f64; 3]>::decode(decoder)?;
+        let mode = CommandMode::decode(decoder)?;
+        let mut earlier = [EarlierCommand::default(); EARLIER_COMMANDS];
+        for slot in &mut earlier {
+            *slot = EarlierCommand::decode(decoder)?;
+        }
+        Ok(Command { seq, issue_time_ground, ground_id, apply_at_vehicle, thrust_n, torque_body_nm, mode, earlier })
+    }
+}
+bincode::impl_borrow_decode!(Command);

@@ -4,10 +4,11 @@
 
 use super::*;
 use crate::time::Time;
+use bincode::{Decode, Encode};
 use serde::{Deserialize, Serialize};
 
 /// Who measured a [`LinkStats`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Encode, Decode)]
 pub enum StatsSource {
     /// netsim, ground-to-vehicle direction.
     NetsimForward,
@@ -20,7 +21,7 @@ pub enum StatsSource {
 }
 
 /// Link statistics, cumulative since start.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 pub struct LinkStats {
     pub source: StatsSource,
     pub packets_in: u64,
@@ -52,7 +53,7 @@ pub struct LinkStats {
 /// `cmd_received == cmd_settled() + VehicleCore::commands_in_buffer()`.
 /// `cmd_late` and `cmd_reordered` are informative overlays, `cmd_missing`
 /// counts sequence numbers, not packets.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Encode, Decode)]
 pub struct VehicleCounters {
     /// Every command handed to `VehicleCore::on_command`.
     pub cmd_received: u64,
@@ -139,7 +140,7 @@ impl VehicleCounters {
 /// A simulated vehicle's ground truth, vehicle to an observer scoring the
 /// run from another process (`teleop run --spawn`). Simulation only, and
 /// never crosses the link (its key is [`crate::keys::Topic::Truth`], local).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 pub struct Truth {
     /// True time of the sample as UNIX wall-clock time: nanoseconds since
     /// 1970-01-01 00:00 UTC (processes share no other clock).
@@ -162,7 +163,7 @@ pub struct Truth {
 /// station core's own (`StationCore::vehicle_stats`) and, in a ground
 /// record, the packets its link authentication refused. One type for the
 /// core, the wire and the run's metrics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Encode, Decode)]
 pub struct GroundCounters {
     pub states_received: u64,
     /// Arrived reordered and not used: its delays are measured, but the
@@ -205,7 +206,7 @@ pub struct GroundCounters {
 
 /// Percentiles of one direction's one-way delays as a ground measured them
 /// (its histogram: values within 1 %); `samples` 0: none measured.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, Encode, Decode)]
 pub struct DelaySummary {
     pub samples: u64,
     pub p50: Time,
@@ -218,7 +219,7 @@ pub struct DelaySummary {
 /// One control tick of the ground station for one vehicle (its `TickRecord`),
 /// ground to an observer: sent with every command, so every prediction can be
 /// scored. Never crosses the link ([`crate::keys::Topic::Record`], local).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 pub struct GroundRecord {
     /// When the ground clock read zero, as UNIX wall-clock time
     /// (nanoseconds since 1970-01-01 00:00 UTC): the observer maps the

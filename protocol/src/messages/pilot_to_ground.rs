@@ -1,10 +1,11 @@
 //! Pilot to ground: a [`Setpoint`] for one vehicle. The pilot never
 //! commands a vehicle; the ground in control does.
 
+use bincode::{Decode, Encode};
 use serde::{Deserialize, Serialize};
 
 /// What a pilot asks of the ground besides the setpoint.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Encode, Decode)]
 pub enum PilotRequest {
     /// Fly to the setpoint.
     #[default]
@@ -21,7 +22,7 @@ pub enum PilotRequest {
 
 /// A pilot's setpoint for one vehicle (world frame), read by the ground:
 /// the pilot never commands the vehicle itself, the ground in control does.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 pub struct Setpoint {
     pub seq: u64,
     pub position_m: [f64; 3],

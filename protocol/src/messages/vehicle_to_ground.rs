@@ -3,11 +3,12 @@
 
 use super::*;
 use crate::time::Time;
+use bincode::{Decode, Encode};
 use serde::{Deserialize, Serialize};
 
 /// The vehicle's nominal model, as the ground's predictors and controllers
 /// assume it (the truth plant may differ).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 pub struct NominalParams {
     pub mass_kg: f64,
     /// Diagonal of the inertia about the geometric centre, body frame.
@@ -24,7 +25,7 @@ pub struct NominalParams {
 }
 
 /// What a vehicle can do, as bit flags.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Encode, Decode)]
 pub struct Capabilities(pub u32);
 
 impl Capabilities {
@@ -47,7 +48,7 @@ impl Capabilities {
 }
 
 /// Sent by a vehicle when it comes up and on request: who it is.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 pub struct VehicleInfo {
     pub id: VehicleId,
     pub nominal: NominalParams,
@@ -64,7 +65,7 @@ pub struct VehicleInfo {
 }
 
 /// Shape of a [`Geofence`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, Encode, Decode)]
 #[serde(rename_all = "snake_case")]
 pub enum FenceShape {
     /// Within `radius_m` of `center_m` horizontally.
@@ -77,7 +78,7 @@ pub enum FenceShape {
 /// Where a vehicle may fly (world frame): a cylinder or a box about
 /// `center_m`, between `floor_m` and `ceiling_m`. Leaving it starts the
 /// vehicle's failsafe landing; the ground refuses setpoints outside it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 #[serde(default, deny_unknown_fields)]
 pub struct Geofence {
     /// Off: no fence at all. Default on.
@@ -148,7 +149,7 @@ impl Geofence {
 }
 
 /// Flight mode, reported in every state packet.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Encode, Decode)]
 pub enum VehicleMode {
     /// Armed (by the ground's Arm, or at start for a vehicle a scenario
     /// places in the air) and waiting for the first Fly command to act.
@@ -163,7 +164,7 @@ pub enum VehicleMode {
 }
 
 /// The vehicle's sampled state (SPEC section 8), stamped on the vehicle clock.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Encode, Decode)]
 pub struct State {
     /// Strictly increasing per vehicle.
     pub seq: u64,
@@ -201,7 +202,7 @@ pub struct State {
 }
 
 /// Answer to a [`Ping`], vehicle to ground.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Encode, Decode)]
 pub struct Pong {
     pub seq: u64,
     /// Echo of [`Ping::sent_ground`].
