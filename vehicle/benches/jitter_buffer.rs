@@ -9,8 +9,8 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use std::hint::black_box;
-use teleop_protocol::{Command, CommandMode, Time};
-use teleop_vehicle::JitterBuffer;
+use teleop_protocol::{CommandMode, Time};
+use teleop_vehicle::{BufferedCommand, JitterBuffer};
 
 const PACKETS: usize = 10_000;
 const PERIOD: Time = Time::from_millis(4);
@@ -18,14 +18,14 @@ const BASE_DELAY_S: f64 = 0.050;
 const PLAYOUT: Time = Time::from_millis(150);
 
 /// (arrival, command), sorted by arrival.
-fn arrivals(jitter_sd_s: f64) -> Vec<(Time, Command)> {
+fn arrivals(jitter_sd_s: f64) -> Vec<(Time, BufferedCommand)> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let jitter = Normal::new(0.0, jitter_sd_s).unwrap();
     let mut packets: Vec<_> = (0..PACKETS)
         .map(|i| {
             let issue = Time(PERIOD.as_nanos() * i as i64);
             let delay_s = (BASE_DELAY_S + jitter.sample(&mut rng)).max(0.001);
-            let cmd = Command {
+            let cmd = BufferedCommand {
                 seq: i as u64 + 1,
                 issue_time_ground: issue,
                 ground_id: 1,
@@ -33,7 +33,6 @@ fn arrivals(jitter_sd_s: f64) -> Vec<(Time, Command)> {
                 thrust_n: 4.6,
                 torque_body_nm: [0.0; 3],
                 mode: CommandMode::Fly,
-                earlier: Default::default(),
             };
             (issue + Time::from_secs_f64(delay_s), cmd)
         })
@@ -42,7 +41,7 @@ fn arrivals(jitter_sd_s: f64) -> Vec<(Time, Command)> {
     packets
 }
 
-fn play(packets: &[(Time, Command)]) -> u64 {
+fn play(packets: &[(Time, BufferedCommand)]) -> u64 {
     let mut buffer = JitterBuffer::new();
     let mut acted = 0;
     for (at, cmd) in packets {

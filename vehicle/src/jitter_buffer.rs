@@ -13,16 +13,46 @@
 //! ordered before it acts any more, so the acting apply time never goes back.
 
 use std::collections::BTreeMap;
-use teleop_protocol::{Command, CommandMode, SeqWindow, Time, WindowVerdict};
+use teleop_protocol::{Command, CommandMode, GroundId, SeqWindow, Time, WindowVerdict};
 
 /// Most commands waiting; when full the earliest due is dropped (superseded).
 /// Bounds memory against a flood of far-ahead commands.
 pub const MAX_PENDING: usize = 4096;
 
+/// A command as the buffer keeps it and the motor loop acts on it: every
+/// field of [`Command`] but its repeats (`earlier`), which the motor loop
+/// unpacks into commands of their own on arrival. 64 bytes instead of 700,
+/// so the buffer's B-tree moves a tenth of the bytes when an entry comes
+/// due.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BufferedCommand {
+    pub seq: u64,
+    pub issue_time_ground: Time,
+    pub ground_id: GroundId,
+    pub apply_at_vehicle: Time,
+    pub thrust_n: f64,
+    pub torque_body_nm: [f64; 3],
+    pub mode: CommandMode,
+}
+
+impl From<&Command> for BufferedCommand {
+    fn from(cmd: &Command) -> BufferedCommand {
+        BufferedCommand {
+            seq: cmd.seq,
+            issue_time_ground: cmd.issue_time_ground,
+            ground_id: cmd.ground_id,
+            apply_at_vehicle: cmd.apply_at_vehicle,
+            thrust_n: cmd.thrust_n,
+            torque_body_nm: cmd.torque_body_nm,
+            mode: cmd.mode,
+        }
+    }
+}
+
 /// A command in the buffer, with when it arrived (vehicle clock).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pending {
-    pub cmd: Command,
+    pub cmd: BufferedCommand,
     pub arrived_vehicle: Time,
 }
 
@@ -36,7 +66,7 @@ impl Pending {
 /// Order of acting: apply time, then sequence (ties: the newer wins).
 type Key = (Time, u64);
 
-fn key(cmd: &Command) -> Key {
+fn key(cmd: &BufferedCommand) -> Key {
     (cmd.apply_at_vehicle, cmd.seq)
 }
 
@@ -121,7 +151,7 @@ impl JitterBuffer {
     }
 
     /// Takes a command that passed validation, arriving at `now_vehicle`.
-    pub fn insert(&mut self, now_vehicle: Time, cmd: &Command) -> Verdict {
+    pub fn insert(&mut self, now_vehicle: Time, cmd: &BufferedCommand) -> Verdict {
         let c = &mut self.counters;
         match self.window.check(cmd.seq) {
             WindowVerdict::Duplicate => {
@@ -283,8 +313,8 @@ mod tests {
         Time::from_millis(t)
     }
 
-    fn cmd(seq: u64, apply_ms: i64) -> Command {
-        Command {
+    fn cmd(seq: u64, apply_ms: i64) -> BufferedCommand {
+        BufferedCommand {
             ground_id: 1,
             seq,
             issue_time_ground: Time::ZERO,
@@ -292,7 +322,6 @@ mod tests {
             thrust_n: seq as f64,
             torque_body_nm: [0.0; 3],
             mode: CommandMode::Fly,
-            earlier: Default::default(),
         }
     }
 

@@ -22,7 +22,7 @@ pub use config::{
     ActuationConfig, ActuationKind, DisturbanceConfig, FailsafeConfig, InitialStateConfig, VehicleConfig,
 };
 pub use error::ConfigError;
-pub use jitter_buffer::{JitterBuffer, JitterCounters};
+pub use jitter_buffer::{BufferedCommand, JitterBuffer, JitterCounters};
 pub use motor_loop::VehicleCore;
 pub use params::{ParamOverrides, Preset, VehicleParams};
 pub use plant::disturbance::DisturbanceProfile;

@@ -20,7 +20,7 @@ use crate::backend::{PlantBackend, PlantInput};
 use crate::config::{FailsafeConfig, VehicleConfig};
 use crate::error::ConfigError;
 use crate::frames::{euler_zyx_from_world_from_body, rotation_about, vee, GRAVITY_M_S2};
-use crate::jitter_buffer::{JitterBuffer, Pending, Verdict};
+use crate::jitter_buffer::{BufferedCommand, JitterBuffer, Pending, Verdict};
 use crate::plant::sim::SimulatedPlant;
 use crate::state::{RigidBodyState, Wrench};
 use nalgebra::Vector3;
@@ -79,7 +79,7 @@ pub struct VehicleCore {
     envelope_landing: bool,
     buffer: JitterBuffer,
     /// The command the plant follows (Remote) or the disarm command (Disarmed).
-    acting: Option<Command>,
+    acting: Option<BufferedCommand>,
     /// Grid time from which `acting` acts (applied-command feedback).
     acting_since: Time,
     /// Sequence and arrival time of the arrival reported in state packets
@@ -195,20 +195,21 @@ impl VehicleCore {
     /// command and keeps every other one until its apply time, whatever
     /// order they arrive in; `Disarm` acts at once.
     pub fn on_command(&mut self, now_vehicle: Time, cmd: &Command) {
-        if !self.admit(now_vehicle, cmd) {
+        let single = BufferedCommand::from(cmd);
+        if !self.admit(now_vehicle, &single) {
             return;
         }
-        self.take_command(now_vehicle, cmd);
+        self.take_command(now_vehicle, &single);
         // Forward error correction: the earlier commands it repeats, for
         // those lost on the way (a Fly command only; a disarm repeats none).
-        if cmd.mode != CommandMode::Fly || !self.command_is_valid(now_vehicle, cmd) {
+        if cmd.mode != CommandMode::Fly || !self.command_is_valid(now_vehicle, &single) {
             return;
         }
         for earlier in cmd.earlier.iter().filter(|e| e.seq != 0 && e.seq < cmd.seq) {
             if !self.buffer.is_new(earlier.seq) {
                 continue;
             }
-            let recovered = Command {
+            let recovered = BufferedCommand {
                 seq: earlier.seq,
                 issue_time_ground: cmd.issue_time_ground,
                 ground_id: cmd.ground_id,
@@ -216,7 +217,6 @@ impl VehicleCore {
                 thrust_n: earlier.thrust_n,
                 torque_body_nm: earlier.torque_body_nm,
                 mode: CommandMode::Fly,
-                earlier: Default::default(),
             };
             self.stats.cmd_recovered += 1;
             self.take_command(now_vehicle, &recovered);
@@ -224,7 +224,7 @@ impl VehicleCore {
     }
 
     /// Finite, from a named ground, and not stamped to act too far ahead.
-    fn command_is_valid(&self, now_vehicle: Time, cmd: &Command) -> bool {
+    fn command_is_valid(&self, now_vehicle: Time, cmd: &BufferedCommand) -> bool {
         let finite = cmd.thrust_n.is_finite() && cmd.torque_body_nm.iter().all(|v| v.is_finite());
         finite && cmd.ground_id != 0 && cmd.apply_at_vehicle.saturating_sub(now_vehicle) <= self.max_lead
     }
@@ -233,7 +233,7 @@ impl VehicleCore {
     /// another ground's are refused (counted, `false`) unless a Takeover.
     /// A new holder's commands are a new stream (its own numbering).
     /// Invalid commands pass through to be counted as such.
-    fn admit(&mut self, now_vehicle: Time, cmd: &Command) -> bool {
+    fn admit(&mut self, now_vehicle: Time, cmd: &BufferedCommand) -> bool {
         if !self.command_is_valid(now_vehicle, cmd) {
             return true;
         }
@@ -268,7 +268,7 @@ impl VehicleCore {
     }
 
     /// A Fly command clamped to the envelope's thrust and torque limits.
-    fn clamped(&self, cmd: &Command) -> Command {
+    fn clamped(&self, cmd: &BufferedCommand) -> BufferedCommand {
         let mut c = *cmd;
         if c.mode != CommandMode::Fly {
             return c;
@@ -283,7 +283,7 @@ impl VehicleCore {
     }
 
     /// One command, off the link or recovered from a later one's repeats.
-    fn take_command(&mut self, now_vehicle: Time, cmd: &Command) {
+    fn take_command(&mut self, now_vehicle: Time, cmd: &BufferedCommand) {
         self.stats.cmd_received += 1;
         if !self.command_is_valid(now_vehicle, cmd) {
             self.stats.cmd_invalid += 1;
