@@ -226,8 +226,9 @@ pub async fn run_live(
             }
         }
         let mut poisoned = None;
-        diverged |= scorer.sample(now, |id| {
-            let truth = match snapshots.get(&id).map(|s| s.lock().map(|s| s.clone())) {
+        diverged |= scorer.sample(
+            now,
+            |id| match snapshots.get(&id).map(|s| s.lock().map(|s| s.clone())) {
                 Some(Ok(vehicle)) => vehicle.truth.map(|truth| TruthSample {
                     now: vehicle.now,
                     truth,
@@ -242,9 +243,9 @@ pub async fn run_live(
                     None
                 }
                 None => None,
-            };
-            (truth, records.get(&id).copied())
-        });
+            },
+            |id| records.get(&id).copied(),
+        );
         if let Some(id) = poisoned {
             return Err(LiveError::refused(format!("vehicle {id}'s state is poisoned")));
         }

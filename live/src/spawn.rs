@@ -276,19 +276,22 @@ pub async fn run_spawned(
                 _ => {}
             }
         }
-        diverged |= scorer.sample(now, |id| {
-            let Some(vehicle) = latest.get(&id) else { return (None, None) };
-            let truth = vehicle.truth.map(|(at, truth)| TruthSample {
-                now: at,
-                truth: truth_state(&truth),
-                view: VehicleView {
-                    applied: truth_wrench(&truth),
-                    motor_speeds_rad_s: truth.motor_speeds_rad_s,
-                    mode: truth.mode,
-                },
-            });
-            (truth, vehicle.record.as_ref().map(tick_record))
-        });
+        diverged |= scorer.sample(
+            now,
+            |id| {
+                let (at, truth) = latest.get(&id)?.truth?;
+                Some(TruthSample {
+                    now: at,
+                    truth: truth_state(&truth),
+                    view: VehicleView {
+                        applied: truth_wrench(&truth),
+                        motor_speeds_rad_s: truth.motor_speeds_rad_s,
+                        mode: truth.mode,
+                    },
+                })
+            },
+            |id| latest.get(&id)?.record.as_ref().map(tick_record),
+        );
         if let (true, (Some(forward), Some(backward))) = (scorer.link_stats_due(now), &link) {
             scorer.on_link_stats(now, &[(None, *forward, *backward)]);
         }

@@ -147,7 +147,11 @@ struct Shard {
     /// the shard's own thread at the end of an instant that scores, so the
     /// scoring thread reads one compact list instead of every vehicle's
     /// and station slot's cache lines.
-    samples: Vec<(Option<TruthSample>, Option<TickRecord>)>,
+    samples: Vec<Option<TruthSample>>,
+    /// The ground's records beside them, only when the pass keeps rows: a
+    /// record is 600 bytes, and the scoring thread reads every byte the
+    /// shard's thread wrote for it.
+    records: Vec<Option<TickRecord>>,
     /// The next instant anything of this shard happens.
     next_event: Time,
 }
@@ -168,13 +172,15 @@ impl Shard {
     fn run_instant(&mut self, now: Time, asked: Asked, laps: &mut dyn StageLaps) {
         self.run_links_and_cores(now, laps);
         if asked.score {
-            let Shard { station, vehicles, samples, .. } = self;
+            let Shard { station, vehicles, samples, records, .. } = self;
             samples.clear();
             samples.extend(vehicles.iter().map(|v| {
-                let truth =
-                    v.core.truth().map(|truth| TruthSample { now, truth, view: VehicleView::of(&v.core) });
-                (truth, if asked.rows { station.last_record(v.id).copied() } else { None })
+                v.core.truth().map(|truth| TruthSample { now, truth, view: VehicleView::of(&v.core) })
             }));
+            records.clear();
+            if asked.rows {
+                records.extend(vehicles.iter().map(|v| station.last_record(v.id).copied()));
+            }
             laps.lap(Stage::Scoring);
         }
         self.next_event = self.next_event();
@@ -432,6 +438,7 @@ fn run_lockstep_inner(
             spare: Vec::new(),
             events: Vec::new(),
             samples: Vec::new(),
+            records: Vec::new(),
             next_event: start,
         }));
     }
@@ -491,10 +498,15 @@ fn run_lockstep_inner(
             laps.lap(Stage::Scoring);
             // 5. Score on the plant-step grid.
             if score {
-                diverged = scorer.sample(now, |id| {
-                    let Some(&(s, i)) = index_of.get(&id) else { return (None, None) };
-                    guards[s].samples.get_mut(i).map_or((None, None), std::mem::take)
-                });
+                // Copied, not taken: the scoring thread writes nothing the
+                // shard's thread writes next.
+                let guards = &guards;
+                let place = |id| index_of.get(&id).map(|&(s, i)| (&*guards[s], i));
+                diverged = scorer.sample(
+                    now,
+                    |id| place(id).and_then(|(shard, i)| shard.samples.get(i).copied().flatten()),
+                    |id| place(id).and_then(|(shard, i)| shard.records.get(i).copied().flatten()),
+                );
                 if scorer.link_stats_due(now) {
                     let links: Vec<_> = guards
                         .iter()

@@ -142,19 +142,22 @@ impl<'a> RunScorer<'a> {
             || (self.observer.is_some() && self.view_cadence.is_due(now))
     }
 
-    /// One scoring pass at `now` (run clock): `sample(id)` gives each
-    /// vehicle's latest truth (if any yet) and the ground's latest record.
+    /// One scoring pass at `now` (run clock): `truth_of(id)` gives each
+    /// vehicle's latest truth (if any yet), and `record_of(id)` the ground's
+    /// latest record, asked only for a pass that keeps rows
+    /// ([`RunScorer::wants_rows`]): a record is 600 bytes, and most passes
+    /// only score.
     /// Returns true once a vehicle has diverged (the run then ends).
     pub fn sample(
         &mut self,
         now: Time,
-        mut sample: impl FnMut(VehicleId) -> (Option<TruthSample>, Option<TickRecord>),
+        mut truth_of: impl FnMut(VehicleId) -> Option<TruthSample>,
+        mut record_of: impl FnMut(VehicleId) -> Option<TickRecord>,
     ) -> bool {
         let trace_due = self.trace.is_some() && self.trace_cadence.is_due(now);
         let view_due = self.observer.is_some() && self.view_cadence.is_due(now);
         for v in &mut self.vehicles {
-            let (truth, record) = sample(v.recorder.id);
-            let Some(truth) = truth else { continue };
+            let Some(truth) = truth_of(v.recorder.id) else { continue };
             let reference = v.reference.sample(truth.now.as_secs_f64());
             self.diverged |= v.recorder.on_truth(
                 truth.now,
@@ -164,6 +167,7 @@ impl<'a> RunScorer<'a> {
                 self.divergence_m,
             );
             if trace_due || view_due {
+                let record = record_of(v.recorder.id);
                 let row = TraceRow::capture(
                     now.as_secs_f64(),
                     v.recorder.id,
