@@ -10,7 +10,7 @@
 use crate::metrics::RunMetrics;
 use crate::pipeline::{initial_state_packet, RunScorer, TruthSample, VehicleFinal};
 use crate::recorder::LinkReport;
-use crate::scenario::{derive_seed, Scenario, STREAM_BACKWARD, STREAM_FORWARD, STREAM_VEHICLE};
+use crate::scenario::{derive_seed, FleetMember, Scenario, STREAM_BACKWARD, STREAM_FORWARD, STREAM_VEHICLE};
 use crate::trace::{RunObserver, Trace, VehicleView};
 use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, AtomicU8, Ordering as AtomicOrdering};
 use std::sync::Mutex;
@@ -396,51 +396,24 @@ fn run_lockstep_inner(
         shard_count(members.len(), options.threads)
     };
     let per_shard = members.len().div_ceil(shards_wanted).max(1);
+    // Each shard is built on a thread of its own (the first on this one),
+    // so its memory comes from that thread's allocator arena, away from
+    // the cache lines the other threads write.
+    let chunks: Vec<&[FleetMember]> = members.chunks(per_shard).collect();
+    let built: Vec<Result<Shard, RunError>> = std::thread::scope(|scope| {
+        let others: Vec<_> = chunks[1..]
+            .iter()
+            .map(|chunk| scope.spawn(move || build_shard(scenario, options.plant, chunk, start)))
+            .collect();
+        let first = chunks.first().map(|chunk| build_shard(scenario, options.plant, chunk, start));
+        first
+            .into_iter()
+            .chain(others.into_iter().map(|h| h.join().unwrap_or_else(|payload| std::panic::resume_unwind(payload))))
+            .collect()
+    });
     let mut shards = Vec::new();
-    for chunk in members.chunks(per_shard) {
-        let mut station =
-            StationCore::new(&scenario.ground, start).map_err(|e| RunError::Ground(e.to_string()))?;
-        let mut vehicles = Vec::new();
-        for member in chunk {
-            let id = member.id;
-            let config = scenario.vehicle_config(member);
-            // `vehicle.plant` picks the simulated plant or (through the
-            // factory) the Pixhawk backend against the PX4 emulator
-            // (in-memory MAVLink link, deterministic).
-            let core = (options.plant)(&config, derive_seed(scenario.seed, id, STREAM_VEHICLE))
-                .and_then(|plant| VehicleCore::new(id, &config, plant))
-                .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
-            let line = |cfg, stream| {
-                DelayLine::new(cfg, derive_seed(scenario.seed, id, stream))
-                    .map_err(|e| RunError::Netsim(e.to_string()))
-            };
-            station.attach_with_reference(start, &core.info(), scenario.reference(member));
-            if scenario.ground_knows_initial_state {
-                station.on_state(
-                    start,
-                    id,
-                    &initial_state_packet(&config, config.clock.vehicle_from_true(start)),
-                );
-            }
-            vehicles.push(SimVehicle {
-                id,
-                clock: config.clock,
-                core,
-                forward: line(&scenario.netsim.forward, STREAM_FORWARD)?,
-                backward: line(&scenario.netsim.backward, STREAM_BACKWARD)?,
-            });
-        }
-        shards.push(Mutex::new(Shard {
-            station,
-            index_of: vehicles.iter().enumerate().map(|(i, v)| (v.id, i)).collect(),
-            vehicles,
-            delivered: Vec::new(),
-            spare: Vec::new(),
-            events: Vec::new(),
-            samples: Vec::new(),
-            records: Vec::new(),
-            next_event: start,
-        }));
+    for shard in built {
+        shards.push(Mutex::new(shard?));
     }
 
     // Each vehicle's shard and place in it, so scores find theirs without a scan.
@@ -554,6 +527,53 @@ fn run_lockstep_inner(
         };
         VehicleFinal { counters: v.core.stats(), link, packets: None }
     }))
+}
+
+/// One shard: a station and its vehicles with their links, attached and
+/// (if the scenario says the ground knows it) told each initial state.
+fn build_shard(
+    scenario: &Scenario,
+    plant: PlantFactory,
+    chunk: &[FleetMember],
+    start: Time,
+) -> Result<Shard, RunError> {
+    let mut station = StationCore::new(&scenario.ground, start).map_err(|e| RunError::Ground(e.to_string()))?;
+    let mut vehicles = Vec::new();
+    for member in chunk {
+        let id = member.id;
+        let config = scenario.vehicle_config(member);
+        // `vehicle.plant` picks the simulated plant or (through the
+        // factory) the Pixhawk backend against the PX4 emulator
+        // (in-memory MAVLink link, deterministic).
+        let core = plant(&config, derive_seed(scenario.seed, id, STREAM_VEHICLE))
+            .and_then(|plant| VehicleCore::new(id, &config, plant))
+            .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
+        let line = |cfg, stream| {
+            DelayLine::new(cfg, derive_seed(scenario.seed, id, stream)).map_err(|e| RunError::Netsim(e.to_string()))
+        };
+        station.attach_with_reference(start, &core.info(), scenario.reference(member));
+        if scenario.ground_knows_initial_state {
+            station.on_state(start, id, &initial_state_packet(&config, config.clock.vehicle_from_true(start)));
+        }
+        vehicles.push(SimVehicle {
+            id,
+            clock: config.clock,
+            core,
+            forward: line(&scenario.netsim.forward, STREAM_FORWARD)?,
+            backward: line(&scenario.netsim.backward, STREAM_BACKWARD)?,
+        });
+    }
+    Ok(Shard {
+        station,
+        index_of: vehicles.iter().enumerate().map(|(i, v)| (v.id, i)).collect(),
+        vehicles,
+        delivered: Vec::new(),
+        spare: Vec::new(),
+        events: Vec::new(),
+        samples: Vec::new(),
+        records: Vec::new(),
+        next_event: start,
+    })
 }
 
 fn apply(scorer: &mut RunScorer<'_>, event: ScoreEvent) {
