@@ -148,6 +148,12 @@ struct Shard {
     /// scoring thread reads one compact list instead of every vehicle's
     /// and station slot's cache lines.
     samples: Vec<Option<TruthSample>>,
+    /// The shard's own scorer, over its vehicles, when no pass keeps rows:
+    /// the shard then scores on its own thread, and the run's thread only
+    /// reads whether a vehicle diverged.
+    scorer: Option<RunScorer<'static>>,
+    /// A vehicle of the shard diverged (its own scorer said so).
+    diverged: bool,
     /// The ground's records beside them, only when the pass keeps rows: a
     /// record is 600 bytes, and the scoring thread reads every byte the
     /// shard's thread wrote for it.
@@ -171,7 +177,21 @@ impl Shard {
     /// `asked`, and when the shard's next event is.
     fn run_instant(&mut self, now: Time, asked: Asked, laps: &mut dyn StageLaps) {
         self.run_links_and_cores(now, laps);
-        if asked.score {
+        if let Shard { scorer: Some(scorer), vehicles, index_of, events, diverged, .. } = self {
+            // The same calls, in the same order, as the run's scorer makes
+            // for these vehicles: the instant's events, then the pass.
+            for event in events.drain(..) {
+                apply(scorer, event);
+            }
+            if asked.score {
+                let truth_of = |id| {
+                    let v = &vehicles[*index_of.get(&id)?];
+                    v.core.truth().map(|truth| TruthSample { now, truth, view: VehicleView::of(&v.core) })
+                };
+                *diverged |= scorer.sample(now, truth_of, |_| None);
+            }
+            laps.lap(Stage::Scoring);
+        } else if asked.score {
             let Shard { station, vehicles, samples, records, .. } = self;
             samples.clear();
             samples.extend(vehicles.iter().map(|v| {
@@ -396,6 +416,9 @@ fn run_lockstep_inner(
         shard_count(members.len(), options.threads)
     };
     let per_shard = members.len().div_ceil(shards_wanted).max(1);
+    // Without rows to keep (no trace, no observer) each shard scores its
+    // own vehicles on its own thread, and the shares are joined at the end.
+    let scores_itself = !options.trace && observer.is_none();
     // Each shard is built on a thread of its own (the first on this one),
     // so its memory comes from that thread's allocator arena, away from
     // the cache lines the other threads write.
@@ -403,9 +426,9 @@ fn run_lockstep_inner(
     let built: Vec<Result<Shard, RunError>> = std::thread::scope(|scope| {
         let others: Vec<_> = chunks[1..]
             .iter()
-            .map(|chunk| scope.spawn(move || build_shard(scenario, options.plant, chunk, start)))
+            .map(|chunk| scope.spawn(move || build_shard(scenario, options.plant, chunk, start, scores_itself)))
             .collect();
-        let first = chunks.first().map(|chunk| build_shard(scenario, options.plant, chunk, start));
+        let first = chunks.first().map(|chunk| build_shard(scenario, options.plant, chunk, start, scores_itself));
         first
             .into_iter()
             .chain(others.into_iter().map(|h| h.join().unwrap_or_else(|payload| std::panic::resume_unwind(payload))))
@@ -425,7 +448,12 @@ fn run_lockstep_inner(
         }
     }
     let plant_step = Time::from_secs_f64(1.0 / scenario.vehicle.step_hz);
-    let mut scorer = RunScorer::new(scenario, options.trace, observer);
+    // The run's scorer: every vehicle, or none while the shards score.
+    let mut scorer = if scores_itself {
+        RunScorer::of_members(scenario, &[], false, None)
+    } else {
+        RunScorer::new(scenario, options.trace, observer)
+    };
     let gate = Gate {
         epoch: AtomicU64::new(0),
         now_ns: AtomicI64::new(0),
@@ -469,8 +497,14 @@ fn run_lockstep_inner(
                 }
             }
             laps.lap(Stage::Scoring);
-            // 5. Score on the plant-step grid.
-            if score {
+            // 5. Score on the plant-step grid (the shards have, if they
+            // score themselves).
+            if scores_itself {
+                if score {
+                    diverged = guards.iter().any(|shard| shard.diverged);
+                    next_plant += plant_step;
+                }
+            } else if score {
                 // Copied, not taken: the scoring thread writes nothing the
                 // shard's thread writes next.
                 let guards = &guards;
@@ -513,8 +547,11 @@ fn run_lockstep_inner(
     }
     progress(1.0);
 
-    let shards: Vec<Shard> =
+    let mut shards: Vec<Shard> =
         shards.into_iter().map(|s| s.into_inner().unwrap_or_else(|e| e.into_inner())).collect();
+    for share in shards.iter_mut().filter_map(|shard| shard.scorer.take()) {
+        scorer.absorb(share);
+    }
     Ok(scorer.finish("lockstep", scenario, (now.min(end) - start).as_secs_f64(), |id| {
         let Some(&(s, i)) = index_of.get(&id) else {
             return VehicleFinal { counters: Default::default(), link: LinkReport::default(), packets: None };
@@ -536,6 +573,7 @@ fn build_shard(
     plant: PlantFactory,
     chunk: &[FleetMember],
     start: Time,
+    scores_itself: bool,
 ) -> Result<Shard, RunError> {
     let mut station = StationCore::new(&scenario.ground, start).map_err(|e| RunError::Ground(e.to_string()))?;
     let mut vehicles = Vec::new();
@@ -571,6 +609,8 @@ fn build_shard(
         spare: Vec::new(),
         events: Vec::new(),
         samples: Vec::new(),
+        scorer: scores_itself.then(|| RunScorer::of_members(scenario, chunk, false, None)),
+        diverged: false,
         records: Vec::new(),
         next_event: start,
     })

@@ -9,7 +9,7 @@
 use crate::lockstep::RunOutput;
 use crate::metrics::{PacketCounts, RunMetrics};
 use crate::recorder::{LinkReport, VehicleRecorder};
-use crate::scenario::Scenario;
+use crate::scenario::{FleetMember, Scenario};
 use crate::trace::{Cadence, RunObserver, Trace, TraceRow, VehicleView, LINK_STATS_PERIOD};
 use nalgebra::Vector3;
 use teleop_ground::reference::ReferenceConfig;
@@ -81,8 +81,21 @@ impl<'a> RunScorer<'a> {
     /// One recorder per fleet member of `scenario`, in fleet order; a trace
     /// at the scenario's trace rate when `trace`.
     pub fn new(scenario: &Scenario, trace: bool, observer: Option<&'a mut dyn RunObserver>) -> RunScorer<'a> {
-        let vehicles = scenario
-            .members()
+        RunScorer::of_members(scenario, &scenario.members(), trace, observer)
+    }
+
+    /// One recorder per member of `members` (a share of the fleet, in
+    /// fleet order). A runtime may score each share on its own thread when
+    /// no pass keeps rows, then [`absorb`](RunScorer::absorb) the shares
+    /// in fleet order: each vehicle's recorder sees the same calls in the
+    /// same order, so the metrics are the same as one scorer's.
+    pub fn of_members(
+        scenario: &Scenario,
+        members: &[FleetMember],
+        trace: bool,
+        observer: Option<&'a mut dyn RunObserver>,
+    ) -> RunScorer<'a> {
+        let vehicles = members
             .iter()
             .map(|m| ScoredVehicle {
                 reference: scenario.reference(m),
@@ -104,6 +117,23 @@ impl<'a> RunScorer<'a> {
             view_cadence,
             link_cadence: Cadence::from_period(LINK_STATS_PERIOD),
         }
+    }
+
+    /// Whether a pass may keep rows or statistics (a trace or an
+    /// observer): such a scorer is not split into shares.
+    pub fn keeps_rows(&self) -> bool {
+        self.trace.is_some() || self.observer.is_some()
+    }
+
+    /// Takes over the vehicles of `share`, a scorer of the members that
+    /// follow this one's in fleet order (see [`RunScorer::of_members`]),
+    /// and whether any of them diverged.
+    pub fn absorb(&mut self, share: RunScorer<'_>) {
+        for v in share.vehicles {
+            self.index_of.insert(v.recorder.id, self.vehicles.len());
+            self.vehicles.push(v);
+        }
+        self.diverged |= share.diverged;
     }
 
     /// Vehicle `id`'s recorder (a runtime that counts packets as they cross).

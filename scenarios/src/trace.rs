@@ -164,8 +164,9 @@ impl Trace {
 
 /// Watches a run as it goes (the Rerun log): rows at its own rate, link
 /// statistics about once a second. Both runtimes feed it the same way, from
-/// the same [`TraceRow`]s as the trace.
-pub trait RunObserver {
+/// the same [`TraceRow`]s as the trace. `Send`, so that a scorer (which
+/// holds it) may run on a lockstep shard's thread.
+pub trait RunObserver: Send {
     /// Rows per second wanted: the runtimes decimate to it (they sample at
     /// most once per plant step).
     fn rows_per_s(&self) -> f64;
