@@ -300,11 +300,33 @@ struct Gate {
     now_ns: AtomicI64,
     /// [`Asked`] as bits: 1 score, 2 rows.
     asked: AtomicU8,
-    /// The last epoch each worker finished.
-    done: Vec<AtomicU64>,
+    /// What each shard's thread reports of each instant it finishes.
+    reports: Vec<Report>,
     /// A worker's panic, re-raised on the run's thread.
     panic: Mutex<Option<Box<dyn std::any::Any + Send>>>,
     failed: AtomicBool,
+}
+
+/// A shard's report of the instant it finished, read by the run's thread
+/// without taking the shard's lock. One cache line (two, for the adjacent
+/// line prefetcher) per shard, so that no two threads write the same line.
+#[repr(align(128))]
+#[derive(Default)]
+struct Report {
+    /// The last epoch the shard finished; written last.
+    done: AtomicU64,
+    /// [`Shard::next_event`].
+    next_event_ns: AtomicI64,
+    /// [`Shard::diverged`].
+    diverged: AtomicBool,
+}
+
+impl Report {
+    fn publish(&self, shard: &Shard, epoch: u64) {
+        self.next_event_ns.store(shard.next_event.0, AtomicOrdering::Relaxed);
+        self.diverged.store(shard.diverged, AtomicOrdering::Relaxed);
+        self.done.store(epoch, AtomicOrdering::Release);
+    }
 }
 
 impl Gate {
@@ -342,14 +364,15 @@ impl Gate {
             let now = Time(self.now_ns.load(AtomicOrdering::Acquire));
             let asked = self.asked();
             let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                lock(shard).run_instant(now, asked, &mut NoLaps);
+                let mut shard = lock(shard);
+                shard.run_instant(now, asked, &mut NoLaps);
+                self.reports[index].publish(&shard, seen);
             }));
             if let Err(payload) = ran {
                 *self.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(payload);
                 self.failed.store(true, AtomicOrdering::Release);
                 return;
             }
-            self.done[index].store(seen, AtomicOrdering::Release);
         }
     }
 }
@@ -426,12 +449,19 @@ fn run_lockstep_inner(
     let built: Vec<Result<Shard, RunError>> = std::thread::scope(|scope| {
         let others: Vec<_> = chunks[1..]
             .iter()
-            .map(|chunk| scope.spawn(move || build_shard(scenario, options.plant, chunk, start, scores_itself)))
+            .map(|chunk| {
+                scope.spawn(move || build_shard(scenario, options.plant, chunk, start, scores_itself))
+            })
             .collect();
-        let first = chunks.first().map(|chunk| build_shard(scenario, options.plant, chunk, start, scores_itself));
+        let first =
+            chunks.first().map(|chunk| build_shard(scenario, options.plant, chunk, start, scores_itself));
         first
             .into_iter()
-            .chain(others.into_iter().map(|h| h.join().unwrap_or_else(|payload| std::panic::resume_unwind(payload))))
+            .chain(
+                others
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_else(|payload| std::panic::resume_unwind(payload))),
+            )
             .collect()
     });
     let mut shards = Vec::new();
@@ -458,7 +488,7 @@ fn run_lockstep_inner(
         epoch: AtomicU64::new(0),
         now_ns: AtomicI64::new(0),
         asked: AtomicU8::new(0),
-        done: (0..shards.len()).map(|_| AtomicU64::new(0)).collect(),
+        reports: (0..shards.len()).map(|_| Report::default()).collect(),
         panic: Mutex::new(None),
         failed: AtomicBool::new(false),
     };
@@ -481,53 +511,61 @@ fn run_lockstep_inner(
             gate.now_ns.store(now.0, AtomicOrdering::Release);
             gate.ask(asked);
             gate.epoch.store(epoch, AtomicOrdering::Release);
-            lock(&shards[0]).run_instant(now, asked, laps);
-            for done in &gate.done[1..] {
+            {
+                let mut first = lock(&shards[0]);
+                first.run_instant(now, asked, laps);
+                gate.reports[0].publish(&first, epoch);
+            }
+            for report in &gate.reports[1..] {
                 gate.wait_until(|| {
-                    done.load(AtomicOrdering::Acquire) == epoch || gate.failed.load(AtomicOrdering::Acquire)
+                    report.done.load(AtomicOrdering::Acquire) == epoch
+                        || gate.failed.load(AtomicOrdering::Acquire)
                 });
             }
             if gate.failed.load(AtomicOrdering::Acquire) {
                 break;
             }
-            let mut guards: Vec<_> = shards.iter().map(lock).collect();
-            for shard in guards.iter_mut() {
-                for event in shard.events.drain(..) {
-                    apply(&mut scorer, event);
-                }
-            }
-            laps.lap(Stage::Scoring);
-            // 5. Score on the plant-step grid (the shards have, if they
-            // score themselves).
+            // 5. Score on the plant-step grid. Shards that score themselves
+            // have; the run's thread reads their reports, and no shard's
+            // memory.
             if scores_itself {
                 if score {
-                    diverged = guards.iter().any(|shard| shard.diverged);
+                    diverged = gate.reports.iter().any(|r| r.diverged.load(AtomicOrdering::Relaxed));
                     next_plant += plant_step;
                 }
-            } else if score {
-                // Copied, not taken: the scoring thread writes nothing the
-                // shard's thread writes next.
-                let guards = &guards;
-                let place = |id| index_of.get(&id).map(|&(s, i)| (&*guards[s], i));
-                diverged = scorer.sample(
-                    now,
-                    |id| place(id).and_then(|(shard, i)| shard.samples.get(i).copied().flatten()),
-                    |id| place(id).and_then(|(shard, i)| shard.records.get(i).copied().flatten()),
-                );
-                if scorer.link_stats_due(now) {
-                    let links: Vec<_> = guards
-                        .iter()
-                        .flat_map(|shard| shard.vehicles.iter())
-                        .map(|v| {
-                            let forward = v.forward.stats().to_wire(StatsSource::NetsimForward);
-                            let backward = v.backward.stats().to_wire(StatsSource::NetsimBackward);
-                            (Some(v.id), forward, backward)
-                        })
-                        .collect();
-                    scorer.on_link_stats(now, &links);
+            } else {
+                let mut guards: Vec<_> = shards.iter().map(lock).collect();
+                for shard in guards.iter_mut() {
+                    for event in shard.events.drain(..) {
+                        apply(&mut scorer, event);
+                    }
                 }
-                next_plant += plant_step;
                 laps.lap(Stage::Scoring);
+                if score {
+                    // Copied, not taken: the scoring thread writes nothing the
+                    // shard's thread writes next.
+                    let guards = &guards;
+                    let place = |id| index_of.get(&id).map(|&(s, i)| (&*guards[s], i));
+                    diverged = scorer.sample(
+                        now,
+                        |id| place(id).and_then(|(shard, i)| shard.samples.get(i).copied().flatten()),
+                        |id| place(id).and_then(|(shard, i)| shard.records.get(i).copied().flatten()),
+                    );
+                    if scorer.link_stats_due(now) {
+                        let links: Vec<_> = guards
+                            .iter()
+                            .flat_map(|shard| shard.vehicles.iter())
+                            .map(|v| {
+                                let forward = v.forward.stats().to_wire(StatsSource::NetsimForward);
+                                let backward = v.backward.stats().to_wire(StatsSource::NetsimBackward);
+                                (Some(v.id), forward, backward)
+                            })
+                            .collect();
+                        scorer.on_link_stats(now, &links);
+                    }
+                    next_plant += plant_step;
+                    laps.lap(Stage::Scoring);
+                }
             }
             let fraction = (now - start).as_secs_f64() / scenario.duration_s;
             if fraction >= next_progress {
@@ -535,7 +573,11 @@ fn run_lockstep_inner(
                 next_progress += 0.01;
             }
             // The next instant anything happens.
-            let next = guards.iter().map(|shard| shard.next_event).fold(next_plant, Time::min);
+            let next = gate
+                .reports
+                .iter()
+                .map(|r| Time(r.next_event_ns.load(AtomicOrdering::Relaxed)))
+                .fold(next_plant, Time::min);
             now = next.max(now + Time(1));
             laps.lap(Stage::Loop);
         }
@@ -575,7 +617,8 @@ fn build_shard(
     start: Time,
     scores_itself: bool,
 ) -> Result<Shard, RunError> {
-    let mut station = StationCore::new(&scenario.ground, start).map_err(|e| RunError::Ground(e.to_string()))?;
+    let mut station =
+        StationCore::new(&scenario.ground, start).map_err(|e| RunError::Ground(e.to_string()))?;
     let mut vehicles = Vec::new();
     for member in chunk {
         let id = member.id;
@@ -587,11 +630,16 @@ fn build_shard(
             .and_then(|plant| VehicleCore::new(id, &config, plant))
             .map_err(|e| RunError::Vehicle { id, message: e.to_string() })?;
         let line = |cfg, stream| {
-            DelayLine::new(cfg, derive_seed(scenario.seed, id, stream)).map_err(|e| RunError::Netsim(e.to_string()))
+            DelayLine::new(cfg, derive_seed(scenario.seed, id, stream))
+                .map_err(|e| RunError::Netsim(e.to_string()))
         };
         station.attach_with_reference(start, &core.info(), scenario.reference(member));
         if scenario.ground_knows_initial_state {
-            station.on_state(start, id, &initial_state_packet(&config, config.clock.vehicle_from_true(start)));
+            station.on_state(
+                start,
+                id,
+                &initial_state_packet(&config, config.clock.vehicle_from_true(start)),
+            );
         }
         vehicles.push(SimVehicle {
             id,
