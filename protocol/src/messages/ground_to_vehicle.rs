@@ -60,7 +60,7 @@ pub struct Command {
 pub const EARLIER_COMMANDS: usize = 12;
 
 /// An earlier command, repeated in a later one ([`Command::earlier`]).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Encode, Decode)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, Encode)]
 pub struct EarlierCommand {
     /// Its sequence; 0: no command in this slot.
     pub seq: u64,
@@ -99,7 +99,7 @@ impl<Context> Decode<Context> for Command {
         let ground_id = GroundId::decode(decoder)?;
         let apply_at_vehicle = Time::decode(decoder)?;
         let thrust_n = f64::decode(decoder)?;
-        let torque_body_nm = <[f64; 3]>::decode(decoder)?;
+        let torque_body_nm = decode_f64s(decoder)?;
         let mode = CommandMode::decode(decoder)?;
         let mut earlier = [EarlierCommand::default(); EARLIER_COMMANDS];
         for slot in &mut earlier {
@@ -109,3 +109,28 @@ impl<Context> Decode<Context> for Command {
     }
 }
 bincode::impl_borrow_decode!(Command);
+
+/// As the derive would, with the torque decoded in place (see [`Command`]'s).
+impl<Context> Decode<Context> for EarlierCommand {
+    fn decode<D: bincode::de::Decoder<Context = Context>>(decoder: &mut D) -> Result<Self, bincode::error::DecodeError> {
+        Ok(EarlierCommand {
+            seq: u64::decode(decoder)?,
+            apply_at_vehicle: Time::decode(decoder)?,
+            thrust_n: f64::decode(decoder)?,
+            torque_body_nm: decode_f64s(decoder)?,
+        })
+    }
+}
+bincode::impl_borrow_decode!(EarlierCommand);
+
+/// `N` floats, as bincode writes an `[f64; N]` (inline, no length), read
+/// into place rather than collected through a fallible iterator.
+fn decode_f64s<const N: usize, D: bincode::de::Decoder>(
+    decoder: &mut D,
+) -> Result<[f64; N], bincode::error::DecodeError> {
+    let mut values = [0.0; N];
+    for value in &mut values {
+        *value = f64::decode(decoder)?;
+    }
+    Ok(values)
+}
