@@ -232,11 +232,11 @@ pub async fn run_live(
                 Some(Ok(vehicle)) => vehicle.truth.map(|truth| TruthSample {
                     now: vehicle.now,
                     truth,
-                    view: VehicleView {
+                    view: Some(VehicleView {
                         applied: vehicle.applied,
                         motor_speeds_rad_s: vehicle.motor_speeds_rad_s,
                         mode: vehicle.mode.unwrap_or(VehicleMode::Idle),
-                    },
+                    }),
                 }),
                 Some(Err(_)) => {
                     poisoned = Some(id);

@@ -283,11 +283,11 @@ pub async fn run_spawned(
                 Some(TruthSample {
                     now: at,
                     truth: truth_state(&truth),
-                    view: VehicleView {
+                    view: Some(VehicleView {
                         applied: truth_wrench(&truth),
                         motor_speeds_rad_s: truth.motor_speeds_rad_s,
                         mode: truth.mode,
-                    },
+                    }),
                 })
             },
             |id| latest.get(&id)?.record.as_ref().map(tick_record),

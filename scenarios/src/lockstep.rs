@@ -186,7 +186,8 @@ impl Shard {
             if asked.score {
                 let truth_of = |id| {
                     let v = &vehicles[*index_of.get(&id)?];
-                    v.core.truth().map(|truth| TruthSample { now, truth, view: VehicleView::of(&v.core) })
+                    // No pass of a shard's own scorer keeps rows: no view.
+                    v.core.truth().map(|truth| TruthSample { now, truth, view: None })
                 };
                 *diverged |= scorer.sample(now, truth_of, |_| None);
             }
@@ -195,7 +196,11 @@ impl Shard {
             let Shard { station, vehicles, samples, records, .. } = self;
             samples.clear();
             samples.extend(vehicles.iter().map(|v| {
-                v.core.truth().map(|truth| TruthSample { now, truth, view: VehicleView::of(&v.core) })
+                v.core.truth().map(|truth| TruthSample {
+                    now,
+                    truth,
+                    view: asked.rows.then(|| VehicleView::of(&v.core)),
+                })
             }));
             records.clear();
             if asked.rows {

@@ -24,7 +24,10 @@ pub struct TruthSample {
     /// True time of the sample on the run's clock.
     pub now: Time,
     pub truth: RigidBodyState,
-    pub view: VehicleView,
+    /// What the trace reads of the vehicle: needed only by a pass that keeps
+    /// rows ([`RunScorer::wants_rows`]), so a runtime may leave it out of
+    /// the others.
+    pub view: Option<VehicleView>,
 }
 
 /// What a runtime knows of one vehicle when the run ends.
@@ -196,13 +199,13 @@ impl<'a> RunScorer<'a> {
                 &reference.position_m,
                 self.divergence_m,
             );
-            if trace_due || view_due {
+            if let (true, Some(view)) = (trace_due || view_due, truth.view.as_ref()) {
                 let record = record_of(v.recorder.id);
                 let row = TraceRow::capture(
                     now.as_secs_f64(),
                     v.recorder.id,
                     &truth.truth,
-                    &truth.view,
+                    view,
                     record.as_ref(),
                     v.recorder.last_prediction_error_m(),
                     Some(&reference),
