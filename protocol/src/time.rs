@@ -15,7 +15,9 @@ use std::ops::{Add, AddAssign, Sub, SubAssign};
 /// An instant or a span, in integer nanoseconds. Instants are measured on the
 /// clock of whoever stamped them (ground or vehicle); the type does not know
 /// which, so field names say it (`sample_time_vehicle`, `apply_at_vehicle`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, Encode, Decode)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, Encode, Decode,
+)]
 pub struct Time(pub i64);
 
 impl Time {

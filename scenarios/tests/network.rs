@@ -262,7 +262,15 @@ fn a_run_timed_by_stage_is_the_same_run_and_laps_every_stage() {
 
 /// A fleet of `n` hovering in a line through a jittery, lossy, reordering
 /// link both ways, as the lockstep bench's formation flies.
+const HOVER_HALF_A_METRE_UP: &str = "[ground.reference]\nkind = \"hover\"\nposition_m = [0.0, 0.0, 1.5]\n";
+
 fn fleet_through_a_real_network(n: u32, ground_extra: &str) -> Scenario {
+    fleet_through_a_real_network_flying(n, ground_extra, HOVER_HALF_A_METRE_UP)
+}
+
+/// `reference` is the `[ground.reference]` table (and any further tables
+/// before the fleet's).
+fn fleet_through_a_real_network_flying(n: u32, ground_extra: &str, reference: &str) -> Scenario {
     let mut text = String::from(
         "name = \"fleet-threads\"\nduration_s = 2.0\nground_knows_initial_state = true\nseed = 5\n\
          [vehicle]\narmed_at_start = true\nstate_rate_hz = 500.0\n[vehicle.initial]\nposition_m = [0.0, 0.0, 1.0]\n\
@@ -273,7 +281,7 @@ fn fleet_through_a_real_network(n: u32, ground_extra: &str) -> Scenario {
          [ground]\ncontrol_rate_hz = 500.0\nwait_for_clock_estimate = true\n",
     );
     text.push_str(ground_extra);
-    text.push_str("[ground.reference]\nkind = \"hover\"\nposition_m = [0.0, 0.0, 1.5]\n");
+    text.push_str(reference);
     for id in 1..=n {
         text.push_str(&format!("[[fleet]]\nid = {id}\noffset_m = [{}.0, 0.0, 0.0]\n", id * 2));
     }
@@ -314,5 +322,57 @@ fn a_fleet_split_across_threads_flies_as_on_one_thread() {
             format!("{:?}", split.trace),
             "{n} vehicles on {threads} threads"
         );
+    }
+}
+
+/// Without a trace or an observer each shard scores its own vehicles on
+/// its own thread; the shares' metrics must be one scorer's to the last
+/// bit: untraced runs on 1, 2 and 3 threads against a traced run on one
+/// thread, which scores every vehicle on the run's thread. Also when a
+/// vehicle diverges and ends the run: the reference climbs 10 m in 0.5 s
+/// from 0.8 s, and the first vehicle more than 1 m off stops every shard
+/// at the same instant, or the counters of the others would differ. Link
+/// noise makes that one vehicle, not all at once: vehicle 10, in the
+/// second of three shards, so a worker's divergence stops the run's own.
+#[test]
+fn shards_that_score_themselves_give_one_scorers_metrics_and_stop_together() {
+    const CLIMB_AWAY: &str = "[ground.reference]\nkind = \"waypoints\"\n\
+        [[ground.reference.waypoints]]\ntime_s = 0.0\nposition_m = [0.0, 0.0, 1.0]\n\
+        [[ground.reference.waypoints]]\ntime_s = 0.8\nposition_m = [0.0, 0.0, 1.0]\n\
+        [[ground.reference.waypoints]]\ntime_s = 1.3\nposition_m = [0.0, 0.0, 11.0]\n\
+        [metrics]\ndivergence_m = 1.0\n";
+    for (reference, diverges) in [(HOVER_HALF_A_METRE_UP, false), (CLIMB_AWAY, true)] {
+        let scenario = fleet_through_a_real_network_flying(24, "", reference);
+        let traced =
+            run_lockstep(&scenario, RunOptions { trace: true, ..RunOptions::default() }, &mut |_| {})
+                .unwrap();
+        assert_eq!(traced.metrics.vehicles.len(), 24);
+        if diverges {
+            assert!(!traced.metrics.stable, "the climb must end the run");
+            let ended_s = traced.metrics.duration_s;
+            assert!(ended_s > 0.8 && ended_s < 1.3, "it ends during the climb, not at {ended_s} s");
+            let beyond: Vec<u32> = traced
+                .metrics
+                .vehicles
+                .iter()
+                .filter(|v| v.max_position_error_m > 1.0)
+                .map(|v| v.id)
+                .collect();
+            assert_eq!(beyond, [10], "one vehicle diverges first");
+        } else {
+            assert!(traced.metrics.stable);
+            assert_eq!(traced.metrics.duration_s, scenario.duration_s);
+        }
+        for threads in [1, 2, 3] {
+            let untraced =
+                run_lockstep(&scenario, RunOptions { threads, ..RunOptions::default() }, &mut |_| {})
+                    .unwrap();
+            assert!(untraced.trace.is_none());
+            assert_eq!(
+                format!("{:?}", traced.metrics),
+                format!("{:?}", untraced.metrics),
+                "on {threads} threads, diverging: {diverges}"
+            );
+        }
     }
 }

@@ -93,7 +93,9 @@ pub enum GroundToVehicle {
 /// decode 1.4 times slower than serde's (the codec bench). Fields in
 /// declaration order, as `Encode` writes them.
 impl<Context> Decode<Context> for Command {
-    fn decode<D: bincode::de::Decoder<Context = Context>>(decoder: &mut D) -> Result<Self, bincode::error::DecodeError> {
+    fn decode<D: bincode::de::Decoder<Context = Context>>(
+        decoder: &mut D,
+    ) -> Result<Self, bincode::error::DecodeError> {
         let seq = u64::decode(decoder)?;
         let issue_time_ground = Time::decode(decoder)?;
         let ground_id = GroundId::decode(decoder)?;
@@ -105,14 +107,25 @@ impl<Context> Decode<Context> for Command {
         for slot in &mut earlier {
             *slot = EarlierCommand::decode(decoder)?;
         }
-        Ok(Command { seq, issue_time_ground, ground_id, apply_at_vehicle, thrust_n, torque_body_nm, mode, earlier })
+        Ok(Command {
+            seq,
+            issue_time_ground,
+            ground_id,
+            apply_at_vehicle,
+            thrust_n,
+            torque_body_nm,
+            mode,
+            earlier,
+        })
     }
 }
 bincode::impl_borrow_decode!(Command);
 
 /// As the derive would, with the torque decoded in place (see [`Command`]'s).
 impl<Context> Decode<Context> for EarlierCommand {
-    fn decode<D: bincode::de::Decoder<Context = Context>>(decoder: &mut D) -> Result<Self, bincode::error::DecodeError> {
+    fn decode<D: bincode::de::Decoder<Context = Context>>(
+        decoder: &mut D,
+    ) -> Result<Self, bincode::error::DecodeError> {
         Ok(EarlierCommand {
             seq: u64::decode(decoder)?,
             apply_at_vehicle: Time::decode(decoder)?,
