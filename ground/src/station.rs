@@ -356,6 +356,11 @@ pub struct StationCore {
     ping_interval: Time,
     sync_ping_interval: Time,
     vehicles: BTreeMap<VehicleId, VehicleSlot>,
+    /// The earliest `next_tick` or `next_ping` of any slot (`Time::MAX`
+    /// with none), kept by attach, detach and tick, the only places either
+    /// is written: [`StationCore::next_tick_time`] is asked every instant,
+    /// and a fleet's slots (kilobytes each) are not in cache.
+    next_due: Time,
     /// References for vehicles an info attaches later
     /// ([`StationCore::set_reference`]); others fly `config.reference`.
     references: BTreeMap<VehicleId, ReferenceConfig>,
@@ -459,6 +464,7 @@ impl StationCore {
             ping_interval: Time::from_secs_f64(config.ping_interval_s).max(Time::from_nanos(1)),
             sync_ping_interval: Time::from_secs_f64(config.sync_ping_interval_s).max(Time::from_nanos(1)),
             vehicles: BTreeMap::new(),
+            next_due: Time::MAX,
             references: BTreeMap::new(),
             rejected_infos: 0,
             attaches_refused: 0,
@@ -574,10 +580,16 @@ impl StationCore {
             last_request: None,
         };
         self.vehicles.insert(info.id, slot);
+        self.next_due = self.earliest_due();
     }
 
     pub fn detach(&mut self, id: VehicleId) {
         self.vehicles.remove(&id);
+        self.next_due = self.earliest_due();
+    }
+
+    fn earliest_due(&self) -> Time {
+        self.vehicles.values().map(|s| s.next_tick.min(s.next_ping)).min().unwrap_or(Time::MAX)
     }
 
     /// Attached vehicles, in id order.
@@ -833,6 +845,7 @@ impl StationCore {
     pub fn tick(&mut self, now_ground: Time) -> Vec<(VehicleId, Outgoing)> {
         let mut out = Vec::new();
         let wait = self.config.wait_for_clock_estimate;
+        let mut next_due = Time::MAX;
         for (&id, slot) in self.vehicles.iter_mut() {
             if now_ground >= slot.next_ping {
                 slot.ping_seq += 1;
@@ -849,12 +862,14 @@ impl StationCore {
                 }
             }
             if now_ground < slot.next_tick {
+                next_due = next_due.min(slot.next_tick.min(slot.next_ping));
                 continue;
             }
             slot.next_tick += self.period;
             if slot.next_tick <= now_ground {
                 slot.next_tick = now_ground + self.period;
             }
+            next_due = next_due.min(slot.next_tick.min(slot.next_ping));
             if !wait || slot.clock.has_estimate() {
                 slot.release_held(now_ground);
             }
@@ -968,13 +983,15 @@ impl StationCore {
             });
             out.push((id, Outgoing::Command(command)));
         }
+        self.next_due = next_due;
         out
     }
 
     /// The earliest time a `tick` has something to do (`Time::MAX` with no
     /// vehicle attached).
     pub fn next_tick_time(&self) -> Time {
-        self.vehicles.values().map(|s| s.next_tick.min(s.next_ping)).min().unwrap_or(Time::MAX)
+        debug_assert_eq!(self.next_due, self.earliest_due());
+        self.next_due
     }
 
     /// The newest state measured from vehicle `id` and its sample time
