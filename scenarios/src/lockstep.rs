@@ -148,16 +148,16 @@ struct Shard {
     /// scoring thread reads one compact list instead of every vehicle's
     /// and station slot's cache lines.
     samples: Vec<Option<TruthSample>>,
-    /// The shard's own scorer, over its vehicles, when no pass keeps rows:
-    /// the shard then scores on its own thread, and the run's thread only
-    /// reads whether a vehicle diverged.
-    scorer: Option<RunScorer<'static>>,
-    /// A vehicle of the shard diverged (its own scorer said so).
-    diverged: bool,
     /// The ground's records beside them, only when the pass keeps rows: a
     /// record is 600 bytes, and the scoring thread reads every byte the
     /// shard's thread wrote for it.
     records: Vec<Option<TickRecord>>,
+    /// The shard's own scorer, over its vehicles, when no pass keeps rows:
+    /// the shard then scores on its own thread (and takes no samples), and
+    /// the run's thread only reads whether a vehicle diverged.
+    scorer: Option<RunScorer<'static>>,
+    /// A vehicle of the shard diverged (its own scorer said so).
+    diverged: bool,
     /// The next instant anything of this shard happens.
     next_event: Time,
 }
@@ -452,8 +452,9 @@ fn run_lockstep_inner(
     // the cache lines the other threads write.
     let chunks: Vec<&[FleetMember]> = members.chunks(per_shard).collect();
     let built: Vec<Result<Shard, RunError>> = std::thread::scope(|scope| {
-        let others: Vec<_> = chunks[1..]
+        let others: Vec<_> = chunks
             .iter()
+            .skip(1)
             .map(|chunk| {
                 scope.spawn(move || build_shard(scenario, options.plant, chunk, start, scores_itself))
             })
@@ -662,9 +663,9 @@ fn build_shard(
         spare: Vec::new(),
         events: Vec::new(),
         samples: Vec::new(),
+        records: Vec::new(),
         scorer: scores_itself.then(|| RunScorer::of_members(scenario, chunk, false, None)),
         diverged: false,
-        records: Vec::new(),
         next_event: start,
     })
 }

@@ -122,12 +122,6 @@ impl<'a> RunScorer<'a> {
         }
     }
 
-    /// Whether a pass may keep rows or statistics (a trace or an
-    /// observer): such a scorer is not split into shares.
-    pub fn keeps_rows(&self) -> bool {
-        self.trace.is_some() || self.observer.is_some()
-    }
-
     /// Takes over the vehicles of `share`, a scorer of the members that
     /// follow this one's in fleet order (see [`RunScorer::of_members`]),
     /// and whether any of them diverged.

@@ -540,7 +540,7 @@ impl Predictor for Ch5Predictor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use teleop_protocol::NominalParams;
+    use teleop_model::params::Preset;
 
     /// The guessed lookup must give the binary search's index everywhere,
     /// over a history with uneven spacing: partial substeps (ticks off the
@@ -548,15 +548,7 @@ mod tests {
     /// instants moving ahead) and down (held instants, equal keys).
     #[test]
     fn the_guessed_lookup_finds_the_binary_searchs_entry() {
-        let nominal = NominalParams {
-            mass_kg: 0.468,
-            inertia_diag_kg_m2: [4.1e-3, 4.1e-3, 8.8e-3],
-            arm_m: 0.225,
-            thrust_coeff_n_s2: 2.98e-6,
-            drag_coeff_nm_s2: 1.14e-7,
-            motor_speed_min_rad_s: 0.0,
-            motor_speed_max_rad_s: 1000.0,
-        };
+        let nominal = Preset::ThesisCh5.params().nominal();
         let mut p = Ch5Predictor::new(&Ch5PredictorConfig::default(), &nominal, 0.1, 0.1);
         p.on_measurement(Time::ZERO, Time::ZERO, &RigidBodyState::default());
         let mut now = Time::ZERO;
