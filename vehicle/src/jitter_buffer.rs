@@ -21,7 +21,7 @@ pub const MAX_PENDING: usize = 4096;
 
 /// A command as the buffer keeps it and the motor loop acts on it: every
 /// field of [`Command`] but its repeats (`earlier`), which the motor loop
-/// unpacks into commands of their own on arrival. 64 bytes instead of 700,
+/// unpacks into commands of their own on arrival. 72 bytes instead of 648,
 /// so the buffer's B-tree moves a tenth of the bytes when an entry comes
 /// due.
 #[derive(Debug, Clone, Copy, PartialEq)]
