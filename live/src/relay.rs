@@ -445,10 +445,11 @@ impl Relay {
         for (lane, out, direction) in
             [(&forward, &vehicle, Direction::Forward), (&backward, &ground, Direction::Backward)]
         {
+            let inbound = if direction == Direction::Forward { ground.clone() } else { vehicle.clone() };
             let (lane, out) = (lane.clone(), out.clone());
             let thread = std::thread::Builder::new()
                 .name(format!("netsim-{direction:?}").to_lowercase())
-                .spawn(move || deliver(lane, out, direction, start, scheduling))
+                .spawn(move || deliver(lane, Sides { inbound, out }, direction, start, scheduling))
                 .map_err(|e| RelayError::Thread(e.to_string()))?;
             threads.push(thread);
         }
@@ -658,12 +659,34 @@ async fn subscribe(
         .map_err(|e| zenoh_error(format!("subscribe to {key}"), e))
 }
 
+/// A direction's two sessions: the one its packets arrive on and the one
+/// they are republished on.
+struct Sides {
+    inbound: Session,
+    out: Session,
+}
+
+/// A key the relay has seen in one direction: its publisher on the out
+/// side, and the same key declared on the inbound side.
+///
+/// Why the inbound declaration: the relay subscribes with wildcards
+/// (`teleop/v/*/cmd`), so an arriving key such as `teleop/v/7/cmd` names no
+/// resource in the inbound session's routing tables, and zenoh matches it
+/// against every resource there (`Resource::get_matches`) on every sample,
+/// for want of a resource to cache the route on: a third of the relay's
+/// CPU with a fleet of 128 (docs/performance.md). Declaring the key makes
+/// that resource, and zenoh then routes later samples on it from its cache.
+struct DeclaredKey {
+    publisher: Publisher<'static>,
+    _inbound: KeyExpr<'static>,
+}
+
 /// One direction's delivery loop, on its own thread: pop what is due,
 /// publish it, sleep on the condvar until the next due time or the next
 /// push. A thread rather than a tokio task because tokio's timer rounds
 /// every sleep up to its 1 ms tick, while a condvar timeout on Linux wakes
 /// within tens of microseconds (measured in `benches/relay.rs`).
-fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant, scheduling: LoopPriority) {
+fn deliver(lane: Arc<Lane>, sides: Sides, direction: Direction, start: Instant, scheduling: LoopPriority) {
     if let Err(error) = set_this_threads_priority(scheduling) {
         tracing::warn!(
             ?direction,
@@ -674,7 +697,7 @@ fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant, 
         );
     }
     let priority = data_priority(direction);
-    let mut publishers: HashMap<String, Publisher<'static>> = HashMap::new();
+    let mut declared: HashMap<String, DeclaredKey> = HashMap::new();
     let mut due = Vec::new();
     let mut state = lane.lock();
     while !state.stopped {
@@ -683,7 +706,7 @@ fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant, 
         if !due.is_empty() {
             drop(state);
             for packet in due.drain(..) {
-                match publish(&out, &mut publishers, priority, packet) {
+                match publish(&sides, &mut declared, priority, packet) {
                     Ok(()) => lane.republished.fetch_add(1, AtomicOrdering::Relaxed),
                     Err(error) => {
                         tracing::warn!(?direction, %error, "netsim relay: publish failed");
@@ -710,16 +733,18 @@ fn deliver(lane: Arc<Lane>, out: Session, direction: Direction, start: Instant, 
 }
 
 /// Publishes one copy on its key, through a publisher declared once per key
-/// (QoS: [`data_priority`]).
+/// (QoS: [`data_priority`]), the key then also declared on the inbound side
+/// ([`DeclaredKey`]).
 fn publish(
-    out: &Session,
-    publishers: &mut HashMap<String, Publisher<'static>>,
+    sides: &Sides,
+    declared: &mut HashMap<String, DeclaredKey>,
     priority: Priority,
     packet: RelayPacket,
 ) -> zenoh::Result<()> {
-    if !publishers.contains_key(packet.key.as_str()) {
-        if publishers.len() >= MAX_DECLARED_PUBLISHERS {
-            return out
+    if !declared.contains_key(packet.key.as_str()) {
+        if declared.len() >= MAX_DECLARED_PUBLISHERS {
+            return sides
+                .out
                 .put(packet.key, packet.payload)
                 .encoding(packet.encoding)
                 .attachment(packet.attachment)
@@ -728,17 +753,19 @@ fn publish(
                 .congestion_control(CongestionControl::Drop)
                 .wait();
         }
-        let publisher = out
+        let publisher = sides
+            .out
             .declare_publisher(packet.key.clone())
             .priority(priority)
             .express(link_express())
             .congestion_control(CongestionControl::Drop)
             .wait()?;
-        publishers.insert(packet.key.as_str().to_string(), publisher);
+        let inbound = sides.inbound.declare_keyexpr(packet.key.clone().into_owned()).wait()?;
+        declared.insert(packet.key.as_str().to_string(), DeclaredKey { publisher, _inbound: inbound });
     }
-    match publishers.get(packet.key.as_str()) {
-        Some(publisher) => {
-            publisher.put(packet.payload).encoding(packet.encoding).attachment(packet.attachment).wait()
+    match declared.get(packet.key.as_str()) {
+        Some(key) => {
+            key.publisher.put(packet.payload).encoding(packet.encoding).attachment(packet.attachment).wait()
         }
         None => Ok(()),
     }
