@@ -22,6 +22,7 @@ use teleop_protocol::{
 };
 use teleop_scenarios::recorder::LinkReport;
 use tokio::sync::watch;
+use zenoh::key_expr::KeyExpr;
 use zenoh::pubsub::Publisher;
 use zenoh::sample::SampleKind;
 use zenoh::Session;
@@ -162,6 +163,7 @@ impl GroundNode {
             .await
             .map_err(|e| zerr("subscribing to vehicle liveliness", e))?;
         let mut publishers: BTreeMap<(u32, Topic), Publisher<'static>> = BTreeMap::new();
+        let mut inbound_keys: BTreeMap<u32, Vec<KeyExpr<'static>>> = BTreeMap::new();
         let mut alive: BTreeSet<u32> = BTreeSet::new();
         let mut tokens_ignored: u64 = 0;
         let mut last_state: BTreeMap<u32, Time> = BTreeMap::new();
@@ -177,6 +179,7 @@ impl GroundNode {
             for topic in [Topic::Ping, Topic::Cmd] {
                 link_publisher(&session, &mut publishers, known.info.id, topic).await?;
             }
+            declare_inbound_keys(&session, &mut inbound_keys, known.info.id).await?;
         }
         let start = clock.started().await;
         let start_unix = unix_time_of(start);
@@ -248,6 +251,7 @@ impl GroundNode {
                             for topic in [Topic::Ping, Topic::Cmd] {
                                 link_publisher(&session, &mut publishers, id, topic).await?;
                             }
+                            declare_inbound_keys(&session, &mut inbound_keys, id).await?;
                             view.arms_m.insert(id, info.nominal.arm_m);
                             tracing::info!(
                                 vehicle = id,
@@ -450,6 +454,35 @@ impl GroundNode {
         }
         Ok(view)
     }
+}
+
+/// Declares vehicle `id`'s keys of the topics this node subscribes to with
+/// wildcards (states, pongs, infos), once, held in `declared` while the
+/// node runs.
+///
+/// Why: an arriving sample's key (`teleop/v/7/state`) names no resource in
+/// this session's routing tables when only the wildcard is subscribed, so
+/// zenoh matches it against every resource on every sample, with no
+/// resource to cache the route on: a third of a 128-vehicle ground's CPU
+/// (docs/performance.md). The declared key is that resource.
+async fn declare_inbound_keys(
+    session: &Session,
+    declared: &mut BTreeMap<u32, Vec<KeyExpr<'static>>>,
+    id: u32,
+) -> Result<()> {
+    if declared.contains_key(&id) {
+        return Ok(());
+    }
+    let mut keys_of_id = Vec::new();
+    for topic in [Topic::State, Topic::Pong, Topic::Info] {
+        let key = session
+            .declare_keyexpr(keys::vehicle_key(id, topic))
+            .await
+            .with_context(|| format!("ground: declaring the {topic:?} key of vehicle {id}"))?;
+        keys_of_id.push(key);
+    }
+    declared.insert(id, keys_of_id);
+    Ok(())
 }
 
 /// The command or ping publisher for vehicle `id`, declared on first use.
