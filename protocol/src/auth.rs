@@ -125,10 +125,34 @@ impl Key {
         let hex: String = self.0.iter().map(|b| format!("{b:02x}")).collect();
         format!("# teleop shared key: keep this file private (chmod 600)\n{hex}\n")
     }
+}
 
+/// A [`Key`] made ready to sign: HMAC's inner and outer pads already
+/// hashed, so a tag costs the message's blocks and one more, not two more
+/// besides (a copy of this state per packet instead). What the signer and
+/// the verifier keep per vehicle.
+#[derive(Clone)]
+pub(crate) struct MacKey(HmacSha256);
+
+impl From<&Key> for MacKey {
+    fn from(key: &Key) -> MacKey {
+        MacKey(HmacSha256::new_from_slice(&key.0).expect("HMAC takes keys of any length"))
+    }
+}
+
+impl std::fmt::Debug for MacKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("MacKey(..)")
+    }
+}
+
+impl MacKey {
     /// The tag over `signed_bytes` (header + payload + link id + timestamp).
+    /// Not inlined: inlined, SHA-256 slowed the unsigned encoding around it
+    /// by half (the codec bench).
+    #[inline(never)]
     pub(crate) fn tag(&self, signed_bytes: &[u8]) -> [u8; TAG_LEN] {
-        let mut mac = HmacSha256::new_from_slice(&self.0).expect("HMAC takes keys of any length");
+        let mut mac = self.0.clone();
         mac.update(signed_bytes);
         let full = mac.finalize().into_bytes();
         let mut tag = [0u8; TAG_LEN];
@@ -138,7 +162,7 @@ impl Key {
 
     /// Constant-time check of `tag` over `signed_bytes`.
     pub(crate) fn verify_tag(&self, signed_bytes: &[u8], tag: &[u8]) -> bool {
-        let mut mac = HmacSha256::new_from_slice(&self.0).expect("HMAC takes keys of any length");
+        let mut mac = self.0.clone();
         mac.update(signed_bytes);
         mac.verify_truncated_left(tag).is_ok()
     }
@@ -308,7 +332,7 @@ pub struct Signer {
     /// Role keys of the vehicles signed for (one derivation per vehicle,
     /// not per packet: a ground signing for a fleet in turn derived two
     /// HKDF keys for every packet with a cache of one; bounded).
-    cached: HashMap<VehicleId, Key>,
+    cached: HashMap<VehicleId, MacKey>,
 }
 
 impl Signer {
@@ -323,14 +347,14 @@ impl Signer {
 
     /// The key for a packet about vehicle `id`: `None` when the link id has
     /// no role or the ring holds no key for that vehicle.
-    pub(crate) fn key_for(&mut self, id: VehicleId) -> Option<&Key> {
+    pub(crate) fn key_for(&mut self, id: VehicleId) -> Option<&MacKey> {
         if !self.cached.contains_key(&id) {
             let role = Role::of_link_id(self.link_id)?;
             let key = self.ring.role_key(id, role)?;
             if self.cached.len() >= MAX_CACHED_KEYS {
                 self.cached.clear();
             }
-            self.cached.insert(id, key);
+            self.cached.insert(id, MacKey::from(&key));
         }
         self.cached.get(&id)
     }
@@ -392,7 +416,7 @@ pub struct Verifier {
     ring: KeyRing,
     /// Role keys of vehicles whose packets passed the tag check (bounded:
     /// a flood of forged vehicle ids derives keys but never grows this).
-    keys: HashMap<(VehicleId, Role), Key>,
+    keys: HashMap<(VehicleId, Role), MacKey>,
     require_signed: bool,
     now: Option<Time>,
     /// No stream opens with a packet signed before this (the receiver's
@@ -465,7 +489,7 @@ impl Verifier {
         if let Some(key) = self.keys.get(&(id, role)) {
             return if key.verify_tag(signed_bytes, tag) { Ok(()) } else { Err(DecodeError::BadSignature) };
         }
-        let key = self.ring.role_key(id, role).ok_or(DecodeError::NoKeyForVehicle(id))?;
+        let key = MacKey::from(&self.ring.role_key(id, role).ok_or(DecodeError::NoKeyForVehicle(id))?);
         if !key.verify_tag(signed_bytes, tag) {
             return Err(DecodeError::BadSignature);
         }
