@@ -473,12 +473,59 @@ pub async fn open_session_with(config: &SessionConfig) -> Result<zenoh::Session>
 
 /// A loopback TCP port free at the time of the call, for in-process runs
 /// and tests that need a listener's port before zenoh opens it (zenoh's
-/// stable API cannot read back the port of a `:0` listener). Another
-/// process may take it in between; the subsequent open then fails loudly.
+/// stable API cannot read back the port of a `:0` listener).
+///
+/// Taken from the band just below the kernel's ephemeral range
+/// ([`fixed_port_band`]), walking it from a per-process start, so that
+/// between this call and the listener's bind no outgoing connection and no
+/// `:0` listener (both take ephemeral ports) can take it, and no two calls
+/// in one process return the same port. A `:0` port, the fallback, was
+/// taken that way: a fleet bench's relay once found its port in use. Another
+/// process binding the same port explicitly in between still makes the
+/// subsequent open fail loudly.
 #[allow(dead_code)] // for the live nodes (ground, vehicle, in-process runtime)
 pub fn free_loopback_port() -> Result<u16> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    use std::sync::OnceLock;
+    static START: OnceLock<u32> = OnceLock::new();
+    static TAKEN: AtomicU32 = AtomicU32::new(0);
+    if let Some((low, high)) = fixed_port_band() {
+        let span = u32::from(high - low);
+        let start = *START.get_or_init(|| {
+            let nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.subsec_nanos())
+                .unwrap_or(0);
+            (std::process::id().wrapping_mul(2_654_435_761) ^ nanos) % span
+        });
+        for _ in 0..FREE_PORT_TRIES {
+            let offset = TAKEN.fetch_add(1, Ordering::Relaxed);
+            let port = low + ((start + offset) % span) as u16;
+            if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+                return Ok(port);
+            }
+        }
+    }
     let listener = std::net::TcpListener::bind("127.0.0.1:0").context("binding a loopback port")?;
     Ok(listener.local_addr().context("reading a loopback port")?.port())
+}
+
+/// Ports [`free_loopback_port`] tries before it falls back to `:0`.
+const FREE_PORT_TRIES: usize = 512;
+
+/// Width of the band below the ephemeral range that
+/// [`free_loopback_port`] takes ports from.
+const FIXED_PORT_BAND: u16 = 8192;
+
+/// The ports `[low, high)` just below the kernel's ephemeral range
+/// (`/proc/sys/net/ipv4/ip_local_port_range`, 32768 by default), above the
+/// well-known and registered ports most services use; `None` where the
+/// range cannot be read or leaves no room (then `:0` it is).
+fn fixed_port_band() -> Option<(u16, u16)> {
+    let text = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range").ok()?;
+    let ephemeral_low: u16 = text.split_whitespace().next()?.parse().ok()?;
+    let low = ephemeral_low.checked_sub(FIXED_PORT_BAND)?;
+    (low >= 10_000).then_some((low, ephemeral_low))
 }
 
 #[cfg(test)]
@@ -487,6 +534,19 @@ mod tests {
 
     fn json(config: &zenoh::Config, key: &str) -> String {
         config.get_json(key).unwrap()
+    }
+
+    #[test]
+    fn free_ports_are_distinct_and_outside_the_ephemeral_range() {
+        let ports: Vec<u16> = (0..64).map(|_| free_loopback_port().unwrap()).collect();
+        let distinct: std::collections::BTreeSet<u16> = ports.iter().copied().collect();
+        assert_eq!(distinct.len(), ports.len(), "a port was handed out twice: {ports:?}");
+        if let Some((low, high)) = fixed_port_band() {
+            assert!(ports.iter().all(|p| (low..high).contains(p)), "{ports:?} not all in [{low}, {high})");
+        }
+        // Each is bindable right after the call.
+        let port = free_loopback_port().unwrap();
+        assert!(std::net::TcpListener::bind(("127.0.0.1", port)).is_ok());
     }
 
     #[test]
