@@ -4,13 +4,15 @@
     cargo bench -p teleop-ground --bench step
     cp target/replay-cost.csv docs/img/replay-cost.csv
     teleop bench fleet --csv docs/img/fleet-processes.csv
+    teleop --link-batching bench fleet --csv docs/img/fleet-processes-batched.csv
     teleop bench fleet --in-process --csv docs/img/fleet-cost.csv
     python3 docs/tools/plot-performance.py   # needs: pip install matplotlib
 
 docs/img/replay-cost.png: a station tick's cost against the prediction
 horizon; docs/img/fleet-cost.png: the ground loop's time per control period
 against the number of vehicles, with the ground, relay and fleet simulator
-as three processes and with every node in one.
+as three processes (express and batched) and with every node in one, and
+the three processes' CPU per vehicle.
 
 Not part of the tests; CI installs nothing for it.
 """
@@ -31,12 +33,16 @@ LABELS = {
 }
 
 
+FLEET_RUNS = (
+    ("fleet-processes-batched.csv", "3 processes, batched (--link-batching)"),
+    ("fleet-processes.csv", "3 processes, express (default)"),
+    ("fleet-cost.csv", "every node in one process, express"),
+)
+
+
 def fleet() -> None:
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
-    for name, label in (
-        ("fleet-processes.csv", "ground, relay, fleet simulator: 3 processes"),
-        ("fleet-cost.csv", "every node in one process"),
-    ):
+    fig, (ax, cpu) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
+    for name, label in FLEET_RUNS:
         rows = list(csv.DictReader((DOCS / "img" / name).open()))
         n = [int(r["vehicles"]) for r in rows]
         (line,) = ax.plot(n, [float(r["p50_us"]) for r in rows], marker="o", label=f"{label}: p50")
@@ -48,6 +54,12 @@ def fleet() -> None:
             color=line.get_color(),
             label=f"{label}: p99",
         )
+        if "ground_cpu_ms_per_s_per_vehicle" in rows[0]:
+            total = [
+                sum(float(r[f"{p}_cpu_ms_per_s_per_vehicle"]) for p in ("ground", "relay", "fleet"))
+                for r in rows
+            ]
+            cpu.plot(n, total, marker="o", color=line.get_color(), label=label)
     ax.axhline(2000, color="grey", linewidth=0.8)
     ax.text(1.1, 2150, "deadline: the 2 ms control period (500 Hz)", color="grey", fontsize=8)
     ax.set_xscale("log", base=2)
@@ -55,8 +67,15 @@ def fleet() -> None:
     ax.set_xlabel("vehicles (2 cores)")
     ax.set_ylabel("ground loop time per period (us)")
     ax.set_title("Ground loop time against fleet size")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=6, loc="lower right")
     ax.grid(True, which="both", linewidth=0.3)
+    cpu.set_xscale("log", base=2)
+    cpu.set_yscale("log")
+    cpu.set_xlabel("vehicles (2 cores)")
+    cpu.set_ylabel("CPU per vehicle, 3 processes together (ms/s)")
+    cpu.set_title("CPU per vehicle against fleet size")
+    cpu.legend(fontsize=7, loc="upper right")
+    cpu.grid(True, which="both", linewidth=0.3)
     fig.tight_layout()
     fig.savefig(DOCS / "img" / "fleet-cost.png")
 
