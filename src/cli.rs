@@ -18,7 +18,7 @@ pub struct Cli {
     /// Batch link traffic (commands, states, pings, pongs) with zenoh's
     /// adaptive batching instead of sending each sample at once, in this
     /// process and the ones it starts: less CPU per vehicle for a fleet
-    /// (three processes kept 32 vehicles at 500 Hz instead of 8 on a 2-core
+    /// (three processes keep 128 vehicles at 500 Hz instead of 32 on a 2-core
     /// machine), at some latency for a single vehicle
     /// (docs/performance.md). Give it to every node of a deployment.
     #[arg(long, global = true)]

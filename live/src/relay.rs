@@ -282,7 +282,8 @@ impl Lane {
 /// Batching holds a sample only under back-pressure (at most 1 ms) and
 /// took a fleet of three processes from 8 to 32 vehicles at 500 Hz
 /// (`teleop bench fleet`, 59 against 37 ms of CPU per second per vehicle at
-/// 32). Express stays the default: with batching the spawned run's
+/// 32, session 16); with the routing fixes of session 20, 128 against 32
+/// (6.5 against 32 ms/s per vehicle at 128 and 32). Express stays the default: with batching the spawned run's
 /// agreement with lockstep (`tests/spawn_run.rs`) failed 2 runs of 8 (the y
 /// settling 1.6 s late), and 0 of 5 with express: a single vehicle's
 /// timing comes first (docs/performance.md).
