@@ -61,17 +61,19 @@ impl Default for LiveOptions {
 }
 
 /// The session of a node of `role` on loopback `port`: the relay's sides
-/// listen there, the others connect. Plain TCP (a connector also listening
-/// on an ephemeral port, so gossip can mesh it with the others); with
-/// `certs`, QUIC with mutual TLS and the fleet's access control, and
-/// connectors without a listener of their own.
+/// listen there, the others connect. Plain TCP (the ground also listening
+/// on an ephemeral port, so gossip can mesh it with others on its network;
+/// a vehicle not, [`SessionConfig::connecting_only`]); with `certs`, QUIC
+/// with mutual TLS and the fleet's access control, and connectors without
+/// a listener of their own.
 fn node_session(role: NodeRole, port: u16, certs: Option<&RunCerts>) -> SessionConfig {
     let listens = matches!(role, NodeRole::NetsimGroundSide | NodeRole::NetsimVehicleSide);
     let Some(certs) = certs else {
         let endpoint = loopback_endpoint(port);
-        return match listens {
-            true => SessionConfig::listening(endpoint),
-            false => SessionConfig::connecting(endpoint),
+        return match (listens, role) {
+            (true, _) => SessionConfig::listening(endpoint),
+            (false, NodeRole::Vehicle(_)) => SessionConfig::connecting_only(endpoint),
+            (false, _) => SessionConfig::connecting(endpoint),
         };
     };
     let endpoint = vec![format!("quic/127.0.0.1:{port}")];

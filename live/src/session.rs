@@ -208,6 +208,7 @@ impl SessionArgs {
             multicast: self.multicast,
             tls: self.tls_dir.clone().map(|dir| TlsSource { dir, name: self.tls_name.clone(), role: None }),
             user_password: self.user_password.to_config(),
+            no_listener: false,
         }
     }
 }
@@ -242,6 +243,9 @@ pub struct SessionConfig {
     pub tls: Option<TlsSource>,
     /// zenoh user/password authentication (`None`: none, or the file's).
     pub user_password: Option<UserPassword>,
+    /// Listen nowhere: `listen` must be empty, and zenoh's own default for
+    /// a peer (`tcp/[::]:0`) is not used either.
+    pub no_listener: bool,
 }
 
 /// Who a node is on its network: its default endpoints (module docs), the
@@ -292,6 +296,14 @@ impl SessionConfig {
         }
     }
 
+    /// Connects to `endpoint` and listens nowhere, so gossip cannot mesh
+    /// it with the other connectors: for the vehicles of an in-process run,
+    /// which only the relay talks to. Listening, N of them meshed into N^2/2
+    /// connections: 128 ran out of 20,000 file descriptors.
+    pub fn connecting_only(endpoint: impl Into<String>) -> SessionConfig {
+        SessionConfig { connect: vec![endpoint.into()], no_listener: true, ..SessionConfig::default() }
+    }
+
     /// This configuration, or `role`'s default endpoints (module docs) if it
     /// names no endpoint and no file.
     pub fn or_role_default(mut self, role: NodeRole) -> SessionConfig {
@@ -338,6 +350,8 @@ impl SessionConfig {
         }
         if !self.listen.is_empty() {
             insert(&mut config, "listen/endpoints", &json(&self.listen)?)?;
+        } else if self.no_listener {
+            insert(&mut config, "listen/endpoints", "[]")?;
         }
         if !self.connect.is_empty() {
             insert(&mut config, "connect/endpoints", &json(&self.connect)?)?;
@@ -534,6 +548,19 @@ mod tests {
 
     fn json(config: &zenoh::Config, key: &str) -> String {
         config.get_json(key).unwrap()
+    }
+
+    #[test]
+    fn a_connector_only_listens_nowhere_and_a_connector_on_loopback() {
+        let only = SessionConfig::connecting_only("tcp/127.0.0.1:7451").to_zenoh_config().unwrap();
+        assert_eq!(json(&only, "listen/endpoints"), "[]");
+        assert_eq!(json(&only, "connect/endpoints"), r#"["tcp/127.0.0.1:7451"]"#);
+        let meshing = SessionConfig::connecting("tcp/127.0.0.1:7451").to_zenoh_config().unwrap();
+        assert_eq!(json(&meshing, "listen/endpoints"), format!(r#"["{EPHEMERAL_LOOPBACK}"]"#));
+        // An empty `listen` without the flag leaves zenoh's default.
+        let default = zenoh::Config::default();
+        let plain = SessionConfig::default().to_zenoh_config().unwrap();
+        assert_eq!(json(&plain, "listen/endpoints"), json(&default, "listen/endpoints"));
     }
 
     #[test]

@@ -259,6 +259,7 @@ macro_rules! side_config {
             multicast: $side.multicast,
             tls: $tls,
             user_password: $user_password,
+            no_listener: false,
         }
         .or_role_default($role)
     };
