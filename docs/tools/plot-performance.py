@@ -62,20 +62,17 @@ def fleet() -> None:
             cpu.plot(n, total, marker="o", color=line.get_color(), label=label)
     ax.axhline(2000, color="grey", linewidth=0.8)
     ax.text(1.1, 2150, "deadline: the 2 ms control period (500 Hz)", color="grey", fontsize=8)
-    ax.set_xscale("log", base=2)
-    ax.set_yscale("log")
-    ax.set_xlabel("vehicles (2 cores)")
-    ax.set_ylabel("ground loop time per period (us)")
-    ax.set_title("Ground loop time against fleet size")
-    ax.legend(fontsize=6, loc="lower right")
-    ax.grid(True, which="both", linewidth=0.3)
-    cpu.set_xscale("log", base=2)
-    cpu.set_yscale("log")
-    cpu.set_xlabel("vehicles (2 cores)")
-    cpu.set_ylabel("CPU per vehicle, 3 processes together (ms/s)")
-    cpu.set_title("CPU per vehicle against fleet size")
-    cpu.legend(fontsize=7, loc="upper right")
-    cpu.grid(True, which="both", linewidth=0.3)
+    for axes, ylabel, title, legend in (
+        (ax, "ground loop time per period (us)", "Ground loop time against fleet size", (6, "lower right")),
+        (cpu, "CPU per vehicle, 3 processes together (ms/s)", "CPU per vehicle against fleet size", (7, "upper right")),
+    ):
+        axes.set_xscale("log", base=2)
+        axes.set_yscale("log")
+        axes.set_xlabel("vehicles (2 cores)")
+        axes.set_ylabel(ylabel)
+        axes.set_title(title)
+        axes.legend(fontsize=legend[0], loc=legend[1])
+        axes.grid(True, which="both", linewidth=0.3)
     fig.tight_layout()
     fig.savefig(DOCS / "img" / "fleet-cost.png")
 
