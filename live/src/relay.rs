@@ -283,10 +283,13 @@ impl Lane {
 /// took a fleet of three processes from 8 to 32 vehicles at 500 Hz
 /// (`teleop bench fleet`, 59 against 37 ms of CPU per second per vehicle at
 /// 32, session 16); with the routing fixes of session 20, 128 against 32
-/// (6.5 against 32 ms/s per vehicle at 128 and 32). Express stays the default: with batching the spawned run's
-/// agreement with lockstep (`tests/spawn_run.rs`) failed 2 runs of 8 (the y
-/// settling 1.6 s late), and 0 of 5 with express: a single vehicle's
-/// timing comes first (docs/performance.md).
+/// (6.5 against 32 ms/s per vehicle at 128 and 32). Express stays the
+/// default: with batching the spawned run's agreement with lockstep
+/// (`tests/spawn_run.rs`) failed 2 runs of 8 in session 17 (the y settling
+/// 1.6 s late), and 0 of 5 with express: a single vehicle's timing comes
+/// first. Session 20's 10 batched spawned runs by hand all settled within
+/// 0.03 s of lockstep, but the suite has not flown batched
+/// (docs/performance.md).
 static LINK_BATCHING: AtomicBool = AtomicBool::new(false);
 
 /// Turns link batching on or off for this process (see `LINK_BATCHING`);

@@ -514,7 +514,7 @@ pub fn free_loopback_port() -> Result<u16> {
         });
         for _ in 0..FREE_PORT_TRIES {
             let offset = TAKEN.fetch_add(1, Ordering::Relaxed);
-            let port = low + ((start + offset) % span) as u16;
+            let port = low + (start.wrapping_add(offset) % span) as u16;
             if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
                 return Ok(port);
             }

@@ -127,10 +127,10 @@ impl Key {
     }
 }
 
-/// A [`Key`] made ready to sign: HMAC's inner and outer pads already
-/// hashed, so a tag costs the message's blocks and one more, not two more
-/// besides (a copy of this state per packet instead). What the signer and
-/// the verifier keep per vehicle.
+/// A [`Key`] made ready to sign: HMAC's inner and outer pad blocks already
+/// hashed, so a tag hashes only the packet and the inner digest; each tag
+/// starts from a copy of this state. What the signer and the verifier keep
+/// per vehicle (two SHA-256 blocks fewer per packet: `benches/codec.rs`).
 #[derive(Clone)]
 pub(crate) struct MacKey(HmacSha256);
 
