@@ -26,7 +26,9 @@
 //! with `--zenoh-config`.
 //!
 //! Precedence: the file (or zenoh's defaults) is the base; `--mode`, a
-//! non-empty `--listen` and a non-empty `--connect` replace its values;
+//! non-empty `--listen` and a non-empty `--connect` replace its values
+//! (without a file, a plain peer given `--connect` alone listens on an
+//! ephemeral loopback port, not on zenoh's every-interface default);
 //! multicast scouting is set by `--multicast` alone (off unless given, even
 //! over a file), so a default node never answers a stranger's scout.
 
@@ -77,7 +79,8 @@ pub struct SessionArgs {
     #[arg(long, value_enum, value_name = "MODE")]
     pub mode: Option<SessionMode>,
     /// Endpoint to listen on, e.g. tcp/127.0.0.1:7450; repeatable.
-    /// Default: the node's role default (see `teleop <command> --help`).
+    /// Default: the node's role default (see `teleop <command> --help`);
+    /// with --connect alone, an ephemeral loopback port.
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
     /// Endpoint to connect to, e.g. tcp/192.168.1.10:7450; repeatable;
@@ -230,8 +233,9 @@ pub struct TlsSource {
 pub struct SessionConfig {
     /// `None`: the file's mode, else peer.
     pub mode: Option<SessionMode>,
-    /// Listen endpoints; empty: the file's (zenoh's default: none for a
-    /// peer we configure, see [`SessionConfig::or_role_default`]).
+    /// Listen endpoints; empty: the file's, or zenoh's default (for a peer,
+    /// a random port on every interface; [`SessionConfig::or_role_default`]
+    /// fills in a loopback one instead).
     pub listen: Vec<String>,
     /// Connect endpoints; empty: the file's.
     pub connect: Vec<String>,
@@ -311,7 +315,19 @@ impl SessionConfig {
             tls.name.get_or_insert_with(|| role.tls_name());
             tls.role = Some(role);
         }
-        if !self.listen.is_empty() || !self.connect.is_empty() || self.zenoh_config.is_some() {
+        if self.zenoh_config.is_some() {
+            return self;
+        }
+        if !self.listen.is_empty() || !self.connect.is_empty() {
+            // Given only `--connect`, a plain peer listens where a connector
+            // does by default, on an ephemeral loopback port, not where zenoh
+            // would put a peer with no listen endpoint: a random port on
+            // every interface, open to the whole network. (With TLS no
+            // listener: `apply_tls`; a client listens nowhere anyway.)
+            let plain_peer = self.tls.is_none() && matches!(self.mode, None | Some(SessionMode::Peer));
+            if self.listen.is_empty() && !self.no_listener && plain_peer {
+                self.listen = vec![EPHEMERAL_LOOPBACK.to_string()];
+            }
             return self;
         }
         let defaults = match role {
@@ -599,6 +615,30 @@ mod tests {
         let explicit = SessionConfig::listening("tcp/0.0.0.0:9000").or_role_default(NodeRole::Vehicle(1));
         assert_eq!(explicit.listen, vec!["tcp/0.0.0.0:9000"]);
         assert!(explicit.connect.is_empty());
+    }
+
+    #[test]
+    fn a_peer_given_only_connect_listens_on_loopback_not_on_every_interface() {
+        let connect =
+            || SessionConfig { connect: vec!["tcp/10.0.0.2:7451".into()], ..SessionConfig::default() };
+        let peer = connect().or_role_default(NodeRole::Vehicle(1));
+        assert_eq!(peer.listen, vec![EPHEMERAL_LOOPBACK]);
+        assert_eq!(peer.connect, vec!["tcp/10.0.0.2:7451"]);
+        assert_eq!(json(&peer.to_zenoh_config().unwrap(), "listen/endpoints"), r#"["tcp/127.0.0.1:0"]"#);
+        // Without the role default, zenoh's would listen on every interface:
+        // what this guards against.
+        assert!(json(&connect().to_zenoh_config().unwrap(), "listen/endpoints").contains("tcp/[::]:0"));
+        // A client, a node with a zenoh file and a node that listens
+        // nowhere are left as they are.
+        let client =
+            SessionConfig { mode: Some(SessionMode::Client), ..connect() }.or_role_default(NodeRole::Ground);
+        assert!(client.listen.is_empty());
+        let file = SessionConfig { zenoh_config: Some("z.json5".into()), ..connect() }
+            .or_role_default(NodeRole::Ground);
+        assert!(file.listen.is_empty());
+        let nowhere =
+            SessionConfig::connecting_only("tcp/10.0.0.2:7451").or_role_default(NodeRole::Vehicle(1));
+        assert!(nowhere.listen.is_empty());
     }
 
     #[test]
